@@ -1,0 +1,171 @@
+//! Per-sample functions: the loss `l` and the constraint functions `h_i`.
+//!
+//! A [`SampleFn`] maps the model's prediction `φ_θ(s, a)` and the batch to one value per
+//! sample. Any `Fn(&Tensor, &Batch) -> Result<Tensor>` is one too.
+
+use crate::data::Batch;
+use crate::error::{Error, Result};
+use candle_core::Tensor;
+use std::sync::Arc;
+
+/// A function of one sample and the model's prediction for it.
+pub trait SampleFn: Send + Sync {
+    /// Values for every row: a `(rows,)` tensor, differentiable in `prediction`.
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor>;
+
+    /// A short human-readable description, for reports.
+    fn describe(&self) -> String {
+        "custom function".into()
+    }
+}
+
+impl<F> SampleFn for F
+where
+    F: Fn(&Tensor, &Batch) -> Result<Tensor> + Send + Sync,
+{
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        self(prediction, batch)
+    }
+}
+
+impl<S: SampleFn + ?Sized> SampleFn for Arc<S> {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        (**self).eval(prediction, batch)
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+/// A shared, type-erased per-sample function.
+pub type SharedFn = Arc<dyn SampleFn>;
+
+/// Added under the square root so that `‖e‖` has a finite gradient at `e = 0`; it moves
+/// the value by at most 1e-6.
+const NORM_EPS: f64 = 1e-12;
+
+fn residual(prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+    let target = batch.target();
+    if prediction.dims() != target.dims() {
+        return Err(Error::Shape {
+            context: "per-sample function".into(),
+            reason: format!(
+                "prediction is {:?}, target is {:?}",
+                prediction.dims(),
+                target.dims()
+            ),
+        });
+    }
+    Ok(prediction.sub(target)?)
+}
+
+fn norm(x: &Tensor) -> Result<Tensor> {
+    Ok(x.sqr()?.sum(1)?.affine(1.0, NORM_EPS)?.sqrt()?)
+}
+
+/// `‖φ − f‖`, the paper's Eq. 1 loss.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ErrorNorm;
+
+impl SampleFn for ErrorNorm {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        norm(&residual(prediction, batch)?)
+    }
+    fn describe(&self) -> String {
+        "‖φ − f‖".into()
+    }
+}
+
+/// `‖φ − f‖²`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SquaredError;
+
+impl SampleFn for SquaredError {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        Ok(residual(prediction, batch)?.sqr()?.sum(1)?)
+    }
+    fn describe(&self) -> String {
+        "‖φ − f‖²".into()
+    }
+}
+
+/// `‖φ − f‖ / max(‖f‖, floor)`, the paper's Eq. 5 objective.
+///
+/// The floor keeps the value finite for zero labels; in Eq. 5 the function is only used
+/// on `{‖f‖ ≥ δ}`, where the floor never acts.
+#[derive(Clone, Copy, Debug)]
+pub struct NormalizedError {
+    floor: f64,
+}
+
+impl NormalizedError {
+    /// With the default floor of 1e-6.
+    pub fn new() -> Self {
+        NormalizedError { floor: 1e-6 }
+    }
+
+    /// With a given floor on the label norm (finite, positive).
+    pub fn with_floor(floor: f64) -> Result<Self> {
+        if !(floor.is_finite() && floor > 0.0) {
+            return Err(Error::invalid(
+                "floor",
+                format!("must be finite and positive, got {floor}"),
+            ));
+        }
+        Ok(NormalizedError { floor })
+    }
+}
+
+impl Default for NormalizedError {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SampleFn for NormalizedError {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        let err = norm(&residual(prediction, batch)?)?;
+        let scale = batch
+            .target()
+            .sqr()?
+            .sum(1)?
+            .sqrt()?
+            .clamp(self.floor, f64::MAX)?;
+        Ok(err.div(&scale)?)
+    }
+    fn describe(&self) -> String {
+        "‖φ − f‖ / ‖f‖".into()
+    }
+}
+
+/// The Huber loss summed over output components: `½e²` for `|e| ≤ δ`, `δ(|e| − ½δ)` beyond.
+#[derive(Clone, Copy, Debug)]
+pub struct Huber {
+    delta: f64,
+}
+
+impl Huber {
+    /// With threshold `delta` (finite, positive).
+    pub fn new(delta: f64) -> Result<Self> {
+        if !(delta.is_finite() && delta > 0.0) {
+            return Err(Error::invalid(
+                "delta",
+                format!("must be finite and positive, got {delta}"),
+            ));
+        }
+        Ok(Huber { delta })
+    }
+}
+
+impl SampleFn for Huber {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        let a = residual(prediction, batch)?.abs()?;
+        let q = a.clamp(0.0, self.delta)?;
+        // ½q² + δ(a − q) equals both branches of the Huber loss.
+        let h = (q.sqr()?.affine(0.5, 0.0)? + a.sub(&q)?.affine(self.delta, 0.0)?)?;
+        Ok(h.sum(1)?)
+    }
+    fn describe(&self) -> String {
+        format!("Huber(δ = {})", self.delta)
+    }
+}

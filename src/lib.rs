@@ -1,0 +1,14 @@
+#![doc = include_str!("../README.md")]
+
+pub mod data;
+pub mod error;
+pub mod function;
+pub mod io;
+pub mod model;
+pub mod prelude;
+pub mod problem;
+pub mod region;
+pub mod rng;
+pub mod solver;
+
+pub use error::{Error, Result};

@@ -1,0 +1,15 @@
+//! What a user of `suffice` needs in one import.
+
+pub use crate::data::{Batch, Block, Columns, Dataset, Sampler, Table};
+pub use crate::error::{Error, Result};
+pub use crate::function::{ErrorNorm, Huber, NormalizedError, SampleFn, SquaredError};
+pub use crate::model::{Activation, Mlp, MlpConfig, Residual};
+pub use crate::problem::{ConstrainedProblem, Estimator, Evaluation};
+pub use crate::region::{
+    Region, RegionExt, everywhere, half_space, in_box, norm_at_least, norm_below,
+};
+pub use crate::rng::Rng;
+pub use crate::solver::{
+    DualConfig, DualRule, History, ModelLearning, Observer, PrimalConfig, PrimalDual,
+    PrimalDualConfig, Report, StepRecord, StochasticProblem, Trainer, UpdateOrder,
+};

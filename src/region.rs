@@ -1,0 +1,330 @@
+//! Regions `K_i` of the state–action–label space, as 0/1 masks over a batch.
+//!
+//! A region sees the whole sample, label included: the paper's
+//! `K = {(s, a) : ‖f(s, a)‖ ≥ δ}` is [`norm_at_least`]`(Block::Target, δ)` and its
+//! complement `K^C` is `.not()` of it. Any `Fn(&Batch) -> Result<Tensor>` is a region too.
+
+use crate::data::{Batch, Block};
+use crate::error::{Error, Result};
+use candle_core::Tensor;
+use std::sync::Arc;
+
+/// A subset of the sample space.
+pub trait Region: Send + Sync {
+    /// The indicator `I_K` over the batch: a `(rows,)` tensor of 0.0 and 1.0 in the
+    /// batch's float type.
+    fn mask(&self, batch: &Batch) -> Result<Tensor>;
+
+    /// A short human-readable description, for reports.
+    fn describe(&self) -> String {
+        "custom region".into()
+    }
+}
+
+impl<F> Region for F
+where
+    F: Fn(&Batch) -> Result<Tensor> + Send + Sync,
+{
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        self(batch)
+    }
+}
+
+impl<R: Region + ?Sized> Region for Arc<R> {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        (**self).mask(batch)
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+/// A shared, type-erased region.
+pub type SharedRegion = Arc<dyn Region>;
+
+/// Combinators available on every region.
+pub trait RegionExt: Region + Sized + 'static {
+    /// `K ∩ other`.
+    fn and(self, other: impl Region + 'static) -> And {
+        And(vec![Arc::new(self), Arc::new(other)])
+    }
+    /// `K ∪ other`.
+    fn or(self, other: impl Region + 'static) -> Or {
+        Or(vec![Arc::new(self), Arc::new(other)])
+    }
+    /// The complement `K^C`.
+    fn not(self) -> Not {
+        Not(Arc::new(self))
+    }
+    /// The region behind an `Arc`, to share between terms.
+    fn shared(self) -> SharedRegion {
+        Arc::new(self)
+    }
+}
+
+impl<R: Region + Sized + 'static> RegionExt for R {}
+
+fn float(mask_u8: Tensor, batch: &Batch) -> Result<Tensor> {
+    Ok(mask_u8.to_dtype(batch.target().dtype())?)
+}
+
+fn row_norm(x: &Tensor) -> Result<Tensor> {
+    Ok(x.sqr()?.sum(1)?.sqrt()?)
+}
+
+fn check_delta(name: &str, delta: f64) -> Result<()> {
+    if delta.is_finite() && delta > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            name,
+            format!("δ must be finite and positive, got {delta}"),
+        ))
+    }
+}
+
+/// The whole space: `I_K = 1` everywhere.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Everywhere;
+
+/// The whole space.
+pub fn everywhere() -> Everywhere {
+    Everywhere
+}
+
+impl Region for Everywhere {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        Ok(Tensor::ones(
+            batch.len(),
+            batch.target().dtype(),
+            batch.device(),
+        )?)
+    }
+    fn describe(&self) -> String {
+        "everywhere".into()
+    }
+}
+
+/// `{‖x_block‖ ≥ δ}` (or `< δ` when `below`).
+#[derive(Clone, Copy, Debug)]
+pub struct Norm {
+    block: Block,
+    delta: f64,
+    below: bool,
+}
+
+/// `{‖x_block‖ ≥ δ}`; `δ` must be finite and positive.
+pub fn norm_at_least(block: Block, delta: f64) -> Result<Norm> {
+    check_delta("delta", delta)?;
+    Ok(Norm {
+        block,
+        delta,
+        below: false,
+    })
+}
+
+/// `{‖x_block‖ < δ}`, the complement of [`norm_at_least`].
+pub fn norm_below(block: Block, delta: f64) -> Result<Norm> {
+    check_delta("delta", delta)?;
+    Ok(Norm {
+        block,
+        delta,
+        below: true,
+    })
+}
+
+impl Region for Norm {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        let n = row_norm(batch.block(self.block))?;
+        let m = if self.below {
+            n.lt(self.delta)?
+        } else {
+            n.ge(self.delta)?
+        };
+        float(m, batch)
+    }
+    fn describe(&self) -> String {
+        let op = if self.below { "<" } else { "≥" };
+        format!("‖{}‖ {op} {}", self.block.name(), self.delta)
+    }
+}
+
+/// The axis-aligned box `{lower ≤ x_block ≤ upper}`, bounds inclusive.
+#[derive(Clone, Debug)]
+pub struct InBox {
+    block: Block,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+/// The box `{lower ≤ x_block ≤ upper}`; bounds may be infinite, `lower ≤ upper` is checked.
+pub fn in_box(block: Block, lower: Vec<f64>, upper: Vec<f64>) -> Result<InBox> {
+    if lower.len() != upper.len() || lower.is_empty() {
+        return Err(Error::invalid(
+            "upper",
+            format!(
+                "lower has {} bounds, upper {}; both need the block's width",
+                lower.len(),
+                upper.len()
+            ),
+        ));
+    }
+    for (j, (l, u)) in lower.iter().zip(&upper).enumerate() {
+        if l.is_nan() || u.is_nan() || l > u {
+            return Err(Error::invalid(
+                format!("lower[{j}]"),
+                format!("need lower ≤ upper, got {l} and {u}"),
+            ));
+        }
+    }
+    Ok(InBox {
+        block,
+        lower,
+        upper,
+    })
+}
+
+fn row_tensor(values: &[f64], like: &Tensor, what: &str) -> Result<Tensor> {
+    let d = like.dim(1)?;
+    if values.len() != d {
+        return Err(Error::Shape {
+            context: what.into(),
+            reason: format!("{} coefficients for a block of width {d}", values.len()),
+        });
+    }
+    Ok(Tensor::from_vec(values.to_vec(), (1, d), like.device())?.to_dtype(like.dtype())?)
+}
+
+impl Region for InBox {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        let x = batch.block(self.block);
+        let clamp = |v: &[f64]| v.iter().map(|b| b.clamp(-1e30, 1e30)).collect::<Vec<_>>();
+        let lo = row_tensor(&clamp(&self.lower), x, "box region")?;
+        let hi = row_tensor(&clamp(&self.upper), x, "box region")?;
+        let inside = x.broadcast_ge(&lo)?.mul(&x.broadcast_le(&hi)?)?.min(1)?;
+        float(inside, batch)
+    }
+    fn describe(&self) -> String {
+        format!(
+            "{:?} ≤ {} ≤ {:?}",
+            self.lower,
+            self.block.name(),
+            self.upper
+        )
+    }
+}
+
+/// The half-space `{w · x_block ≤ b}`.
+#[derive(Clone, Debug)]
+pub struct HalfSpace {
+    block: Block,
+    normal: Vec<f64>,
+    offset: f64,
+}
+
+/// The half-space `{normal · x_block ≤ offset}`; coefficients must be finite.
+pub fn half_space(block: Block, normal: Vec<f64>, offset: f64) -> Result<HalfSpace> {
+    if normal.is_empty() || normal.iter().any(|w| !w.is_finite()) {
+        return Err(Error::invalid(
+            "normal",
+            "needs finite coefficients, one per column",
+        ));
+    }
+    if !offset.is_finite() {
+        return Err(Error::invalid(
+            "offset",
+            format!("must be finite, got {offset}"),
+        ));
+    }
+    Ok(HalfSpace {
+        block,
+        normal,
+        offset,
+    })
+}
+
+impl Region for HalfSpace {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        let x = batch.block(self.block);
+        let w = row_tensor(&self.normal, x, "half-space region")?;
+        let dot = x.broadcast_mul(&w)?.sum(1)?;
+        float(dot.le(self.offset)?, batch)
+    }
+    fn describe(&self) -> String {
+        format!(
+            "{:?} · {} ≤ {}",
+            self.normal,
+            self.block.name(),
+            self.offset
+        )
+    }
+}
+
+/// The intersection of regions.
+#[derive(Clone)]
+pub struct And(pub Vec<SharedRegion>);
+
+/// The union of regions.
+#[derive(Clone)]
+pub struct Or(pub Vec<SharedRegion>);
+
+/// The complement of a region.
+#[derive(Clone)]
+pub struct Not(pub SharedRegion);
+
+fn fold(parts: &[SharedRegion], batch: &Batch, union: bool) -> Result<Tensor> {
+    let mut acc: Option<Tensor> = None;
+    for r in parts {
+        let m = r.mask(batch)?;
+        acc = Some(match acc {
+            None => m,
+            Some(a) if union => a.maximum(&m)?,
+            Some(a) => a.mul(&m)?,
+        });
+    }
+    match acc {
+        Some(a) => Ok(a),
+        // The empty intersection is everything, the empty union nothing.
+        None if union => Ok(Tensor::zeros(
+            batch.len(),
+            batch.target().dtype(),
+            batch.device(),
+        )?),
+        None => Everywhere.mask(batch),
+    }
+}
+
+fn join(parts: &[SharedRegion], sep: &str) -> String {
+    let s: Vec<String> = parts
+        .iter()
+        .map(|r| format!("({})", r.describe()))
+        .collect();
+    s.join(sep)
+}
+
+impl Region for And {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        fold(&self.0, batch, false)
+    }
+    fn describe(&self) -> String {
+        join(&self.0, " and ")
+    }
+}
+
+impl Region for Or {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        fold(&self.0, batch, true)
+    }
+    fn describe(&self) -> String {
+        join(&self.0, " or ")
+    }
+}
+
+impl Region for Not {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        Ok(self.0.mask(batch)?.affine(-1.0, 1.0)?)
+    }
+    fn describe(&self) -> String {
+        format!("not ({})", self.0.describe())
+    }
+}

@@ -1,0 +1,211 @@
+//! Dual update rules: how the multipliers `λ` follow the constraint slacks.
+//!
+//! Every rule sees the slacks `g_i = E[h_i · I_Ki] − ε_i` of one step and moves `λ`;
+//! the solver projects `λ` onto `λ ≥ 0` after every update whatever the rule does. A rule
+//! may also change the term it adds to the primal loss ([`DualRule::penalty`]).
+
+use crate::error::{Error, Result};
+use candle_core::Tensor;
+use serde::{Deserialize, Serialize};
+
+/// A rule for the dual (multiplier) update.
+pub trait DualRule: Send {
+    /// Name for reports.
+    fn name(&self) -> &'static str;
+
+    /// The term this constraint adds to the primal loss, given its multiplier and its slack
+    /// `g` (a scalar tensor). The plain Lagrangian's `λ · g` by default.
+    fn penalty(&self, lambda: f64, slack: &Tensor) -> Result<Tensor> {
+        Ok(slack.affine(lambda, 0.0)?)
+    }
+
+    /// Moves the multipliers given this step's slacks (`lambda.len() == slack.len()`).
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]);
+
+    /// The rule's internal state (for checkpoints); empty when it has none.
+    fn state(&self) -> Vec<f64> {
+        Vec::new()
+    }
+
+    /// Restores what [`DualRule::state`] returned.
+    fn set_state(&mut self, _state: &[f64]) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Projected gradient ascent, the paper's Algorithm 1: `λ ← [λ + η g]_+`.
+#[derive(Clone, Debug)]
+pub struct GradientAscent {
+    /// Step size `η`.
+    pub lr: f64,
+}
+
+impl DualRule for GradientAscent {
+    fn name(&self) -> &'static str {
+        "gradient_ascent"
+    }
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
+        for (l, g) in lambda.iter_mut().zip(slack) {
+            *l = (*l + self.lr * g).max(0.0);
+        }
+    }
+}
+
+/// The augmented Lagrangian for inequalities with penalty `ρ`.
+///
+/// The primal loss gets `ψ(λ, g) = ([λ + ρ g]_+² − λ²) / (2ρ)` instead of `λ g` (equal to
+/// `λ g + ρ g²/2` where `λ + ρ g ≥ 0`), and `λ ← [λ + ρ g]_+`.
+#[derive(Clone, Debug)]
+pub struct AugmentedLagrangian {
+    /// Penalty and dual step `ρ`.
+    pub rho: f64,
+}
+
+impl DualRule for AugmentedLagrangian {
+    fn name(&self) -> &'static str {
+        "augmented_lagrangian"
+    }
+    fn penalty(&self, lambda: f64, slack: &Tensor) -> Result<Tensor> {
+        let r = self.rho;
+        let shifted = slack.affine(r, lambda)?.relu()?;
+        Ok(shifted.sqr()?.affine(0.5 / r, -0.5 * lambda * lambda / r)?)
+    }
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
+        for (l, g) in lambda.iter_mut().zip(slack) {
+            *l = (*l + self.rho * g).max(0.0);
+        }
+    }
+}
+
+/// nuPI (Sohrabi et al., 2024): a PI controller on the slack with an EMA of the error.
+///
+/// `ξ_t = ν ξ_{t−1} + (1 − ν) e_t`, `λ ← [λ + η (K_i e_t + K_p (ξ_t − ξ_{t−1}))]_+`, with
+/// `ξ_0 = 0`. With `K_p = 0` it is gradient ascent with step `η K_i`.
+#[derive(Clone, Debug)]
+pub struct NuPi {
+    /// Step size `η`.
+    pub lr: f64,
+    /// Integral gain `K_i`.
+    pub ki: f64,
+    /// Proportional gain `K_p`.
+    pub kp: f64,
+    /// EMA coefficient `ν ∈ [0, 1)`.
+    pub nu: f64,
+    xi: Vec<f64>,
+}
+
+impl NuPi {
+    /// A nuPI rule with its EMA at zero.
+    pub fn new(lr: f64, ki: f64, kp: f64, nu: f64) -> Self {
+        NuPi {
+            lr,
+            ki,
+            kp,
+            nu,
+            xi: Vec::new(),
+        }
+    }
+}
+
+impl DualRule for NuPi {
+    fn name(&self) -> &'static str {
+        "nu_pi"
+    }
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
+        self.xi.resize(slack.len(), 0.0);
+        for ((l, e), xi) in lambda.iter_mut().zip(slack).zip(self.xi.iter_mut()) {
+            let prev = *xi;
+            *xi = self.nu * prev + (1.0 - self.nu) * e;
+            *l = (*l + self.lr * (self.ki * e + self.kp * (*xi - prev))).max(0.0);
+        }
+    }
+    fn state(&self) -> Vec<f64> {
+        self.xi.clone()
+    }
+    fn set_state(&mut self, state: &[f64]) -> Result<()> {
+        self.xi = state.to_vec();
+        Ok(())
+    }
+}
+
+/// A dual rule as configuration (the TOML form); [`DualConfig::build`] validates it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DualConfig {
+    /// [`GradientAscent`].
+    GradientAscent {
+        /// Step size.
+        lr: f64,
+    },
+    /// [`AugmentedLagrangian`].
+    AugmentedLagrangian {
+        /// Penalty.
+        rho: f64,
+    },
+    /// [`NuPi`].
+    NuPi {
+        /// Step size.
+        lr: f64,
+        /// Integral gain.
+        #[serde(default = "one")]
+        ki: f64,
+        /// Proportional gain.
+        #[serde(default)]
+        kp: f64,
+        /// EMA coefficient.
+        #[serde(default)]
+        nu: f64,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn check(name: &str, v: f64, lo_inclusive: bool) -> Result<()> {
+    let ok = v.is_finite() && (v > 0.0 || (lo_inclusive && v == 0.0));
+    if ok {
+        Ok(())
+    } else {
+        let want = if lo_inclusive { "≥ 0" } else { "> 0" };
+        Err(Error::invalid(
+            name,
+            format!("must be finite and {want}, got {v}"),
+        ))
+    }
+}
+
+impl DualConfig {
+    /// The rule, after checking its parameters. A dual step of 0 is allowed: it keeps `λ`
+    /// fixed, which evaluates the dual function at `λ_0`.
+    pub fn build(&self) -> Result<Box<dyn DualRule>> {
+        Ok(match *self {
+            DualConfig::GradientAscent { lr } => {
+                check("dual.lr", lr, true)?;
+                Box::new(GradientAscent { lr })
+            }
+            DualConfig::AugmentedLagrangian { rho } => {
+                check("dual.rho", rho, false)?;
+                Box::new(AugmentedLagrangian { rho })
+            }
+            DualConfig::NuPi { lr, ki, kp, nu } => {
+                check("dual.lr", lr, true)?;
+                check("dual.ki", ki, true)?;
+                check("dual.kp", kp, true)?;
+                if !(0.0..1.0).contains(&nu) {
+                    return Err(Error::invalid(
+                        "dual.nu",
+                        format!("must be in [0, 1), got {nu}"),
+                    ));
+                }
+                Box::new(NuPi::new(lr, ki, kp, nu))
+            }
+        })
+    }
+}
+
+impl Default for DualConfig {
+    fn default() -> Self {
+        DualConfig::GradientAscent { lr: 0.01 }
+    }
+}

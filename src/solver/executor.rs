@@ -1,0 +1,173 @@
+//! Running a solver on a problem: step limits, convergence, observers, the report.
+
+use super::observer::{Observer, RunInfo};
+use super::primal_dual::PrimalDual;
+use super::problem::StochasticProblem;
+use super::report::{Report, StopReason};
+use crate::error::{Error, Result};
+
+/// The convergence rule: compare the mean objective over consecutive windows of steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Convergence {
+    /// Steps per window.
+    pub window: u64,
+    /// Relative change of the windowed mean objective below which the run has converged,
+    /// provided the windowed mean of every constraint is within its tolerance.
+    pub tol: f64,
+}
+
+/// Runs a [`PrimalDual`] solver on a problem (argmin's `Executor`, for this solver).
+pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
+    problem: &'a mut P,
+    solver: &'a mut PrimalDual,
+    observers: Vec<&'a mut dyn Observer>,
+    max_steps: Option<u64>,
+    max_epochs: Option<u64>,
+    convergence: Option<Convergence>,
+}
+
+#[derive(Default)]
+struct Window {
+    steps: u64,
+    objective: f64,
+    constraints: Vec<f64>,
+    previous: Option<f64>,
+}
+
+impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
+    /// A run of `solver` on `problem`.
+    pub fn new(problem: &'a mut P, solver: &'a mut PrimalDual) -> Self {
+        Trainer {
+            problem,
+            solver,
+            observers: Vec::new(),
+            max_steps: None,
+            max_epochs: None,
+            convergence: None,
+        }
+    }
+
+    /// Stops once the solver has taken `n` steps in all (a resumed solver counts the steps
+    /// it had already taken).
+    pub fn max_steps(mut self, n: u64) -> Self {
+        self.max_steps = Some(n);
+        self
+    }
+
+    /// Stops after `n` passes over the data (needs [`StochasticProblem::steps_per_epoch`]).
+    pub fn max_epochs(mut self, n: u64) -> Self {
+        self.max_epochs = Some(n);
+        self
+    }
+
+    /// Stops early by the [`Convergence`] rule.
+    pub fn until_converged(mut self, window: u64, tol: f64) -> Self {
+        self.convergence = Some(Convergence {
+            window: window.max(1),
+            tol,
+        });
+        self
+    }
+
+    /// Adds an observer.
+    pub fn observe(mut self, observer: &'a mut dyn Observer) -> Self {
+        self.observers.push(observer);
+        self
+    }
+
+    fn limit(&self) -> Result<u64> {
+        let epochs = match self.max_epochs {
+            None => None,
+            Some(e) => {
+                let per = self.problem.steps_per_epoch().ok_or_else(|| {
+                    Error::invalid("max_epochs", "this problem has no epochs; set max_steps")
+                })?;
+                Some(e.saturating_mul(per as u64))
+            }
+        };
+        match (self.max_steps, epochs) {
+            (Some(s), Some(e)) => Ok(s.min(e)),
+            (Some(s), None) | (None, Some(s)) => Ok(s),
+            (None, None) => Err(Error::invalid("max_steps", "set max_steps or max_epochs")),
+        }
+    }
+
+    /// Runs to the step limit or convergence and reports on all the data.
+    pub fn run(mut self) -> Result<Report> {
+        let max_steps = self.limit()?;
+        if let Some(c) = self.convergence {
+            if !(c.tol.is_finite() && c.tol >= 0.0) {
+                return Err(Error::invalid(
+                    "tol",
+                    format!("must be finite and ≥ 0, got {}", c.tol),
+                ));
+            }
+        }
+        self.solver.init(&*self.problem)?;
+        let names = self.problem.constraint_names();
+        let tolerances = self.problem.tolerances();
+        let info = RunInfo {
+            constraints: names.clone(),
+            tolerances: tolerances.clone(),
+            max_steps,
+        };
+        for o in self.observers.iter_mut() {
+            o.start(&info)?;
+        }
+        let mut window = Window::default();
+        let mut stop = StopReason::MaxSteps;
+        while self.solver.steps() < max_steps {
+            let record = self.solver.step(&mut *self.problem)?;
+            for o in self.observers.iter_mut() {
+                o.observe(&record)?;
+            }
+            if let Some(c) = self.convergence {
+                if window.push(&record.objective, &record.constraints, c, &tolerances) {
+                    stop = StopReason::Converged;
+                    break;
+                }
+            }
+        }
+        let (objective, values) = self.problem.evaluate_full()?;
+        let report = Report::new(
+            self.solver.steps(),
+            stop,
+            objective,
+            &values,
+            &names,
+            &tolerances,
+            self.solver.lambda(),
+        );
+        for o in self.observers.iter_mut() {
+            o.finish(&report)?;
+        }
+        Ok(report)
+    }
+}
+
+impl Window {
+    /// Adds a step; true when a full window has converged.
+    fn push(&mut self, objective: &f64, constraints: &[f64], c: Convergence, eps: &[f64]) -> bool {
+        self.steps += 1;
+        self.objective += objective;
+        self.constraints.resize(constraints.len(), 0.0);
+        for (a, v) in self.constraints.iter_mut().zip(constraints) {
+            *a += v;
+        }
+        if self.steps < c.window {
+            return false;
+        }
+        let n = self.steps as f64;
+        let mean = self.objective / n;
+        let feasible = self.constraints.iter().zip(eps).all(|(s, e)| s / n <= *e);
+        let done = match self.previous {
+            Some(p) => feasible && (mean - p).abs() <= c.tol * p.abs().max(1e-12),
+            None => false,
+        };
+        self.previous = Some(mean);
+        self.steps = 0;
+        self.objective = 0.0;
+        self.constraints.iter_mut().for_each(|s| *s = 0.0);
+        done
+    }
+}

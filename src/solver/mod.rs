@@ -1,0 +1,24 @@
+//! The stochastic primal–dual solver (Algorithm 1) and everything around it.
+//!
+//! - [`problem`]: the [`StochasticProblem`] capability trait and [`ModelLearning`].
+//! - [`primal_dual`]: the solver and its step.
+//! - [`dual`]: dual update rules (gradient ascent, augmented Lagrangian, nuPI).
+//! - [`optim`]: primal optimisers (Adam, SGD).
+//! - [`executor`]: the [`Trainer`] that runs a solver with observers and stopping rules.
+//! - [`observer`], [`report`]: what a run tells you.
+
+pub mod dual;
+pub mod executor;
+pub mod observer;
+pub mod optim;
+pub mod primal_dual;
+pub mod problem;
+pub mod report;
+
+pub use dual::{AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi};
+pub use executor::Trainer;
+pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
+pub use optim::{PrimalConfig, PrimalOptimizer};
+pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
+pub use problem::{ModelLearning, StochasticProblem};
+pub use report::{ConstraintReport, Report, StopReason};

@@ -1,0 +1,169 @@
+//! Observers: what a run tells the outside world, step by step.
+
+use super::primal_dual::StepRecord;
+use super::report::Report;
+use crate::error::Result;
+use std::path::PathBuf;
+
+/// What observers are told before the first step.
+#[derive(Clone, Debug)]
+pub struct RunInfo {
+    /// Constraint names, in order.
+    pub constraints: Vec<String>,
+    /// Their tolerances.
+    pub tolerances: Vec<f64>,
+    /// The step limit of the run.
+    pub max_steps: u64,
+}
+
+/// Receives every step of a run.
+pub trait Observer {
+    /// Called once before the first step.
+    fn start(&mut self, _info: &RunInfo) -> Result<()> {
+        Ok(())
+    }
+    /// Called after every step.
+    fn observe(&mut self, record: &StepRecord) -> Result<()>;
+    /// Called once with the final report.
+    fn finish(&mut self, _report: &Report) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl<F: FnMut(&StepRecord) -> Result<()>> Observer for F {
+    fn observe(&mut self, record: &StepRecord) -> Result<()> {
+        self(record)
+    }
+}
+
+/// Keeps every record in memory.
+#[derive(Clone, Debug, Default)]
+pub struct History {
+    /// Constraint names.
+    pub constraints: Vec<String>,
+    /// One record per step.
+    pub records: Vec<StepRecord>,
+}
+
+impl Observer for History {
+    fn start(&mut self, info: &RunInfo) -> Result<()> {
+        self.constraints = info.constraints.clone();
+        Ok(())
+    }
+    fn observe(&mut self, record: &StepRecord) -> Result<()> {
+        self.records.push(record.clone());
+        Ok(())
+    }
+}
+
+impl History {
+    /// The history as CSV: `step,objective,lagrangian,<name>,lambda_<name>,...`.
+    pub fn to_csv(&self) -> String {
+        let mut out = String::from("step,objective,lagrangian");
+        for n in &self.constraints {
+            out.push_str(&format!(",{n},lambda_{n}"));
+        }
+        out.push('\n');
+        for r in &self.records {
+            out.push_str(&format!("{},{},{}", r.step, r.objective, r.lagrangian));
+            for (c, l) in r.constraints.iter().zip(&r.lambda) {
+                out.push_str(&format!(",{c},{l}"));
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// Writes the history to a CSV file, whole, every `every` steps and at the end, so the
+/// file on disk is never half-written.
+pub struct CsvLog {
+    path: PathBuf,
+    every: u64,
+    history: History,
+}
+
+impl CsvLog {
+    /// A log to `path`, rewritten every 1000 steps.
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        CsvLog {
+            path: path.into(),
+            every: 1000,
+            history: History::default(),
+        }
+    }
+
+    /// Sets how often the file is rewritten.
+    pub fn every(mut self, steps: u64) -> Self {
+        self.every = steps.max(1);
+        self
+    }
+
+    fn flush(&self) -> Result<()> {
+        crate::io::write_atomic(&self.path, self.history.to_csv().as_bytes())
+    }
+}
+
+impl Observer for CsvLog {
+    fn start(&mut self, info: &RunInfo) -> Result<()> {
+        self.history.start(info)
+    }
+    fn observe(&mut self, record: &StepRecord) -> Result<()> {
+        self.history.observe(record)?;
+        if record.step % self.every == 0 {
+            self.flush()
+        } else {
+            Ok(())
+        }
+    }
+    fn finish(&mut self, _report: &Report) -> Result<()> {
+        self.flush()
+    }
+}
+
+/// Prints a progress line to stderr every `every` steps.
+pub struct Progress {
+    every: u64,
+    max_steps: u64,
+    label: String,
+    started: std::time::Instant,
+}
+
+impl Progress {
+    /// Progress every `every` steps, each line starting with `label`.
+    pub fn every(every: u64, label: impl Into<String>) -> Self {
+        Progress {
+            every: every.max(1),
+            max_steps: 0,
+            label: label.into(),
+            started: std::time::Instant::now(),
+        }
+    }
+}
+
+impl Observer for Progress {
+    fn start(&mut self, info: &RunInfo) -> Result<()> {
+        self.max_steps = info.max_steps;
+        self.started = std::time::Instant::now();
+        Ok(())
+    }
+    fn observe(&mut self, r: &StepRecord) -> Result<()> {
+        if r.step % self.every == 0 || r.step == self.max_steps {
+            let secs = self.started.elapsed().as_secs_f64();
+            let eta = secs / r.step as f64 * self.max_steps.saturating_sub(r.step) as f64;
+            eprintln!(
+                "{} step {}/{} ({:.0}%) objective {:.4e} constraints {:.3?} λ {:.3?}  {:.1}s, eta {:.0}s",
+                self.label,
+                r.step,
+                self.max_steps,
+                100.0 * r.step as f64 / self.max_steps.max(1) as f64,
+                r.objective,
+                r.constraints,
+                r.lambda,
+                secs,
+                eta
+            );
+        }
+        Ok(())
+    }
+}

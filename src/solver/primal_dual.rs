@@ -1,0 +1,258 @@
+//! The stochastic primal–dual method (the paper's Algorithm 1).
+//!
+//! Each step draws a batch, estimates the Lagrangian
+//! `L(θ, λ) = E[l · I_K0] + Σ λ_i (E[h_i · I_Ki] − ε_i)`, takes a primal step on `θ`
+//! (Adam or SGD) and a dual step on `λ` (by a [`DualRule`]), then projects `λ ≥ 0`.
+
+use super::dual::{DualConfig, DualRule};
+use super::optim::{PrimalConfig, PrimalOptimizer};
+use super::problem::StochasticProblem;
+use crate::error::{Error, Result};
+use candle_core::{DType, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// When the dual step sees the primal step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateOrder {
+    /// Both steps use the slacks at `θ_t` (Algorithm 1 as written).
+    #[default]
+    Simultaneous,
+    /// Primal step first; the dual step uses the slacks at `θ_{t+1}` on the same batch
+    /// (one more forward pass per step).
+    Alternating,
+}
+
+/// Solver settings, unchecked; [`PrimalDualConfig::build`] validates them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrimalDualConfig {
+    /// The primal optimiser.
+    pub primal: PrimalConfig,
+    /// The dual rule.
+    #[serde(default)]
+    pub dual: DualConfig,
+    /// Initial multiplier `λ_0` for every constraint.
+    #[serde(default)]
+    pub lambda0: f64,
+    /// Update order.
+    #[serde(default)]
+    pub order: UpdateOrder,
+}
+
+impl Default for PrimalDualConfig {
+    /// Adam at lr 1e-3 and dual gradient ascent at 0.01, from `λ_0 = 0`, simultaneous.
+    fn default() -> Self {
+        PrimalDualConfig {
+            primal: PrimalConfig::adam(1e-3),
+            dual: DualConfig::default(),
+            lambda0: 0.0,
+            order: UpdateOrder::Simultaneous,
+        }
+    }
+}
+
+impl PrimalDualConfig {
+    /// The validated solver.
+    pub fn build(&self) -> Result<PrimalDual> {
+        self.primal.check()?;
+        if !(self.lambda0.is_finite() && self.lambda0 >= 0.0) {
+            return Err(Error::invalid(
+                "lambda0",
+                format!("must be finite and ≥ 0, got {}", self.lambda0),
+            ));
+        }
+        Ok(PrimalDual {
+            primal: self.primal.clone(),
+            rule: self.dual.build()?,
+            lambda0: self.lambda0,
+            order: self.order,
+            optimizer: None,
+            lambda: Vec::new(),
+            step: 0,
+        })
+    }
+}
+
+/// What one step did, as observers see it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step number, from 1.
+    pub step: u64,
+    /// `E[l · I_K0]` on the batch, at `θ_t`.
+    pub objective: f64,
+    /// `L(θ_t, λ_t)` on the batch.
+    pub lagrangian: f64,
+    /// `E[h_i · I_Ki]` on the batch, at `θ_t`.
+    pub constraints: Vec<f64>,
+    /// `λ_{t+1}`, after the dual step and the projection.
+    pub lambda: Vec<f64>,
+}
+
+/// The primal–dual solver and its running state (`λ`, the optimiser, the step count).
+pub struct PrimalDual {
+    primal: PrimalConfig,
+    rule: Box<dyn DualRule>,
+    lambda0: f64,
+    order: UpdateOrder,
+    optimizer: Option<PrimalOptimizer>,
+    lambda: Vec<f64>,
+    step: u64,
+}
+
+fn scalar(t: &Tensor) -> Result<f64> {
+    Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+}
+
+impl PrimalDual {
+    /// Replaces the dual rule with one of the user's.
+    pub fn with_rule(mut self, rule: Box<dyn DualRule>) -> Self {
+        self.rule = rule;
+        self
+    }
+
+    /// Prepares for `problem`: the optimiser over its variables and `λ = λ_0`. Called by
+    /// the first [`PrimalDual::step`]; does nothing once initialised.
+    pub fn init<P: StochasticProblem + ?Sized>(&mut self, problem: &P) -> Result<()> {
+        if self.optimizer.is_none() {
+            self.optimizer = Some(PrimalOptimizer::new(self.primal.clone(), problem.params())?);
+            let m = problem.tolerances().len();
+            if self.lambda.len() != m {
+                self.lambda = vec![self.lambda0; m];
+            }
+        }
+        Ok(())
+    }
+
+    /// Current multipliers.
+    pub fn lambda(&self) -> &[f64] {
+        &self.lambda
+    }
+
+    /// Sets the multipliers (to resume, or to fix `λ` with a zero dual step). Negative
+    /// or non-finite values are refused.
+    pub fn set_lambda(&mut self, lambda: Vec<f64>) -> Result<()> {
+        if let Some((i, l)) = lambda
+            .iter()
+            .enumerate()
+            .find(|(_, l)| !(l.is_finite() && **l >= 0.0))
+        {
+            return Err(Error::invalid(
+                format!("lambda[{i}]"),
+                format!("must be finite and ≥ 0, got {l}"),
+            ));
+        }
+        self.lambda = lambda;
+        Ok(())
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// The dual rule.
+    pub fn rule(&self) -> &dyn DualRule {
+        self.rule.as_ref()
+    }
+
+    /// Mutable access to the dual rule (to restore its state).
+    pub fn rule_mut(&mut self) -> &mut dyn DualRule {
+        self.rule.as_mut()
+    }
+
+    /// The primal optimiser, once initialised.
+    pub fn optimizer(&self) -> Option<&PrimalOptimizer> {
+        self.optimizer.as_ref()
+    }
+
+    /// Mutable access to the primal optimiser (to restore its state).
+    pub fn optimizer_mut(&mut self) -> Option<&mut PrimalOptimizer> {
+        self.optimizer.as_mut()
+    }
+
+    /// Sets the step counter (to resume).
+    pub fn set_steps(&mut self, step: u64) {
+        self.step = step;
+    }
+
+    /// One iteration of Algorithm 1.
+    pub fn step<P: StochasticProblem + ?Sized>(&mut self, problem: &mut P) -> Result<StepRecord> {
+        self.init(problem)?;
+        let step = self.step + 1;
+        let eps = problem.tolerances();
+        if eps.len() != self.lambda.len() {
+            return Err(Error::invalid(
+                "lambda",
+                format!(
+                    "{} multipliers for {} constraints",
+                    self.lambda.len(),
+                    eps.len()
+                ),
+            ));
+        }
+        problem.draw()?;
+        let eval = problem.evaluate()?;
+        let objective = scalar(&eval.objective)?;
+        if !objective.is_finite() {
+            return Err(Error::NonFinite {
+                step,
+                quantity: "objective".into(),
+            });
+        }
+        let names = problem.constraint_names();
+        let mut loss = eval.objective.clone();
+        let mut values = Vec::with_capacity(eps.len());
+        let mut lagrangian = objective;
+        for (i, c) in eval.constraints.iter().enumerate() {
+            let v = scalar(c)?;
+            if !v.is_finite() {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("constraint '{}'", names[i]),
+                });
+            }
+            let slack = c.affine(1.0, -eps[i])?;
+            loss = (loss + self.rule.penalty(self.lambda[i], &slack)?)?;
+            lagrangian += self.lambda[i] * (v - eps[i]);
+            values.push(v);
+        }
+        let grads = loss.backward()?;
+        let optimizer = self
+            .optimizer
+            .as_mut()
+            .ok_or_else(|| Error::invalid("solver", "not initialised"))?;
+        optimizer.step(&grads)?;
+
+        let slacks: Vec<f64> = match self.order {
+            UpdateOrder::Simultaneous => values.iter().zip(&eps).map(|(v, e)| v - e).collect(),
+            UpdateOrder::Alternating => {
+                let after = problem.evaluate()?;
+                after
+                    .constraints
+                    .iter()
+                    .zip(&eps)
+                    .map(|(c, e)| Ok(scalar(c)? - e))
+                    .collect::<Result<_>>()?
+            }
+        };
+        self.rule.update(&mut self.lambda, &slacks);
+        for (i, l) in self.lambda.iter_mut().enumerate() {
+            if !l.is_finite() {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("lambda '{}'", names[i]),
+                });
+            }
+            *l = l.max(0.0);
+        }
+        self.step = step;
+        Ok(StepRecord {
+            step,
+            objective,
+            lagrangian,
+            constraints: values,
+            lambda: self.lambda.clone(),
+        })
+    }
+}

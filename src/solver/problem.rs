@@ -1,0 +1,192 @@
+//! What the primal–dual solver needs of a problem, and its implementation for learning a
+//! candle model on a data set.
+
+use crate::data::{Batch, Dataset, Sampler};
+use crate::error::{Error, Result};
+use crate::problem::{ConstrainedProblem, Evaluation, Totals};
+use candle_core::{Device, Tensor, Var};
+use candle_nn::Module;
+
+/// A constrained problem the solver can take stochastic steps on.
+///
+/// Implement it to run the solver on anything whose objective and constraints are
+/// differentiable functions of candle `Var`s; [`ModelLearning`] is the implementation for
+/// training a model on data.
+pub trait StochasticProblem {
+    /// Names of the constraints, in order.
+    fn constraint_names(&self) -> Vec<String>;
+
+    /// Their tolerances `ε_i`.
+    fn tolerances(&self) -> Vec<f64>;
+
+    /// The primal variables `θ`.
+    fn params(&self) -> Vec<Var>;
+
+    /// Draws the data for the next step (a new mini-batch).
+    fn draw(&mut self) -> Result<()>;
+
+    /// The objective and each `E[h_i · I_Ki]` at the current `θ` on the current draw.
+    fn evaluate(&self) -> Result<Evaluation>;
+
+    /// The same quantities on all the data, as numbers: `(objective, constraint values)`.
+    /// By default, the current draw.
+    fn evaluate_full(&self) -> Result<(f64, Vec<f64>)> {
+        let e = self.evaluate()?;
+        let scalar = |t: &Tensor| -> Result<f64> {
+            Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+        };
+        Ok((
+            scalar(&e.objective)?,
+            e.constraints.iter().map(scalar).collect::<Result<_>>()?,
+        ))
+    }
+
+    /// Steps in one pass over the data, if that means anything.
+    fn steps_per_epoch(&self) -> Option<usize> {
+        None
+    }
+}
+
+/// Learning a candle model `φ_θ` on a data set under a [`ConstrainedProblem`].
+///
+/// The model maps the batch input (state and action side by side) to a prediction of the
+/// target; `params` are the variables to train (usually `VarMap::all_vars()`).
+pub struct ModelLearning<M> {
+    problem: ConstrainedProblem,
+    model: M,
+    params: Vec<Var>,
+    data: Dataset,
+    sampler: Sampler,
+    device: Device,
+    batch: Option<Batch>,
+}
+
+/// Rows per chunk when evaluating on a whole data set.
+const EVAL_CHUNK: usize = 8192;
+
+impl<M: Module> ModelLearning<M> {
+    /// Sets up training; batches of `batch_size` are drawn with `seed`.
+    pub fn new(
+        problem: ConstrainedProblem,
+        model: M,
+        params: Vec<Var>,
+        data: Dataset,
+        batch_size: usize,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        if params.is_empty() {
+            return Err(Error::invalid("params", "there are no variables to train"));
+        }
+        let sampler = Sampler::new(data.len(), batch_size, seed)?;
+        Ok(ModelLearning {
+            problem,
+            model,
+            params,
+            data,
+            sampler,
+            device: device.clone(),
+            batch: None,
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    /// The problem.
+    pub fn problem(&self) -> &ConstrainedProblem {
+        &self.problem
+    }
+
+    /// The training data.
+    pub fn data(&self) -> &Dataset {
+        &self.data
+    }
+
+    /// The batch sampler (its state is part of a checkpoint).
+    pub fn sampler(&self) -> &Sampler {
+        &self.sampler
+    }
+
+    /// Replaces the sampler, to resume a run.
+    pub fn set_sampler(&mut self, sampler: Sampler) {
+        self.sampler = sampler;
+    }
+
+    /// The model and the problem, giving up the rest.
+    pub fn into_model(self) -> M {
+        self.model
+    }
+
+    /// `(objective, constraint values)` of the current model on any data set.
+    pub fn evaluate_on(&self, data: &Dataset) -> Result<(f64, Vec<f64>)> {
+        let mut totals = Totals::default();
+        for batch in data.chunks(EVAL_CHUNK, &self.device) {
+            let batch = batch?;
+            let pred = self.model.forward(batch.input())?;
+            self.problem.accumulate(&pred, &batch, &mut totals)?;
+        }
+        Ok(self.problem.finish(&totals))
+    }
+
+    /// The model's predictions on a data set, row-major on the host.
+    pub fn predict(&self, data: &Dataset) -> Result<Vec<f32>> {
+        let mut out = Vec::with_capacity(data.len() * data.dim(crate::data::Block::Target));
+        for batch in data.chunks(EVAL_CHUNK, &self.device) {
+            let pred = self.model.forward(batch?.input())?;
+            out.extend(
+                pred.to_dtype(candle_core::DType::F32)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?,
+            );
+        }
+        Ok(out)
+    }
+}
+
+impl<M: Module> StochasticProblem for ModelLearning<M> {
+    fn constraint_names(&self) -> Vec<String> {
+        self.problem
+            .constraints()
+            .iter()
+            .map(|c| c.name.clone())
+            .collect()
+    }
+
+    fn tolerances(&self) -> Vec<f64> {
+        self.problem
+            .constraints()
+            .iter()
+            .map(|c| c.epsilon)
+            .collect()
+    }
+
+    fn params(&self) -> Vec<Var> {
+        self.params.clone()
+    }
+
+    fn draw(&mut self) -> Result<()> {
+        let idx = self.sampler.next_indices().to_vec();
+        self.batch = Some(self.data.batch(&idx, &self.device)?);
+        Ok(())
+    }
+
+    fn evaluate(&self) -> Result<Evaluation> {
+        let batch = self
+            .batch
+            .as_ref()
+            .ok_or_else(|| Error::invalid("batch", "evaluate() before the first draw()"))?;
+        let pred = self.model.forward(batch.input())?;
+        self.problem.evaluate(&pred, batch)
+    }
+
+    fn evaluate_full(&self) -> Result<(f64, Vec<f64>)> {
+        self.evaluate_on(&self.data)
+    }
+
+    fn steps_per_epoch(&self) -> Option<usize> {
+        Some(self.sampler.batches_per_epoch())
+    }
+}

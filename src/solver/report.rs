@@ -1,0 +1,111 @@
+//! The final report of a run.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Why a run stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// The step (or epoch) limit was reached.
+    MaxSteps,
+    /// The convergence rule fired.
+    Converged,
+}
+
+/// One constraint at the end of a run, evaluated on all the data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConstraintReport {
+    /// Name.
+    pub name: String,
+    /// `E[h · I_K]` on all the data.
+    pub value: f64,
+    /// Tolerance `ε`.
+    pub epsilon: f64,
+    /// Final multiplier `λ`.
+    pub lambda: f64,
+    /// `value ≤ ε`.
+    pub satisfied: bool,
+}
+
+/// The result of a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// Steps taken.
+    pub steps: u64,
+    /// Why it stopped.
+    pub stop: StopReason,
+    /// `E[l · I_K0]` on all the data.
+    pub objective: f64,
+    /// `L(θ, λ)` on all the data, at the final `θ` and `λ`.
+    pub lagrangian: f64,
+    /// Estimated duality gap: objective minus Lagrangian, `−Σ λ_i g_i`. Near zero at a
+    /// solution (complementary slackness); negative while a constraint is violated.
+    pub duality_gap: f64,
+    /// Per constraint.
+    pub constraints: Vec<ConstraintReport>,
+}
+
+impl Report {
+    /// Whether every constraint is met on all the data.
+    pub fn feasible(&self) -> bool {
+        self.constraints.iter().all(|c| c.satisfied)
+    }
+
+    /// Builds the report from whole-data estimates.
+    pub fn new(
+        steps: u64,
+        stop: StopReason,
+        objective: f64,
+        values: &[f64],
+        names: &[String],
+        tolerances: &[f64],
+        lambda: &[f64],
+    ) -> Self {
+        let constraints: Vec<ConstraintReport> = names
+            .iter()
+            .zip(values)
+            .zip(tolerances.iter().zip(lambda))
+            .map(|((name, &value), (&epsilon, &lambda))| ConstraintReport {
+                name: name.clone(),
+                value,
+                epsilon,
+                lambda,
+                satisfied: value <= epsilon,
+            })
+            .collect();
+        let penalty: f64 = constraints
+            .iter()
+            .map(|c| c.lambda * (c.value - c.epsilon))
+            .sum();
+        Report {
+            steps,
+            stop,
+            objective,
+            lagrangian: objective + penalty,
+            duality_gap: -penalty,
+            constraints,
+        }
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "steps {} ({:?})", self.steps, self.stop)?;
+        writeln!(f, "objective   {:.6}", self.objective)?;
+        writeln!(f, "lagrangian  {:.6}", self.lagrangian)?;
+        writeln!(f, "duality gap {:.3e}", self.duality_gap)?;
+        for c in &self.constraints {
+            writeln!(
+                f,
+                "constraint {:<16} {:.6} {} ε = {}  λ = {:.4}",
+                c.name,
+                c.value,
+                if c.satisfied { "≤" } else { ">" },
+                c.epsilon,
+                c.lambda
+            )?;
+        }
+        Ok(())
+    }
+}
