@@ -42,26 +42,53 @@ impl Term {
     }
 
     /// `(Σ h·I_K, Σ I_K)` over the batch, as scalar tensors (the first differentiable).
+    ///
+    /// `h` is evaluated only on the rows in `K`, so a function that is undefined outside
+    /// its region (a division by a zero label, say) harms neither value nor gradient.
     pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
-        let h = self.function.eval(prediction, batch)?;
         let mask = self.region.mask(batch)?;
         let n = batch.len();
-        for (what, t) in [("function", &h), ("region mask", &mask)] {
-            if t.dims() != [n] {
-                return Err(Error::Shape {
-                    context: format!(
-                        "{what} of `{}` on `{}`",
-                        self.function.describe(),
-                        self.region.describe()
-                    ),
-                    reason: format!("expected one value per row ({n}), got {:?}", t.dims()),
-                });
-            }
+        if mask.dims() != [n] {
+            return Err(self.shape_error("region mask", n, mask.dims()));
         }
-        // `where_cond`, not `h * mask`: an infinite h outside K must not turn into NaN.
-        let inside = mask.ne(0.0)?;
-        let hk = inside.where_cond(&h, &h.zeros_like()?)?;
-        Ok((hk.sum_all()?, mask.sum_all()?))
+        let count = mask.sum_all()?;
+        let inside: Vec<u32> = mask
+            .ne(0.0)?
+            .to_vec1::<u8>()?
+            .iter()
+            .enumerate()
+            .filter(|&(_, &m)| m != 0)
+            .map(|(i, _)| i as u32)
+            .collect();
+        if inside.is_empty() {
+            return Ok((
+                Tensor::zeros((), prediction.dtype(), prediction.device())?,
+                count,
+            ));
+        }
+        let h = if inside.len() == n {
+            self.function.eval(prediction, batch)?
+        } else {
+            let idx = Tensor::from_vec(inside.clone(), inside.len(), prediction.device())?;
+            let sub = batch.select(&idx)?;
+            self.function
+                .eval(&prediction.index_select(&idx, 0)?, &sub)?
+        };
+        if h.dims() != [inside.len()] {
+            return Err(self.shape_error("function", inside.len(), h.dims()));
+        }
+        Ok((h.sum_all()?, count))
+    }
+
+    fn shape_error(&self, what: &str, rows: usize, got: &[usize]) -> Error {
+        Error::Shape {
+            context: format!(
+                "{what} of `{}` on `{}`",
+                self.function.describe(),
+                self.region.describe()
+            ),
+            reason: format!("expected one value per row ({rows}), got {got:?}"),
+        }
     }
 }
 

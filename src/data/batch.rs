@@ -64,6 +64,29 @@ impl Batch {
         })
     }
 
+    /// The rows at positions `rows` (a `u32` tensor) of this batch, as a new batch.
+    pub fn select(&self, rows: &Tensor) -> Result<Self> {
+        let pos = rows.to_vec1::<u32>()?;
+        let indices = pos
+            .iter()
+            .map(|&p| {
+                self.indices.get(p as usize).copied().ok_or_else(|| {
+                    Error::invalid(
+                        "rows",
+                        format!("row {p} is out of range for a batch of {}", self.len()),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Batch {
+            state: self.state.index_select(rows, 0)?,
+            action: self.action.index_select(rows, 0)?,
+            target: self.target.index_select(rows, 0)?,
+            input: self.input.index_select(rows, 0)?,
+            indices,
+        })
+    }
+
     /// One block of the batch.
     pub fn block(&self, block: Block) -> &Tensor {
         match block {

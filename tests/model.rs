@@ -1,0 +1,193 @@
+//! The MLP, its seeded initialisation, the residual wrapper, and Adam, each checked
+//! against the plain candle-nn computation.
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::{Optimizer, VarBuilder, VarMap};
+use std::collections::HashMap;
+use suffice::prelude::*;
+use suffice::solver::PrimalOptimizer;
+
+fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
+    let mut r = Rng::seed_from(seed);
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| r.uniform(-2.0, 2.0) as f32)
+        .collect();
+    Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
+}
+
+fn weights(vm: &VarMap) -> HashMap<String, Vec<f32>> {
+    let data = vm.data().lock().unwrap();
+    data.iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                v.as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn seeded_initialisation_is_reproducible() {
+    let cfg = MlpConfig::paper(8, 3);
+    let (a, b, c) = (VarMap::new(), VarMap::new(), VarMap::new());
+    Mlp::seeded(&cfg, &a, "net", 1, &Device::Cpu).unwrap();
+    Mlp::seeded(&cfg, &b, "net", 1, &Device::Cpu).unwrap();
+    Mlp::seeded(&cfg, &c, "net", 2, &Device::Cpu).unwrap();
+    assert_eq!(weights(&a), weights(&b));
+    assert_ne!(weights(&a), weights(&c));
+    let count: usize = a.all_vars().iter().map(|v| v.elem_count()).sum();
+    assert_eq!(count, cfg.parameter_count());
+    assert_eq!(count, 8 * 128 + 128 + 128 * 128 + 128 + 128 * 3 + 3 + 256);
+    // PyTorch's default bound 1/√fan_in.
+    let w = &weights(&a)["net.l1.weight"];
+    let bound = 1.0 / (128f32).sqrt();
+    assert!(w.iter().all(|v| v.abs() <= bound));
+    assert!(w.iter().map(|v| v.abs()).fold(0.0, f32::max) > 0.9 * bound);
+}
+
+#[test]
+fn relu_form_prelu_matches_candle_nn_prelu_in_value_and_gradient() {
+    let cfg = MlpConfig {
+        input: 4,
+        hidden: vec![16],
+        output: 2,
+        activation: Activation::Prelu,
+    };
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&cfg, &vm, "", 3, &Device::Cpu).unwrap();
+    // Make the slopes distinct so a broadcasting mistake would show.
+    let slopes = Tensor::arange(0u32, 16, &Device::Cpu)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap()
+        .affine(0.05, -0.2)
+        .unwrap();
+    let mut vm2 = vm.clone();
+    vm2.set_one("a0.alpha", &slopes).unwrap();
+    let x = Var::from_tensor(&input(32, 4, 9)).unwrap();
+    let ours = net.forward(x.as_tensor()).unwrap();
+    // The same network with candle-nn's prelu.
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let l0 = candle_nn::linear(4, 16, vb.pp("l0")).unwrap();
+    let l1 = candle_nn::linear(16, 2, vb.pp("l1")).unwrap();
+    let p = candle_nn::PReLU::new(vb.pp("a0").get(16, "alpha").unwrap(), false);
+    let theirs = l1
+        .forward(&p.forward(&l0.forward(x.as_tensor()).unwrap()).unwrap())
+        .unwrap();
+    let diff = (&ours - &theirs)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(diff < 1e-6, "{diff}");
+    let g1 = ours.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    let g2 = theirs.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    for t in [x.as_tensor().clone()]
+        .into_iter()
+        .chain(vm.all_vars().iter().map(|v| v.as_tensor().clone()))
+    {
+        let (a, b) = (g1.get(&t).unwrap(), g2.get(&t).unwrap());
+        let d = (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "gradient differs by {d}");
+    }
+}
+
+#[test]
+fn adam_matches_candle_adamw_without_weight_decay() {
+    let cfg = MlpConfig {
+        input: 3,
+        hidden: vec![8, 8],
+        output: 2,
+        activation: Activation::Tanh,
+    };
+    let (va, vb) = (VarMap::new(), VarMap::new());
+    let na = Mlp::seeded(&cfg, &va, "", 5, &Device::Cpu).unwrap();
+    let nb = Mlp::seeded(&cfg, &vb, "", 5, &Device::Cpu).unwrap();
+    let sorted = |vm: &VarMap| {
+        let d = vm.data().lock().unwrap();
+        let mut v: Vec<(String, Var)> = d.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v.into_iter().map(|(_, v)| v).collect::<Vec<_>>()
+    };
+    let mut ours = PrimalOptimizer::new(PrimalConfig::adam(0.01), sorted(&va)).unwrap();
+    let params = candle_nn::ParamsAdamW {
+        lr: 0.01,
+        weight_decay: 0.0,
+        ..Default::default()
+    };
+    let mut theirs = candle_nn::AdamW::new(sorted(&vb), params).unwrap();
+    for step in 0..20 {
+        let x = input(16, 3, step);
+        ours.step(
+            &na.forward(&x)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap(),
+        )
+        .unwrap();
+        theirs
+            .backward_step(&nb.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap())
+            .unwrap();
+    }
+    let (wa, wb) = (weights(&va), weights(&vb));
+    for (k, a) in &wa {
+        for (x, y) in a.iter().zip(&wb[k]) {
+            assert!((x - y).abs() < 1e-6, "{k}: {x} vs {y}");
+        }
+    }
+    assert_eq!(ours.steps(), 20);
+}
+
+#[test]
+fn residual_adds_the_base() {
+    let cfg = MlpConfig {
+        input: 2,
+        hidden: vec![4],
+        output: 2,
+        activation: Activation::Relu,
+    };
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&cfg, &vm, "r", 1, &Device::Cpu).unwrap();
+    let base = |x: &Tensor| x.affine(2.0, 1.0);
+    let model = Residual::new(base, net.clone());
+    let x = input(5, 2, 4);
+    let got = model.forward(&x).unwrap();
+    let want = (x.affine(2.0, 1.0).unwrap() + net.forward(&x).unwrap()).unwrap();
+    assert_eq!(
+        got.to_vec2::<f32>().unwrap(),
+        want.to_vec2::<f32>().unwrap()
+    );
+}
+
+#[test]
+fn zero_widths_are_refused() {
+    let cfg = MlpConfig {
+        input: 2,
+        hidden: vec![4, 0],
+        output: 1,
+        activation: Activation::Relu,
+    };
+    match Mlp::seeded(&cfg, &VarMap::new(), "", 1, &Device::Cpu) {
+        Err(Error::InvalidParameter { name, .. }) => assert_eq!(name, "model.hidden[1]"),
+        other => panic!("{:?}", other.err()),
+    }
+}

@@ -1,0 +1,223 @@
+//! Regions, per-sample functions and the estimators of a constrained problem, on batches
+//! small enough to check by hand.
+
+use candle_core::{Device, Tensor};
+use suffice::prelude::*;
+
+fn batch() -> Batch {
+    // Targets with norms 0, 0.05, 0.5, 5; states on a line; one action column.
+    let states = [[-1.0f32, 0.0], [0.0, 0.0], [1.0, 0.5], [2.0, 2.0]];
+    let actions = [[0.0f32], [1.0], [2.0], [3.0]];
+    let targets = [[0.0f32, 0.0], [0.03, 0.04], [0.3, 0.4], [3.0, 4.0]];
+    Dataset::from_rows(&states, &actions, &targets)
+        .unwrap()
+        .batch(&[0, 1, 2, 3], &Device::Cpu)
+        .unwrap()
+}
+
+fn mask(r: &dyn Region) -> Vec<f32> {
+    r.mask(&batch()).unwrap().to_vec1::<f32>().unwrap()
+}
+
+#[test]
+fn built_in_regions() {
+    let big = norm_at_least(Block::Target, 0.1).unwrap();
+    assert_eq!(mask(&big), [0.0, 0.0, 1.0, 1.0]);
+    assert_eq!(
+        mask(&norm_below(Block::Target, 0.1).unwrap()),
+        [1.0, 1.0, 0.0, 0.0]
+    );
+    assert_eq!(mask(&big.not()), [1.0, 1.0, 0.0, 0.0]);
+    assert_eq!(mask(&everywhere()), [1.0; 4]);
+    let boxed = in_box(Block::State, vec![0.0, f64::NEG_INFINITY], vec![1.0, 0.5]).unwrap();
+    assert_eq!(mask(&boxed), [0.0, 1.0, 1.0, 0.0]);
+    // s0 + s1 ≤ 1.5
+    assert_eq!(
+        mask(&half_space(Block::State, vec![1.0, 1.0], 1.5).unwrap()),
+        [1.0, 1.0, 1.0, 0.0]
+    );
+    // The input block is state then action: a0 is column 2.
+    assert_eq!(
+        mask(&half_space(Block::Input, vec![0.0, 0.0, 1.0], 1.0).unwrap()),
+        [1.0, 1.0, 0.0, 0.0]
+    );
+    let either =
+        norm_at_least(Block::Target, 1.0)
+            .unwrap()
+            .or(in_box(Block::Action, vec![0.5], vec![1.5]).unwrap());
+    assert_eq!(mask(&either), [0.0, 1.0, 0.0, 1.0]);
+    let both = norm_at_least(Block::Target, 0.1)
+        .unwrap()
+        .and(half_space(Block::Action, vec![1.0], 2.5).unwrap());
+    assert_eq!(mask(&both), [0.0, 0.0, 1.0, 0.0]);
+    let custom = |b: &Batch| -> Result<Tensor> {
+        Ok(b.block(Block::Action)
+            .squeeze(1)?
+            .ge(2.0)?
+            .to_dtype(candle_core::DType::F32)?)
+    };
+    assert_eq!(mask(&custom), [0.0, 0.0, 1.0, 1.0]);
+}
+
+#[test]
+fn bad_region_parameters_are_refused() {
+    assert!(norm_at_least(Block::Target, 0.0).is_err());
+    assert!(norm_below(Block::Target, f64::NAN).is_err());
+    assert!(in_box(Block::State, vec![1.0], vec![0.0]).is_err());
+    assert!(in_box(Block::State, vec![1.0], vec![2.0, 3.0]).is_err());
+    assert!(half_space(Block::State, vec![f64::INFINITY], 0.0).is_err());
+    // A box of the wrong width is a shape error at evaluation, not a panic.
+    let narrow = in_box(Block::State, vec![0.0], vec![1.0]).unwrap();
+    assert!(matches!(narrow.mask(&batch()), Err(Error::Shape { .. })));
+}
+
+fn values(f: &dyn SampleFn, pred: &[[f32; 2]; 4]) -> Vec<f32> {
+    let p: Vec<f32> = pred.iter().flatten().copied().collect();
+    let p = Tensor::from_vec(p, (4, 2), &Device::Cpu).unwrap();
+    f.eval(&p, &batch()).unwrap().to_vec1::<f32>().unwrap()
+}
+
+fn assert_close(a: &[f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        assert!((x - y).abs() < 1e-5 * (1.0 + y.abs()), "{a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn built_in_functions() {
+    // Predictions off by (0.3, 0.4) everywhere: error norm 0.5.
+    let pred = [[0.3, 0.4], [0.33, 0.44], [0.6, 0.8], [3.3, 4.4]];
+    assert_close(&values(&ErrorNorm, &pred), &[0.5; 4]);
+    assert_close(&values(&SquaredError, &pred), &[0.25; 4]);
+    // ‖f‖ = 0 (floored at 1e-6), 0.05, 0.5, 5.
+    assert_close(
+        &values(&NormalizedError::new(), &pred),
+        &[0.5e6, 10.0, 1.0, 0.1],
+    );
+    // Huber δ = 0.35: component 0.3 → ½·0.09 = 0.045; 0.4 → 0.35·(0.4 − 0.175) = 0.07875.
+    assert_close(&values(&Huber::new(0.35).unwrap(), &pred), &[0.12375; 4]);
+    let wrong = Tensor::zeros((4, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
+    assert!(matches!(
+        ErrorNorm.eval(&wrong, &batch()),
+        Err(Error::Shape { .. })
+    ));
+}
+
+#[test]
+fn joint_and_conditional_estimators() {
+    let make = |estimator| {
+        ConstrainedProblem::builder()
+            .objective(ErrorNorm, norm_at_least(Block::Target, 0.1).unwrap())
+            .constraint(
+                "small",
+                SquaredError,
+                norm_below(Block::Target, 0.1).unwrap(),
+                0.1,
+            )
+            .estimator(estimator)
+            .build()
+            .unwrap()
+    };
+    // Errors: rows 0..4 have error norms 1, 2, 3, 4.
+    let target = batch().target().to_vec2::<f32>().unwrap();
+    let pred: Vec<f32> = target
+        .iter()
+        .enumerate()
+        .flat_map(|(i, r)| [r[0] + (i + 1) as f32, r[1]])
+        .collect();
+    let pred = Tensor::from_vec(pred, (4, 2), &Device::Cpu).unwrap();
+    let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+    let joint = make(Estimator::Joint).evaluate(&pred, &batch()).unwrap();
+    assert!((scalar(&joint.objective) - (3.0 + 4.0) / 4.0).abs() < 1e-5);
+    assert!((scalar(&joint.constraints[0]) - (1.0 + 4.0) / 4.0).abs() < 1e-5);
+    let cond = make(Estimator::Conditional)
+        .evaluate(&pred, &batch())
+        .unwrap();
+    assert!((scalar(&cond.objective) - 3.5).abs() < 1e-5);
+    assert!((scalar(&cond.constraints[0]) - 2.5).abs() < 1e-5);
+}
+
+#[test]
+fn empty_region_gives_a_finite_zero() {
+    // No target has norm ≥ 100, and the normalized error is infinite-prone outside it.
+    for estimator in [Estimator::Joint, Estimator::Conditional] {
+        let p = ConstrainedProblem::builder()
+            .objective(
+                NormalizedError::new(),
+                norm_at_least(Block::Target, 100.0).unwrap(),
+            )
+            .estimator(estimator)
+            .build()
+            .unwrap();
+        let pred = Tensor::full(1e30f32, (4, 2), &Device::Cpu).unwrap();
+        let e = p.evaluate(&pred, &batch()).unwrap();
+        assert_eq!(
+            e.objective.to_scalar::<f32>().unwrap(),
+            0.0,
+            "{estimator:?}"
+        );
+    }
+}
+
+#[test]
+fn masked_out_infinities_do_not_poison_the_gradient() {
+    let p = ConstrainedProblem::builder()
+        .objective(
+            |pred: &Tensor, b: &Batch| -> Result<Tensor> {
+                // 1/‖f‖ is infinite for the zero label in row 0, which the region excludes.
+                let inv = b.target().sqr()?.sum(1)?.sqrt()?.recip()?;
+                Ok(pred.sum(1)?.mul(&inv)?)
+            },
+            norm_at_least(Block::Target, 0.01).unwrap(),
+        )
+        .build()
+        .unwrap();
+    let pred = candle_core::Var::zeros((4, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let e = p.evaluate(pred.as_tensor(), &batch()).unwrap();
+    assert!(e.objective.to_scalar::<f32>().unwrap().is_finite());
+    let g = e.objective.backward().unwrap();
+    let grad = g.get(pred.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
+    assert!(grad.iter().flatten().all(|v| v.is_finite()), "{grad:?}");
+    assert_eq!(grad[0], [0.0, 0.0]);
+}
+
+#[test]
+fn builder_validates_constraints() {
+    let base = || ConstrainedProblem::builder().objective(ErrorNorm, everywhere());
+    let cases: Vec<(ProblemResult, &str)> = vec![
+        (ConstrainedProblem::builder().build(), "objective"),
+        (
+            base()
+                .constraint("a", ErrorNorm, everywhere(), -0.1)
+                .build(),
+            "constraints[0].epsilon",
+        ),
+        (
+            base()
+                .constraint("a", ErrorNorm, everywhere(), f64::INFINITY)
+                .build(),
+            "constraints[0].epsilon",
+        ),
+        (
+            base().constraint(" ", ErrorNorm, everywhere(), 0.1).build(),
+            "constraints[0].name",
+        ),
+        (
+            base()
+                .constraint("a", ErrorNorm, everywhere(), 0.1)
+                .constraint("a", ErrorNorm, everywhere(), 0.2)
+                .build(),
+            "constraints[1].name",
+        ),
+    ];
+    for (r, want) in cases {
+        match r {
+            Err(Error::InvalidParameter { name, .. }) => assert_eq!(name, want),
+            Err(e) => panic!("{want}: {e}"),
+            Ok(_) => panic!("{want}: accepted"),
+        }
+    }
+}
+
+type ProblemResult = Result<ConstrainedProblem>;
