@@ -114,6 +114,23 @@ pub struct Evaluation {
 }
 
 /// A validated constrained learning problem. Build one with [`ConstrainedProblem::builder`].
+///
+/// ```
+/// use suffice::prelude::*;
+/// let k = norm_at_least(Block::Target, 0.1)?;
+/// let problem = ConstrainedProblem::builder()
+///     .objective(NormalizedError::new(), k)
+///     .constraint("small", ErrorNorm, k.not(), 0.1)
+///     .build()?;
+/// assert_eq!(problem.constraints()[0].epsilon, 0.1);
+/// // A negative tolerance is refused, naming the field.
+/// let bad = ConstrainedProblem::builder()
+///     .objective(ErrorNorm, everywhere())
+///     .constraint("small", ErrorNorm, k.not(), -1.0)
+///     .build();
+/// assert!(bad.unwrap_err().to_string().contains("constraints[0].epsilon"));
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone)]
 pub struct ConstrainedProblem {
     objective: Term,
@@ -290,5 +307,32 @@ impl ProblemBuilder {
             constraints: self.constraints,
             estimator: self.estimator,
         })
+    }
+}
+
+impl std::fmt::Debug for Term {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} on {}",
+            self.function.describe(),
+            self.region.describe()
+        )
+    }
+}
+
+impl std::fmt::Debug for Constraint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: E[{:?}] ≤ {}", self.name, self.term, self.epsilon)
+    }
+}
+
+impl std::fmt::Debug for ConstrainedProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ConstrainedProblem")
+            .field("objective", &self.objective)
+            .field("constraints", &self.constraints)
+            .field("estimator", &self.estimator)
+            .finish()
     }
 }

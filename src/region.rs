@@ -114,6 +114,16 @@ pub struct Norm {
 }
 
 /// `{‖x_block‖ ≥ δ}`; `δ` must be finite and positive.
+///
+/// ```
+/// use suffice::prelude::*;
+/// let batch = Dataset::from_rows(&[[0.0f32]; 3], &[[0.0f32]; 3], &[[0.05f32], [0.1], [2.0]])?
+///     .batch(&[0, 1, 2], &candle_core::Device::Cpu)?;
+/// let k = norm_at_least(Block::Target, 0.1)?;
+/// assert_eq!(k.mask(&batch)?.to_vec1::<f32>()?, [0.0, 1.0, 1.0]);
+/// assert_eq!(k.not().mask(&batch)?.to_vec1::<f32>()?, [1.0, 0.0, 0.0]);
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub fn norm_at_least(block: Block, delta: f64) -> Result<Norm> {
     check_delta("delta", delta)?;
     Ok(Norm {

@@ -1,5 +1,7 @@
 //! Properties of the primal–dual solver on problems whose solution is known exactly.
 
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use common::{Qp, active_conditioning, kkt_by_active_sets};

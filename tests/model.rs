@@ -1,6 +1,8 @@
 //! The MLP, its seeded initialisation, the residual wrapper, and Adam, each checked
 //! against the plain candle-nn computation.
 
+#![allow(clippy::unwrap_used)]
+
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{Optimizer, VarBuilder, VarMap};
 use std::collections::HashMap;

@@ -1,6 +1,8 @@
 //! Regions, per-sample functions and the estimators of a constrained problem, on batches
 //! small enough to check by hand.
 
+#![allow(clippy::unwrap_used)]
+
 use candle_core::{Device, Tensor};
 use suffice::prelude::*;
 

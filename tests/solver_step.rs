@@ -3,6 +3,8 @@
 //! The problem: `min (x − 1)²  s.t.  x ≤ 0`, from `x_0 = 2`, SGD with lr 0.1, `λ_0 = 0.5`.
 //! At `x_0`: objective 1, slack g = 2, ∂(x−1)²/∂x = 2.
 
+#![allow(clippy::unwrap_used)]
+
 mod common;
 
 use common::Qp;

@@ -180,6 +180,16 @@ impl Dataset {
     }
 
     /// A data set from rows of states, actions and targets (columns `s*`, `a*`, `f*`).
+    ///
+    /// ```
+    /// use suffice::prelude::*;
+    /// let data = Dataset::from_rows(&[[1.0f32, 2.0]], &[[0.5f32]], &[[3.0f32]])?;
+    /// assert_eq!((data.len(), data.dim(Block::Input)), (1, 3));
+    /// // Non-finite values are refused with their row and column.
+    /// let err = Dataset::from_rows(&[[1.0f32, f32::NAN]], &[[0.5f32]], &[[3.0f32]]).unwrap_err();
+    /// assert_eq!(err.to_string(), "<memory>, row 1, column `s1`: value NaN is not finite");
+    /// # Ok::<(), suffice::Error>(())
+    /// ```
     pub fn from_rows<S, A, T>(states: &[S], actions: &[A], targets: &[T]) -> Result<Self>
     where
         S: AsRef<[f32]>,

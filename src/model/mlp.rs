@@ -160,6 +160,17 @@ impl Mlp {
     }
 
     /// A new network with seeded initial values, its variables in `varmap` under `prefix`.
+    ///
+    /// ```
+    /// use candle_nn::{Module, VarMap};
+    /// use suffice::prelude::*;
+    /// let vars = VarMap::new();
+    /// let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vars, "net", 42, &candle_core::Device::Cpu)?;
+    /// let y = net.forward(&candle_core::Tensor::zeros((4, 8), candle_core::DType::F32, &candle_core::Device::Cpu)?)?;
+    /// assert_eq!(y.dims(), [4, 3]);
+    /// assert_eq!(vars.all_vars().iter().map(|v| v.elem_count()).sum::<usize>(), MlpConfig::paper(8, 3).parameter_count());
+    /// # Ok::<(), suffice::Error>(())
+    /// ```
     pub fn seeded(
         config: &MlpConfig,
         varmap: &VarMap,

@@ -129,6 +129,17 @@ impl DualRule for NuPi {
 }
 
 /// A dual rule as configuration (the TOML form); [`DualConfig::build`] validates it.
+///
+/// ```
+/// use suffice::solver::DualConfig;
+/// let rule = DualConfig::NuPi { lr: 0.1, ki: 1.0, kp: 0.0, nu: 0.0 }.build()?;
+/// let mut lambda = vec![0.5, 0.0];
+/// let mut rule = rule;
+/// rule.update(&mut lambda, &[1.0, -1.0]); // with K_p = 0 it is gradient ascent
+/// assert_eq!(lambda, [0.6, 0.0]);
+/// assert!(DualConfig::AugmentedLagrangian { rho: -1.0 }.build().is_err());
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DualConfig {

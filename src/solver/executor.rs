@@ -17,6 +17,35 @@ pub struct Convergence {
 }
 
 /// Runs a [`PrimalDual`] solver on a problem (argmin's `Executor`, for this solver).
+///
+/// ```
+/// use suffice::prelude::*;
+/// # use candle_core::{Device, Tensor, Var};
+/// /// min (x − 2)²  s.t.  x ≤ 1: the solution is x = 1 with λ = 2.
+/// struct Scalar(Var);
+/// impl StochasticProblem for Scalar {
+///     fn constraint_names(&self) -> Vec<String> { vec!["x_at_most_1".into()] }
+///     fn tolerances(&self) -> Vec<f64> { vec![1.0] }
+///     fn params(&self) -> Vec<Var> { vec![self.0.clone()] }
+///     fn draw(&mut self) -> Result<()> { Ok(()) }
+///     fn evaluate(&self) -> Result<Evaluation> {
+///         let x = self.0.as_tensor();
+///         Ok(Evaluation { objective: x.affine(1.0, -2.0)?.sqr()?.sum_all()?, constraints: vec![x.sum_all()?] })
+///     }
+/// }
+/// let mut p = Scalar(Var::from_tensor(&Tensor::new(&[0.0f64], &Device::Cpu)?)?);
+/// let mut solver = PrimalDualConfig {
+///     primal: PrimalConfig::sgd(0.1),
+///     dual: DualConfig::GradientAscent { lr: 0.1 },
+///     ..Default::default()
+/// }.build()?;
+/// let mut history = History::default();
+/// let report = Trainer::new(&mut p, &mut solver).max_steps(2000).observe(&mut history).run()?;
+/// assert!((report.constraints[0].value - 1.0).abs() < 1e-6);
+/// assert!((report.constraints[0].lambda - 2.0).abs() < 1e-6);
+/// assert_eq!(history.records.len(), 2000);
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     problem: &'a mut P,
     solver: &'a mut PrimalDual,

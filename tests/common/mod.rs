@@ -1,5 +1,5 @@
 //! Small problems with known solutions, shared by the solver tests.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)]
 
 use candle_core::{DType, Device, Tensor, Var};
 use nalgebra::{DMatrix, DVector};

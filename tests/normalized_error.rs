@@ -1,0 +1,49 @@
+//! The normalized-error example (the paper's Eq. 5), run small: the constrained models
+//! meet their constraints on held-out data.
+
+#![allow(clippy::unwrap_used)]
+
+#[path = "../examples/normalized_error.rs"]
+#[allow(dead_code)]
+mod example;
+
+#[test]
+fn constrained_models_meet_their_constraints_on_held_out_data() {
+    let s = example::Settings::quick();
+    let o = example::run(&s).expect("example runs");
+    for (t, eps) in [(&o.constrained, s.epsilon), (&o.tight, s.epsilon / 10.0)] {
+        let c = &t.report.constraints[0];
+        eprintln!(
+            "ε = {eps}: train {:.5}, held-out {:.5}, λ = {:.4}",
+            c.value, t.held_out_constraint, c.lambda
+        );
+        // Feasible on the training data at the end of the run, and on held-out data from
+        // the same distribution (a fifth of the samples).
+        assert!(c.satisfied, "train {} > ε = {eps}", c.value);
+        assert!(
+            t.held_out_constraint <= eps,
+            "held-out {} > ε = {eps}",
+            t.held_out_constraint
+        );
+    }
+    // At the paper's ε the constraint is slack and the small-label error sits far above
+    // the tight ε; so the tight constraint must bind, which shows in its multiplier.
+    assert!(o.tight.report.constraints[0].lambda > 0.0);
+    assert!(o.constrained.held_out_constraint > s.epsilon / 10.0);
+    // The unconstrained run has no constraint and its history records every step.
+    assert!(o.unconstrained.report.constraints.is_empty());
+    assert_eq!(o.unconstrained.history.records.len() as u64, s.steps);
+}
+
+#[test]
+fn same_seed_same_history() {
+    let s = example::Settings {
+        samples: 1000,
+        steps: 60,
+        ..example::Settings::quick()
+    };
+    let a = example::run(&s).expect("runs");
+    let b = example::run(&s).expect("runs");
+    assert_eq!(a.constrained.history.records, b.constrained.history.records);
+    assert_eq!(a.tight.errors, b.tight.errors);
+}
