@@ -211,3 +211,59 @@ fn nan_objective_stops_with_its_step() {
     // The parameters were not touched.
     assert_eq!(qp.x(), vec![0.0]);
 }
+
+#[test]
+fn convergence_rule_stops_early_and_epochs_count_batches() {
+    use suffice::solver::StopReason;
+    let mut qp = one_d(2.0);
+    let mut pd = PrimalDualConfig {
+        primal: PrimalConfig::sgd(0.1),
+        dual: DualConfig::GradientAscent { lr: 0.2 },
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    let report = Trainer::new(&mut qp, &mut pd)
+        .max_steps(100_000)
+        .until_converged(50, 1e-9)
+        .run()
+        .unwrap();
+    assert_eq!(report.stop, StopReason::Converged);
+    assert!(report.steps < 100_000 && report.steps % 50 == 0);
+    assert!(qp.x()[0].abs() < 1e-6 && (pd.lambda()[0] - 2.0).abs() < 1e-5);
+    // Epochs need a problem with data; the QP has none.
+    let err = Trainer::new(&mut qp, &mut pd)
+        .max_epochs(1)
+        .run()
+        .unwrap_err();
+    assert!(matches!(err, Error::InvalidParameter { .. }));
+
+    let rows: Vec<[f32; 1]> = (0..10).map(|i| [i as f32]).collect();
+    let data = Dataset::from_rows(&rows, &rows, &rows).unwrap();
+    let vm = candle_nn::VarMap::new();
+    let cfg = MlpConfig {
+        input: 2,
+        hidden: vec![4],
+        output: 1,
+        activation: Activation::Relu,
+    };
+    let net = Mlp::seeded(&cfg, &vm, "", 0, &candle_core::Device::Cpu).unwrap();
+    let problem = ConstrainedProblem::unconstrained(SquaredError, everywhere());
+    let mut learning = ModelLearning::new(
+        problem,
+        net,
+        vm.all_vars(),
+        data,
+        4,
+        0,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let mut pd = PrimalDualConfig::default().build().unwrap();
+    let report = Trainer::new(&mut learning, &mut pd)
+        .max_epochs(3)
+        .run()
+        .unwrap();
+    assert_eq!(report.steps, 9); // 3 batches of ≤ 4 rows per epoch of 10
+    assert_eq!(learning.sampler().epoch(), 2);
+}
