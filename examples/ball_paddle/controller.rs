@@ -1,0 +1,136 @@
+//! The paper's controller (Eq. 8) as an [`ActionProblem`]: choose paddle velocity, roll and
+//! pitch so that the ball next comes down at the goal, with the impact speed in a band and
+//! the landing point outside the obstacles. The landing point runs through the model, so
+//! the gradients with respect to the action come from autograd through the network.
+//!
+//! Two constraints are ours, not the paper's: the predicted rebound must rise at least
+//! [`MIN_UP_SPEED`] (so the ball stays in play), and the ball must approach the paddle
+//! along its normal at [`MIN_APPROACH`] or more (a paddle that recedes from the ball does
+//! not hit it, whatever Eq. 7 says).
+
+use crate::sim::G;
+use crate::tasks::{MAX_OBSTACLES, Task};
+use candle_core::{Device, Module, Tensor};
+use nalgebra::{Vector2, Vector3};
+use suffice::Result;
+use suffice::control::{ActionProblem, ActionStep, ControlConfig};
+
+/// Action layout: paddle velocity (3), roll, pitch.
+pub const ACTION_DIM: usize = 5;
+
+/// Least upward speed of the predicted rebound, m/s (an apex of 0.32 m).
+pub const MIN_UP_SPEED: f64 = 2.5;
+
+/// Least approach speed of the ball along the paddle normal, m/s.
+pub const MIN_APPROACH: f64 = 1.0;
+
+/// Bounds on the action and the solver settings.
+pub fn control_config(iterations: usize) -> ControlConfig {
+    ControlConfig {
+        step: ActionStep::Adam { lr: 0.05 },
+        dual_lr: 2.0,
+        iterations,
+        tol: 1e-5,
+        lower: vec![-1.0, -1.0, -1.0, -0.35, -0.35],
+        upper: vec![1.0, 1.0, 3.0, 0.35, 0.35],
+    }
+}
+
+/// One decision to make: the ball's arrival and the task.
+pub struct Situation<'a> {
+    /// Ball velocity just before the hit.
+    pub v_in: Vector3<f64>,
+    /// Where on the hit plane the ball is hit.
+    pub at: Vector2<f64>,
+    /// The task.
+    pub task: &'a Task,
+}
+
+/// A batch of decisions through one model.
+pub struct PaddleProblem<'a> {
+    model: &'a dyn Module,
+    v_in: Tensor,
+    at: Tensor,
+    goal: Tensor,
+    v_min: Tensor,
+    v_max: Tensor,
+    centres: Tensor,
+    radii: Tensor,
+}
+
+fn rows(values: Vec<f32>, cols: usize, dev: &Device) -> Result<Tensor> {
+    let n = values.len() / cols;
+    Ok(Tensor::from_vec(values, (n, cols), dev)?)
+}
+
+/// The landing point `p(v_out)` of a ball hit at `at`: differentiable, as the controller needs.
+pub fn landing_point(v_out: &Tensor, at: &Tensor) -> Result<Tensor> {
+    // A ball predicted not to rise gets the flight time of a weak rebound, keeping p finite.
+    let t = v_out.narrow(1, 2, 1)?.clamp(0.05, f64::MAX)?.affine(2.0 / G, 0.0)?;
+    Ok((at + v_out.narrow(1, 0, 2)?.broadcast_mul(&t)?)?)
+}
+
+impl<'a> PaddleProblem<'a> {
+    /// The decisions for `situations` through `model`.
+    pub fn new(model: &'a dyn Module, situations: &[Situation], dev: &Device) -> Result<Self> {
+        let mut v = Vec::new();
+        let (mut at, mut goal, mut vmin, mut vmax, mut c, mut r) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for s in situations {
+            v.extend(s.v_in.iter().map(|x| *x as f32));
+            at.extend([s.at.x as f32, s.at.y as f32]);
+            goal.extend([s.task.goal.x as f32, s.task.goal.y as f32]);
+            vmin.push(s.task.v_min as f32);
+            vmax.push(s.task.v_max as f32);
+            for k in 0..MAX_OBSTACLES {
+                let (centre, radius) = s.task.obstacles.get(k).copied().unwrap_or((Vector2::new(50.0, 50.0), 0.0));
+                c.extend([centre.x as f32, centre.y as f32]);
+                r.push(radius as f32);
+            }
+        }
+        let b = situations.len();
+        Ok(PaddleProblem {
+            model,
+            v_in: rows(v, 3, dev)?,
+            at: rows(at, 2, dev)?,
+            goal: rows(goal, 2, dev)?,
+            v_min: rows(vmin, 1, dev)?,
+            v_max: rows(vmax, 1, dev)?,
+            centres: Tensor::from_vec(c, (b, MAX_OBSTACLES, 2), dev)?,
+            radii: rows(r, MAX_OBSTACLES, dev)?,
+        })
+    }
+
+    /// The model's prediction of the ball velocity after the hit, for each row's action.
+    pub fn predict(&self, action: &Tensor) -> Result<Tensor> {
+        let input = Tensor::cat(&[&self.v_in, action], 1)?;
+        Ok(self.model.forward(&input)?)
+    }
+}
+
+fn norm(x: &Tensor, dim: usize) -> Result<Tensor> {
+    Ok(x.sqr()?.sum_keepdim(dim)?.affine(1.0, 1e-9)?.sqrt()?)
+}
+
+impl ActionProblem for PaddleProblem<'_> {
+    fn num_constraints(&self) -> usize {
+        4 + MAX_OBSTACLES
+    }
+
+    fn evaluate(&self, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        let v_out = self.predict(action)?;
+        let p = landing_point(&v_out, &self.at)?;
+        let cost = norm(&(&p - &self.goal)?, 1)?.squeeze(1)?;
+        let v_rel = (&self.v_in - action.narrow(1, 0, 3)?)?;
+        let speed = norm(&v_rel, 1)?;
+        let too_fast = (&speed - &self.v_max)?;
+        let too_slow = (&self.v_min - &speed)?;
+        let weak = v_out.narrow(1, 2, 1)?.neg()?.affine(1.0, MIN_UP_SPEED)?;
+        let (roll, pitch) = (action.narrow(1, 3, 1)?, action.narrow(1, 4, 1)?);
+        let cr = roll.cos()?;
+        let n = Tensor::cat(&[pitch.sin()?.mul(&cr)?, roll.sin()?.neg()?, pitch.cos()?.mul(&cr)?], 1)?;
+        let receding = n.mul(&v_rel)?.sum_keepdim(1)?.affine(1.0, MIN_APPROACH)?;
+        let to_centres = p.unsqueeze(1)?.broadcast_sub(&self.centres)?;
+        let inside = (&self.radii - norm(&to_centres, 2)?.squeeze(2)?)?;
+        Ok((cost, Tensor::cat(&[too_fast, too_slow, weak, receding, inside], 1)?))
+    }
+}

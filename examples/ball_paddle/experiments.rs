@@ -1,0 +1,274 @@
+//! The paper's Section V: collect data with the faulty analytic controller, train the four
+//! models, evaluate every controller on the same tasks (Table 1), and sweep the roll error
+//! (Fig. 5).
+
+use crate::analytic::Analytic;
+use crate::controller::{ACTION_DIM, control_config};
+use crate::episodes::{Episode, Runner};
+use crate::sim::Physics;
+use crate::tasks::Task;
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use std::collections::HashMap;
+use suffice::control::ActionSolver;
+use suffice::prelude::*;
+
+/// Everything the pipeline does, and how much of it.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// Master seed.
+    pub seed: u64,
+    /// Simulated minutes of data collection (the paper: 42).
+    pub minutes: f64,
+    /// Episodes run side by side while collecting.
+    pub collect_batch: usize,
+    /// Hits per episode.
+    pub hits: usize,
+    /// Roll error of the faulty analytic model, rad.
+    pub roll_error: f64,
+    /// Solver steps per trained model.
+    pub train_steps: u64,
+    /// Mini-batch size.
+    pub batch: usize,
+    /// Hidden widths of the networks.
+    pub hidden: Vec<usize>,
+    /// δ and ε of Eq. 5.
+    pub delta: f64,
+    /// ε of Eq. 5.
+    pub epsilon: f64,
+    /// Tasks per controller in Table 1 (the paper: 500).
+    pub eval_tasks: usize,
+    /// Tasks per point of the Fig. 5 sweep (the paper: 50).
+    pub sweep_tasks: usize,
+    /// Roll errors of the sweep.
+    pub sweep_errors: Vec<f64>,
+    /// Primal–dual iterations per control decision.
+    pub control_iterations: usize,
+}
+
+impl Settings {
+    /// The paper's experiment.
+    pub fn full() -> Self {
+        Settings {
+            seed: 2019,
+            minutes: 42.0,
+            collect_batch: 64,
+            hits: 15,
+            roll_error: 0.1,
+            train_steps: 4000,
+            batch: 256,
+            hidden: vec![128, 128],
+            delta: 0.1,
+            epsilon: 0.1,
+            eval_tasks: 500,
+            sweep_tasks: 50,
+            sweep_errors: vec![0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3],
+            control_iterations: 60,
+        }
+    }
+
+    /// The same pipeline, small: for tests.
+    pub fn quick() -> Self {
+        Settings {
+            minutes: 2.0,
+            collect_batch: 16,
+            hits: 6,
+            train_steps: 150,
+            hidden: vec![32, 32],
+            eval_tasks: 12,
+            sweep_tasks: 6,
+            sweep_errors: vec![0.0, 0.2],
+            control_iterations: 60,
+            ..Self::full()
+        }
+    }
+
+    /// The controller's solver.
+    pub fn solver(&self) -> Result<ActionSolver> {
+        ActionSolver::new(control_config(self.control_iterations))
+    }
+}
+
+const STATE: [&str; 3] = ["vin_x", "vin_y", "vin_z"];
+const ACTION: [&str; ACTION_DIM] = ["vp_x", "vp_y", "vp_z", "roll", "pitch"];
+const TARGET: [&str; 3] = ["vout_x", "vout_y", "vout_z"];
+
+/// Runs the controller on the faulty analytic model, with a little exploration noise,
+/// until `minutes` of flight have been simulated. Returns the data set and the
+/// `(episodes, failures)` seen.
+pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -> Result<(Dataset, usize, usize)> {
+    let model = Analytic { alpha: physics.restitution, roll_error: s.roll_error };
+    let solver = s.solver()?;
+    let (mut seconds, mut round) = (0.0, 0u64);
+    let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut episodes, mut failures) = (0, 0);
+    while seconds < s.minutes * 60.0 {
+        let tasks = Task::list(s.collect_batch, s.seed ^ (0xC011_EC7 + round));
+        let runner = Runner {
+            physics,
+            solver: &solver,
+            hits: s.hits,
+            noise: Some(([0.15, 0.15, 0.2, 0.04, 0.04], s.seed + round)),
+            trajectories: false,
+        };
+        for e in runner.run(&model, &tasks)? {
+            episodes += 1;
+            failures += e.failed as usize;
+            for x in &e.samples {
+                if seconds >= s.minutes * 60.0 {
+                    break;
+                }
+                rows_s.push(x.v_in.map(|v| v as f32).as_slice().to_vec());
+                rows_a.push(x.action.map(|v| v as f32).to_vec());
+                rows_f.push(x.v_out.map(|v| v as f32).as_slice().to_vec());
+            }
+            seconds += e.seconds;
+        }
+        progress((seconds / (s.minutes * 60.0)).min(1.0));
+        round += 1;
+    }
+    let table = |names: &[&str], rows: &[Vec<f32>]| {
+        Table::new(names.iter().map(|n| n.to_string()).collect(), rows.concat())
+    };
+    let data = Dataset::new(table(&STATE, &rows_s)?, table(&ACTION, &rows_a)?, table(&TARGET, &rows_f)?)?;
+    Ok((data, episodes, failures))
+}
+
+/// Which network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// The network predicts `f(s, a)`.
+    Full,
+    /// The network predicts `f − f̂` over the analytic model.
+    Residual,
+}
+
+/// A trained model.
+pub struct Trained {
+    /// Its name in tables and files.
+    pub name: String,
+    /// Full or residual.
+    pub kind: Kind,
+    /// The analytic base (used by residual models).
+    pub base: Analytic,
+    /// Its weights.
+    pub varmap: VarMap,
+    /// The network's shape.
+    pub config: MlpConfig,
+    /// The training report.
+    pub report: Report,
+    /// The training curve.
+    pub history: History,
+}
+
+/// The unconstrained (Eq. 1) or sufficiently accurate (Eq. 5) problem.
+pub fn problem(constrained: bool, s: &Settings) -> Result<ConstrainedProblem> {
+    if !constrained {
+        return Ok(ConstrainedProblem::unconstrained(ErrorNorm, everywhere()));
+    }
+    let k = norm_at_least(Block::Target, s.delta)?;
+    ConstrainedProblem::builder()
+        .objective(NormalizedError::new(), k)
+        .constraint("small_label_error", ErrorNorm, k.not(), s.epsilon)
+        .build()
+}
+
+/// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3).
+pub fn train(name: &str, kind: Kind, constrained: bool, base: Analytic, data: &Dataset, s: &Settings) -> Result<Trained> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let config = MlpConfig { input: 8, hidden: s.hidden.clone(), output: 3, activation: Activation::Prelu };
+    let net = Mlp::seeded(&config, &varmap, "net", s.seed, &dev)?;
+    let solver_config = PrimalDualConfig {
+        primal: PrimalConfig::adam(1e-3),
+        dual: DualConfig::GradientAscent { lr: 0.05 },
+        ..Default::default()
+    };
+    let mut solver = solver_config.build()?;
+    let mut history = History::default();
+    let problem = problem(constrained, s)?;
+    let report = match kind {
+        Kind::Full => {
+            let mut l = ModelLearning::new(problem, net, varmap.all_vars(), data.clone(), s.batch, s.seed, &dev)?;
+            Trainer::new(&mut l, &mut solver).max_steps(s.train_steps).observe(&mut history).run()?
+        }
+        Kind::Residual => {
+            let model = Residual::new(base, net);
+            let mut l = ModelLearning::new(problem, model, varmap.all_vars(), data.clone(), s.batch, s.seed, &dev)?;
+            Trainer::new(&mut l, &mut solver).max_steps(s.train_steps).observe(&mut history).run()?
+        }
+    };
+    Ok(Trained { name: name.to_string(), kind, base, varmap, config, report, history })
+}
+
+impl Trained {
+    /// The model with detached weights: for control, where weight gradients are waste.
+    pub fn frozen(&self) -> Result<Box<dyn Module>> {
+        let dev = Device::Cpu;
+        let data = self.varmap.data().lock().map_err(|_| Error::invalid("varmap", "poisoned"))?;
+        let tensors: HashMap<String, Tensor> = data.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+        drop(data);
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
+        let net = Mlp::new(&self.config, vb.pp("net"))?;
+        Ok(match self.kind {
+            Kind::Full => Box::new(net),
+            Kind::Residual => Box::new(Residual::new(self.base, net)),
+        })
+    }
+
+    /// `‖φ − f‖` and `‖f‖` per sample of `data`.
+    pub fn errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
+        let model = self.frozen()?;
+        let mut out = Vec::with_capacity(data.len());
+        for batch in data.chunks(4096, &Device::Cpu) {
+            let batch = batch?;
+            let pred = model.forward(batch.input())?;
+            let err = (pred - batch.target())?.sqr()?.sum(1)?.sqrt()?.to_vec1::<f32>()?;
+            let norm = batch.target().sqr()?.sum(1)?.sqrt()?.to_vec1::<f32>()?;
+            out.extend(norm.iter().zip(&err).map(|(n, e)| (*n as f64, *e as f64)));
+        }
+        Ok(out)
+    }
+}
+
+/// One row of Table 1.
+#[derive(Clone, Debug)]
+pub struct Row {
+    /// Controller's model.
+    pub name: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Failed episodes.
+    pub failures: usize,
+    /// Wilson 95 % interval of the failure rate, in %.
+    pub failure_ci: (f64, f64),
+    /// Mean landing error over the episodes that did not fail, m.
+    pub mean_error: f64,
+    /// Half-width of its 95 % interval.
+    pub error_ci: f64,
+    /// Standard deviation of the per-episode mean error.
+    pub error_sd: f64,
+}
+
+/// Summarises episodes as a table row.
+pub fn summarise(name: &str, episodes: &[Episode]) -> Row {
+    let n = episodes.len();
+    let failures = episodes.iter().filter(|e| e.failed).count();
+    let ok: Vec<f64> = episodes.iter().filter(|e| !e.failed).map(Episode::mean_error).collect();
+    let k = ok.len().max(1) as f64;
+    let mean = ok.iter().sum::<f64>() / k;
+    let sd = (ok.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (k - 1.0).max(1.0)).sqrt();
+    // Wilson score interval for a proportion.
+    let (p, z, m) = (failures as f64 / n.max(1) as f64, 1.96f64, n.max(1) as f64);
+    let centre = (p + z * z / (2.0 * m)) / (1.0 + z * z / m);
+    let half = z * (p * (1.0 - p) / m + z * z / (4.0 * m * m)).sqrt() / (1.0 + z * z / m);
+    Row {
+        name: name.to_string(),
+        episodes: n,
+        failures,
+        failure_ci: (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0)),
+        mean_error: mean,
+        error_ci: 1.96 * sd / k.sqrt(),
+        error_sd: sd,
+    }
+}

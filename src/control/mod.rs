@@ -1,0 +1,211 @@
+//! Control through a learned model: the paper's Algorithm 2.
+//!
+//! An [`ActionProblem`] gives, for a batch of independent decisions, a cost `c(a)` and
+//! inequality constraints `g(a) ≤ 0` that are differentiable in the action `a` (usually
+//! because they run the model). [`ActionSolver`] solves all rows at once by primal–dual
+//! iterations: a gradient (or Adam) step on `a` through autograd, projected onto the
+//! action bounds, and projected ascent on one multiplier per constraint and row.
+
+use crate::error::{Error, Result};
+use candle_core::{DType, Tensor, Var};
+use serde::{Deserialize, Serialize};
+
+/// A batch of decisions: `B` rows, each an action of `d` numbers.
+pub trait ActionProblem {
+    /// Number of constraints per row.
+    fn num_constraints(&self) -> usize;
+
+    /// `(cost (B,), constraints (B, m))` at `action (B, d)`; a constraint is met when `≤ 0`.
+    fn evaluate(&self, action: &Tensor) -> Result<(Tensor, Tensor)>;
+}
+
+/// How the action moves.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ActionStep {
+    /// `a ← a − lr ∇_a L`, as Algorithm 2 writes it.
+    Gradient {
+        /// Step size.
+        lr: f64,
+    },
+    /// Adam on `a` (scale-free across action components), its rate decayed linearly to a
+    /// tenth over the iterations so that the iterate settles.
+    Adam {
+        /// Initial step size.
+        lr: f64,
+    },
+}
+
+/// Settings of the controller's solver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// The primal step.
+    pub step: ActionStep,
+    /// Dual step size.
+    pub dual_lr: f64,
+    /// Iteration limit.
+    pub iterations: usize,
+    /// Stop early when no action component moves more than this in an iteration.
+    pub tol: f64,
+    /// Lower bounds per action component (may be `-inf`).
+    pub lower: Vec<f64>,
+    /// Upper bounds per action component (may be `inf`).
+    pub upper: Vec<f64>,
+}
+
+impl ControlConfig {
+    /// Checks the settings.
+    pub fn check(&self) -> Result<()> {
+        let lr = match self.step {
+            ActionStep::Gradient { lr } | ActionStep::Adam { lr } => lr,
+        };
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(Error::invalid("control.step.lr", format!("must be finite and > 0, got {lr}")));
+        }
+        if !(self.dual_lr.is_finite() && self.dual_lr >= 0.0) {
+            return Err(Error::invalid("control.dual_lr", format!("must be finite and ≥ 0, got {}", self.dual_lr)));
+        }
+        if self.iterations == 0 {
+            return Err(Error::invalid("control.iterations", "must be at least 1"));
+        }
+        if self.lower.len() != self.upper.len() {
+            return Err(Error::invalid("control.upper", "needs as many bounds as control.lower"));
+        }
+        for (j, (l, u)) in self.lower.iter().zip(&self.upper).enumerate() {
+            if l.is_nan() || u.is_nan() || l > u {
+                return Err(Error::invalid(format!("control.lower[{j}]"), format!("need lower ≤ upper, got {l}, {u}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The solution of a batch of decisions.
+#[derive(Clone, Debug)]
+pub struct Decision {
+    /// Actions `(B, d)`, within the bounds.
+    pub action: Tensor,
+    /// Multipliers `(B, m)`, `≥ 0`: pass them back as the next warm start.
+    pub lambda: Tensor,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// Cost per row at the returned action.
+    pub cost: Vec<f64>,
+    /// Constraint values per row at the returned action, row-major `(B, m)`.
+    pub constraints: Vec<f64>,
+}
+
+/// The primal–dual solver over actions (Algorithm 2).
+#[derive(Clone, Debug)]
+pub struct ActionSolver {
+    config: ControlConfig,
+}
+
+impl ActionSolver {
+    /// A solver with checked settings.
+    pub fn new(config: ControlConfig) -> Result<Self> {
+        config.check()?;
+        Ok(ActionSolver { config })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ControlConfig {
+        &self.config
+    }
+
+    /// Clamps every row of `action` into the bounds.
+    pub fn project(&self, action: &Tensor) -> Result<Tensor> {
+        let d = action.dim(1)?;
+        if d != self.config.lower.len() {
+            return Err(Error::Shape {
+                context: "action bounds".into(),
+                reason: format!("{} bounds for actions of width {d}", self.config.lower.len()),
+            });
+        }
+        let row = |v: &[f64]| -> Result<Tensor> {
+            let v: Vec<f64> = v.iter().map(|b| b.clamp(-1e30, 1e30)).collect();
+            Ok(Tensor::from_vec(v, (1, d), action.device())?.to_dtype(action.dtype())?)
+        };
+        Ok(action.broadcast_maximum(&row(&self.config.lower)?)?.broadcast_minimum(&row(&self.config.upper)?)?)
+    }
+
+    /// Solves every row from `initial` actions and, for a warm start, `lambda` (else zero).
+    pub fn solve(&self, problem: &dyn ActionProblem, initial: &Tensor, lambda: Option<&Tensor>) -> Result<Decision> {
+        let (b, _) = initial.dims2()?;
+        let m = problem.num_constraints();
+        let dev = initial.device();
+        let mut lam = match lambda {
+            Some(l) if l.dims() == [b, m] => l.relu()?,
+            Some(l) => {
+                return Err(Error::Shape {
+                    context: "warm-start multipliers".into(),
+                    reason: format!("expected ({b}, {m}), got {:?}", l.dims()),
+                });
+            }
+            None => Tensor::zeros((b, m), initial.dtype(), dev)?,
+        };
+        let a = Var::from_tensor(&self.project(initial)?)?;
+        let mut moments: Option<(Tensor, Tensor)> = None;
+        let iters = self.config.iterations;
+        let mut taken = 0;
+        for it in 0..iters {
+            taken = it + 1;
+            let (cost, g) = problem.evaluate(a.as_tensor())?;
+            let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
+            let grads = lagrangian.backward()?;
+            let grad = grads
+                .get(a.as_tensor())
+                .ok_or_else(|| Error::invalid("action", "the cost does not depend on the action"))?;
+            let step = match self.config.step {
+                ActionStep::Gradient { lr } => (grad * lr)?,
+                ActionStep::Adam { lr } => {
+                    let (b1, b2) = (0.9, 0.999);
+                    let (m1, m2) = match moments.take() {
+                        None => ((grad * (1.0 - b1))?, (grad.sqr()? * (1.0 - b2))?),
+                        Some((m1, m2)) => (((m1 * b1)? + (grad * (1.0 - b1))?)?, ((m2 * b2)? + (grad.sqr()? * (1.0 - b2))?)?),
+                    };
+                    let t = (it + 1) as i32;
+                    let rate = lr * (1.0 - 0.9 * it as f64 / iters as f64);
+                    let m_hat = (&m1 / (1.0 - b1.powi(t)))?;
+                    let v_hat = (&m2 / (1.0 - b2.powi(t)))?;
+                    let s = (m_hat.div(&(v_hat.sqrt()? + 1e-8)?)? * rate)?;
+                    moments = Some((m1, m2));
+                    s
+                }
+            };
+            // Dual ascent on the slacks at the current action (Algorithm 2's order).
+            lam = (lam + (g.detach() * self.config.dual_lr)?)?.relu()?;
+            let next = self.project(&a.as_tensor().sub(&step)?)?;
+            let moved = next.sub(a.as_tensor())?.abs()?.max_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+            if !moved.is_finite() {
+                return Err(Error::NonFinite { step: taken as u64, quantity: "action".into() });
+            }
+            a.set(&next)?;
+            if moved < self.config.tol {
+                break;
+            }
+        }
+        let (cost, g) = problem.evaluate(a.as_tensor())?;
+        let f64s = |t: &Tensor| -> Result<Vec<f64>> { Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?) };
+        Ok(Decision {
+            action: a.as_tensor().detach(),
+            lambda: lam,
+            iterations: taken,
+            cost: f64s(&cost)?,
+            constraints: f64s(&g)?,
+        })
+    }
+}
+
+/// `∂(Σ_rows output)/∂input` of any function of a tensor, by autograd: for the Jacobian
+/// checks of a model's input gradients.
+pub fn input_gradient(f: impl Fn(&Tensor) -> Result<Tensor>, input: &Tensor) -> Result<Tensor> {
+    let x = Var::from_tensor(input)?;
+    let y = f(x.as_tensor())?.sum_all()?;
+    let grads = y.backward()?;
+    grads
+        .get(x.as_tensor())
+        .cloned()
+        .ok_or_else(|| Error::invalid("input", "the output does not depend on the input"))
+}
