@@ -19,7 +19,13 @@ pub struct Analytic {
 
 impl Analytic {
     /// The prediction for one impact.
-    pub fn predict(&self, v_in: Vector3<f64>, v_paddle: Vector3<f64>, roll: f64, pitch: f64) -> Vector3<f64> {
+    pub fn predict(
+        &self,
+        v_in: Vector3<f64>,
+        v_paddle: Vector3<f64>,
+        roll: f64,
+        pitch: f64,
+    ) -> Vector3<f64> {
         let n = normal(roll + self.roll_error, pitch);
         let v_rel = v_in - v_paddle;
         (v_rel - n * (2.0 * n.dot(&v_rel))) * self.alpha + v_paddle
@@ -33,7 +39,10 @@ impl Module for Analytic {
         let roll = (xs.narrow(1, 6, 1)? + self.roll_error)?;
         let pitch = xs.narrow(1, 7, 1)?;
         let (cr, sr) = (roll.cos()?, roll.sin()?);
-        let n = Tensor::cat(&[pitch.sin()?.mul(&cr)?, sr.neg()?, pitch.cos()?.mul(&cr)?], 1)?;
+        let n = Tensor::cat(
+            &[pitch.sin()?.mul(&cr)?, sr.neg()?, pitch.cos()?.mul(&cr)?],
+            1,
+        )?;
         let v_rel = (v_in - &v_p)?;
         let dot = n.mul(&v_rel)?.sum_keepdim(1)?;
         let reflected = (v_rel - n.broadcast_mul(&dot)?.affine(2.0, 0.0)?)?;

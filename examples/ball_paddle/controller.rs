@@ -66,7 +66,10 @@ fn rows(values: Vec<f32>, cols: usize, dev: &Device) -> Result<Tensor> {
 /// The landing point `p(v_out)` of a ball hit at `at`: differentiable, as the controller needs.
 pub fn landing_point(v_out: &Tensor, at: &Tensor) -> Result<Tensor> {
     // A ball predicted not to rise gets the flight time of a weak rebound, keeping p finite.
-    let t = v_out.narrow(1, 2, 1)?.clamp(0.05, f64::MAX)?.affine(2.0 / G, 0.0)?;
+    let t = v_out
+        .narrow(1, 2, 1)?
+        .clamp(0.05, f64::MAX)?
+        .affine(2.0 / G, 0.0)?;
     Ok((at + v_out.narrow(1, 0, 2)?.broadcast_mul(&t)?)?)
 }
 
@@ -74,7 +77,8 @@ impl<'a> PaddleProblem<'a> {
     /// The decisions for `situations` through `model`.
     pub fn new(model: &'a dyn Module, situations: &[Situation], dev: &Device) -> Result<Self> {
         let mut v = Vec::new();
-        let (mut at, mut goal, mut vmin, mut vmax, mut c, mut r) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut at, mut goal, mut vmin, mut vmax, mut c, mut r) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
         for s in situations {
             v.extend(s.v_in.iter().map(|x| *x as f32));
             at.extend([s.at.x as f32, s.at.y as f32]);
@@ -82,7 +86,12 @@ impl<'a> PaddleProblem<'a> {
             vmin.push(s.task.v_min as f32);
             vmax.push(s.task.v_max as f32);
             for k in 0..MAX_OBSTACLES {
-                let (centre, radius) = s.task.obstacles.get(k).copied().unwrap_or((Vector2::new(50.0, 50.0), 0.0));
+                let (centre, radius) = s
+                    .task
+                    .obstacles
+                    .get(k)
+                    .copied()
+                    .unwrap_or((Vector2::new(50.0, 50.0), 0.0));
                 c.extend([centre.x as f32, centre.y as f32]);
                 r.push(radius as f32);
             }
@@ -127,10 +136,20 @@ impl ActionProblem for PaddleProblem<'_> {
         let weak = v_out.narrow(1, 2, 1)?.neg()?.affine(1.0, MIN_UP_SPEED)?;
         let (roll, pitch) = (action.narrow(1, 3, 1)?, action.narrow(1, 4, 1)?);
         let cr = roll.cos()?;
-        let n = Tensor::cat(&[pitch.sin()?.mul(&cr)?, roll.sin()?.neg()?, pitch.cos()?.mul(&cr)?], 1)?;
+        let n = Tensor::cat(
+            &[
+                pitch.sin()?.mul(&cr)?,
+                roll.sin()?.neg()?,
+                pitch.cos()?.mul(&cr)?,
+            ],
+            1,
+        )?;
         let receding = n.mul(&v_rel)?.sum_keepdim(1)?.affine(1.0, MIN_APPROACH)?;
         let to_centres = p.unsqueeze(1)?.broadcast_sub(&self.centres)?;
         let inside = (&self.radii - norm(&to_centres, 2)?.squeeze(2)?)?;
-        Ok((cost, Tensor::cat(&[too_fast, too_slow, weak, receding, inside], 1)?))
+        Ok((
+            cost,
+            Tensor::cat(&[too_fast, too_slow, weak, receding, inside], 1)?,
+        ))
     }
 }

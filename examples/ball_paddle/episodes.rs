@@ -94,7 +94,10 @@ impl Runner<'_> {
                 let top = Vector3::new(0.0, 0.0, DROP_HEIGHT);
                 for k in 0..=20 {
                     let t = drop_speed / sim::G * k as f64 / 20.0;
-                    e.trajectory.push((t - drop_speed / sim::G, sim::position(top, Vector3::zeros(), t)));
+                    e.trajectory.push((
+                        t - drop_speed / sim::G,
+                        sim::position(top, Vector3::zeros(), t),
+                    ));
                 }
             }
         }
@@ -106,7 +109,13 @@ impl Runner<'_> {
             }
             let situations: Vec<Situation> = idx
                 .iter()
-                .filter_map(|&i| live[i].as_ref().map(|l| Situation { v_in: l.v_in, at: l.at, task: &tasks[i] }))
+                .filter_map(|&i| {
+                    live[i].as_ref().map(|l| Situation {
+                        v_in: l.v_in,
+                        at: l.at,
+                        task: &tasks[i],
+                    })
+                })
                 .collect();
             let problem = PaddleProblem::new(model, &situations, &dev)?;
             let start: Vec<f32> = idx
@@ -115,7 +124,11 @@ impl Runner<'_> {
                 .flat_map(|l| l.action.map(|v| v as f32))
                 .collect();
             let start = Tensor::from_vec(start, (idx.len(), ACTION_DIM), &dev)?;
-            let decision = self.solver.solve(&problem, &start, lambda.as_ref().filter(|l| l.dim(0).ok() == Some(idx.len())))?;
+            let decision = self.solver.solve(
+                &problem,
+                &start,
+                lambda.as_ref().filter(|l| l.dim(0).ok() == Some(idx.len())),
+            )?;
             let actions = decision.action.to_vec2::<f32>()?;
             let mut keep = Vec::new();
             for (row, &i) in idx.iter().enumerate() {
@@ -130,10 +143,15 @@ impl Runner<'_> {
                 let v_p = Vector3::new(a[0], a[1], a[2]);
                 let out = self.physics.impact(l.v_in, l.spin, v_p, a[3], a[4]);
                 let ep = &mut episodes[i];
-                ep.samples.push(Sample { v_in: l.v_in, action: a, v_out: out.velocity });
-                let landed = (out.velocity.z >= self.physics.min_rebound).then(|| sim::landing(l.at, out.velocity)).flatten();
+                ep.samples.push(Sample {
+                    v_in: l.v_in,
+                    action: a,
+                    v_out: out.velocity,
+                });
+                let landed = (out.velocity.z >= self.physics.min_rebound)
+                    .then(|| sim::landing(l.at, out.velocity))
+                    .flatten();
                 let Some((p, t, v_next)) = landed else {
-                    if std::env::var("BP_DEBUG").is_ok() { eprintln!("low rebound: v_in {:?} a {:?} out {:?}", l.v_in.as_slice(), a, out.velocity.as_slice()); }
                     ep.failed = true;
                     live[i] = None;
                     continue;
@@ -142,14 +160,14 @@ impl Runner<'_> {
                     let from = Vector3::new(l.at.x, l.at.y, 0.0);
                     for k in 1..=30 {
                         let s = t * k as f64 / 30.0;
-                        ep.trajectory.push((l.time + s, sim::position(from, out.velocity, s)));
+                        ep.trajectory
+                            .push((l.time + s, sim::position(from, out.velocity, s)));
                     }
                 }
                 ep.seconds += t;
                 ep.landings.push(p);
                 ep.errors.push((p - tasks[i].goal).norm());
                 if p.x.abs() > self.physics.workspace || p.y.abs() > self.physics.workspace {
-                    if std::env::var("BP_DEBUG").is_ok() { eprintln!("out: at {:?} p {:?} goal {:?} v_in {:?} a {:?} out {:?} cost {:?}", l.at.as_slice(), p.as_slice(), tasks[i].goal.as_slice(), l.v_in.as_slice(), a, out.velocity.as_slice(), decision.cost[row]); }
                     ep.failed = true;
                     live[i] = None;
                     continue;
@@ -165,7 +183,11 @@ impl Runner<'_> {
                 None
             } else {
                 let k = keep.len();
-                Some(decision.lambda.index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?)
+                Some(
+                    decision
+                        .lambda
+                        .index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?,
+                )
             };
         }
         Ok(episodes)

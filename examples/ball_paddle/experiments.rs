@@ -55,7 +55,7 @@ impl Settings {
             collect_batch: 64,
             hits: 15,
             roll_error: 0.1,
-            train_steps: 4000,
+            train_steps: 10_000,
             batch: 256,
             hidden: vec![128, 128],
             delta: 0.1,
@@ -63,7 +63,7 @@ impl Settings {
             eval_tasks: 500,
             sweep_tasks: 50,
             sweep_errors: vec![0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3],
-            control_iterations: 60,
+            control_iterations: 100,
         }
     }
 
@@ -96,14 +96,21 @@ const TARGET: [&str; 3] = ["vout_x", "vout_y", "vout_z"];
 /// Runs the controller on the faulty analytic model, with a little exploration noise,
 /// until `minutes` of flight have been simulated. Returns the data set and the
 /// `(episodes, failures)` seen.
-pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -> Result<(Dataset, usize, usize)> {
-    let model = Analytic { alpha: physics.restitution, roll_error: s.roll_error };
+pub fn collect(
+    physics: &Physics,
+    s: &Settings,
+    mut progress: impl FnMut(f64),
+) -> Result<(Dataset, usize, usize)> {
+    let model = Analytic {
+        alpha: physics.restitution,
+        roll_error: s.roll_error,
+    };
     let solver = s.solver()?;
     let (mut seconds, mut round) = (0.0, 0u64);
     let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
     let (mut episodes, mut failures) = (0, 0);
     while seconds < s.minutes * 60.0 {
-        let tasks = Task::list(s.collect_batch, s.seed ^ (0xC011_EC7 + round));
+        let tasks = Task::list(s.collect_batch, s.seed ^ (0x0C01_1EC7 + round));
         let runner = Runner {
             physics,
             solver: &solver,
@@ -130,7 +137,11 @@ pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -
     let table = |names: &[&str], rows: &[Vec<f32>]| {
         Table::new(names.iter().map(|n| n.to_string()).collect(), rows.concat())
     };
-    let data = Dataset::new(table(&STATE, &rows_s)?, table(&ACTION, &rows_a)?, table(&TARGET, &rows_f)?)?;
+    let data = Dataset::new(
+        table(&STATE, &rows_s)?,
+        table(&ACTION, &rows_a)?,
+        table(&TARGET, &rows_f)?,
+    )?;
     Ok((data, episodes, failures))
 }
 
@@ -174,10 +185,22 @@ pub fn problem(constrained: bool, s: &Settings) -> Result<ConstrainedProblem> {
 }
 
 /// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3).
-pub fn train(name: &str, kind: Kind, constrained: bool, base: Analytic, data: &Dataset, s: &Settings) -> Result<Trained> {
+pub fn train(
+    name: &str,
+    kind: Kind,
+    constrained: bool,
+    base: Analytic,
+    data: &Dataset,
+    s: &Settings,
+) -> Result<Trained> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
-    let config = MlpConfig { input: 8, hidden: s.hidden.clone(), output: 3, activation: Activation::Prelu };
+    let config = MlpConfig {
+        input: 8,
+        hidden: s.hidden.clone(),
+        output: 3,
+        activation: Activation::Prelu,
+    };
     let net = Mlp::seeded(&config, &varmap, "net", s.seed, &dev)?;
     let solver_config = PrimalDualConfig {
         primal: PrimalConfig::adam(1e-3),
@@ -189,24 +212,61 @@ pub fn train(name: &str, kind: Kind, constrained: bool, base: Analytic, data: &D
     let problem = problem(constrained, s)?;
     let report = match kind {
         Kind::Full => {
-            let mut l = ModelLearning::new(problem, net, varmap.all_vars(), data.clone(), s.batch, s.seed, &dev)?;
-            Trainer::new(&mut l, &mut solver).max_steps(s.train_steps).observe(&mut history).run()?
+            let mut l = ModelLearning::new(
+                problem,
+                net,
+                varmap.all_vars(),
+                data.clone(),
+                s.batch,
+                s.seed,
+                &dev,
+            )?;
+            Trainer::new(&mut l, &mut solver)
+                .max_steps(s.train_steps)
+                .observe(&mut history)
+                .run()?
         }
         Kind::Residual => {
             let model = Residual::new(base, net);
-            let mut l = ModelLearning::new(problem, model, varmap.all_vars(), data.clone(), s.batch, s.seed, &dev)?;
-            Trainer::new(&mut l, &mut solver).max_steps(s.train_steps).observe(&mut history).run()?
+            let mut l = ModelLearning::new(
+                problem,
+                model,
+                varmap.all_vars(),
+                data.clone(),
+                s.batch,
+                s.seed,
+                &dev,
+            )?;
+            Trainer::new(&mut l, &mut solver)
+                .max_steps(s.train_steps)
+                .observe(&mut history)
+                .run()?
         }
     };
-    Ok(Trained { name: name.to_string(), kind, base, varmap, config, report, history })
+    Ok(Trained {
+        name: name.to_string(),
+        kind,
+        base,
+        varmap,
+        config,
+        report,
+        history,
+    })
 }
 
 impl Trained {
     /// The model with detached weights: for control, where weight gradients are waste.
     pub fn frozen(&self) -> Result<Box<dyn Module>> {
         let dev = Device::Cpu;
-        let data = self.varmap.data().lock().map_err(|_| Error::invalid("varmap", "poisoned"))?;
-        let tensors: HashMap<String, Tensor> = data.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+        let data = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::invalid("varmap", "poisoned"))?;
+        let tensors: HashMap<String, Tensor> = data
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+            .collect();
         drop(data);
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
         let net = Mlp::new(&self.config, vb.pp("net"))?;
@@ -223,7 +283,11 @@ impl Trained {
         for batch in data.chunks(4096, &Device::Cpu) {
             let batch = batch?;
             let pred = model.forward(batch.input())?;
-            let err = (pred - batch.target())?.sqr()?.sum(1)?.sqrt()?.to_vec1::<f32>()?;
+            let err = (pred - batch.target())?
+                .sqr()?
+                .sum(1)?
+                .sqrt()?
+                .to_vec1::<f32>()?;
             let norm = batch.target().sqr()?.sum(1)?.sqrt()?.to_vec1::<f32>()?;
             out.extend(norm.iter().zip(&err).map(|(n, e)| (*n as f64, *e as f64)));
         }
@@ -254,7 +318,11 @@ pub struct Row {
 pub fn summarise(name: &str, episodes: &[Episode]) -> Row {
     let n = episodes.len();
     let failures = episodes.iter().filter(|e| e.failed).count();
-    let ok: Vec<f64> = episodes.iter().filter(|e| !e.failed).map(Episode::mean_error).collect();
+    let ok: Vec<f64> = episodes
+        .iter()
+        .filter(|e| !e.failed)
+        .map(Episode::mean_error)
+        .collect();
     let k = ok.len().max(1) as f64;
     let mean = ok.iter().sum::<f64>() / k;
     let sd = (ok.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (k - 1.0).max(1.0)).sqrt();
@@ -266,7 +334,10 @@ pub fn summarise(name: &str, episodes: &[Episode]) -> Row {
         name: name.to_string(),
         episodes: n,
         failures,
-        failure_ci: (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0)),
+        failure_ci: (
+            100.0 * (centre - half).max(0.0),
+            100.0 * (centre + half).min(1.0),
+        ),
         mean_error: mean,
         error_ci: 1.96 * sd / k.sqrt(),
         error_sd: sd,

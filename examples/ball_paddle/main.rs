@@ -16,6 +16,8 @@ pub mod pipeline;
 pub mod plots;
 pub mod sim;
 pub mod tasks;
+#[cfg(test)]
+mod tests;
 
 use std::path::PathBuf;
 
@@ -27,11 +29,27 @@ fn main() -> suffice::Result<()> {
         .position(|a| a == "--out")
         .and_then(|i| args.get(i + 1))
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(if quick { "target/suffice/ball_paddle_quick" } else { "target/suffice/ball_paddle" }));
-    if let Some(bad) = args.iter().find(|a| a.starts_with("--") && *a != "--quick" && *a != "--out") {
-        return Err(suffice::Error::invalid(bad.clone(), "unknown option; use --quick and --out DIR"));
+        .unwrap_or_else(|| {
+            PathBuf::from(if quick {
+                "target/suffice/ball_paddle_quick"
+            } else {
+                "target/suffice/ball_paddle"
+            })
+        });
+    if let Some(bad) = args
+        .iter()
+        .find(|a| a.starts_with("--") && *a != "--quick" && *a != "--out")
+    {
+        return Err(suffice::Error::invalid(
+            bad.clone(),
+            "unknown option; use --quick and --out DIR",
+        ));
     }
-    let settings = if quick { experiments::Settings::quick() } else { experiments::Settings::full() };
+    let settings = if quick {
+        experiments::Settings::quick()
+    } else {
+        experiments::Settings::full()
+    };
     let summary = pipeline::run(&settings, &out, true)?;
     println!("{summary}");
     Ok(())

@@ -38,13 +38,20 @@ impl std::fmt::Display for Summary {
                 a.mean_error, a.error_sd, a.failures, r.mean_error, r.error_sd, r.failures
             )?;
         }
-        writeln!(f, "{} samples; {:.0} s; outputs in {}", self.samples, self.seconds, self.out.display())
+        writeln!(
+            f,
+            "{} samples; {:.0} s; outputs in {}",
+            self.samples,
+            self.seconds,
+            self.out.display()
+        )
     }
 }
 
 /// Table 1 as Markdown.
 pub fn table_markdown(rows: &[Row]) -> String {
-    let mut s = String::from("| model | failure % (95 % CI) | mean error, m (95 % CI) |\n|---|---|---|\n");
+    let mut s =
+        String::from("| model | failure % (95 % CI) | mean error, m (95 % CI) |\n|---|---|---|\n");
     for r in rows {
         let _ = writeln!(
             s,
@@ -67,7 +74,9 @@ fn stage(verbose: bool, started: &Instant, what: &str) {
 }
 
 fn rows_csv(rows: &[Row]) -> String {
-    let mut s = String::from("model,episodes,failures,failure_pct,failure_ci_lo,failure_ci_hi,mean_error,error_ci,error_sd\n");
+    let mut s = String::from(
+        "model,episodes,failures,failure_pct,failure_ci_lo,failure_ci_hi,mean_error,error_ci,error_sd\n",
+    );
     for r in rows {
         let _ = writeln!(
             s,
@@ -93,7 +102,14 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let solver = s.solver()?;
     std::fs::create_dir_all(out).map_err(|e| suffice::Error::io(out, e))?;
 
-    stage(verbose, &started, &format!("collecting {} simulated minutes with the faulty analytic model", s.minutes));
+    stage(
+        verbose,
+        &started,
+        &format!(
+            "collecting {} simulated minutes with the faulty analytic model",
+            s.minutes
+        ),
+    );
     let (data, episodes, failures) = experiments::collect(&physics, s, |p| {
         if verbose {
             eprint!("\r  {:>3.0}%", 100.0 * p);
@@ -110,9 +126,19 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     ]);
     data.save_safetensors(out.join("dataset.safetensors"), &meta)?;
     let (train_set, held_out) = data.split(0.1, s.seed)?;
-    stage(verbose, &started, &format!("{} samples from {episodes} episodes ({failures} failed)", data.len()));
+    stage(
+        verbose,
+        &started,
+        &format!(
+            "{} samples from {episodes} episodes ({failures} failed)",
+            data.len()
+        ),
+    );
 
-    let base = Analytic { alpha: physics.restitution, roll_error: s.roll_error };
+    let base = Analytic {
+        alpha: physics.restitution,
+        roll_error: s.roll_error,
+    };
     let mut models: Vec<Trained> = Vec::new();
     for (name, kind, constrained) in [
         ("full, unconstrained", Kind::Full, false),
@@ -120,31 +146,62 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ("residual, unconstrained", Kind::Residual, false),
         ("residual, constrained", Kind::Residual, true),
     ] {
-        stage(verbose, &started, &format!("training {name} ({} steps)", s.train_steps));
+        stage(
+            verbose,
+            &started,
+            &format!("training {name} ({} steps)", s.train_steps),
+        );
         let t = experiments::train(name, kind, constrained, base, &train_set, s)?;
         let file = name.replace(", ", "_");
-        write_atomic(&out.join(format!("history_{file}.csv")), t.history.to_csv().as_bytes())?;
+        write_atomic(
+            &out.join(format!("history_{file}.csv")),
+            t.history.to_csv().as_bytes(),
+        )?;
         let tmp = out.join(format!(".{file}.safetensors.tmp"));
         t.varmap.save(&tmp)?;
-        std::fs::rename(&tmp, out.join(format!("model_{file}.safetensors"))).map_err(|e| suffice::Error::io(out, e))?;
+        std::fs::rename(&tmp, out.join(format!("model_{file}.safetensors")))
+            .map_err(|e| suffice::Error::io(out, e))?;
         models.push(t);
     }
 
     let tasks = Task::list(s.eval_tasks, s.seed ^ 0x7AB1E);
-    let runner = Runner { physics: &physics, solver: &solver, hits: s.hits, noise: None, trajectories: false };
+    let runner = Runner {
+        physics: &physics,
+        solver: &solver,
+        hits: s.hits,
+        noise: None,
+        trajectories: false,
+    };
     let mut table = Vec::new();
-    stage(verbose, &started, &format!("Table 1: {} tasks × {} hits, analytic controller", tasks.len(), s.hits));
-    table.push(experiments::summarise("analytic (roll off by 0.1 rad)", &runner.run(&base, &tasks)?));
+    stage(
+        verbose,
+        &started,
+        &format!(
+            "Table 1: {} tasks × {} hits, analytic controller",
+            tasks.len(),
+            s.hits
+        ),
+    );
+    table.push(experiments::summarise(
+        "analytic (roll off by 0.1 rad)",
+        &runner.run(&base, &tasks)?,
+    ));
     for m in &models {
         stage(verbose, &started, &format!("Table 1: {}", m.name));
         let model = m.frozen()?;
-        table.push(experiments::summarise(&m.name, &runner.run(model.as_ref(), &tasks)?));
+        table.push(experiments::summarise(
+            &m.name,
+            &runner.run(model.as_ref(), &tasks)?,
+        ));
     }
     write_atomic(&out.join("table1.csv"), rows_csv(&table).as_bytes())?;
     write_atomic(&out.join("table1.md"), table_markdown(&table).as_bytes())?;
 
     // Fig. 3: one task, the faulty analytic model against the constrained residual model.
-    let traj_runner = Runner { trajectories: true, ..runner };
+    let traj_runner = Runner {
+        trajectories: true,
+        ..runner
+    };
     let one = &tasks[..1];
     let traj_analytic = traj_runner.run(&base, one)?;
     let traj_residual = traj_runner.run(models[3].frozen()?.as_ref(), one)?;
@@ -153,15 +210,25 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let mut sweep = Vec::new();
     for &err in &s.sweep_errors {
         stage(verbose, &started, &format!("Fig. 5: roll error {err} rad"));
-        let b = Analytic { alpha: physics.restitution, roll_error: err };
+        let b = Analytic {
+            alpha: physics.restitution,
+            roll_error: err,
+        };
         let analytic = experiments::summarise("analytic", &runner.run(&b, &sweep_tasks)?);
         let r = experiments::train("residual", Kind::Residual, true, b, &train_set, s)?;
-        let residual = experiments::summarise("residual", &runner.run(r.frozen()?.as_ref(), &sweep_tasks)?);
+        let residual =
+            experiments::summarise("residual", &runner.run(r.frozen()?.as_ref(), &sweep_tasks)?);
         sweep.push((err, analytic, residual));
     }
-    let mut csv = String::from("roll_error,analytic_mean,analytic_sd,analytic_failures,residual_mean,residual_sd,residual_failures\n");
+    let mut csv = String::from(
+        "roll_error,analytic_mean,analytic_sd,analytic_failures,residual_mean,residual_sd,residual_failures\n",
+    );
     for (e, a, r) in &sweep {
-        let _ = writeln!(csv, "{e},{},{},{},{},{},{}", a.mean_error, a.error_sd, a.failures, r.mean_error, r.error_sd, r.failures);
+        let _ = writeln!(
+            csv,
+            "{e},{},{},{},{},{},{}",
+            a.mean_error, a.error_sd, a.failures, r.mean_error, r.error_sd, r.failures
+        );
     }
     write_atomic(&out.join("sweep.csv"), csv.as_bytes())?;
 
@@ -173,8 +240,10 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         let _ = writeln!(csv, "{n},{u},{c}");
     }
     write_atomic(&out.join("fig4_errors.csv"), csv.as_bytes())?;
-    let trajectories: [(&str, &Episode); 2] =
-        [("analytic (0.1 rad off)", &traj_analytic[0]), ("constrained residual", &traj_residual[0])];
+    let trajectories: [(&str, &Episode); 2] = [
+        ("analytic (0.1 rad off)", &traj_analytic[0]),
+        ("constrained residual", &traj_residual[0]),
+    ];
     let mut csv = String::from("model,t,x,y,z\n");
     for (name, e) in &trajectories {
         for (t, p) in &e.trajectory {
@@ -188,5 +257,11 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     plots::sweep(&out.join("fig5_sweep"), &sweep)?;
     let seconds = started.elapsed().as_secs_f64();
     stage(verbose, &started, "done");
-    Ok(Summary { table, sweep, samples: data.len(), seconds, out: out.to_path_buf() })
+    Ok(Summary {
+        table,
+        sweep,
+        samples: data.len(),
+        seconds,
+        out: out.to_path_buf(),
+    })
 }

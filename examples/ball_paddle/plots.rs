@@ -7,15 +7,19 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
-use suffice::{Error, Result};
 use suffice::solver::History;
+use suffice::{Error, Result};
 
 static FONT: Once = Once::new();
 
 fn font() {
     FONT.call_once(|| {
         // A failure here only loses the text of the plots; the figures still draw.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, include_bytes!("assets/DejaVuSans.ttf"));
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            include_bytes!("assets/DejaVuSans.ttf"),
+        );
     });
 }
 
@@ -70,105 +74,189 @@ fn scaled(v: &[f64]) -> Vec<f64> {
 pub fn training_curves(stem: &Path, h: &History, epsilon: f64) -> Result<()> {
     let steps: Vec<f64> = h.records.iter().map(|r| r.step as f64).collect();
     let obj: Vec<f64> = h.records.iter().map(|r| r.objective).collect();
-    let slack: Vec<f64> = h.records.iter().map(|r| r.constraints.first().map_or(0.0, |c| c - epsilon)).collect();
-    let lambda: Vec<f64> = h.records.iter().map(|r| r.lambda.first().copied().unwrap_or(0.0)).collect();
+    let slack: Vec<f64> = h
+        .records
+        .iter()
+        .map(|r| r.constraints.first().map_or(0.0, |c| c - epsilon))
+        .collect();
+    let lambda: Vec<f64> = h
+        .records
+        .iter()
+        .map(|r| r.lambda.first().copied().unwrap_or(0.0))
+        .collect();
     let w = (steps.len() / 50).max(1);
     let series = [
         ("objective l", scaled(&obj), RGBColor(255, 140, 0)),
-        ("constraint g = E[h·I] − ε", scaled(&slack), RGBColor(0, 150, 150)),
+        (
+            "constraint g = E[h·I] − ε",
+            scaled(&slack),
+            RGBColor(0, 150, 150),
+        ),
         ("dual variable λ", scaled(&lambda), RGBColor(20, 40, 140)),
     ];
     let x_max = steps.last().copied().unwrap_or(1.0);
-    figure!(stem, (900, 500), |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
-        let mut chart = ChartBuilder::on(root)
-            .caption("Fig. 2: training the constrained full model (scaled)", ("sans-serif", 20))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(45)
-            .build_cartesian_2d(0.0..x_max, -1.05..1.05)
-            .map_err(|e| e.to_string())?;
-        chart.configure_mesh().x_desc("step").draw().map_err(|e| e.to_string())?;
-        for (name, v, color) in &series {
-            let light = color.mix(0.25);
-            chart
-                .draw_series(LineSeries::new(steps.iter().copied().zip(v.iter().copied()), light))
+    figure!(
+        stem,
+        (900, 500),
+        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
+            let mut chart = ChartBuilder::on(root)
+                .caption(
+                    "Fig. 2: training the constrained full model (scaled)",
+                    ("sans-serif", 20),
+                )
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(45)
+                .build_cartesian_2d(0.0..x_max, -1.05..1.05)
                 .map_err(|e| e.to_string())?;
-            let c = *color;
             chart
-                .draw_series(LineSeries::new(steps.iter().copied().zip(smooth(v, w)), c.stroke_width(2)))
-                .map_err(|e| e.to_string())?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+                .configure_mesh()
+                .x_desc("step")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (name, v, color) in &series {
+                let light = color.mix(0.25);
+                chart
+                    .draw_series(LineSeries::new(
+                        steps.iter().copied().zip(v.iter().copied()),
+                        light,
+                    ))
+                    .map_err(|e| e.to_string())?;
+                let c = *color;
+                chart
+                    .draw_series(LineSeries::new(
+                        steps.iter().copied().zip(smooth(v, w)),
+                        c.stroke_width(2),
+                    ))
+                    .map_err(|e| e.to_string())?
+                    .label(*name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, 0.0), (x_max, 0.0)],
+                    RED.stroke_width(1),
+                ))
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())
         }
-        chart
-            .draw_series(LineSeries::new([(0.0, 0.0), (x_max, 0.0)], RED.stroke_width(1)))
-            .map_err(|e| e.to_string())?;
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())
-    })
+    )
 }
 
 /// Fig. 3: x, y and z of the ball over time for one task, two models.
 pub fn trajectory(stem: &Path, runs: &[(&str, &Episode); 2], task: &Task) -> Result<()> {
-    let t_max = runs.iter().flat_map(|(_, e)| e.trajectory.last().map(|p| p.0)).fold(1.0, f64::max);
-    figure!(stem, (900, 700), |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
-        let parts = root.split_evenly((3, 1));
-        let colors = [RGBColor(200, 60, 60), RGBColor(30, 90, 200)];
-        for (k, (axis, area)) in ["x", "y", "z"].iter().zip(parts.iter()).enumerate() {
-            let (lo, hi) = if k < 2 { (-1.6, 1.6) } else { (-0.1, 2.0) };
-            let caption = if k == 0 { "Fig. 3: ball trajectory, analytic vs constrained residual model" } else { "" };
-            let mut chart = ChartBuilder::on(area)
-                .caption(caption, ("sans-serif", 18))
-                .margin(6)
-                .x_label_area_size(25)
-                .y_label_area_size(45)
-                .build_cartesian_2d(-0.5..t_max, lo..hi)
-                .map_err(|e| e.to_string())?;
-            chart.configure_mesh().y_desc(*axis).draw().map_err(|e| e.to_string())?;
-            if k < 2 {
-                let goal = if k == 0 { task.goal.x } else { task.goal.y };
+    let t_max = runs
+        .iter()
+        .flat_map(|(_, e)| e.trajectory.last().map(|p| p.0))
+        .fold(1.0, f64::max);
+    figure!(
+        stem,
+        (900, 700),
+        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
+            let parts = root.split_evenly((3, 1));
+            let colors = [RGBColor(200, 60, 60), RGBColor(30, 90, 200)];
+            for (k, (axis, area)) in ["x", "y", "z"].iter().zip(parts.iter()).enumerate() {
+                let (lo, hi) = if k < 2 { (-1.6, 1.6) } else { (-0.1, 2.0) };
+                let caption = if k == 0 {
+                    "Fig. 3: ball trajectory, analytic vs constrained residual model"
+                } else {
+                    ""
+                };
+                let mut chart = ChartBuilder::on(area)
+                    .caption(caption, ("sans-serif", 18))
+                    .margin(6)
+                    .x_label_area_size(25)
+                    .y_label_area_size(45)
+                    .build_cartesian_2d(-0.5..t_max, lo..hi)
+                    .map_err(|e| e.to_string())?;
                 chart
-                    .draw_series(LineSeries::new([(-0.5, goal), (t_max, goal)], BLACK.stroke_width(1)))
-                    .map_err(|e| e.to_string())?
-                    .label("goal")
-                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+                    .configure_mesh()
+                    .y_desc(*axis)
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+                if k < 2 {
+                    let goal = if k == 0 { task.goal.x } else { task.goal.y };
+                    chart
+                        .draw_series(LineSeries::new(
+                            [(-0.5, goal), (t_max, goal)],
+                            BLACK.stroke_width(1),
+                        ))
+                        .map_err(|e| e.to_string())?
+                        .label("goal")
+                        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+                }
+                for ((name, e), color) in runs.iter().zip(colors) {
+                    let pts = e.trajectory.iter().map(|(t, p)| (*t, p[k]));
+                    chart
+                        .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                        .map_err(|e| e.to_string())?
+                        .label(*name)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                }
+                if k == 0 {
+                    chart
+                        .configure_series_labels()
+                        .background_style(WHITE.mix(0.8))
+                        .draw()
+                        .map_err(|e| e.to_string())?;
+                }
             }
-            for ((name, e), color) in runs.iter().zip(colors) {
-                let pts = e.trajectory.iter().map(|(t, p)| (*t, p[k]));
-                chart
-                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                    .map_err(|e| e.to_string())?
-                    .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-            }
-            if k == 0 {
-                chart.configure_series_labels().background_style(WHITE.mix(0.8)).draw().map_err(|e| e.to_string())?;
-            }
+            Ok(())
         }
-        Ok(())
-    })
+    )
 }
 
 /// Fig. 4: error against label magnitude on held-out data, unconstrained | constrained.
-pub fn errors_vs_magnitude(stem: &Path, unconstrained: &[(f64, f64)], constrained: &[(f64, f64)]) -> Result<()> {
+pub fn errors_vs_magnitude(
+    stem: &Path,
+    unconstrained: &[(f64, f64)],
+    constrained: &[(f64, f64)],
+) -> Result<()> {
     let x_max = unconstrained.iter().map(|p| p.0).fold(0.0, f64::max) * 1.05 + 1e-9;
-    let y_max = unconstrained.iter().chain(constrained).map(|p| p.1).fold(0.0, f64::max) * 1.05 + 1e-9;
-    figure!(stem, (1000, 450), |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
-        let halves = root.split_evenly((1, 2));
-        for (area, (name, pts)) in halves.iter().zip([("Eq. 1, unconstrained", unconstrained), ("Eq. 5, constrained", constrained)]) {
-            let mut chart = ChartBuilder::on(area)
-                .caption(format!("Fig. 4: {name}"), ("sans-serif", 18))
-                .margin(8)
-                .x_label_area_size(35)
-                .y_label_area_size(50)
-                .build_cartesian_2d(0.0..x_max, 0.0..y_max)
-                .map_err(|e| e.to_string())?;
-            chart.configure_mesh().x_desc("‖f(s, a)‖, m/s").y_desc("‖φ − f‖, m/s").draw().map_err(|e| e.to_string())?;
-            chart
-                .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 2, BLUE.mix(0.5).filled())))
-                .map_err(|e| e.to_string())?;
+    let y_max = unconstrained
+        .iter()
+        .chain(constrained)
+        .map(|p| p.1)
+        .fold(0.0, f64::max)
+        * 1.05
+        + 1e-9;
+    figure!(
+        stem,
+        (1000, 450),
+        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
+            let halves = root.split_evenly((1, 2));
+            for (area, (name, pts)) in halves.iter().zip([
+                ("Eq. 1, unconstrained", unconstrained),
+                ("Eq. 5, constrained", constrained),
+            ]) {
+                let mut chart = ChartBuilder::on(area)
+                    .caption(format!("Fig. 4: {name}"), ("sans-serif", 18))
+                    .margin(8)
+                    .x_label_area_size(35)
+                    .y_label_area_size(50)
+                    .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .configure_mesh()
+                    .x_desc("‖f(s, a)‖, m/s")
+                    .y_desc("‖φ − f‖, m/s")
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(
+                        pts.iter()
+                            .map(|&(x, y)| Circle::new((x, y), 2, BLUE.mix(0.5).filled())),
+                    )
+                    .map_err(|e| e.to_string())?;
+            }
+            Ok(())
         }
-        Ok(())
-    })
+    )
 }
 
 /// Fig. 5: mean error against the analytic model's roll error, ± half a standard deviation.
@@ -176,31 +264,71 @@ pub fn sweep(stem: &Path, points: &[(f64, Row, Row)]) -> Result<()> {
     let x_max = points.iter().map(|p| p.0).fold(0.0, f64::max).max(0.01);
     let y_max = points
         .iter()
-        .flat_map(|(_, a, r)| [a.mean_error + a.error_sd / 2.0, r.mean_error + r.error_sd / 2.0])
+        .flat_map(|(_, a, r)| {
+            [
+                a.mean_error + a.error_sd / 2.0,
+                r.mean_error + r.error_sd / 2.0,
+            ]
+        })
         .fold(0.0, f64::max)
         * 1.1
         + 1e-9;
-    figure!(stem, (800, 500), |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
-        let mut chart = ChartBuilder::on(root)
-            .caption("Fig. 5: analytic vs constrained residual model", ("sans-serif", 20))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..x_max, 0.0..y_max)
-            .map_err(|e| e.to_string())?;
-        chart.configure_mesh().x_desc("roll error of the analytic model, rad").y_desc("mean error, m").draw().map_err(|e| e.to_string())?;
-        for (k, (name, color)) in [("analytic", RGBColor(200, 60, 60)), ("constrained residual", RGBColor(30, 90, 200))].into_iter().enumerate() {
-            let row = |p: &(f64, Row, Row)| if k == 0 { p.1.clone() } else { p.2.clone() };
-            let upper: Vec<(f64, f64)> = points.iter().map(|p| (p.0, row(p).mean_error + row(p).error_sd / 2.0)).collect();
-            let lower: Vec<(f64, f64)> = points.iter().rev().map(|p| (p.0, (row(p).mean_error - row(p).error_sd / 2.0).max(0.0))).collect();
-            let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
-            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2)))).map_err(|e| e.to_string())?;
+    figure!(
+        stem,
+        (800, 500),
+        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
+            let mut chart = ChartBuilder::on(root)
+                .caption(
+                    "Fig. 5: analytic vs constrained residual model",
+                    ("sans-serif", 20),
+                )
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(50)
+                .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+                .map_err(|e| e.to_string())?;
             chart
-                .draw_series(LineSeries::new(points.iter().map(|p| (p.0, row(p).mean_error)), color.stroke_width(2)))
-                .map_err(|e| e.to_string())?
-                .label(name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                .configure_mesh()
+                .x_desc("roll error of the analytic model, rad")
+                .y_desc("mean error, m")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (k, (name, color)) in [
+                ("analytic", RGBColor(200, 60, 60)),
+                ("constrained residual", RGBColor(30, 90, 200)),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let row = |p: &(f64, Row, Row)| if k == 0 { p.1.clone() } else { p.2.clone() };
+                let upper: Vec<(f64, f64)> = points
+                    .iter()
+                    .map(|p| (p.0, row(p).mean_error + row(p).error_sd / 2.0))
+                    .collect();
+                let lower: Vec<(f64, f64)> = points
+                    .iter()
+                    .rev()
+                    .map(|p| (p.0, (row(p).mean_error - row(p).error_sd / 2.0).max(0.0)))
+                    .collect();
+                let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
+                chart
+                    .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2))))
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(LineSeries::new(
+                        points.iter().map(|p| (p.0, row(p).mean_error)),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(|e| e.to_string())?
+                    .label(name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())
-    })
+    )
 }

@@ -48,7 +48,11 @@ impl Default for Physics {
 
 /// The paddle's unit normal for a roll and a pitch.
 pub fn normal(roll: f64, pitch: f64) -> Vector3<f64> {
-    Vector3::new(pitch.sin() * roll.cos(), -roll.sin(), pitch.cos() * roll.cos())
+    Vector3::new(
+        pitch.sin() * roll.cos(),
+        -roll.sin(),
+        pitch.cos() * roll.cos(),
+    )
 }
 
 /// The result of one impact.
@@ -71,19 +75,31 @@ fn n3(v: Vector) -> Vector3<f64> {
 impl Physics {
     /// Simulates the impact of a ball arriving with `v_in` and `spin` on a paddle moving
     /// at `v_paddle` with the given roll and pitch. Deterministic: a fresh world each time.
-    pub fn impact(&self, v_in: Vector3<f64>, spin: Vector3<f64>, v_paddle: Vector3<f64>, roll: f64, pitch: f64) -> Rebound {
+    pub fn impact(
+        &self,
+        v_in: Vector3<f64>,
+        spin: Vector3<f64>,
+        v_paddle: Vector3<f64>,
+        roll: f64,
+        pitch: f64,
+    ) -> Rebound {
         let n = normal(roll, pitch);
         let half = 0.01;
         let v_rel = v_in - v_paddle;
         // Start the ball 2 ms before contact along its relative path.
         let lead = 2e-3;
         let start = n * (half + self.radius) - v_rel * lead;
-        let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), pitch) * Rotation3::from_axis_angle(&Vector3::x_axis(), roll);
+        let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), pitch)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), roll);
         let axis = rot.scaled_axis();
 
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
-        let paddle = bodies.insert(RigidBodyBuilder::kinematic_velocity_based().rotation(v3(axis)).linvel(v3(v_paddle)));
+        let paddle = bodies.insert(
+            RigidBodyBuilder::kinematic_velocity_based()
+                .rotation(v3(axis))
+                .linvel(v3(v_paddle)),
+        );
         colliders.insert_with_parent(
             ColliderBuilder::cuboid(0.2, 0.2, half as f32)
                 .restitution(self.restitution as f32)
@@ -115,7 +131,10 @@ impl Physics {
         let mut multibody_joints = MultibodyJointSet::new();
         let mut soft_bodies = SoftBodySet::new();
         let mut ccd = CCDSolver::new();
-        let params = IntegrationParameters { dt: self.dt as f32, ..IntegrationParameters::default() };
+        let params = IntegrationParameters {
+            dt: self.dt as f32,
+            ..IntegrationParameters::default()
+        };
         let mut touched = false;
         for _ in 0..200 {
             pipeline.step(
@@ -145,7 +164,10 @@ impl Physics {
             }
         }
         let b = &bodies[ball];
-        Rebound { velocity: n3(b.linvel()), spin: n3(b.angvel()) }
+        Rebound {
+            velocity: n3(b.linvel()),
+            spin: n3(b.angvel()),
+        }
     }
 }
 
@@ -163,7 +185,11 @@ pub fn flight_time(v_z: f64) -> Option<f64> {
 /// flight time and the arrival velocity.
 pub fn landing(from: Vector2<f64>, v: Vector3<f64>) -> Option<(Vector2<f64>, f64, Vector3<f64>)> {
     let t = flight_time(v.z)?;
-    Some((from + Vector2::new(v.x, v.y) * t, t, Vector3::new(v.x, v.y, -v.z)))
+    Some((
+        from + Vector2::new(v.x, v.y) * t,
+        t,
+        Vector3::new(v.x, v.y, -v.z),
+    ))
 }
 
 #[cfg(test)]
@@ -172,9 +198,22 @@ mod tests {
 
     #[test]
     fn frictionless_straight_impact_reverses_with_restitution() {
-        let p = Physics { friction: 0.0, ..Physics::default() };
-        let r = p.impact(Vector3::new(0.0, 0.0, -4.0), Vector3::zeros(), Vector3::zeros(), 0.0, 0.0);
-        assert!((r.velocity.z - 4.0 * p.restitution).abs() < 0.02, "{:?}", r.velocity);
+        let p = Physics {
+            friction: 0.0,
+            ..Physics::default()
+        };
+        let r = p.impact(
+            Vector3::new(0.0, 0.0, -4.0),
+            Vector3::zeros(),
+            Vector3::zeros(),
+            0.0,
+            0.0,
+        );
+        assert!(
+            (r.velocity.z - 4.0 * p.restitution).abs() < 0.02,
+            "{:?}",
+            r.velocity
+        );
         assert!(r.velocity.xy().norm() < 1e-4);
     }
 }

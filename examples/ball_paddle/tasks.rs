@@ -36,7 +36,12 @@ impl Task {
                 obstacles.push((c, r));
             }
         }
-        Task { goal, v_min, v_max, obstacles }
+        Task {
+            goal,
+            v_min,
+            v_max,
+            obstacles,
+        }
     }
 
     /// `n` tasks from `seed`: the same list for every model.

@@ -61,20 +61,32 @@ impl ControlConfig {
             ActionStep::Gradient { lr } | ActionStep::Adam { lr } => lr,
         };
         if !(lr.is_finite() && lr > 0.0) {
-            return Err(Error::invalid("control.step.lr", format!("must be finite and > 0, got {lr}")));
+            return Err(Error::invalid(
+                "control.step.lr",
+                format!("must be finite and > 0, got {lr}"),
+            ));
         }
         if !(self.dual_lr.is_finite() && self.dual_lr >= 0.0) {
-            return Err(Error::invalid("control.dual_lr", format!("must be finite and ≥ 0, got {}", self.dual_lr)));
+            return Err(Error::invalid(
+                "control.dual_lr",
+                format!("must be finite and ≥ 0, got {}", self.dual_lr),
+            ));
         }
         if self.iterations == 0 {
             return Err(Error::invalid("control.iterations", "must be at least 1"));
         }
         if self.lower.len() != self.upper.len() {
-            return Err(Error::invalid("control.upper", "needs as many bounds as control.lower"));
+            return Err(Error::invalid(
+                "control.upper",
+                "needs as many bounds as control.lower",
+            ));
         }
         for (j, (l, u)) in self.lower.iter().zip(&self.upper).enumerate() {
             if l.is_nan() || u.is_nan() || l > u {
-                return Err(Error::invalid(format!("control.lower[{j}]"), format!("need lower ≤ upper, got {l}, {u}")));
+                return Err(Error::invalid(
+                    format!("control.lower[{j}]"),
+                    format!("need lower ≤ upper, got {l}, {u}"),
+                ));
             }
         }
         Ok(())
@@ -120,18 +132,28 @@ impl ActionSolver {
         if d != self.config.lower.len() {
             return Err(Error::Shape {
                 context: "action bounds".into(),
-                reason: format!("{} bounds for actions of width {d}", self.config.lower.len()),
+                reason: format!(
+                    "{} bounds for actions of width {d}",
+                    self.config.lower.len()
+                ),
             });
         }
         let row = |v: &[f64]| -> Result<Tensor> {
             let v: Vec<f64> = v.iter().map(|b| b.clamp(-1e30, 1e30)).collect();
             Ok(Tensor::from_vec(v, (1, d), action.device())?.to_dtype(action.dtype())?)
         };
-        Ok(action.broadcast_maximum(&row(&self.config.lower)?)?.broadcast_minimum(&row(&self.config.upper)?)?)
+        Ok(action
+            .broadcast_maximum(&row(&self.config.lower)?)?
+            .broadcast_minimum(&row(&self.config.upper)?)?)
     }
 
     /// Solves every row from `initial` actions and, for a warm start, `lambda` (else zero).
-    pub fn solve(&self, problem: &dyn ActionProblem, initial: &Tensor, lambda: Option<&Tensor>) -> Result<Decision> {
+    pub fn solve(
+        &self,
+        problem: &dyn ActionProblem,
+        initial: &Tensor,
+        lambda: Option<&Tensor>,
+    ) -> Result<Decision> {
         let (b, _) = initial.dims2()?;
         let m = problem.num_constraints();
         let dev = initial.device();
@@ -154,16 +176,19 @@ impl ActionSolver {
             let (cost, g) = problem.evaluate(a.as_tensor())?;
             let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
             let grads = lagrangian.backward()?;
-            let grad = grads
-                .get(a.as_tensor())
-                .ok_or_else(|| Error::invalid("action", "the cost does not depend on the action"))?;
+            let grad = grads.get(a.as_tensor()).ok_or_else(|| {
+                Error::invalid("action", "the cost does not depend on the action")
+            })?;
             let step = match self.config.step {
                 ActionStep::Gradient { lr } => (grad * lr)?,
                 ActionStep::Adam { lr } => {
                     let (b1, b2) = (0.9, 0.999);
                     let (m1, m2) = match moments.take() {
                         None => ((grad * (1.0 - b1))?, (grad.sqr()? * (1.0 - b2))?),
-                        Some((m1, m2)) => (((m1 * b1)? + (grad * (1.0 - b1))?)?, ((m2 * b2)? + (grad.sqr()? * (1.0 - b2))?)?),
+                        Some((m1, m2)) => (
+                            ((m1 * b1)? + (grad * (1.0 - b1))?)?,
+                            ((m2 * b2)? + (grad.sqr()? * (1.0 - b2))?)?,
+                        ),
                     };
                     let t = (it + 1) as i32;
                     let rate = lr * (1.0 - 0.9 * it as f64 / iters as f64);
@@ -177,9 +202,17 @@ impl ActionSolver {
             // Dual ascent on the slacks at the current action (Algorithm 2's order).
             lam = (lam + (g.detach() * self.config.dual_lr)?)?.relu()?;
             let next = self.project(&a.as_tensor().sub(&step)?)?;
-            let moved = next.sub(a.as_tensor())?.abs()?.max_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+            let moved = next
+                .sub(a.as_tensor())?
+                .abs()?
+                .max_all()?
+                .to_dtype(DType::F64)?
+                .to_scalar::<f64>()?;
             if !moved.is_finite() {
-                return Err(Error::NonFinite { step: taken as u64, quantity: "action".into() });
+                return Err(Error::NonFinite {
+                    step: taken as u64,
+                    quantity: "action".into(),
+                });
             }
             a.set(&next)?;
             if moved < self.config.tol {
@@ -187,7 +220,9 @@ impl ActionSolver {
             }
         }
         let (cost, g) = problem.evaluate(a.as_tensor())?;
-        let f64s = |t: &Tensor| -> Result<Vec<f64>> { Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?) };
+        let f64s = |t: &Tensor| -> Result<Vec<f64>> {
+            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+        };
         Ok(Decision {
             action: a.as_tensor().detach(),
             lambda: lam,

@@ -5,11 +5,26 @@
 
 use super::{Block, Dataset, Table};
 use crate::error::{Error, Result};
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use std::collections::HashMap;
+use safetensors::tensor::{Dtype, SafeTensors};
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 const BLOCKS: [Block; 3] = [Block::State, Block::Action, Block::Target];
+
+fn json_string(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
 
 fn st_err(origin: &str, block: &str, reason: String) -> Error {
     Error::Data {
@@ -22,24 +37,51 @@ fn st_err(origin: &str, block: &str, reason: String) -> Error {
 
 impl Dataset {
     /// The data set in safetensors format, with `extra` key–value pairs in the metadata.
+    ///
+    /// Written here rather than by the safetensors crate so that the header's keys come in
+    /// sorted order: the same data always give the same bytes.
     pub fn to_safetensors(&self, extra: &HashMap<String, String>) -> Result<Vec<u8>> {
-        let mut meta = extra.clone();
-        let mut bytes: Vec<(String, Vec<u8>, Vec<usize>)> = Vec::new();
+        let mut meta: BTreeMap<String, String> =
+            extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
         for b in BLOCKS {
-            let t = self.table(b);
-            meta.insert(format!("{}_columns", b.name()), t.names().join(","));
-            let raw: Vec<u8> = t.values().iter().flat_map(|v| v.to_le_bytes()).collect();
-            bytes.push((b.name().to_string(), raw, vec![self.len(), t.dim()]));
+            meta.insert(
+                format!("{}_columns", b.name()),
+                self.table(b).names().join(","),
+            );
         }
-        let views = bytes
+        let mut header = String::from("{\"__metadata__\":{");
+        let entries: Vec<String> = meta
             .iter()
-            .map(|(n, raw, shape)| {
-                Ok((n.clone(), TensorView::new(Dtype::F32, shape.clone(), raw)?))
-            })
-            .collect::<std::result::Result<Vec<_>, safetensors::SafeTensorError>>()
-            .map_err(|e| Error::invalid("dataset", e.to_string()))?;
-        safetensors::tensor::serialize(views, Some(meta))
-            .map_err(|e| Error::invalid("dataset", e.to_string()))
+            .map(|(k, v)| format!("{}:{}", json_string(k), json_string(v)))
+            .collect();
+        header.push_str(&entries.join(","));
+        header.push('}');
+        // Tensors in name order (action, state, target), data in the same order.
+        let mut data = Vec::new();
+        for name in ["action", "state", "target"] {
+            let t = match name {
+                "action" => &self.action,
+                "state" => &self.state,
+                _ => &self.target,
+            };
+            let start = data.len();
+            data.extend(t.values().iter().flat_map(|v| v.to_le_bytes()));
+            header.push_str(&format!(
+                ",\"{name}\":{{\"dtype\":\"F32\",\"shape\":[{},{}],\"data_offsets\":[{start},{}]}}",
+                self.len(),
+                t.dim(),
+                data.len()
+            ));
+        }
+        header.push('}');
+        while header.len() % 8 != 0 {
+            header.push(' ');
+        }
+        let mut out = Vec::with_capacity(8 + header.len() + data.len());
+        out.extend((header.len() as u64).to_le_bytes());
+        out.extend(header.as_bytes());
+        out.extend(data);
+        Ok(out)
     }
 
     /// Writes the data set as safetensors, atomically.
@@ -127,11 +169,21 @@ mod tests {
             &[[1e-7f32], [9.0]],
         )
         .unwrap();
-        let extra = HashMap::from([("roll_error".to_string(), "0.1".to_string())]);
+        let extra = HashMap::from([
+            ("roll_error".to_string(), "0.1".to_string()),
+            ("note".to_string(), "say \"hi\"\\\n".to_string()),
+            ("b".to_string(), "1".to_string()),
+        ]);
         let bytes = d.to_safetensors(&extra).unwrap();
+        assert_eq!(
+            bytes,
+            d.to_safetensors(&extra.clone()).unwrap(),
+            "same data, same bytes"
+        );
         let (back, meta) = Dataset::parse_safetensors(&bytes, "<memory>").unwrap();
         assert_eq!(back, d);
         assert_eq!(meta["roll_error"], "0.1");
+        assert_eq!(meta["note"], "say \"hi\"\\\n");
     }
 
     #[test]

@@ -1,0 +1,381 @@
+//! Tests of the reference example: physics, models, controller, and the quick pipeline.
+
+use crate::analytic::Analytic;
+use crate::controller::{self, PaddleProblem, Situation, control_config};
+use crate::experiments::Settings;
+use crate::sim::{self, G, Physics};
+use crate::tasks::Task;
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use nalgebra::{Vector2, Vector3};
+use rapier3d::prelude::*;
+use suffice::control::{ActionProblem, ActionSolver, input_gradient};
+use suffice::prelude::*;
+
+/// A ball in free flight in rapier, stepped at `dt`: `(time, position)` per step.
+fn rapier_flight(
+    p0: Vector3<f64>,
+    v0: Vector3<f64>,
+    dt: f64,
+    steps: usize,
+) -> Vec<(f64, Vector3<f64>)> {
+    let mut bodies = RigidBodySet::new();
+    let mut colliders = ColliderSet::new();
+    let v = |x: Vector3<f64>| Vector::new(x.x as f32, x.y as f32, x.z as f32);
+    let ball = bodies.insert(RigidBodyBuilder::dynamic().translation(v(p0)).linvel(v(v0)));
+    colliders.insert_with_parent(ColliderBuilder::ball(0.02), ball, &mut bodies);
+    let mut pipeline = PhysicsPipeline::new();
+    let (mut islands, mut bp, mut np) = (
+        IslandManager::new(),
+        DefaultBroadPhase::new(),
+        NarrowPhase::new(),
+    );
+    let (mut ij, mut mj, mut sb, mut ccd) = (
+        ImpulseJointSet::new(),
+        MultibodyJointSet::new(),
+        SoftBodySet::new(),
+        CCDSolver::new(),
+    );
+    let params = IntegrationParameters {
+        dt: dt as f32,
+        ..IntegrationParameters::default()
+    };
+    let mut out = Vec::new();
+    for k in 1..=steps {
+        pipeline.step(
+            Vector::new(0.0, 0.0, -G as f32),
+            &params,
+            &mut islands,
+            &mut bp,
+            &mut np,
+            &mut bodies,
+            &mut colliders,
+            &mut ij,
+            &mut mj,
+            &mut sb,
+            &mut ccd,
+            &(),
+            &(),
+        );
+        let t = bodies[ball].translation();
+        out.push((
+            k as f64 * dt,
+            Vector3::new(t.x as f64, t.y as f64, t.z as f64),
+        ));
+    }
+    out
+}
+
+#[test]
+fn ballistic_flight_agrees_with_the_closed_form() {
+    let (p0, v0, dt) = (
+        Vector3::new(0.3, -0.2, 0.0),
+        Vector3::new(0.8, -0.5, 4.0),
+        1e-3,
+    );
+    let flight = rapier_flight(p0, v0, dt, 1000);
+    for &(t, p) in &flight {
+        // Symplectic Euler lags the parabola by at most g·dt·t/2 in height; the rest is f32.
+        let bound = 0.5 * G * dt * t + 1e-4;
+        assert!(
+            (p - sim::position(p0, v0, t)).norm() <= bound,
+            "t = {t}: {p:?}"
+        );
+    }
+    // The fall point: where the simulated flight comes back down through z = 0.
+    let (landing, t_land, v_land) = sim::landing(p0.xy(), v0).expect("rises");
+    let k = flight
+        .iter()
+        .position(|(_, p)| p.z < 0.0)
+        .expect("comes down");
+    let (t0, a) = flight[k - 1];
+    let (t1, b) = flight[k];
+    let crossing = a + (b - a) * (a.z / (a.z - b.z));
+    assert!(
+        (crossing.xy() - landing).norm() < 0.5 * G * dt * t_land * 0.3 + 2e-3,
+        "{crossing:?} vs {landing:?}"
+    );
+    assert!(t0 <= t_land + dt && t_land <= t1 + dt);
+    assert!((v_land - Vector3::new(v0.x, v0.y, -v0.z)).norm() < 1e-12);
+    // The controller's differentiable p(·) is the same function.
+    let v = Tensor::new(&[[v0.x as f32, v0.y as f32, v0.z as f32]], &Device::Cpu).unwrap();
+    let at = Tensor::new(&[[p0.x as f32, p0.y as f32]], &Device::Cpu).unwrap();
+    let p = controller::landing_point(&v, &at)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
+    assert!((p[0][0] as f64 - landing.x).abs() < 1e-5 && (p[0][1] as f64 - landing.y).abs() < 1e-5);
+}
+
+#[test]
+fn frictionless_impacts_match_eq7_up_to_its_tangential_scaling() {
+    let physics = Physics {
+        friction: 0.0,
+        ..Physics::default()
+    };
+    let model = Analytic {
+        alpha: physics.restitution,
+        roll_error: 0.0,
+    };
+    let mut rng = Rng::seed_from(11);
+    let mut worst: f64 = 0.0;
+    for _ in 0..100 {
+        let v_in = Vector3::new(
+            rng.uniform(-1.5, 1.5),
+            rng.uniform(-1.5, 1.5),
+            -rng.uniform(2.5, 5.0),
+        );
+        let v_p = Vector3::new(
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-0.5, 2.0),
+        );
+        let (roll, pitch) = (rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3));
+        let n = sim::normal(roll, pitch);
+        let v_rel = v_in - v_p;
+        if n.dot(&v_rel) > -0.5 {
+            continue; // the paddle would not meet the ball
+        }
+        let truth = physics
+            .impact(v_in, Vector3::zeros(), v_p, roll, pitch)
+            .velocity;
+        let eq7 = model.predict(v_in, v_p, roll, pitch);
+        // Eq. 7 scales the whole reflected velocity by α; a frictionless engine keeps the
+        // tangential part. So they differ by (1 − α)·|v_rel,t|, plus the contact solver's error.
+        let tangential = (v_rel - n * n.dot(&v_rel)).norm();
+        let excess = (truth - eq7).norm() - (1.0 - model.alpha) * tangential;
+        worst = worst.max(excess);
+    }
+    eprintln!("worst excess over (1 − α)|v_t|: {worst:.4} m/s");
+    assert!(worst < 0.02, "{worst}");
+}
+
+#[test]
+fn candle_eq7_matches_the_f64_formula() {
+    let model = Analytic {
+        alpha: 0.85,
+        roll_error: 0.1,
+    };
+    let x = [0.3, -0.4, -3.5, 0.1, 0.2, 1.0, 0.15, -0.2];
+    let t = Tensor::new(&[x.map(|v| v as f32)], &Device::Cpu).unwrap();
+    let got = model.forward(&t).unwrap().to_vec2::<f32>().unwrap();
+    let want = model.predict(
+        Vector3::new(x[0], x[1], x[2]),
+        Vector3::new(x[3], x[4], x[5]),
+        x[6],
+        x[7],
+    );
+    for j in 0..3 {
+        assert!((got[0][j] as f64 - want[j]).abs() < 1e-5);
+    }
+}
+
+fn f64_mlp(seed: u64) -> (suffice::model::Mlp, MlpConfig) {
+    let cfg = MlpConfig::paper(8, 3);
+    let vm = VarMap::new();
+    Mlp::seeded(&cfg, &vm, "net", seed, &Device::Cpu).unwrap();
+    let data = vm.data().lock().unwrap();
+    let tensors = data
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().to_dtype(DType::F64).unwrap()))
+        .collect();
+    let vb = VarBuilder::from_tensors(tensors, DType::F64, &Device::Cpu);
+    (Mlp::new(&cfg, vb.pp("net")).unwrap(), cfg)
+}
+
+#[test]
+fn action_gradients_through_a_network_agree_with_finite_differences() {
+    let (net, _) = f64_mlp(4);
+    let x: Vec<f64> = vec![
+        0.3, -0.4, -3.5, 0.1, 0.2, 1.0, 0.15, -0.2, -0.1, 0.5, -4.0, 0.0, -0.3, 0.4, -0.1, 0.3,
+    ];
+    let input = Tensor::from_vec(x.clone(), (2, 8), &Device::Cpu).unwrap();
+    let f = |t: &Tensor| -> Result<Tensor> { Ok(net.forward(t)?.sqr()?.sum(1)?) };
+    let grad = input_gradient(f, &input).unwrap().to_vec2::<f64>().unwrap();
+    let h = 1e-5;
+    for row in 0..2 {
+        for j in 0..8 {
+            let at = |d: f64| {
+                let mut y = x.clone();
+                y[row * 8 + j] += d;
+                let t = Tensor::from_vec(y, (2, 8), &Device::Cpu).unwrap();
+                f(&t)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f64>()
+                    .unwrap()
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            assert!(
+                (grad[row][j] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                "∂/∂x[{row}][{j}]: {} vs {fd}",
+                grad[row][j]
+            );
+        }
+    }
+}
+
+#[test]
+fn controller_gradient_of_the_landing_cost_agrees_with_finite_differences() {
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", 9, &Device::Cpu).unwrap();
+    let model = suffice::model::Residual::new(
+        Analytic {
+            alpha: 0.85,
+            roll_error: 0.1,
+        },
+        net,
+    );
+    let task = Task {
+        goal: Vector2::new(0.5, -0.3),
+        v_min: 3.0,
+        v_max: 5.0,
+        obstacles: vec![(Vector2::new(0.4, -0.2), 0.2)],
+    };
+    let s = [Situation {
+        v_in: Vector3::new(0.2, -0.1, -4.0),
+        at: Vector2::new(0.1, 0.2),
+        task: &task,
+    }];
+    let problem = PaddleProblem::new(&model, &s, &Device::Cpu).unwrap();
+    let a0 = [0.1f32, -0.2, 0.8, 0.05, -0.1];
+    let action = |a: &[f32]| Tensor::from_vec(a.to_vec(), (1, 5), &Device::Cpu).unwrap();
+    // Cost and every constraint: each is a function of the action through the network.
+    let m = problem.num_constraints();
+    for k in 0..=m {
+        let f = |t: &Tensor| -> Result<Tensor> {
+            let (c, g) = problem.evaluate(t)?;
+            Ok(if k == 0 {
+                c
+            } else {
+                g.narrow(1, k - 1, 1)?.squeeze(1)?
+            })
+        };
+        let grad = input_gradient(f, &action(&a0))
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let h = 1e-2f32;
+        for j in 0..5 {
+            let (mut up, mut down) = (a0, a0);
+            up[j] += h;
+            down[j] -= h;
+            let v = |a: &[f32]| {
+                f(&action(a))
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+            };
+            let fd = (v(&up) - v(&down)) / (2.0 * h);
+            assert!(
+                (grad[0][j] - fd).abs() < 5e-3 * (1.0 + fd.abs()),
+                "term {k}, ∂/∂a[{j}]: {} vs {fd}",
+                grad[0][j]
+            );
+        }
+    }
+}
+
+#[test]
+fn controller_respects_bounds_band_and_obstacles_with_the_true_model() {
+    let model = Analytic {
+        alpha: 0.85,
+        roll_error: 0.0,
+    };
+    let solver = ActionSolver::new(control_config(100)).unwrap();
+    let tasks = Task::list(64, 3);
+    let mut rng = Rng::seed_from(5);
+    let situations: Vec<Situation> = tasks
+        .iter()
+        .map(|t| Situation {
+            v_in: Vector3::new(
+                rng.uniform(-0.8, 0.8),
+                rng.uniform(-0.8, 0.8),
+                -rng.uniform(3.0, 4.5),
+            ),
+            at: Vector2::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)),
+            task: t,
+        })
+        .collect();
+    let problem = PaddleProblem::new(&model, &situations, &Device::Cpu).unwrap();
+    let start = Tensor::from_vec(
+        [0.0f32, 0.0, 0.5, 0.0, 0.0].repeat(64),
+        (64, 5),
+        &Device::Cpu,
+    )
+    .unwrap();
+    let d = solver.solve(&problem, &start, None).unwrap();
+    let cfg = solver.config();
+    let m = problem.num_constraints();
+    let mut worst: f64 = 0.0;
+    for (row, a) in d.action.to_vec2::<f32>().unwrap().iter().enumerate() {
+        for j in 0..5 {
+            assert!(
+                a[j] as f64 >= cfg.lower[j] && a[j] as f64 <= cfg.upper[j],
+                "row {row}: {a:?}"
+            );
+        }
+        let g = &d.constraints[row * m..(row + 1) * m];
+        worst = worst.max(g.iter().copied().fold(f64::MIN, f64::max));
+        // Check the band and the obstacles independently of the problem's own bookkeeping.
+        let v_p = Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
+        let speed = (situations[row].v_in - v_p).norm();
+        assert!(
+            speed >= tasks[row].v_min - 0.05 && speed <= tasks[row].v_max + 0.05,
+            "row {row}: |v_rel| = {speed}"
+        );
+        let v_out = model.predict(situations[row].v_in, v_p, a[3] as f64, a[4] as f64);
+        let (p, _, _) = sim::landing(situations[row].at, v_out).expect("rises");
+        for (c, r) in &tasks[row].obstacles {
+            assert!(
+                (p - c).norm() >= r - 0.05,
+                "row {row}: lands in an obstacle"
+            );
+        }
+    }
+    eprintln!("worst constraint value: {worst:.4}");
+    assert!(worst < 0.05);
+}
+
+#[test]
+fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
+    let dir = std::env::temp_dir().join(format!("suffice-ball-paddle-{}", std::process::id()));
+    let s = Settings::quick();
+    let summary = crate::pipeline::run(&s, &dir, false).expect("pipeline runs");
+    assert_eq!(summary.table.len(), 5);
+    assert_eq!(summary.sweep.len(), s.sweep_errors.len());
+    assert!(summary.samples > 50);
+    for f in [
+        "dataset.safetensors",
+        "table1.csv",
+        "sweep.csv",
+        "fig2_training.png",
+        "fig3_trajectory.svg",
+        "fig4_errors.png",
+        "fig5_sweep.svg",
+        "model_residual_constrained.safetensors",
+    ] {
+        assert!(
+            dir.join(f).metadata().map(|m| m.len() > 0).unwrap_or(false),
+            "{f} missing"
+        );
+    }
+    let (data, meta) = Dataset::from_safetensors(dir.join("dataset.safetensors")).unwrap();
+    assert_eq!(data.len(), summary.samples);
+    assert_eq!(meta["roll_error"], "0.1");
+    let first = std::fs::read(dir.join("table1.csv")).unwrap();
+    let again = dir.join("again");
+    crate::pipeline::run(&s, &again, false).expect("pipeline runs");
+    assert_eq!(
+        first,
+        std::fs::read(again.join("table1.csv")).unwrap(),
+        "same seed, same table"
+    );
+    let same = std::fs::read(dir.join("dataset.safetensors")).unwrap()
+        == std::fs::read(again.join("dataset.safetensors")).unwrap();
+    assert!(same, "same seed, same data set bytes");
+    let _ = std::fs::remove_dir_all(&dir);
+}
