@@ -93,14 +93,21 @@ const STATE: [&str; 3] = ["vin_x", "vin_y", "vin_z"];
 const ACTION: [&str; ACTION_DIM] = ["vp_x", "vp_y", "vp_z", "roll", "pitch"];
 const TARGET: [&str; 3] = ["vout_x", "vout_y", "vout_z"];
 
+/// What data collection produced.
+pub struct Collected {
+    /// The `(s, a, f(s, a))` samples.
+    pub data: Dataset,
+    /// Per sample, as CSV: its episode and that episode's task.
+    pub tasks_csv: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes that failed.
+    pub failures: usize,
+}
+
 /// Runs the controller on the faulty analytic model, with a little exploration noise,
-/// until `minutes` of flight have been simulated. Returns the data set and the
-/// `(episodes, failures)` seen.
-pub fn collect(
-    physics: &Physics,
-    s: &Settings,
-    mut progress: impl FnMut(f64),
-) -> Result<(Dataset, usize, usize)> {
+/// until `minutes` of flight have been simulated.
+pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -> Result<Collected> {
     let model = Analytic {
         alpha: physics.restitution,
         roll_error: s.roll_error,
@@ -109,6 +116,7 @@ pub fn collect(
     let (mut seconds, mut round) = (0.0, 0u64);
     let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
     let (mut episodes, mut failures) = (0, 0);
+    let mut tasks_csv = String::from("sample,episode,goal_x,goal_y,v_min,v_max,obstacles\n");
     while seconds < s.minutes * 60.0 {
         let tasks = Task::list(s.collect_batch, s.seed ^ (0x0C01_1EC7 + round));
         let runner = Runner {
@@ -118,13 +126,23 @@ pub fn collect(
             noise: Some(([0.15, 0.15, 0.2, 0.04, 0.04], s.seed + round)),
             trajectories: false,
         };
-        for e in runner.run(&model, &tasks)? {
+        for (e, task) in runner.run(&model, &tasks)?.iter().zip(&tasks) {
             episodes += 1;
             failures += e.failed as usize;
             for x in &e.samples {
                 if seconds >= s.minutes * 60.0 {
                     break;
                 }
+                tasks_csv.push_str(&format!(
+                    "{},{},{},{},{},{},{}\n",
+                    rows_s.len(),
+                    episodes - 1,
+                    task.goal.x,
+                    task.goal.y,
+                    task.v_min,
+                    task.v_max,
+                    task.obstacles.len()
+                ));
                 rows_s.push(x.v_in.map(|v| v as f32).as_slice().to_vec());
                 rows_a.push(x.action.map(|v| v as f32).to_vec());
                 rows_f.push(x.v_out.map(|v| v as f32).as_slice().to_vec());
@@ -142,7 +160,7 @@ pub fn collect(
         table(&ACTION, &rows_a)?,
         table(&TARGET, &rows_f)?,
     )?;
-    Ok((data, episodes, failures))
+    Ok(Collected { data, tasks_csv, episodes, failures })
 }
 
 /// Which network.

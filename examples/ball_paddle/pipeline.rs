@@ -110,7 +110,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
             s.minutes
         ),
     );
-    let (data, episodes, failures) = experiments::collect(&physics, s, |p| {
+    let collected = experiments::collect(&physics, s, |p| {
         if verbose {
             eprint!("\r  {:>3.0}%", 100.0 * p);
         }
@@ -118,13 +118,17 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     if verbose {
         eprintln!();
     }
+    let (episodes, failures) = (collected.episodes, collected.failures);
     let meta = HashMap::from([
         ("roll_error".to_string(), s.roll_error.to_string()),
         ("minutes".to_string(), s.minutes.to_string()),
         ("episodes".to_string(), episodes.to_string()),
         ("failed_episodes".to_string(), failures.to_string()),
     ]);
-    data.save_safetensors(out.join("dataset.safetensors"), &meta)?;
+    collected.data.save_safetensors(out.join("dataset.safetensors"), &meta)?;
+    write_atomic(&out.join("dataset_tasks.csv"), collected.tasks_csv.as_bytes())?;
+    // Training reads the file, as a separate training step would.
+    let (data, _) = suffice::data::Dataset::from_safetensors(out.join("dataset.safetensors"))?;
     let (train_set, held_out) = data.split(0.1, s.seed)?;
     stage(
         verbose,
