@@ -1,56 +1,55 @@
-//! The paper's normalized-error example (Eq. 5) on generated data.
+//! The paper's normalized-error example (Eq. 5) on generated data, read from specs.
 //!
-//! Labels span four orders of magnitude, a third of them below δ = 0.1. Two copies of the
-//! paper's network are trained from the same seed: one unconstrained (Eq. 1,
-//! `min E‖φ − f‖`), one sufficiently accurate (Eq. 5,
-//! `min E[‖φ − f‖/‖f‖ · I_K]  s.t.  E[‖φ − f‖ · I_K^C] ≤ ε`, `K = {‖f‖ ≥ δ}`, δ = ε = 0.1).
-//! The error distribution per label-magnitude bin is printed for both, on held-out data.
+//! Labels span four orders of magnitude, a third of them below δ = 0.1. Three copies of
+//! the paper's network are trained from the same seed, each from its spec in
+//! `constraints/`: `unconstrained.toml` (Eq. 1, `min E‖φ − f‖`), `normalized_error.toml`
+//! (Eq. 5, `min E[‖φ − f‖/‖f‖ · I_K]  s.t.  E[‖φ − f‖ · I_K^C] ≤ ε`, `K = {‖f‖ ≥ δ}`,
+//! δ = ε = 0.1) and `normalized_error_tight.toml` (ε = 0.01). The error distribution per
+//! label-magnitude bin is printed for all three, on held-out data.
 //!
 //! Run: `cargo run --release --example normalized_error [-- --quick]`
 
 use candle_core::Device;
 use candle_nn::VarMap;
-use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
 use suffice::prelude::*;
 use suffice::solver::{CsvLog, Progress};
+use suffice::spec::schema::DataSpec;
+use suffice::spec::{Experiment, Registry};
 
-/// What one run of the example does.
+/// What one run of the example does: three specs, and overrides that make the same
+/// pipeline small.
 #[derive(Clone, Debug)]
 pub struct Settings {
-    /// Samples generated (a fifth are held out).
-    pub samples: usize,
-    /// Solver steps per model.
-    pub steps: u64,
-    /// Mini-batch size.
-    pub batch: usize,
-    /// Hidden widths.
-    pub hidden: Vec<usize>,
-    /// δ of `K = {‖f‖ ≥ δ}`.
-    pub delta: f64,
-    /// ε of the constraint.
-    pub epsilon: f64,
-    /// Dual step size.
-    pub dual_lr: f64,
-    /// Seed of data, initialisation and batches.
-    pub seed: u64,
+    /// Eq. 1 baseline spec.
+    pub unconstrained: PathBuf,
+    /// Eq. 5 spec at the paper's ε.
+    pub constrained: PathBuf,
+    /// Eq. 5 spec at a tenth of it.
+    pub tight: PathBuf,
+    /// Override of the number of generated samples.
+    pub samples: Option<usize>,
+    /// Override of the step count.
+    pub steps: Option<u64>,
+    /// Override of the hidden widths.
+    pub hidden: Option<Vec<usize>>,
     /// Where histories and per-sample errors are written (none when `None`).
-    pub out: Option<std::path::PathBuf>,
+    pub out: Option<PathBuf>,
     /// Print progress lines.
     pub verbose: bool,
 }
 
 impl Settings {
-    /// The example as documented.
+    /// The example as the specs say.
     pub fn full() -> Self {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints");
         Settings {
-            samples: 20_000,
-            steps: 6_000,
-            batch: 256,
-            hidden: vec![128, 128],
-            delta: 0.1,
-            epsilon: 0.1,
-            dual_lr: 0.05,
-            seed: 7,
+            unconstrained: dir.join("unconstrained.toml"),
+            constrained: dir.join("normalized_error.toml"),
+            tight: dir.join("normalized_error_tight.toml"),
+            samples: None,
+            steps: None,
+            hidden: None,
             out: Some("target/suffice/normalized_error".into()),
             verbose: true,
         }
@@ -59,9 +58,9 @@ impl Settings {
     /// A small run of the same pipeline, for tests.
     pub fn quick() -> Self {
         Settings {
-            samples: 4_000,
-            steps: 800,
-            hidden: vec![64, 64],
+            samples: Some(4_000),
+            steps: Some(800),
+            hidden: Some(vec![64, 64]),
             out: None,
             verbose: false,
             ..Self::full()
@@ -69,52 +68,16 @@ impl Settings {
     }
 }
 
-/// `f(s, a)`: a smooth 3-vector whose norm is `10^(1.5 s0 + 0.5 a − 0.5)`, from 0.003 to 30.
-pub fn truth(s: [f64; 2], a: f64) -> [f32; 3] {
-    let magnitude = 10f64.powf(1.5 * s[0] + 0.5 * a - 0.5);
-    let d = [
-        (PI * s[1]).cos() + 0.5 * a,
-        (PI * s[1]).sin() - 0.3 * s[0],
-        0.8 * a * s[0] + 0.2,
-    ];
-    let n = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-    [
-        (magnitude * d[0] / n) as f32,
-        (magnitude * d[1] / n) as f32,
-        (magnitude * d[2] / n) as f32,
-    ]
-}
-
-/// The generated data set: states in `[−1, 1]²`, actions in `[−1, 1]`.
+/// The generated data set: `suffice::data::synthetic::multiscale`, labels from 0.003 to 30.
 pub fn generate(n: usize, seed: u64) -> Result<Dataset> {
-    let mut rng = Rng::seed_from(seed);
-    let (mut s, mut a, mut f) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    for _ in 0..n {
-        let st = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
-        let ac = rng.uniform(-1.0, 1.0);
-        s.push([st[0] as f32, st[1] as f32]);
-        a.push([ac as f32]);
-        f.push(truth(st, ac));
-    }
-    Dataset::from_rows(&s, &a, &f)
-}
-
-/// The sufficiently accurate problem of Eq. 5.
-pub fn eq5(delta: f64, epsilon: f64) -> Result<ConstrainedProblem> {
-    let k = norm_at_least(Block::Target, delta)?;
-    ConstrainedProblem::builder()
-        .objective(NormalizedError::new(), k)
-        .constraint("small_label_error", ErrorNorm, k.not(), epsilon)
-        .build()
+    suffice::data::synthetic::multiscale(n, seed)
 }
 
 /// One trained model's numbers.
 #[derive(Clone, Debug)]
 pub struct Trained {
+    /// The tolerance of its constraint, if it has one.
+    pub epsilon: Option<f64>,
     /// The training report.
     pub report: Report,
     /// Per held-out sample: `(‖f‖, ‖φ − f‖)`.
@@ -140,39 +103,35 @@ pub struct Outcome {
 
 fn train(
     name: &str,
-    problem: ConstrainedProblem,
-    train: &Dataset,
-    held_out: &Dataset,
+    exp: &Experiment,
+    score: &ConstrainedProblem,
+    data: (&Dataset, &Dataset),
     s: &Settings,
 ) -> Result<Trained> {
+    let (train, held_out) = data;
+    let spec = exp.spec();
     let dev = Device::Cpu;
     let varmap = VarMap::new();
-    let cfg = MlpConfig {
-        input: 3,
-        hidden: s.hidden.clone(),
-        output: 3,
-        activation: Activation::Prelu,
-    };
-    let model = Mlp::seeded(&cfg, &varmap, "net", s.seed, &dev)?;
+    let mut cfg = exp.mlp_config(train);
+    if let Some(h) = &s.hidden {
+        cfg.hidden = h.clone();
+    }
+    let model = Mlp::seeded(&cfg, &varmap, "net", spec.solver.seed, &dev)?;
     let mut learning = ModelLearning::new(
-        problem,
+        exp.problem().clone(),
         model,
         varmap.all_vars(),
         train.clone(),
-        s.batch,
-        s.seed,
+        spec.solver.batch_size,
+        spec.solver.seed,
         &dev,
     )?;
-    let mut solver = PrimalDualConfig {
-        primal: PrimalConfig::adam(1e-3),
-        dual: DualConfig::GradientAscent { lr: s.dual_lr },
-        ..Default::default()
-    }
-    .build()?;
+    let mut solver = exp.solver().build()?;
+    let steps = s.steps.or(spec.solver.steps).unwrap_or(1000);
     let mut history = History::default();
-    let mut progress = Progress::every(s.steps.div_ceil(10).max(1), format!("[{name}]"));
+    let mut progress = Progress::every(steps.div_ceil(10).max(1), format!("[{name}]"));
     let mut trainer = Trainer::new(&mut learning, &mut solver)
-        .max_steps(s.steps)
+        .max_steps(steps)
         .observe(&mut history);
     if s.verbose {
         trainer = trainer.observe(&mut progress);
@@ -188,10 +147,11 @@ fn train(
 
     let pred = learning.predict(held_out)?;
     let target = held_out.table(Block::Target);
+    let d = target.dim();
     let errors = (0..held_out.len())
         .map(|i| {
             let f = target.row(i);
-            let p = &pred[3 * i..3 * i + 3];
+            let p = &pred[d * i..d * (i + 1)];
             let norm = f.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
             let err = f
                 .iter()
@@ -204,16 +164,17 @@ fn train(
         .collect();
     // Score every model on the Eq. 5 quantities, whatever it was trained for.
     let scorer = ModelLearning::new(
-        eq5(s.delta, s.epsilon)?,
+        score.clone(),
         learning.into_model(),
         varmap.all_vars(),
         held_out.clone(),
-        s.batch,
+        1,
         0,
         &dev,
     )?;
     let (held_out_objective, c) = scorer.evaluate_on(held_out)?;
     Ok(Trained {
+        epsilon: exp.problem().constraints().first().map(|c| c.epsilon),
         report,
         errors,
         held_out_constraint: c[0],
@@ -222,31 +183,24 @@ fn train(
     })
 }
 
-/// Generates the data and trains both models.
+/// Loads the specs, makes the data and trains the three models.
 pub fn run(s: &Settings) -> Result<Outcome> {
-    let data = generate(s.samples, s.seed)?;
-    let (train_set, held_out) = data.split(0.2, s.seed)?;
-    let unconstrained = train(
-        "unconstrained",
-        ConstrainedProblem::unconstrained(ErrorNorm, everywhere()),
-        &train_set,
-        &held_out,
-        s,
-    )?;
-    let constrained = train(
-        "constrained",
-        eq5(s.delta, s.epsilon)?,
-        &train_set,
-        &held_out,
-        s,
-    )?;
-    let tight = train(
-        "tight",
-        eq5(s.delta, s.epsilon / 10.0)?,
-        &train_set,
-        &held_out,
-        s,
-    )?;
+    let registry = Registry::default();
+    let unc = Experiment::load(&s.unconstrained, &registry)?;
+    let con = Experiment::load(&s.constrained, &registry)?;
+    let tight = Experiment::load(&s.tight, &registry)?;
+    let (train_set, held_out) = match (s.samples, &con.spec().data) {
+        (Some(n), DataSpec::Generated { seed, held_out, .. }) => {
+            generate(n, *seed)?.split(*held_out, con.spec().solver.seed)?
+        }
+        _ => con.load_data()?,
+    };
+    // Every model is scored on the Eq. 5 quantities of the paper's spec.
+    let score = con.problem();
+    let data = (&train_set, &held_out);
+    let unconstrained = train("unconstrained", &unc, score, data, s)?;
+    let constrained = train("constrained", &con, score, data, s)?;
+    let tight = train("tight", &tight, score, data, s)?;
     if let Some(out) = &s.out {
         let mut csv =
             String::from("label_norm,error_unconstrained,error_constrained,error_tight\n");
@@ -290,24 +244,21 @@ pub fn bins(errors: &[(f64, f64)]) -> Vec<(f64, usize, f64, f64, f64)> {
     out
 }
 
-fn print(o: &Outcome, s: &Settings) {
+fn print(o: &Outcome) {
+    let eps = |t: &Trained| {
+        t.epsilon
+            .map_or("Eq. 1".to_string(), |e| format!("Eq. 5, ε = {e}"))
+    };
     let models = [
-        ("unconstrained (Eq. 1)".to_string(), &o.unconstrained, None),
         (
-            format!("Eq. 5, ε = {}", s.epsilon),
-            &o.constrained,
-            Some(s.epsilon),
+            format!("unconstrained ({})", eps(&o.unconstrained)),
+            &o.unconstrained,
+            o.unconstrained.epsilon,
         ),
-        (
-            format!("Eq. 5, ε = {}", s.epsilon / 10.0),
-            &o.tight,
-            Some(s.epsilon / 10.0),
-        ),
+        (eps(&o.constrained), &o.constrained, o.constrained.epsilon),
+        (eps(&o.tight), &o.tight, o.tight.epsilon),
     ];
-    println!(
-        "held-out error per label-magnitude bin (δ = {}); err = ‖φ − f‖, rel = err/‖f‖",
-        s.delta
-    );
+    println!("held-out error per label-magnitude bin; err = ‖φ − f‖, rel = err/‖f‖");
     let mut head = format!("{:>14} {:>5}", "", "");
     let mut cols = format!("{:>14} {:>5}", "‖f‖ in", "n");
     for (name, _, _) in &models {
@@ -355,7 +306,7 @@ fn main() -> Result<()> {
     };
     let started = std::time::Instant::now();
     let outcome = run(&s)?;
-    print(&outcome, &s);
+    print(&outcome);
     println!("{:.1}s", started.elapsed().as_secs_f64());
     if let Some(out) = &s.out {
         println!("histories and per-sample errors in {}", out.display());

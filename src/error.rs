@@ -53,6 +53,21 @@ pub enum Error {
         reason: String,
     },
 
+    /// An experiment spec is malformed or invalid.
+    #[error("{}:{line}:{column}: `{field}`: {message}", file.display())]
+    Spec {
+        /// The spec file.
+        file: PathBuf,
+        /// 1-based line of the offending value (or of the table that lacks it).
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// The field, as a path: `problem.constraints[0].epsilon`.
+        field: String,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+
     /// Training produced a NaN or an infinity.
     #[error("non-finite {quantity} at step {step}")]
     NonFinite {

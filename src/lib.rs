@@ -1,5 +1,6 @@
 #![doc = include_str!("../README.md")]
 
+pub mod checkpoint;
 pub mod control;
 pub mod data;
 pub mod error;
@@ -11,5 +12,6 @@ pub mod problem;
 pub mod region;
 pub mod rng;
 pub mod solver;
+pub mod spec;
 
 pub use error::{Error, Result};

@@ -153,6 +153,20 @@ impl ConstrainedProblem {
         }
     }
 
+    /// A problem from already-checked parts (the spec loader checks them with their
+    /// field paths).
+    pub(crate) fn from_parts(
+        objective: Term,
+        constraints: Vec<Constraint>,
+        estimator: Estimator,
+    ) -> Self {
+        ConstrainedProblem {
+            objective,
+            constraints,
+            estimator,
+        }
+    }
+
     /// The objective term.
     pub fn objective(&self) -> &Term {
         &self.objective
@@ -233,6 +247,18 @@ impl ConstrainedProblem {
 pub struct Totals {
     sums: Vec<(f64, f64)>,
     rows: usize,
+}
+
+impl Totals {
+    /// Rows seen.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Per term (objective first, then each constraint): `(Σ h·I_K, Σ I_K)`.
+    pub fn sums(&self) -> &[(f64, f64)] {
+        &self.sums
+    }
 }
 
 /// Builder for [`ConstrainedProblem`]; [`ProblemBuilder::build`] validates it.

@@ -11,7 +11,13 @@ mod example;
 fn constrained_models_meet_their_constraints_on_held_out_data() {
     let s = example::Settings::quick();
     let o = example::run(&s).expect("example runs");
-    for (t, eps) in [(&o.constrained, s.epsilon), (&o.tight, s.epsilon / 10.0)] {
+    let (paper_eps, tight_eps) = (o.constrained.epsilon.unwrap(), o.tight.epsilon.unwrap());
+    assert_eq!(
+        (paper_eps, tight_eps),
+        (0.1, 0.01),
+        "the specs in constraints/ set ε"
+    );
+    for (t, eps) in [(&o.constrained, paper_eps), (&o.tight, tight_eps)] {
         let c = &t.report.constraints[0];
         eprintln!(
             "ε = {eps}: train {:.5}, held-out {:.5}, λ = {:.4}",
@@ -29,17 +35,17 @@ fn constrained_models_meet_their_constraints_on_held_out_data() {
     // At the paper's ε the constraint is slack and the small-label error sits far above
     // the tight ε; so the tight constraint must bind, which shows in its multiplier.
     assert!(o.tight.report.constraints[0].lambda > 0.0);
-    assert!(o.constrained.held_out_constraint > s.epsilon / 10.0);
+    assert!(o.constrained.held_out_constraint > tight_eps);
     // The unconstrained run has no constraint and its history records every step.
     assert!(o.unconstrained.report.constraints.is_empty());
-    assert_eq!(o.unconstrained.history.records.len() as u64, s.steps);
+    assert_eq!(Some(o.unconstrained.history.records.len() as u64), s.steps);
 }
 
 #[test]
 fn same_seed_same_history() {
     let s = example::Settings {
-        samples: 1000,
-        steps: 60,
+        samples: Some(1000),
+        steps: Some(60),
         ..example::Settings::quick()
     };
     let a = example::run(&s).expect("runs");

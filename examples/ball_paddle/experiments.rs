@@ -107,7 +107,11 @@ pub struct Collected {
 
 /// Runs the controller on the faulty analytic model, with a little exploration noise,
 /// until `minutes` of flight have been simulated.
-pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -> Result<Collected> {
+pub fn collect(
+    physics: &Physics,
+    s: &Settings,
+    mut progress: impl FnMut(f64),
+) -> Result<Collected> {
     let model = Analytic {
         alpha: physics.restitution,
         roll_error: s.roll_error,
@@ -160,7 +164,12 @@ pub fn collect(physics: &Physics, s: &Settings, mut progress: impl FnMut(f64)) -
         table(&ACTION, &rows_a)?,
         table(&TARGET, &rows_f)?,
     )?;
-    Ok(Collected { data, tasks_csv, episodes, failures })
+    Ok(Collected {
+        data,
+        tasks_csv,
+        episodes,
+        failures,
+    })
 }
 
 /// Which network.

@@ -125,8 +125,13 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ("episodes".to_string(), episodes.to_string()),
         ("failed_episodes".to_string(), failures.to_string()),
     ]);
-    collected.data.save_safetensors(out.join("dataset.safetensors"), &meta)?;
-    write_atomic(&out.join("dataset_tasks.csv"), collected.tasks_csv.as_bytes())?;
+    collected
+        .data
+        .save_safetensors(out.join("dataset.safetensors"), &meta)?;
+    write_atomic(
+        &out.join("dataset_tasks.csv"),
+        collected.tasks_csv.as_bytes(),
+    )?;
     // Training reads the file, as a separate training step would.
     let (data, _) = suffice::data::Dataset::from_safetensors(out.join("dataset.safetensors"))?;
     let (train_set, held_out) = data.split(0.1, s.seed)?;

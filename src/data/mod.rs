@@ -7,6 +7,7 @@
 mod batch;
 mod csv;
 mod safetensors_io;
+pub mod synthetic;
 
 pub use batch::{Batch, Sampler};
 pub use csv::Columns;

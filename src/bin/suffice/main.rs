@@ -1,0 +1,290 @@
+//! `suffice`: check, train and evaluate constrained-learning runs declared in TOML specs.
+
+mod plot;
+
+use candle_core::Device;
+use candle_nn::VarMap;
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use suffice::prelude::*;
+use suffice::problem::Totals;
+use suffice::solver::{CsvLog, RunInfo};
+use suffice::spec::{Experiment, Registry};
+
+#[derive(Parser)]
+#[command(
+    name = "suffice",
+    version,
+    about = "Sufficiently accurate model learning from TOML specs"
+)]
+struct Cli {
+    /// Print nothing but errors (and the JSON, with --json).
+    #[arg(long, global = true)]
+    quiet: bool,
+    /// Print results as JSON on stdout.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate specs: schema, values, registered names.
+    Check {
+        /// Spec files.
+        #[arg(required = true)]
+        specs: Vec<PathBuf>,
+    },
+    /// Train the spec's model on its data; write checkpoint, metrics, report and plot.
+    Train {
+        /// The spec.
+        spec: PathBuf,
+        /// Output folder (default: the spec's `outputs.dir`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Report errors per region of a trained model on the spec's data.
+    Eval {
+        /// The spec.
+        spec: PathBuf,
+        /// A checkpoint written by `suffice train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let registry = Registry::default();
+    let result = match &cli.command {
+        Command::Check { specs } => check(&cli, specs, &registry),
+        Command::Train { spec, out } => train(&cli, spec, out.as_deref(), &registry),
+        Command::Eval { spec, checkpoint } => eval(&cli, spec, checkpoint, &registry),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn json(v: &serde_json::Value) {
+    println!(
+        "{}",
+        serde_json::to_string_pretty(v).unwrap_or_else(|_| "null".into())
+    );
+}
+
+fn check(cli: &Cli, specs: &[PathBuf], registry: &Registry) -> Result<ExitCode> {
+    let mut results = Vec::new();
+    let mut failed = 0;
+    for path in specs {
+        match Experiment::load(path, registry) {
+            Ok(exp) => {
+                if !cli.quiet && !cli.json {
+                    println!(
+                        "ok    {} ({} constraints)",
+                        path.display(),
+                        exp.problem().constraints().len()
+                    );
+                }
+                results.push(serde_json::json!({"spec": path, "ok": true}));
+            }
+            Err(e) => {
+                failed += 1;
+                if !cli.json {
+                    eprintln!("error {e}");
+                }
+                results
+                    .push(serde_json::json!({"spec": path, "ok": false, "error": e.to_string()}));
+            }
+        }
+    }
+    if cli.json {
+        json(&serde_json::Value::Array(results));
+    }
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// A progress bar as an observer.
+struct Bar(Option<ProgressBar>);
+
+impl Observer for Bar {
+    fn start(&mut self, info: &RunInfo) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.set_length(info.max_steps);
+        }
+        Ok(())
+    }
+    fn observe(&mut self, r: &StepRecord) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.set_position(r.step);
+            if r.step % 50 == 0 {
+                b.set_message(format!("objective {:.4e} λ {:.3?}", r.objective, r.lambda));
+            }
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _: &Report) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.finish_and_clear();
+        }
+        Ok(())
+    }
+}
+
+fn train(cli: &Cli, spec: &Path, out: Option<&Path>, registry: &Registry) -> Result<ExitCode> {
+    let exp = Experiment::load(spec, registry)?;
+    let s = exp.spec();
+    let out = out
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| s.outputs.dir.join(&s.name));
+    let dev = Device::Cpu;
+    let (train_set, held_out) = exp.load_data()?;
+    let varmap = VarMap::new();
+    let model = exp.build_model(&train_set, &varmap, &dev)?;
+    let mut learning = ModelLearning::new(
+        exp.problem().clone(),
+        model,
+        varmap.all_vars(),
+        train_set,
+        s.solver.batch_size,
+        s.solver.seed,
+        &dev,
+    )?;
+    let mut solver = exp.solver().build()?;
+    let mut history = History::default();
+    let mut metrics = CsvLog::new(out.join("metrics.csv"));
+    let bar = (!cli.quiet && !cli.json).then(|| {
+        let b = ProgressBar::new(0);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} steps  {elapsed_precise} eta {eta}  {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let mut bar = Bar(bar);
+    let mut trainer = Trainer::new(&mut learning, &mut solver)
+        .observe(&mut history)
+        .observe(&mut bar);
+    if s.outputs.metrics {
+        trainer = trainer.observe(&mut metrics);
+    }
+    trainer = match (s.solver.steps, s.solver.epochs) {
+        (Some(n), _) => trainer.max_steps(n),
+        (None, Some(e)) => trainer.max_epochs(e),
+        (None, None) => trainer.max_steps(1),
+    };
+    let report = trainer.run()?;
+    let held = (!held_out.is_empty())
+        .then(|| learning.evaluate_on(&held_out))
+        .transpose()?;
+    if s.outputs.checkpoint {
+        suffice::checkpoint::save(
+            &out.join("checkpoint.safetensors"),
+            &varmap,
+            &solver,
+            Some(learning.sampler()),
+        )?;
+    }
+    let mut doc = serde_json::json!({ "spec": spec, "out": out, "report": report });
+    if let Some((objective, constraints)) = &held {
+        doc["held_out"] = serde_json::json!({ "objective": objective, "constraints": constraints });
+    }
+    let text =
+        serde_json::to_string_pretty(&doc).map_err(|e| Error::invalid("report", e.to_string()))?;
+    suffice::io::write_atomic(&out.join("report.json"), text.as_bytes())?;
+    suffice::io::write_atomic(&out.join("report.txt"), report.to_string().as_bytes())?;
+    if s.outputs.plot {
+        plot::training_curve(&out.join("training.png"), &history)?;
+    }
+    if cli.json {
+        json(&doc);
+    } else if !cli.quiet {
+        print!("{report}");
+        if let Some((objective, constraints)) = held {
+            println!("held out: objective {objective:.6}, constraints {constraints:.6?}");
+        }
+        println!("outputs in {}", out.display());
+    }
+    Ok(if report.feasible() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Result<ExitCode> {
+    let exp = Experiment::load(spec, registry)?;
+    let dev = Device::Cpu;
+    let (train_set, held_out) = exp.load_data()?;
+    let data = if held_out.is_empty() {
+        train_set
+    } else {
+        held_out
+    };
+    let varmap = VarMap::new();
+    let model = exp.build_model(&data, &varmap, &dev)?;
+    suffice::checkpoint::load_weights(checkpoint, &varmap)?;
+    let problem = exp.problem();
+    let mut totals = Totals::default();
+    for batch in data.chunks(8192, &dev) {
+        let batch = batch?;
+        let pred = candle_nn::Module::forward(&model, batch.input())?;
+        problem.accumulate(&pred, &batch, &mut totals)?;
+    }
+    let (objective, values) = problem.finish(&totals);
+    let n = totals.rows().max(1) as f64;
+    let mut rows = Vec::new();
+    let terms = std::iter::once(("objective".to_string(), problem.objective(), None)).chain(
+        problem
+            .constraints()
+            .iter()
+            .map(|c| (c.name.clone(), &c.term, Some(c.epsilon))),
+    );
+    for ((name, term, eps), (i, &(sum, count))) in terms.zip(totals.sums().iter().enumerate()) {
+        let value = if i == 0 { objective } else { values[i - 1] };
+        rows.push(serde_json::json!({
+            "term": name,
+            "function": term.function.describe(),
+            "region": term.region.describe(),
+            "fraction_in_region": count / n,
+            "mean_in_region": if count > 0.0 { sum / count } else { 0.0 },
+            "value": value,
+            "epsilon": eps,
+            "satisfied": eps.map(|e| value <= e),
+        }));
+    }
+    let doc = serde_json::json!({ "spec": spec, "checkpoint": checkpoint, "rows": data.len(), "terms": rows });
+    if cli.json {
+        json(&doc);
+    } else if !cli.quiet {
+        println!("{} rows of {}", data.len(), data.origin());
+        for r in &rows {
+            println!(
+                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {:.6}  value {:.6}{}",
+                r["term"].as_str().unwrap_or(""),
+                r["function"].as_str().unwrap_or(""),
+                r["region"].as_str().unwrap_or(""),
+                100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0),
+                r["mean_in_region"].as_f64().unwrap_or(0.0),
+                r["value"].as_f64().unwrap_or(0.0),
+                r["epsilon"]
+                    .as_f64()
+                    .map_or(String::new(), |e| format!("  (ε = {e})")),
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,459 @@
+//! TOML experiment specs: a whole constrained-learning run declared in one file.
+//!
+//! [`Experiment::load`] parses a spec ([`schema::Spec`]), checks every field and builds
+//! the library's types. Every error is an [`Error::Spec`] with the file, line, column and
+//! field. The schema is documented in `constraints/README.md`.
+//!
+//! ```
+//! use suffice::spec::{Experiment, Registry};
+//! let text = r#"
+//! name = "demo"
+//! [data]
+//! kind = "generated"
+//! generator = "multiscale"
+//! samples = 100
+//! [model]
+//! hidden = [16]
+//! [problem.objective]
+//! function = { kind = "error_norm" }
+//! [solver]
+//! primal = { kind = "adam", lr = 1e-3 }
+//! batch_size = 32
+//! steps = 10
+//! "#;
+//! let exp = Experiment::parse(text, "demo.toml".as_ref(), &Registry::default())?;
+//! assert_eq!(exp.problem().constraints().len(), 0);
+//! let bad = text.replace("lr = 1e-3", "lr = -1");
+//! let err = Experiment::parse(&bad, "demo.toml".as_ref(), &Registry::default()).unwrap_err();
+//! assert!(err.to_string().starts_with("demo.toml:12:"), "{err}");
+//! # Ok::<(), suffice::Error>(())
+//! ```
+
+mod locate;
+mod registry;
+pub mod schema;
+
+pub use registry::{Base, Registry};
+pub use schema::Spec;
+
+use crate::data::{Columns, Dataset};
+use crate::error::{Error, Result};
+use crate::function::{ErrorNorm, Huber, NormalizedError, SharedFn, SquaredError};
+use crate::model::{BoxModel, Mlp, MlpConfig, Residual};
+use crate::problem::{ConstrainedProblem, Constraint, Term};
+use crate::region::{self, And, Not, Or, SharedRegion};
+use crate::solver::PrimalDualConfig;
+use candle_core::Device;
+use candle_nn::VarMap;
+use schema::{DataSpec, FunctionSpec, RegionSpec};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A checked spec and the library objects built from it.
+pub struct Experiment {
+    spec: Spec,
+    file: PathBuf,
+    problem: ConstrainedProblem,
+    solver: PrimalDualConfig,
+    base: Option<Base>,
+    registry: Registry,
+}
+
+/// A field path and what is wrong with it, before it is located in the text.
+struct Bad(String, String);
+
+type Check<T> = std::result::Result<T, Bad>;
+
+fn bad(field: impl Into<String>, message: impl Into<String>) -> Bad {
+    Bad(field.into(), message.into())
+}
+
+fn lib(field: &str, e: Error) -> Bad {
+    match e {
+        Error::InvalidParameter { reason, .. } => bad(field, reason),
+        other => bad(field, other.to_string()),
+    }
+}
+
+fn positive(field: &str, v: f64) -> Check<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(bad(field, format!("expected a finite number > 0, got {v}")))
+    }
+}
+
+fn region(spec: &RegionSpec, at: &str, reg: &Registry) -> Check<SharedRegion> {
+    Ok(match spec {
+        RegionSpec::Everywhere => Arc::new(region::everywhere()),
+        RegionSpec::NormAtLeast { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            Arc::new(
+                region::norm_at_least(*block, *delta)
+                    .map_err(|e| lib(&format!("{at}.delta"), e))?,
+            )
+        }
+        RegionSpec::NormBelow { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            Arc::new(
+                region::norm_below(*block, *delta).map_err(|e| lib(&format!("{at}.delta"), e))?,
+            )
+        }
+        RegionSpec::Box {
+            block,
+            lower,
+            upper,
+        } => Arc::new(
+            region::in_box(*block, lower.clone(), upper.clone())
+                .map_err(|e| lib(&format!("{at}.upper"), e))?,
+        ),
+        RegionSpec::HalfSpace {
+            block,
+            normal,
+            offset,
+        } => Arc::new(
+            region::half_space(*block, normal.clone(), *offset)
+                .map_err(|e| lib(&format!("{at}.normal"), e))?,
+        ),
+        RegionSpec::And { regions } | RegionSpec::Or { regions } => {
+            if regions.is_empty() {
+                return Err(bad(format!("{at}.regions"), "expected at least one region"));
+            }
+            let parts = regions
+                .iter()
+                .enumerate()
+                .map(|(i, r)| region(r, &format!("{at}.regions[{i}]"), reg))
+                .collect::<Check<Vec<_>>>()?;
+            if matches!(spec, RegionSpec::And { .. }) {
+                Arc::new(And(parts))
+            } else {
+                Arc::new(Or(parts))
+            }
+        }
+        RegionSpec::Not { region: inner } => {
+            Arc::new(Not(region(inner, &format!("{at}.region"), reg)?))
+        }
+        RegionSpec::Custom { name } => {
+            reg.region(name).map_err(|m| bad(format!("{at}.name"), m))?
+        }
+    })
+}
+
+fn function(spec: &FunctionSpec, at: &str, reg: &Registry) -> Check<SharedFn> {
+    Ok(match spec {
+        FunctionSpec::ErrorNorm => Arc::new(ErrorNorm),
+        FunctionSpec::SquaredError => Arc::new(SquaredError),
+        FunctionSpec::NormalizedError { floor } => Arc::new(
+            NormalizedError::with_floor(*floor).map_err(|e| lib(&format!("{at}.floor"), e))?,
+        ),
+        FunctionSpec::Huber { delta } => {
+            Arc::new(Huber::new(*delta).map_err(|e| lib(&format!("{at}.delta"), e))?)
+        }
+        FunctionSpec::Custom { name } => reg
+            .function(name)
+            .map_err(|m| bad(format!("{at}.name"), m))?,
+    })
+}
+
+fn held_out(spec: &DataSpec) -> f64 {
+    match spec {
+        DataSpec::Csv { held_out, .. }
+        | DataSpec::Safetensors { held_out, .. }
+        | DataSpec::Generated { held_out, .. } => *held_out,
+    }
+}
+
+fn check(
+    spec: &Spec,
+    reg: &Registry,
+) -> Check<(ConstrainedProblem, PrimalDualConfig, Option<Base>)> {
+    if spec.name.trim().is_empty() {
+        return Err(bad("name", "expected a non-empty name"));
+    }
+    let h = held_out(&spec.data);
+    if !(0.0..1.0).contains(&h) {
+        return Err(bad(
+            "data.held_out",
+            format!("expected a fraction in [0, 1), got {h}"),
+        ));
+    }
+    match &spec.data {
+        DataSpec::Csv { target, .. } if target.is_empty() => {
+            return Err(bad("data.target", "expected at least one column"));
+        }
+        DataSpec::Generated { samples: 0, .. } => {
+            return Err(bad("data.samples", "expected at least 1 sample"));
+        }
+        DataSpec::Generated { generator, .. } => {
+            reg.generator(generator)
+                .map_err(|m| bad("data.generator", m))?;
+        }
+        _ => {}
+    }
+    if spec.model.hidden.is_empty() {
+        return Err(bad("model.hidden", "expected at least one hidden layer"));
+    }
+    if let Some(i) = spec.model.hidden.iter().position(|&w| w == 0) {
+        return Err(bad(
+            format!("model.hidden[{i}]"),
+            "expected a width of at least 1",
+        ));
+    }
+    let base = match &spec.model.residual {
+        Some(name) => Some(reg.base(name).map_err(|m| bad("model.residual", m))?),
+        None => None,
+    };
+
+    let p = &spec.problem;
+    let objective = Term {
+        function: function(&p.objective.function, "problem.objective.function", reg)?,
+        region: region(&p.objective.region, "problem.objective.region", reg)?,
+    };
+    let mut constraints = Vec::with_capacity(p.constraints.len());
+    for (i, c) in p.constraints.iter().enumerate() {
+        let at = format!("problem.constraints[{i}]");
+        if c.name.trim().is_empty() {
+            return Err(bad(format!("{at}.name"), "expected a non-empty name"));
+        }
+        if p.constraints[..i].iter().any(|d| d.name == c.name) {
+            return Err(bad(
+                format!("{at}.name"),
+                format!("`{}` names two constraints", c.name),
+            ));
+        }
+        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
+            return Err(bad(
+                format!("{at}.epsilon"),
+                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
+            ));
+        }
+        constraints.push(Constraint {
+            name: c.name.clone(),
+            term: Term {
+                function: function(&c.function, &format!("{at}.function"), reg)?,
+                region: region(&c.region, &format!("{at}.region"), reg)?,
+            },
+            epsilon: c.epsilon,
+        });
+    }
+    let problem = ConstrainedProblem::from_parts(objective, constraints, p.estimator);
+
+    let s = &spec.solver;
+    let solver = PrimalDualConfig {
+        primal: s.primal.clone(),
+        dual: s.dual.clone(),
+        lambda0: s.lambda0,
+        order: s.order,
+    };
+    solver.build().map_err(|e| match e {
+        Error::InvalidParameter { name, reason } => bad(format!("solver.{name}"), reason),
+        other => bad("solver", other.to_string()),
+    })?;
+    if s.batch_size == 0 {
+        return Err(bad("solver.batch_size", "expected at least 1"));
+    }
+    match (s.steps, s.epochs) {
+        (None, None) => return Err(bad("solver.steps", "expected `steps` or `epochs`")),
+        (Some(_), Some(_)) => {
+            return Err(bad("solver.epochs", "give `steps` or `epochs`, not both"));
+        }
+        (Some(0), _) => return Err(bad("solver.steps", "expected at least 1")),
+        (_, Some(0)) => return Err(bad("solver.epochs", "expected at least 1")),
+        _ => {}
+    }
+    Ok((problem, solver, base))
+}
+
+/// The key that the value at `offset` belongs to: the last `key =` before it on its line.
+fn key_before(text: &str, offset: usize) -> Option<String> {
+    let offset = locate::floor_char(text, offset);
+    let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1); // '\n' is one byte
+    let before = &text[line_start..offset];
+    let eq = before.rfind('=')?;
+    let key = before[..eq].trim_end();
+    let start = key
+        .char_indices()
+        .rev()
+        .find(|&(_, c)| !(c.is_alphanumeric() || c == '_' || c == '-' || c == '.'))
+        .map_or(0, |(i, c)| i + c.len_utf8());
+    let key = &key[start..];
+    (!key.is_empty()).then(|| key.to_string())
+}
+
+impl Experiment {
+    /// Reads, parses and checks a spec file.
+    pub fn load(path: impl AsRef<Path>, registry: &Registry) -> Result<Self> {
+        let path = path.as_ref();
+        let text = crate::io::read_text(path)?;
+        Self::parse(&text, path, registry)
+    }
+
+    /// Parses and checks spec text; `file` names it in errors and anchors relative paths.
+    pub fn parse(text: &str, file: &Path, registry: &Registry) -> Result<Self> {
+        let spec: Spec = toml::from_str(text).map_err(|e| {
+            let mut offset = e.span().map_or(0, |s| s.start);
+            // Errors inside tagged enums come with the span of the whole table: point at the
+            // token the message names (`-3`, `label`, `regions`) within it instead.
+            if let (Some(span), Some(token)) = (e.span(), e.message().split('`').nth(1)) {
+                // The span may be just the table's header: look on to the next header.
+                let rest = text.get(span.start..).unwrap_or("");
+                let end = rest
+                    .get(1..)
+                    .and_then(|r| r.find("\n["))
+                    .map_or(rest.len(), |i| i + 1)
+                    .max(span.len());
+                if let Some(inner) = rest.get(..end.min(rest.len())).and_then(|t| t.find(token)) {
+                    offset = span.start + inner;
+                }
+            }
+            let (line, column) = locate::line_col(text, offset);
+            let is_key = |k: &str| {
+                !k.is_empty()
+                    && k.len() < 60
+                    && k.chars()
+                        .all(|c| c.is_alphanumeric() || c == '_' || c == '-' || c == '.')
+            };
+            let word: String = text[locate::floor_char(text, offset)..]
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == '-' || *c == '.')
+                .collect();
+            let unknown_key =
+                e.message().starts_with("unknown field") || e.message().contains("missing field");
+            let field = if unknown_key && is_key(&word) {
+                Some(word)
+            } else {
+                key_before(text, offset)
+            };
+            Error::Spec {
+                file: file.to_path_buf(),
+                line,
+                column,
+                field: field.unwrap_or_else(|| "<document>".into()),
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        let (problem, solver, base) = check(&spec, registry).map_err(|Bad(field, message)| {
+            let (line, column) = locate::line_col(text, locate::offset_of(text, &field));
+            Error::Spec {
+                file: file.to_path_buf(),
+                line,
+                column,
+                field,
+                message,
+            }
+        })?;
+        Ok(Experiment {
+            spec,
+            file: file.to_path_buf(),
+            problem,
+            solver,
+            base,
+            registry: registry.clone(),
+        })
+    }
+
+    /// The spec as read (with defaults filled in).
+    pub fn spec(&self) -> &Spec {
+        &self.spec
+    }
+
+    /// The spec as TOML text.
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string(&self.spec).map_err(|e| Error::invalid("spec", e.to_string()))
+    }
+
+    /// The constrained problem.
+    pub fn problem(&self) -> &ConstrainedProblem {
+        &self.problem
+    }
+
+    /// The solver settings (already checked).
+    pub fn solver(&self) -> &PrimalDualConfig {
+        &self.solver
+    }
+
+    /// Where the spec came from.
+    pub fn file(&self) -> &Path {
+        &self.file
+    }
+
+    fn relative(&self, p: &Path) -> PathBuf {
+        match self.file.parent() {
+            Some(dir) if p.is_relative() => dir.join(p),
+            _ => p.to_path_buf(),
+        }
+    }
+
+    /// Loads the data and splits off the held-out part: `(train, held_out)`.
+    pub fn load_data(&self) -> Result<(Dataset, Dataset)> {
+        let data = match &self.spec.data {
+            DataSpec::Csv {
+                path,
+                state,
+                action,
+                target,
+                ..
+            } => {
+                let columns = Columns {
+                    state: state.clone(),
+                    action: action.clone(),
+                    target: target.clone(),
+                };
+                Dataset::from_csv(self.relative(path), &columns)?
+            }
+            DataSpec::Safetensors { path, .. } => Dataset::from_safetensors(self.relative(path))?.0,
+            DataSpec::Generated {
+                generator,
+                samples,
+                seed,
+                ..
+            } => {
+                let g = self
+                    .registry
+                    .generator(generator)
+                    .map_err(|m| Error::invalid("data.generator", m))?;
+                g(*samples, *seed)?
+            }
+        };
+        data.split(held_out(&self.spec.data), self.spec.solver.seed)
+    }
+
+    /// The MLP's shape for `data`.
+    pub fn mlp_config(&self, data: &Dataset) -> MlpConfig {
+        MlpConfig {
+            input: data.dim(crate::data::Block::Input),
+            hidden: self.spec.model.hidden.clone(),
+            output: data.dim(crate::data::Block::Target),
+            activation: self.spec.model.activation,
+        }
+    }
+
+    /// Builds the model for `data` with seeded weights in `varmap` (prefix `net`).
+    pub fn build_model(
+        &self,
+        data: &Dataset,
+        varmap: &VarMap,
+        device: &Device,
+    ) -> Result<BoxModel> {
+        let net = Mlp::seeded(
+            &self.mlp_config(data),
+            varmap,
+            "net",
+            self.spec.solver.seed,
+            device,
+        )?;
+        Ok(BoxModel(match &self.base {
+            Some(base) => Box::new(Residual::new(base.clone(), net)),
+            None => Box::new(net),
+        }))
+    }
+}
+
+impl std::fmt::Debug for Experiment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Experiment")
+            .field("file", &self.file)
+            .field("spec", &self.spec)
+            .finish()
+    }
+}

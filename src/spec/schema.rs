@@ -1,0 +1,293 @@
+//! The TOML schema of an experiment spec: plain serde types, unchecked.
+//!
+//! Every table denies unknown fields; every choice is a tagged enum (`kind = "…"`), so a
+//! misspelt key or an unknown kind is an error that says what was expected.
+
+use crate::data::Block;
+use crate::model::Activation;
+use crate::problem::Estimator;
+use crate::solver::{DualConfig, PrimalConfig, UpdateOrder};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// A whole constrained-learning run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// A name for reports and output files.
+    pub name: String,
+    /// Free text.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub description: String,
+    /// Where the data come from.
+    pub data: DataSpec,
+    /// The model.
+    pub model: ModelSpec,
+    /// Objective and constraints.
+    pub problem: ProblemSpec,
+    /// The solver.
+    pub solver: SolverSpec,
+    /// What to write where.
+    #[serde(default)]
+    pub outputs: OutputSpec,
+    /// Settings of the application that runs the spec (an example's task counts, say).
+    /// The library keeps them as they are; the application checks them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub experiment: Option<toml::Table>,
+}
+
+/// The data source.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DataSpec {
+    /// A CSV file with a header; columns picked by name.
+    Csv {
+        /// Path, relative to the spec file.
+        path: PathBuf,
+        /// State columns.
+        #[serde(default)]
+        state: Vec<String>,
+        /// Action columns.
+        #[serde(default)]
+        action: Vec<String>,
+        /// Target columns.
+        target: Vec<String>,
+        /// Fraction held out for evaluation.
+        #[serde(default)]
+        held_out: f64,
+    },
+    /// A safetensors file with `state`, `action` and `target` tensors.
+    Safetensors {
+        /// Path, relative to the spec file.
+        path: PathBuf,
+        /// Fraction held out for evaluation.
+        #[serde(default)]
+        held_out: f64,
+    },
+    /// Data made by a generator registered under `generator`.
+    Generated {
+        /// The generator's name (built in: `multiscale`).
+        generator: String,
+        /// Number of samples.
+        samples: usize,
+        /// Seed of the generator.
+        #[serde(default)]
+        seed: u64,
+        /// Fraction held out for evaluation.
+        #[serde(default)]
+        held_out: f64,
+    },
+}
+
+/// The model: an MLP, optionally a residual over a registered analytic base.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Hidden widths.
+    pub hidden: Vec<usize>,
+    /// Hidden activation.
+    #[serde(default)]
+    pub activation: Activation,
+    /// Name of a registered analytic base: the network then learns the residual.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual: Option<String>,
+}
+
+/// A region `K` of the sample space.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RegionSpec {
+    /// The whole space.
+    Everywhere,
+    /// `‖x_block‖ ≥ δ`.
+    NormAtLeast {
+        /// Which block.
+        block: Block,
+        /// δ > 0.
+        delta: f64,
+    },
+    /// `‖x_block‖ < δ`.
+    NormBelow {
+        /// Which block.
+        block: Block,
+        /// δ > 0.
+        delta: f64,
+    },
+    /// `lower ≤ x_block ≤ upper`.
+    Box {
+        /// Which block.
+        block: Block,
+        /// Lower bounds, one per column.
+        lower: Vec<f64>,
+        /// Upper bounds, one per column.
+        upper: Vec<f64>,
+    },
+    /// `normal · x_block ≤ offset`.
+    HalfSpace {
+        /// Which block.
+        block: Block,
+        /// Coefficients, one per column.
+        normal: Vec<f64>,
+        /// Right-hand side.
+        offset: f64,
+    },
+    /// Intersection.
+    And {
+        /// The regions.
+        regions: Vec<RegionSpec>,
+    },
+    /// Union.
+    Or {
+        /// The regions.
+        regions: Vec<RegionSpec>,
+    },
+    /// Complement.
+    Not {
+        /// The region.
+        region: Box<RegionSpec>,
+    },
+    /// A region registered in Rust under `name`.
+    Custom {
+        /// The registered name.
+        name: String,
+    },
+}
+
+/// A per-sample function `l` or `h`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FunctionSpec {
+    /// `‖φ − f‖`.
+    ErrorNorm,
+    /// `‖φ − f‖²`.
+    SquaredError,
+    /// `‖φ − f‖ / max(‖f‖, floor)`.
+    NormalizedError {
+        /// Floor on `‖f‖`.
+        #[serde(default = "default_floor")]
+        floor: f64,
+    },
+    /// Huber with threshold `delta`.
+    Huber {
+        /// Threshold > 0.
+        delta: f64,
+    },
+    /// A function registered in Rust under `name`.
+    Custom {
+        /// The registered name.
+        name: String,
+    },
+}
+
+fn default_floor() -> f64 {
+    1e-6
+}
+
+/// A function on a region.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TermSpec {
+    /// The per-sample function.
+    pub function: FunctionSpec,
+    /// Its region (everywhere when omitted).
+    #[serde(default = "everywhere")]
+    pub region: RegionSpec,
+}
+
+fn everywhere() -> RegionSpec {
+    RegionSpec::Everywhere
+}
+
+/// A named constraint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConstraintSpec {
+    /// Unique name.
+    pub name: String,
+    /// The per-sample function `h`.
+    pub function: FunctionSpec,
+    /// Its region `K` (everywhere when omitted).
+    #[serde(default = "everywhere")]
+    pub region: RegionSpec,
+    /// Tolerance `ε ≥ 0`.
+    pub epsilon: f64,
+}
+
+/// Objective and constraints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemSpec {
+    /// How expectations are estimated.
+    #[serde(default)]
+    pub estimator: Estimator,
+    /// The objective.
+    pub objective: TermSpec,
+    /// The constraints (none: unconstrained training, Eq. 1).
+    #[serde(default)]
+    pub constraints: Vec<ConstraintSpec>,
+}
+
+/// The solver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverSpec {
+    /// Primal optimiser.
+    pub primal: PrimalConfig,
+    /// Dual rule.
+    #[serde(default)]
+    pub dual: DualConfig,
+    /// Initial multipliers.
+    #[serde(default)]
+    pub lambda0: f64,
+    /// Update order.
+    #[serde(default)]
+    pub order: UpdateOrder,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Step limit (give this or `epochs`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u64>,
+    /// Epoch limit (give this or `steps`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<u64>,
+    /// Seed of initialisation and batches.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// What a run writes.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Output folder, relative to the working directory.
+    #[serde(default = "default_dir")]
+    pub dir: PathBuf,
+    /// Write the model and solver checkpoint.
+    #[serde(default = "yes")]
+    pub checkpoint: bool,
+    /// Write the per-step metrics CSV.
+    #[serde(default = "yes")]
+    pub metrics: bool,
+    /// Write the training-curve plot.
+    #[serde(default = "yes")]
+    pub plot: bool,
+}
+
+fn default_dir() -> PathBuf {
+    PathBuf::from("target/suffice/runs")
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        OutputSpec {
+            dir: default_dir(),
+            checkpoint: true,
+            metrics: true,
+            plot: true,
+        }
+    }
+}

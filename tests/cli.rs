@@ -1,0 +1,142 @@
+//! The `suffice` command line, through the built binary.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn suffice() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_suffice"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("suffice-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn check_accepts_the_shipped_specs_and_rejects_a_bad_one() {
+    let specs: Vec<PathBuf> = std::fs::read_dir("constraints")
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    let out = suffice().arg("check").args(&specs).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter(|l| l.starts_with("ok"))
+            .count(),
+        specs.len()
+    );
+
+    let dir = tmp("bad");
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    let text = std::fs::read_to_string("constraints/small_csv.toml")
+        .unwrap()
+        .replace("epsilon = 0.05", "epsilon = -1");
+    std::fs::write(&bad, text).unwrap();
+    let out = suffice()
+        .args(["--json", "check"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let msg = v[0]["error"].as_str().unwrap();
+    assert!(
+        msg.contains("bad.toml:") && msg.contains("problem.constraints[0].epsilon"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn train_writes_its_outputs_and_eval_reads_the_checkpoint() {
+    let dir = tmp("train");
+    let out = suffice()
+        .args(["--quiet", "train", "constraints/small_csv.toml", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        matches!(out.status.code(), Some(0) | Some(3)),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.stdout.is_empty(),
+        "--quiet printed {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    for f in [
+        "checkpoint.safetensors",
+        "metrics.csv",
+        "report.json",
+        "report.txt",
+        "training.png",
+    ] {
+        assert!(
+            dir.join(f).metadata().map(|m| m.len() > 0).unwrap_or(false),
+            "{f} missing"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("report.json")).unwrap()).unwrap();
+    // 300 training rows in batches of 64, 20 epochs.
+    assert_eq!(report["report"]["steps"], 100);
+    assert_eq!(report["report"]["constraints"].as_array().unwrap().len(), 2);
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 101);
+    assert!(
+        metrics.starts_with("step,objective,lagrangian,small_label_error,lambda_small_label_error")
+    );
+
+    let out = suffice()
+        .args([
+            "--json",
+            "eval",
+            "constraints/small_csv.toml",
+            "--checkpoint",
+        ])
+        .arg(dir.join("checkpoint.safetensors"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["rows"], 100);
+    let terms = v["terms"].as_array().unwrap();
+    assert_eq!(terms.len(), 3);
+    // The held-out constraint values equal what `train` reported for the held-out data.
+    let held = report["held_out"]["constraints"].as_array().unwrap();
+    for (k, h) in held.iter().enumerate() {
+        let a = terms[k + 1]["value"].as_f64().unwrap();
+        assert!((a - h.as_f64().unwrap()).abs() < 1e-9, "{a} vs {h}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_missing_data_file_is_an_error_not_a_panic() {
+    let dir = tmp("missing");
+    std::fs::create_dir_all(&dir).unwrap();
+    let spec = dir.join("s.toml");
+    let text = std::fs::read_to_string("constraints/small_csv.toml")
+        .unwrap()
+        .replace("data/small.csv", "data/none.csv");
+    std::fs::write(&spec, text).unwrap();
+    let out = suffice().arg("train").arg(&spec).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("none.csv"), "{err}");
+}

@@ -1,0 +1,335 @@
+//! TOML experiment specs: every shipped spec validates, specs round-trip, malformed specs
+//! fail with their location, and no input makes the loader panic.
+
+#![allow(clippy::unwrap_used)]
+
+use proptest::prelude::*;
+use std::path::Path;
+use suffice::prelude::*;
+use suffice::spec::{Experiment, Registry, Spec};
+
+const BASE: &str = r#"name = "base"
+
+[data]
+kind = "generated"
+generator = "multiscale"
+samples = 64
+held_out = 0.25
+
+[model]
+hidden = [8, 8]
+activation = "prelu"
+
+[problem]
+estimator = "joint"
+
+[problem.objective]
+function = { kind = "normalized_error" }
+region = { kind = "norm_at_least", block = "target", delta = 0.1 }
+
+[[problem.constraints]]
+name = "small"
+function = { kind = "error_norm" }
+region = { kind = "not", region = { kind = "norm_at_least", block = "target", delta = 0.1 } }
+epsilon = 0.1
+
+[solver]
+primal = { kind = "adam", lr = 1e-3 }
+dual = { kind = "gradient_ascent", lr = 0.05 }
+batch_size = 16
+steps = 5
+seed = 1
+"#;
+
+fn parse(text: &str) -> Result<Experiment> {
+    Experiment::parse(text, Path::new("spec.toml"), &Registry::default())
+}
+
+#[test]
+fn every_shipped_spec_validates_and_round_trips() {
+    let mut seen = 0;
+    for entry in std::fs::read_dir("constraints").unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let exp =
+                Experiment::load(&path, &Registry::default()).unwrap_or_else(|e| panic!("{e}"));
+            // spec → types → spec: the checked experiment writes back the same spec.
+            let again =
+                Experiment::parse(&exp.to_toml().unwrap(), &path, &Registry::default()).unwrap();
+            assert_eq!(again.spec(), exp.spec(), "{}", path.display());
+            seen += 1;
+        }
+    }
+    assert!(seen >= 4, "only {seen} specs in constraints/");
+}
+
+#[test]
+fn the_base_spec_builds_what_it_says() {
+    let exp = parse(BASE).unwrap();
+    assert_eq!(exp.problem().constraints()[0].name, "small");
+    assert_eq!(exp.problem().constraints()[0].epsilon, 0.1);
+    let (train, held) = exp.load_data().unwrap();
+    assert_eq!((train.len(), held.len()), (48, 16));
+    let spec: Spec = toml::from_str(&exp.to_toml().unwrap()).unwrap();
+    assert_eq!(&spec, exp.spec());
+}
+
+/// `(replace this, with this, the field named, the line it is on)`.
+const MALFORMED: &[(&str, &str, &str, usize)] = &[
+    ("name = \"base\"", "name = \"\"", "name", 1),
+    ("name = \"base\"", "nam = \"base\"", "nam", 1),
+    ("samples = 64", "samples = 0", "data.samples", 6),
+    ("samples = 64", "samples = -3", "samples", 6),
+    ("held_out = 0.25", "held_out = 1.5", "data.held_out", 7),
+    (
+        "generator = \"multiscale\"",
+        "generator = \"nope\"",
+        "data.generator",
+        5,
+    ),
+    ("kind = \"generated\"", "kind = \"parquet\"", "kind", 4),
+    ("hidden = [8, 8]", "hidden = []", "model.hidden", 10),
+    ("hidden = [8, 8]", "hidden = [8, 0]", "model.hidden[1]", 10),
+    (
+        "activation = \"prelu\"",
+        "activation = \"gelu\"",
+        "activation",
+        11,
+    ),
+    (
+        "activation = \"prelu\"",
+        "activation = \"prelu\"\nresidual = \"eq7\"",
+        "model.residual",
+        12,
+    ),
+    (
+        "estimator = \"joint\"",
+        "estimator = \"median\"",
+        "estimator",
+        14,
+    ),
+    (
+        "{ kind = \"normalized_error\" }",
+        "{ kind = \"normalised_error\" }",
+        "kind",
+        17,
+    ),
+    (
+        "{ kind = \"normalized_error\" }",
+        "{ kind = \"normalized_error\", floor = 0 }",
+        "problem.objective.function.floor",
+        17,
+    ),
+    (
+        "block = \"target\", delta = 0.1 }\n\n[[",
+        "block = \"target\", delta = -0.1 }\n\n[[",
+        "problem.objective.region.delta",
+        18,
+    ),
+    (
+        "block = \"target\", delta = 0.1 }\n\n[[",
+        "block = \"label\", delta = 0.1 }\n\n[[",
+        "block",
+        18,
+    ),
+    (
+        "name = \"small\"",
+        "name = \"\"",
+        "problem.constraints[0].name",
+        21,
+    ),
+    (
+        "epsilon = 0.1",
+        "epsilon = -0.1",
+        "problem.constraints[0].epsilon",
+        24,
+    ),
+    (
+        "epsilon = 0.1",
+        "epsilon = inf",
+        "problem.constraints[0].epsilon",
+        24,
+    ),
+    ("epsilon = 0.1", "epsilon = \"0.1\"", "epsilon", 24),
+    ("epsilon = 0.1", "eps = 0.1", "eps", 24),
+    (
+        "{ kind = \"not\", region = {",
+        "{ kind = \"not\", regions = {",
+        "regions",
+        23,
+    ),
+    (
+        "kind = \"adam\", lr = 1e-3",
+        "kind = \"adam\", lr = 0",
+        "solver.primal.lr",
+        27,
+    ),
+    (
+        "kind = \"adam\", lr = 1e-3",
+        "kind = \"adam\", lr = 1e-3, beta1 = 1.0",
+        "solver.primal.beta1",
+        27,
+    ),
+    (
+        "kind = \"adam\", lr = 1e-3",
+        "kind = \"rmsprop\", lr = 1e-3",
+        "kind",
+        27,
+    ),
+    (
+        "kind = \"gradient_ascent\", lr = 0.05",
+        "kind = \"gradient_ascent\", lr = -1",
+        "solver.dual.lr",
+        28,
+    ),
+    (
+        "kind = \"gradient_ascent\", lr = 0.05",
+        "kind = \"nu_pi\", lr = 0.1, nu = 1.0",
+        "solver.dual.nu",
+        28,
+    ),
+    ("batch_size = 16", "batch_size = 0", "solver.batch_size", 29),
+    ("steps = 5", "steps = 0", "solver.steps", 30),
+    ("steps = 5", "epochs = 2\nsteps = 5", "solver.epochs", 30),
+    ("steps = 5\n", "", "solver.steps", 26),
+    ("[solver]", "[solvers]", "solvers", 26),
+    ("lr = 1e-3 }", "lr = 1e-3", "kind", 28), // where the parser notices the missing brace
+];
+
+#[test]
+fn malformed_specs_fail_with_their_location() {
+    assert!(MALFORMED.len() >= 25);
+    let mut wrong = Vec::new();
+    for (from, to, field, line) in MALFORMED {
+        assert!(BASE.contains(from), "base lacks {from:?}");
+        let text = BASE.replacen(from, to, 1);
+        match parse(&text) {
+            Err(Error::Spec {
+                file,
+                line: l,
+                column,
+                field: f,
+                message,
+            }) => {
+                assert_eq!(file, Path::new("spec.toml"));
+                assert!(column >= 1);
+                assert!(!message.is_empty());
+                if f != *field || l != *line {
+                    wrong.push(format!(
+                        "{to:?}: got `{f}` at line {l} ({message}), want `{field}` at {line}"
+                    ));
+                }
+            }
+            Err(e) => panic!("{to:?}: not a spec error: {e}"),
+            Ok(_) => panic!("{to:?} was accepted"),
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+#[test]
+fn unknown_kinds_list_the_known_ones() {
+    let err = parse(&BASE.replacen("kind = \"adam\"", "kind = \"lion\"", 1))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("adam") && err.contains("sgd"), "{err}");
+    let err = parse(&BASE.replacen("kind = \"not\"", "kind = \"xor\"", 1))
+        .unwrap_err()
+        .to_string();
+    for k in [
+        "everywhere",
+        "norm_at_least",
+        "box",
+        "half_space",
+        "and",
+        "or",
+        "not",
+        "custom",
+    ] {
+        assert!(err.contains(k), "{err}");
+    }
+}
+
+#[test]
+fn user_regions_functions_and_bases_are_found_by_name() {
+    let mut reg = Registry::default();
+    reg.register_region(
+        "positive_action",
+        |b: &Batch| -> Result<candle_core::Tensor> {
+            Ok(b.block(Block::Action)
+                .squeeze(1)?
+                .ge(0.0)?
+                .to_dtype(candle_core::DType::F32)?)
+        },
+    );
+    reg.register_function(
+        "l1",
+        |p: &candle_core::Tensor, b: &Batch| -> Result<candle_core::Tensor> {
+            Ok(p.sub(b.target())?.abs()?.sum(1)?)
+        },
+    );
+    reg.register_base("zero", |x: &candle_core::Tensor| {
+        x.narrow(1, 0, 3)?.zeros_like()
+    });
+    let text = BASE
+        .replacen("{ kind = \"error_norm\" }", "{ kind = \"custom\", name = \"l1\" }", 1)
+        .replacen(
+            "{ kind = \"not\", region = { kind = \"norm_at_least\", block = \"target\", delta = 0.1 } }",
+            "{ kind = \"custom\", name = \"positive_action\" }",
+            1,
+        )
+        .replacen("activation = \"prelu\"", "activation = \"prelu\"\nresidual = \"zero\"", 1);
+    let exp = Experiment::parse(&text, Path::new("spec.toml"), &reg).unwrap();
+    let (train, _) = exp.load_data().unwrap();
+    let vm = candle_nn::VarMap::new();
+    let model = exp
+        .build_model(&train, &vm, &candle_core::Device::Cpu)
+        .unwrap();
+    let mut learning = ModelLearning::new(
+        exp.problem().clone(),
+        model,
+        vm.all_vars(),
+        train,
+        16,
+        0,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let mut solver = exp.solver().build().unwrap();
+    let report = Trainer::new(&mut learning, &mut solver)
+        .max_steps(3)
+        .run()
+        .unwrap();
+    assert!(report.constraints[0].value.is_finite());
+    // Without the registration, the name is an error that says what is registered.
+    let err = parse(&text).unwrap_err().to_string();
+    assert!(
+        err.contains("none are registered") || err.contains("no "),
+        "{err}"
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..400)) {
+        let text = String::from_utf8_lossy(&bytes);
+        let _ = parse(&text);
+    }
+
+    #[test]
+    fn mutated_specs_never_panic(pos in 0usize..2000, len in 0usize..12, insert in "[ -~\n]{0,12}") {
+        let mut text = BASE.to_string();
+        let start = pos % text.len();
+        let mut end = (start + len).min(text.len());
+        while !text.is_char_boundary(end) { end -= 1; }
+        let mut start = start.min(end);
+        while !text.is_char_boundary(start) { start -= 1; }
+        text.replace_range(start..end, &insert);
+        if let Ok(exp) = parse(&text) {
+            // Whatever parses, builds and loads without panicking too.
+            let _ = exp.load_data();
+        }
+    }
+}
