@@ -8,7 +8,7 @@
 
 use crate::data::Sampler;
 use crate::error::{Error, Result};
-use crate::solver::PrimalDual;
+use crate::solver::{PrimalDual, StochasticProblem};
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
@@ -173,4 +173,20 @@ pub fn load(path: &Path, varmap: &VarMap, solver: &mut PrimalDual) -> Result<Opt
     solver.rule_mut().set_state(&state.rule)?;
     solver.set_steps(state.step);
     Ok(state.sampler)
+}
+
+/// Resumes a run: initialises `solver` on `problem`, loads the checkpoint into `varmap`
+/// and the solver, and puts the sampler back, so the next step is the one the saved run
+/// would have taken.
+pub fn resume<P: StochasticProblem + ?Sized>(
+    path: &Path,
+    varmap: &VarMap,
+    solver: &mut PrimalDual,
+    problem: &mut P,
+) -> Result<()> {
+    solver.init(&*problem)?;
+    if let Some(sampler) = load(path, varmap, solver)? {
+        problem.restore_sampler(sampler)?;
+    }
+    Ok(())
 }

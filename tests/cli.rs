@@ -140,3 +140,57 @@ fn a_missing_data_file_is_an_error_not_a_panic() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("none.csv"), "{err}");
 }
+
+#[test]
+fn a_killed_run_resumes_to_the_same_result() {
+    let dir = tmp("kill");
+    std::fs::create_dir_all(&dir).unwrap();
+    let spec = dir.join("long.toml");
+    let text = std::fs::read_to_string("constraints/small_csv.toml")
+        .unwrap()
+        .replace(
+            "data/small.csv",
+            &std::fs::canonicalize("constraints/data/small.csv")
+                .unwrap()
+                .display()
+                .to_string(),
+        )
+        .replace("epochs = 20", "steps = 3000");
+    std::fs::write(&spec, text).unwrap();
+    let (whole, killed) = (dir.join("whole"), dir.join("killed"));
+    let run = |out: &PathBuf, resume: bool| {
+        let mut c = suffice();
+        c.args(["--quiet", "train"])
+            .arg(&spec)
+            .arg("--out")
+            .arg(out)
+            .args(["--checkpoint-every", "100"]);
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    let status = run(&whole, false).status().unwrap();
+    assert!(matches!(status.code(), Some(0) | Some(3)));
+
+    let mut child = run(&killed, false).spawn().unwrap();
+    let ck = killed.join("checkpoint.safetensors");
+    let started = std::time::Instant::now();
+    while !ck.exists() && started.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(ck.exists(), "no checkpoint before the kill");
+    // No half-written file is ever left behind: only whole outputs or temporaries.
+    let status = run(&killed, true).status().unwrap();
+    assert!(matches!(status.code(), Some(0) | Some(3)));
+    for f in ["checkpoint.safetensors", "metrics.csv"] {
+        let (a, b) = (
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(killed.join(f)).unwrap(),
+        );
+        assert!(a == b, "{f} differs after resume");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -13,6 +13,20 @@ use std::collections::HashMap;
 use suffice::control::ActionSolver;
 use suffice::prelude::*;
 
+/// The example's own table of a spec (`[experiment]`).
+#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExperimentTable {
+    minutes: f64,
+    collect_batch: usize,
+    hits: usize,
+    roll_error: f64,
+    eval_tasks: usize,
+    sweep_tasks: usize,
+    sweep_errors: Vec<f64>,
+    control_iterations: usize,
+}
+
 /// Everything the pipeline does, and how much of it.
 #[derive(Clone, Debug)]
 pub struct Settings {
@@ -32,10 +46,10 @@ pub struct Settings {
     pub batch: usize,
     /// Hidden widths of the networks.
     pub hidden: Vec<usize>,
-    /// δ and ε of Eq. 5.
-    pub delta: f64,
-    /// ε of Eq. 5.
-    pub epsilon: f64,
+    /// The constrained models' problem (the spec's; Eq. 5).
+    pub problem: ConstrainedProblem,
+    /// The solver settings.
+    pub solver: PrimalDualConfig,
     /// Tasks per controller in Table 1 (the paper: 500).
     pub eval_tasks: usize,
     /// Tasks per point of the Fig. 5 sweep (the paper: 50).
@@ -46,30 +60,69 @@ pub struct Settings {
     pub control_iterations: usize,
 }
 
+/// The spec the example reads.
+pub fn spec_path() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints/ball_paddle.toml")
+}
+
 impl Settings {
-    /// The paper's experiment.
-    pub fn full() -> Self {
-        Settings {
-            seed: 2019,
-            minutes: 42.0,
-            collect_batch: 64,
-            hits: 15,
-            roll_error: 0.1,
-            train_steps: 10_000,
-            batch: 256,
-            hidden: vec![128, 128],
-            delta: 0.1,
-            epsilon: 0.1,
-            eval_tasks: 500,
-            sweep_tasks: 50,
-            sweep_errors: vec![0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3],
-            control_iterations: 100,
+    /// The experiment as `constraints/ball_paddle.toml` says.
+    pub fn full() -> Result<Self> {
+        Self::from_spec(&spec_path())
+    }
+
+    /// The experiment a spec file describes.
+    pub fn from_spec(path: &std::path::Path) -> Result<Self> {
+        let exp = suffice::spec::Experiment::load(path, &suffice::spec::Registry::default())?;
+        let spec = exp.spec();
+        let bad = |m: String| Error::invalid(format!("{}: experiment", path.display()), m);
+        let table = spec
+            .experiment
+            .clone()
+            .ok_or_else(|| bad("the spec has no [experiment] table".into()))?;
+        let x: ExperimentTable = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| bad(e.to_string()))?;
+        if !(x.minutes.is_finite() && x.minutes > 0.0) {
+            return Err(bad(format!(
+                "minutes must be finite and > 0, got {}",
+                x.minutes
+            )));
         }
+        for (name, v) in [
+            ("collect_batch", x.collect_batch),
+            ("hits", x.hits),
+            ("eval_tasks", x.eval_tasks),
+            ("control_iterations", x.control_iterations),
+        ] {
+            if v == 0 {
+                return Err(bad(format!("{name} must be at least 1")));
+            }
+        }
+        if !x.roll_error.is_finite() || x.sweep_errors.iter().any(|e| !e.is_finite()) {
+            return Err(bad("roll errors must be finite".into()));
+        }
+        Ok(Settings {
+            seed: spec.solver.seed,
+            minutes: x.minutes,
+            collect_batch: x.collect_batch,
+            hits: x.hits,
+            roll_error: x.roll_error,
+            train_steps: spec.solver.steps.unwrap_or(10_000),
+            batch: spec.solver.batch_size,
+            hidden: spec.model.hidden.clone(),
+            problem: exp.problem().clone(),
+            solver: exp.solver().clone(),
+            eval_tasks: x.eval_tasks,
+            sweep_tasks: x.sweep_tasks,
+            sweep_errors: x.sweep_errors,
+            control_iterations: x.control_iterations,
+        })
     }
 
     /// The same pipeline, small: for tests.
-    pub fn quick() -> Self {
-        Settings {
+    pub fn quick() -> Result<Self> {
+        Ok(Settings {
             minutes: 2.0,
             collect_batch: 16,
             hits: 6,
@@ -79,8 +132,8 @@ impl Settings {
             sweep_tasks: 6,
             sweep_errors: vec![0.0, 0.2],
             control_iterations: 60,
-            ..Self::full()
-        }
+            ..Self::full()?
+        })
     }
 
     /// The controller's solver.
@@ -199,16 +252,13 @@ pub struct Trained {
     pub history: History,
 }
 
-/// The unconstrained (Eq. 1) or sufficiently accurate (Eq. 5) problem.
-pub fn problem(constrained: bool, s: &Settings) -> Result<ConstrainedProblem> {
-    if !constrained {
-        return Ok(ConstrainedProblem::unconstrained(ErrorNorm, everywhere()));
+/// The unconstrained (Eq. 1) or the spec's sufficiently accurate (Eq. 5) problem.
+pub fn problem(constrained: bool, s: &Settings) -> ConstrainedProblem {
+    if constrained {
+        s.problem.clone()
+    } else {
+        ConstrainedProblem::unconstrained(ErrorNorm, everywhere())
     }
-    let k = norm_at_least(Block::Target, s.delta)?;
-    ConstrainedProblem::builder()
-        .objective(NormalizedError::new(), k)
-        .constraint("small_label_error", ErrorNorm, k.not(), s.epsilon)
-        .build()
 }
 
 /// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3).
@@ -229,14 +279,9 @@ pub fn train(
         activation: Activation::Prelu,
     };
     let net = Mlp::seeded(&config, &varmap, "net", s.seed, &dev)?;
-    let solver_config = PrimalDualConfig {
-        primal: PrimalConfig::adam(1e-3),
-        dual: DualConfig::GradientAscent { lr: 0.05 },
-        ..Default::default()
-    };
-    let mut solver = solver_config.build()?;
+    let mut solver = s.solver.build()?;
     let mut history = History::default();
-    let problem = problem(constrained, s)?;
+    let problem = problem(constrained, s);
     let report = match kind {
         Kind::Full => {
             let mut l = ModelLearning::new(

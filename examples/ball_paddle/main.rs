@@ -2,6 +2,9 @@
 //!
 //! `cargo run --release --example ball_paddle [-- --quick] [--out DIR]`
 //!
+//! Settings come from `constraints/ball_paddle.toml` (the learning problem, the solver and
+//! an `[experiment]` table); `--quick` shrinks them for tests.
+//!
 //! 1. collects 42 simulated minutes of impacts with the faulty analytic controller;
 //! 2. trains full and residual models, unconstrained (Eq. 1) and constrained (Eq. 5);
 //! 3. runs every controller on the same 500 tasks (Table 1);
@@ -49,7 +52,7 @@ fn main() -> suffice::Result<()> {
         experiments::Settings::quick()
     } else {
         experiments::Settings::full()
-    };
+    }?;
     let summary = pipeline::run(&settings, &out, true)?;
     println!("{summary}");
     Ok(())

@@ -260,7 +260,11 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         }
     }
     write_atomic(&out.join("fig3_trajectory.csv"), csv.as_bytes())?;
-    plots::training_curves(&out.join("fig2_training"), &models[1].history, s.epsilon)?;
+    plots::training_curves(
+        &out.join("fig2_training"),
+        &models[1].history,
+        s.problem.constraints().first().map_or(0.0, |c| c.epsilon),
+    )?;
     plots::trajectory(&out.join("fig3_trajectory"), &trajectories, &one[0])?;
     plots::errors_vs_magnitude(&out.join("fig4_errors"), &errors_unc, &errors_con)?;
     plots::sweep(&out.join("fig5_sweep"), &sweep)?;

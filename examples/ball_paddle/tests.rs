@@ -343,7 +343,7 @@ fn controller_respects_bounds_band_and_obstacles_with_the_true_model() {
 #[test]
 fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     let dir = std::env::temp_dir().join(format!("suffice-ball-paddle-{}", std::process::id()));
-    let s = Settings::quick();
+    let s = Settings::quick().unwrap();
     let summary = crate::pipeline::run(&s, &dir, false).expect("pipeline runs");
     assert_eq!(summary.table.len(), 5);
     assert_eq!(summary.sweep.len(), s.sweep_errors.len());

@@ -178,6 +178,16 @@ impl Sampler {
         &self.order[start..self.pos]
     }
 
+    /// Samples it draws from.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether it draws from nothing (never true: `new` refuses that).
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
     /// Completed epochs.
     pub fn epoch(&self) -> u64 {
         self.epoch

@@ -53,6 +53,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     max_steps: Option<u64>,
     max_epochs: Option<u64>,
     convergence: Option<Convergence>,
+    checkpoint: Option<(u64, std::path::PathBuf, &'a candle_nn::VarMap)>,
 }
 
 #[derive(Default)]
@@ -73,7 +74,20 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             max_steps: None,
             max_epochs: None,
             convergence: None,
+            checkpoint: None,
         }
+    }
+
+    /// Writes a checkpoint of `varmap` and the solver to `path` every `every` steps and at
+    /// the end (see [`crate::checkpoint`]); a run stopped by an error keeps the last one.
+    pub fn checkpoint_every(
+        mut self,
+        every: u64,
+        path: impl Into<std::path::PathBuf>,
+        varmap: &'a candle_nn::VarMap,
+    ) -> Self {
+        self.checkpoint = Some((every.max(1), path.into(), varmap));
+        self
     }
 
     /// Stops once the solver has taken `n` steps in all (a resumed solver counts the steps
@@ -145,10 +159,24 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
         let mut window = Window::default();
         let mut stop = StopReason::MaxSteps;
+        let mut best = vec![f64::INFINITY; names.len()];
+        let halfway = self.solver.steps() + (max_steps.saturating_sub(self.solver.steps())) / 2;
+        let mut lambda_mid = self.solver.lambda().to_vec();
         while self.solver.steps() < max_steps {
             let record = self.solver.step(&mut *self.problem)?;
+            for (b, v) in best.iter_mut().zip(&record.constraints) {
+                *b = b.min(*v);
+            }
+            if record.step == halfway {
+                lambda_mid = record.lambda.clone();
+            }
             for o in self.observers.iter_mut() {
                 o.observe(&record)?;
+            }
+            if let Some((every, path, varmap)) = &self.checkpoint {
+                if record.step % every == 0 {
+                    crate::checkpoint::save(path, varmap, self.solver, self.problem.sampler())?;
+                }
             }
             if let Some(c) = self.convergence {
                 if window.push(&record.objective, &record.constraints, c, &tolerances) {
@@ -157,8 +185,11 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 }
             }
         }
+        if let Some((_, path, varmap)) = &self.checkpoint {
+            crate::checkpoint::save(path, varmap, self.solver, self.problem.sampler())?;
+        }
         let (objective, values) = self.problem.evaluate_full()?;
-        let report = Report::new(
+        let mut report = Report::new(
             self.solver.steps(),
             stop,
             objective,
@@ -167,6 +198,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             &tolerances,
             self.solver.lambda(),
         );
+        report.diagnose(&best, &lambda_mid);
         for o in self.observers.iter_mut() {
             o.finish(&report)?;
         }

@@ -99,6 +99,47 @@ impl CsvLog {
         self
     }
 
+    /// Keeps the rows of an existing log up to `step` (to resume a run whose log this is).
+    pub fn resume_from(mut self, step: u64) -> Result<Self> {
+        let text = match std::fs::read_to_string(&self.path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(self),
+            Err(e) => return Err(crate::Error::io(&self.path, e)),
+        };
+        let origin = self.path.display().to_string();
+        for (i, line) in text.lines().enumerate().skip(1) {
+            let v: Vec<f64> = line
+                .split(',')
+                .map(|x| x.parse::<f64>())
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|_| crate::Error::Data {
+                    origin: origin.clone(),
+                    row: i + 1,
+                    column: "<row>".into(),
+                    reason: "not a number".into(),
+                })?;
+            if v.len() < 3 || v.len() % 2 == 0 {
+                return Err(crate::Error::Data {
+                    origin: origin.clone(),
+                    row: i + 1,
+                    column: "<row>".into(),
+                    reason: "wrong width".into(),
+                });
+            }
+            let rec = StepRecord {
+                step: v[0] as u64,
+                objective: v[1],
+                lagrangian: v[2],
+                constraints: v[3..].iter().step_by(2).copied().collect(),
+                lambda: v[4..].iter().step_by(2).copied().collect(),
+            };
+            if rec.step <= step {
+                self.history.records.push(rec);
+            }
+        }
+        Ok(self)
+    }
+
     fn flush(&self) -> Result<()> {
         crate::io::write_atomic(&self.path, self.history.to_csv().as_bytes())
     }
@@ -106,7 +147,8 @@ impl CsvLog {
 
 impl Observer for CsvLog {
     fn start(&mut self, info: &RunInfo) -> Result<()> {
-        self.history.start(info)
+        self.history.constraints = info.constraints.clone();
+        Ok(())
     }
     fn observe(&mut self, record: &StepRecord) -> Result<()> {
         self.history.observe(record)?;

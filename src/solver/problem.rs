@@ -45,6 +45,16 @@ pub trait StochasticProblem {
     fn steps_per_epoch(&self) -> Option<usize> {
         None
     }
+
+    /// The batch sampler, if the problem draws from one (it is part of a checkpoint).
+    fn sampler(&self) -> Option<&Sampler> {
+        None
+    }
+
+    /// Restores the sampler from a checkpoint.
+    fn restore_sampler(&mut self, _sampler: Sampler) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// Learning a candle model `φ_θ` on a data set under a [`ConstrainedProblem`].
@@ -103,16 +113,6 @@ impl<M: Module> ModelLearning<M> {
     /// The training data.
     pub fn data(&self) -> &Dataset {
         &self.data
-    }
-
-    /// The batch sampler (its state is part of a checkpoint).
-    pub fn sampler(&self) -> &Sampler {
-        &self.sampler
-    }
-
-    /// Replaces the sampler, to resume a run.
-    pub fn set_sampler(&mut self, sampler: Sampler) {
-        self.sampler = sampler;
     }
 
     /// The model and the problem, giving up the rest.
@@ -188,5 +188,24 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn steps_per_epoch(&self) -> Option<usize> {
         Some(self.sampler.batches_per_epoch())
+    }
+
+    fn sampler(&self) -> Option<&Sampler> {
+        Some(&self.sampler)
+    }
+
+    fn restore_sampler(&mut self, sampler: Sampler) -> Result<()> {
+        if sampler.len() != self.data.len() {
+            return Err(Error::invalid(
+                "checkpoint",
+                format!(
+                    "its sampler covers {} samples, the data set has {}",
+                    sampler.len(),
+                    self.data.len()
+                ),
+            ));
+        }
+        self.sampler = sampler;
+        Ok(())
     }
 }

@@ -28,6 +28,24 @@ pub struct ConstraintReport {
     pub satisfied: bool,
 }
 
+/// A constraint that stayed violated while its multiplier kept growing: the tolerance
+/// asked for is probably more than the model and data can give.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Infeasible {
+    /// The constraint.
+    pub name: String,
+    /// The tolerance asked for.
+    pub epsilon: f64,
+    /// The smallest batch estimate seen during the run.
+    pub best: f64,
+    /// The value on all the data at the end.
+    pub value: f64,
+    /// `λ` halfway through and at the end.
+    pub lambda: (f64, f64),
+    /// What to do about it.
+    pub suggestion: String,
+}
+
 /// The result of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -44,6 +62,9 @@ pub struct Report {
     pub duality_gap: f64,
     /// Per constraint.
     pub constraints: Vec<ConstraintReport>,
+    /// Constraints diagnosed as infeasible.
+    #[serde(default)]
+    pub infeasible: Vec<Infeasible>,
 }
 
 impl Report {
@@ -85,7 +106,34 @@ impl Report {
             lagrangian: objective + penalty,
             duality_gap: -penalty,
             constraints,
+            infeasible: Vec::new(),
         }
+    }
+
+    /// Flags each constraint unmet at the end whose `λ` grew over the second half of the
+    /// run; `best` is the smallest batch value seen, `lambda_mid` the multipliers halfway.
+    pub fn diagnose(&mut self, best: &[f64], lambda_mid: &[f64]) {
+        self.infeasible = self
+            .constraints
+            .iter()
+            .zip(best.iter().zip(lambda_mid))
+            .filter(|(c, (_, mid))| !c.satisfied && c.lambda > **mid)
+            .map(|(c, (&best, &mid))| {
+                let looser = best.max(c.value);
+                Infeasible {
+                    name: c.name.clone(),
+                    epsilon: c.epsilon,
+                    best,
+                    value: c.value,
+                    lambda: (mid, c.lambda),
+                    suggestion: format!(
+                        "`{}` stayed above ε = {} (best batch value {:.4e}, final {:.4e}) while λ grew from {:.4e} to {:.4e}; \
+                         loosen ε to at least {:.4e}, or train longer if λ was still settling",
+                        c.name, c.epsilon, best, c.value, mid, c.lambda, looser
+                    ),
+                }
+            })
+            .collect();
     }
 }
 
@@ -105,6 +153,9 @@ impl fmt::Display for Report {
                 c.epsilon,
                 c.lambda
             )?;
+        }
+        for d in &self.infeasible {
+            writeln!(f, "infeasible: {}", d.suggestion)?;
         }
         Ok(())
     }

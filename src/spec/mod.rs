@@ -33,6 +33,10 @@ mod locate;
 mod registry;
 pub mod schema;
 
+/// The spec schema, field by field (`constraints/README.md`, whose code is tested here).
+#[doc = include_str!("../../constraints/README.md")]
+pub mod guide {}
+
 pub use registry::{Base, Registry};
 pub use schema::Spec;
 

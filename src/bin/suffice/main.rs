@@ -45,6 +45,12 @@ enum Command {
         /// Output folder (default: the spec's `outputs.dir`).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write the checkpoint every N steps (default: only at the end).
+        #[arg(long, value_name = "N")]
+        checkpoint_every: Option<u64>,
+        /// Continue from the output folder's checkpoint, if there is one.
+        #[arg(long)]
+        resume: bool,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -61,7 +67,19 @@ fn main() -> ExitCode {
     let registry = Registry::default();
     let result = match &cli.command {
         Command::Check { specs } => check(&cli, specs, &registry),
-        Command::Train { spec, out } => train(&cli, spec, out.as_deref(), &registry),
+        Command::Train {
+            spec,
+            out,
+            checkpoint_every,
+            resume,
+        } => train(
+            &cli,
+            spec,
+            out.as_deref(),
+            *checkpoint_every,
+            *resume,
+            &registry,
+        ),
         Command::Eval { spec, checkpoint } => eval(&cli, spec, checkpoint, &registry),
     };
     match result {
@@ -142,7 +160,14 @@ impl Observer for Bar {
     }
 }
 
-fn train(cli: &Cli, spec: &Path, out: Option<&Path>, registry: &Registry) -> Result<ExitCode> {
+fn train(
+    cli: &Cli,
+    spec: &Path,
+    out: Option<&Path>,
+    checkpoint_every: Option<u64>,
+    resume: bool,
+    registry: &Registry,
+) -> Result<ExitCode> {
     let exp = Experiment::load(spec, registry)?;
     let s = exp.spec();
     let out = out
@@ -162,8 +187,18 @@ fn train(cli: &Cli, spec: &Path, out: Option<&Path>, registry: &Registry) -> Res
         &dev,
     )?;
     let mut solver = exp.solver().build()?;
+    let checkpoint = out.join("checkpoint.safetensors");
+    let resumed = resume && checkpoint.exists();
+    if resumed {
+        suffice::checkpoint::resume(&checkpoint, &varmap, &mut solver, &mut learning)?;
+    }
     let mut history = History::default();
-    let mut metrics = CsvLog::new(out.join("metrics.csv"));
+    // The log is rewritten with every checkpoint (and before it), so a resumed run finds
+    // every row up to its checkpoint.
+    let mut metrics = CsvLog::new(out.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
+    if resumed {
+        metrics = metrics.resume_from(solver.steps())?;
+    }
     let bar = (!cli.quiet && !cli.json).then(|| {
         let b = ProgressBar::new(0);
         b.set_style(
@@ -181,6 +216,10 @@ fn train(cli: &Cli, spec: &Path, out: Option<&Path>, registry: &Registry) -> Res
     if s.outputs.metrics {
         trainer = trainer.observe(&mut metrics);
     }
+    if s.outputs.checkpoint {
+        trainer =
+            trainer.checkpoint_every(checkpoint_every.unwrap_or(u64::MAX), &checkpoint, &varmap);
+    }
     trainer = match (s.solver.steps, s.solver.epochs) {
         (Some(n), _) => trainer.max_steps(n),
         (None, Some(e)) => trainer.max_epochs(e),
@@ -190,14 +229,6 @@ fn train(cli: &Cli, spec: &Path, out: Option<&Path>, registry: &Registry) -> Res
     let held = (!held_out.is_empty())
         .then(|| learning.evaluate_on(&held_out))
         .transpose()?;
-    if s.outputs.checkpoint {
-        suffice::checkpoint::save(
-            &out.join("checkpoint.safetensors"),
-            &varmap,
-            &solver,
-            Some(learning.sampler()),
-        )?;
-    }
     let mut doc = serde_json::json!({ "spec": spec, "out": out, "report": report });
     if let Some((objective, constraints)) = &held {
         doc["held_out"] = serde_json::json!({ "objective": objective, "constraints": constraints });
