@@ -31,6 +31,11 @@ pub trait DualRule: Send {
     fn set_state(&mut self, _state: &[f64]) -> Result<()> {
         Ok(())
     }
+
+    /// How much each tolerance was relaxed, for rules that relax them.
+    fn relaxation(&self) -> Option<Vec<f64>> {
+        None
+    }
 }
 
 /// Projected gradient ascent, the paper's Algorithm 1: `λ ← [λ + η g]_+`.
@@ -128,6 +133,85 @@ impl DualRule for NuPi {
     }
 }
 
+/// The cost of relaxing a tolerance by `u` in [`Resilient`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RelaxationCost {
+    /// `(α/2) u²`, so `h′(u) = α u`.
+    Quadratic {
+        /// Price α > 0.
+        alpha: f64,
+    },
+    /// α times the Huber function of `u` with threshold δ: quadratic up to δ, linear beyond,
+    /// so large relaxations cost no more than linearly.
+    Huber {
+        /// Price α > 0.
+        alpha: f64,
+        /// Threshold δ > 0.
+        delta: f64,
+    },
+}
+
+impl RelaxationCost {
+    fn derivative(&self, u: f64) -> f64 {
+        match *self {
+            RelaxationCost::Quadratic { alpha } => alpha * u,
+            RelaxationCost::Huber { alpha, delta } => alpha * u.min(delta),
+        }
+    }
+}
+
+/// Resilient constrained learning (Hounie, Ribeiro, Chamon, 2023): each tolerance gets a
+/// slack `u_i ≥ 0` with a cost `h(u_i)`, optimised with `θ` and `λ`:
+/// `λ ← [λ + η_λ (g − u)]_+`, `u ← [u − η_u (h′(u) − λ)]_+`, so that at equilibrium
+/// `h′(u*) = λ*`. The final `u` says by how much each ε had to give.
+#[derive(Clone, Debug)]
+pub struct Resilient {
+    /// Dual step `η_λ`.
+    pub lr: f64,
+    /// Slack step `η_u`.
+    pub lr_u: f64,
+    /// The relaxation's cost.
+    pub cost: RelaxationCost,
+    u: Vec<f64>,
+}
+
+impl Resilient {
+    /// A resilient rule with its slacks at zero.
+    pub fn new(lr: f64, lr_u: f64, cost: RelaxationCost) -> Self {
+        Resilient {
+            lr,
+            lr_u,
+            cost,
+            u: Vec::new(),
+        }
+    }
+}
+
+impl DualRule for Resilient {
+    fn name(&self) -> &'static str {
+        "resilient"
+    }
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
+        self.u.resize(slack.len(), 0.0);
+        for ((l, g), u) in lambda.iter_mut().zip(slack).zip(self.u.iter_mut()) {
+            let (l0, u0) = (*l, *u);
+            *l = (l0 + self.lr * (g - u0)).max(0.0);
+            *u = (u0 - self.lr_u * (self.cost.derivative(u0) - l0)).max(0.0);
+        }
+    }
+    fn state(&self) -> Vec<f64> {
+        self.u.clone()
+    }
+    fn set_state(&mut self, state: &[f64]) -> Result<()> {
+        self.u = state.to_vec();
+        Ok(())
+    }
+    fn relaxation(&self) -> Option<Vec<f64>> {
+        Some(self.u.clone())
+    }
+}
+
 /// A dual rule as configuration (the TOML form); [`DualConfig::build`] validates it.
 ///
 /// ```
@@ -166,6 +250,15 @@ pub enum DualConfig {
         /// EMA coefficient.
         #[serde(default)]
         nu: f64,
+    },
+    /// [`Resilient`].
+    Resilient {
+        /// Dual step.
+        lr: f64,
+        /// Slack step.
+        lr_u: f64,
+        /// The relaxation's cost.
+        cost: RelaxationCost,
     },
 }
 
@@ -210,6 +303,18 @@ impl DualConfig {
                     ));
                 }
                 Box::new(NuPi::new(lr, ki, kp, nu))
+            }
+            DualConfig::Resilient { lr, lr_u, cost } => {
+                check("dual.lr", lr, true)?;
+                check("dual.lr_u", lr_u, false)?;
+                match cost {
+                    RelaxationCost::Quadratic { alpha } => check("dual.cost.alpha", alpha, false)?,
+                    RelaxationCost::Huber { alpha, delta } => {
+                        check("dual.cost.alpha", alpha, false)?;
+                        check("dual.cost.delta", delta, false)?;
+                    }
+                }
+                Box::new(Resilient::new(lr, lr_u, cost))
             }
         })
     }

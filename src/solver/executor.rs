@@ -198,6 +198,11 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             &tolerances,
             self.solver.lambda(),
         );
+        if let Some(u) = self.solver.rule().relaxation() {
+            for (c, u) in report.constraints.iter_mut().zip(u) {
+                c.relaxation = Some(u);
+            }
+        }
         report.diagnose(&best, &lambda_mid);
         for o in self.observers.iter_mut() {
             o.finish(&report)?;

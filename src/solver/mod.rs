@@ -15,7 +15,9 @@ pub mod primal_dual;
 pub mod problem;
 pub mod report;
 
-pub use dual::{AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi};
+pub use dual::{
+    AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelaxationCost, Resilient,
+};
 pub use executor::Trainer;
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};

@@ -26,6 +26,9 @@ pub struct ConstraintReport {
     pub lambda: f64,
     /// `value ≤ ε`.
     pub satisfied: bool,
+    /// How much the resilient rule relaxed ε (`None` for other rules).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relaxation: Option<f64>,
 }
 
 /// A constraint that stayed violated while its multiplier kept growing: the tolerance
@@ -93,6 +96,7 @@ impl Report {
                 epsilon,
                 lambda,
                 satisfied: value <= epsilon,
+                relaxation: None,
             })
             .collect();
         let penalty: f64 = constraints
@@ -128,7 +132,8 @@ impl Report {
                     lambda: (mid, c.lambda),
                     suggestion: format!(
                         "`{}` stayed above ε = {} (best batch value {:.4e}, final {:.4e}) while λ grew from {:.4e} to {:.4e}; \
-                         loosen ε to at least {:.4e}, or train longer if λ was still settling",
+                         loosen ε to at least {:.4e}, let the resilient dual rule (`kind = \"resilient\"`) find \
+                         the relaxation, or train longer if λ was still settling",
                         c.name, c.epsilon, best, c.value, mid, c.lambda, looser
                     ),
                 }
@@ -153,6 +158,9 @@ impl fmt::Display for Report {
                 c.epsilon,
                 c.lambda
             )?;
+            if let Some(u) = c.relaxation {
+                writeln!(f, "  relaxed by u = {u:.6} (ε + u = {:.6})", c.epsilon + u)?;
+            }
         }
         for d in &self.infeasible {
             writeln!(f, "infeasible: {}", d.suggestion)?;
