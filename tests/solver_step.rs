@@ -265,5 +265,5 @@ fn convergence_rule_stops_early_and_epochs_count_batches() {
         .run()
         .unwrap();
     assert_eq!(report.steps, 9); // 3 batches of ≤ 4 rows per epoch of 10
-    assert_eq!(learning.sampler().epoch(), 2);
+    assert_eq!(learning.sampler().map(|s| s.epoch()), Some(2));
 }
