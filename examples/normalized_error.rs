@@ -27,6 +27,8 @@ pub struct Settings {
     pub constrained: PathBuf,
     /// Eq. 5 spec at a tenth of it.
     pub tight: PathBuf,
+    /// Eq. 5 with its constraint on every sample (beyond the paper).
+    pub pointwise: PathBuf,
     /// Override of the number of generated samples.
     pub samples: Option<usize>,
     /// Override of the step count.
@@ -47,6 +49,7 @@ impl Settings {
             unconstrained: dir.join("unconstrained.toml"),
             constrained: dir.join("normalized_error.toml"),
             tight: dir.join("normalized_error_tight.toml"),
+            pointwise: dir.join("normalized_error_pointwise.toml"),
             samples: None,
             steps: None,
             hidden: None,
@@ -99,6 +102,8 @@ pub struct Outcome {
     pub constrained: Trained,
     /// Trained with Eq. 5 at a tenth of the paper's ε, where the constraint binds.
     pub tight: Trained,
+    /// Trained with the constraint of Eq. 5 on every sample of `K^C`.
+    pub pointwise: Trained,
 }
 
 fn train(
@@ -174,7 +179,12 @@ fn train(
     )?;
     let (held_out_objective, c) = scorer.evaluate_on(held_out)?;
     Ok(Trained {
-        epsilon: exp.problem().constraints().first().map(|c| c.epsilon),
+        epsilon: exp
+            .problem()
+            .constraints()
+            .first()
+            .map(|c| c.epsilon)
+            .or_else(|| exp.problem().pointwise().first().map(|p| p.epsilon)),
         report,
         errors,
         held_out_constraint: c[0],
@@ -201,16 +211,20 @@ pub fn run(s: &Settings) -> Result<Outcome> {
     let unconstrained = train("unconstrained", &unc, score, data, s)?;
     let constrained = train("constrained", &con, score, data, s)?;
     let tight = train("tight", &tight, score, data, s)?;
+    let pw = Experiment::load(&s.pointwise, &registry)?;
+    let pointwise = train("pointwise", &pw, score, data, s)?;
     if let Some(out) = &s.out {
-        let mut csv =
-            String::from("label_norm,error_unconstrained,error_constrained,error_tight\n");
-        for (((n, eu), (_, ec)), (_, et)) in unconstrained
-            .errors
-            .iter()
-            .zip(&constrained.errors)
-            .zip(&tight.errors)
-        {
-            csv.push_str(&format!("{n},{eu},{ec},{et}\n"));
+        let mut csv = String::from(
+            "label_norm,error_unconstrained,error_constrained,error_tight,error_pointwise\n",
+        );
+        for i in 0..unconstrained.errors.len() {
+            let (n, eu) = unconstrained.errors[i];
+            let (ec, et, ep) = (
+                constrained.errors[i].1,
+                tight.errors[i].1,
+                pointwise.errors[i].1,
+            );
+            csv.push_str(&format!("{n},{eu},{ec},{et},{ep}\n"));
         }
         suffice::io::write_atomic(&out.join("held_out_errors.csv"), csv.as_bytes())?;
     }
@@ -218,7 +232,18 @@ pub fn run(s: &Settings) -> Result<Outcome> {
         unconstrained,
         constrained,
         tight,
+        pointwise,
     })
+}
+
+/// Held-out samples with `‖f‖ < δ` and how many of them have `‖φ − f‖ > ε`.
+pub fn small_label_violations(errors: &[(f64, f64)], delta: f64, epsilon: f64) -> (usize, usize) {
+    let small: Vec<f64> = errors
+        .iter()
+        .filter(|(n, _)| *n < delta)
+        .map(|e| e.1)
+        .collect();
+    (small.len(), small.iter().filter(|&&e| e > epsilon).count())
 }
 
 /// Per label-magnitude decade: `(lower edge, count, mean ‖φ − f‖, mean ‖φ − f‖/‖f‖, 90th pct ‖φ − f‖)`.
@@ -257,6 +282,11 @@ fn print(o: &Outcome) {
         ),
         (eps(&o.constrained), &o.constrained, o.constrained.epsilon),
         (eps(&o.tight), &o.tight, o.tight.epsilon),
+        (
+            format!("pointwise, ε = {}", o.pointwise.epsilon.unwrap_or(0.0)),
+            &o.pointwise,
+            o.pointwise.epsilon,
+        ),
     ];
     println!("held-out error per label-magnitude bin; err = ‖φ − f‖, rel = err/‖f‖");
     let mut head = format!("{:>14} {:>5}", "", "");
@@ -294,6 +324,18 @@ fn print(o: &Outcome) {
     }
 }
 
+fn print_violations(o: &Outcome) {
+    for (name, t) in [
+        ("unconstrained", &o.unconstrained),
+        ("Eq. 5", &o.constrained),
+        ("Eq. 5 tight", &o.tight),
+        ("pointwise", &o.pointwise),
+    ] {
+        let (n, v) = small_label_violations(&t.errors, 0.1, 0.1);
+        println!("{name:>22}: {v} of {n} held-out labels with ‖f‖ < 0.1 have an error above 0.1");
+    }
+}
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let s = if quick {
@@ -307,6 +349,7 @@ fn main() -> Result<()> {
     let started = std::time::Instant::now();
     let outcome = run(&s)?;
     print(&outcome);
+    print_violations(&outcome);
     println!("{:.1}s", started.elapsed().as_secs_f64());
     if let Some(out) = &s.out {
         println!("histories and per-sample errors in {}", out.display());

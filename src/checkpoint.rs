@@ -28,6 +28,9 @@ pub struct SolverState {
     pub optimizer_steps: u64,
     /// The batch sampler, when there is one.
     pub sampler: Option<Sampler>,
+    /// Per-sample multipliers of the pointwise constraints.
+    #[serde(default)]
+    pub pointwise: Vec<Vec<f64>>,
 }
 
 fn names_by_id(varmap: &VarMap) -> Result<HashMap<candle_core::TensorId, String>> {
@@ -78,6 +81,7 @@ pub fn save(
         rule: solver.rule().state(),
         optimizer_steps,
         sampler: sampler.cloned(),
+        pointwise: solver.pointwise_multipliers().to_vec(),
     };
     let header =
         toml::to_string(&state).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
@@ -170,6 +174,7 @@ pub fn load(path: &Path, varmap: &VarMap, solver: &mut PrimalDual) -> Result<Opt
         ));
     }
     solver.set_lambda(state.lambda)?;
+    solver.set_pointwise_multipliers(state.pointwise)?;
     solver.rule_mut().set_state(&state.rule)?;
     solver.set_steps(state.step);
     Ok(state.sampler)

@@ -41,11 +41,16 @@ impl Term {
         }
     }
 
-    /// `(Σ h·I_K, Σ I_K)` over the batch, as scalar tensors (the first differentiable).
+    /// `h` on the rows of the batch inside `K`, with their positions in the batch and the
+    /// mask's sum; `None` for the values when no row is inside.
     ///
     /// `h` is evaluated only on the rows in `K`, so a function that is undefined outside
     /// its region (a division by a zero label, say) harms neither value nor gradient.
-    pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
+    pub fn inside(
+        &self,
+        prediction: &Tensor,
+        batch: &Batch,
+    ) -> Result<(Option<(Tensor, Vec<u32>)>, Tensor)> {
         let mask = self.region.mask(batch)?;
         let n = batch.len();
         if mask.dims() != [n] {
@@ -61,10 +66,7 @@ impl Term {
             .map(|(i, _)| i as u32)
             .collect();
         if inside.is_empty() {
-            return Ok((
-                Tensor::zeros((), prediction.dtype(), prediction.device())?,
-                count,
-            ));
+            return Ok((None, count));
         }
         let h = if inside.len() == n {
             self.function.eval(prediction, batch)?
@@ -77,7 +79,18 @@ impl Term {
         if h.dims() != [inside.len()] {
             return Err(self.shape_error("function", inside.len(), h.dims()));
         }
-        Ok((h.sum_all()?, count))
+        Ok((Some((h, inside)), count))
+    }
+
+    /// `(Σ h·I_K, Σ I_K)` over the batch, as scalar tensors (the first differentiable).
+    pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
+        match self.inside(prediction, batch)? {
+            (Some((h, _)), count) => Ok((h.sum_all()?, count)),
+            (None, count) => Ok((
+                Tensor::zeros((), prediction.dtype(), prediction.device())?,
+                count,
+            )),
+        }
     }
 
     fn shape_error(&self, what: &str, rows: usize, got: &[usize]) -> Error {
@@ -104,13 +117,50 @@ pub struct Constraint {
 }
 
 /// The estimates on one batch: the objective and each constraint's `E[h_i · I_Ki]`
-/// (before `ε_i` is subtracted), all scalar tensors differentiable in the prediction.
+/// (before `ε_i` is subtracted), all scalar tensors differentiable in the prediction; and
+/// the per-sample values of each pointwise constraint.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
     /// `E[l · I_K0]`.
     pub objective: Tensor,
     /// `E[h_i · I_Ki]` for each constraint, in order.
     pub constraints: Vec<Tensor>,
+    /// Per pointwise constraint, its values on the batch rows in its region.
+    pub pointwise: Vec<PointwiseValues>,
+}
+
+impl Evaluation {
+    /// Estimates with no pointwise constraints.
+    pub fn new(objective: Tensor, constraints: Vec<Tensor>) -> Self {
+        Evaluation {
+            objective,
+            constraints,
+            pointwise: Vec::new(),
+        }
+    }
+}
+
+/// `h` of a pointwise constraint on the rows of one batch that lie in its region.
+#[derive(Clone, Debug)]
+pub struct PointwiseValues {
+    /// `h` per row inside the region, `(k,)`, differentiable.
+    pub values: Tensor,
+    /// Data-set index of each of those rows (the key of its multiplier).
+    pub indices: Vec<usize>,
+    /// Rows in the whole batch (the estimate divides by it).
+    pub rows: usize,
+}
+
+/// A pointwise constraint `h(s, a) ≤ ε` for every sample in `K`, with one multiplier per
+/// sample (Beyond the paper: its constraints hold in expectation).
+#[derive(Clone)]
+pub struct Pointwise {
+    /// Name, unique among the pointwise constraints.
+    pub name: String,
+    /// `h` and `K`.
+    pub term: Term,
+    /// The tolerance `ε ≥ 0`.
+    pub epsilon: f64,
 }
 
 /// A validated constrained learning problem. Build one with [`ConstrainedProblem::builder`].
@@ -135,6 +185,7 @@ pub struct Evaluation {
 pub struct ConstrainedProblem {
     objective: Term,
     constraints: Vec<Constraint>,
+    pointwise: Vec<Pointwise>,
     estimator: Estimator,
 }
 
@@ -149,6 +200,7 @@ impl ConstrainedProblem {
         ConstrainedProblem {
             objective: Term::new(function, region),
             constraints: Vec::new(),
+            pointwise: Vec::new(),
             estimator: Estimator::Joint,
         }
     }
@@ -158,13 +210,20 @@ impl ConstrainedProblem {
     pub(crate) fn from_parts(
         objective: Term,
         constraints: Vec<Constraint>,
+        pointwise: Vec<Pointwise>,
         estimator: Estimator,
     ) -> Self {
         ConstrainedProblem {
             objective,
             constraints,
+            pointwise,
             estimator,
         }
+    }
+
+    /// The pointwise constraints, in order.
+    pub fn pointwise(&self) -> &[Pointwise] {
+        &self.pointwise
     }
 
     /// The objective term.
@@ -203,9 +262,33 @@ impl ConstrainedProblem {
                 self.estimate(s, c, n)
             })
             .collect::<Result<Vec<_>>>()?;
+        let pointwise = self
+            .pointwise
+            .iter()
+            .map(|p| {
+                let (inside, _) = p.term.inside(prediction, batch)?;
+                let (values, positions) = match inside {
+                    Some(v) => v,
+                    None => (
+                        Tensor::zeros(0, prediction.dtype(), prediction.device())?,
+                        Vec::new(),
+                    ),
+                };
+                let indices = positions
+                    .iter()
+                    .map(|&i| batch.indices()[i as usize])
+                    .collect();
+                Ok(PointwiseValues {
+                    values,
+                    indices,
+                    rows: n,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
         Ok(Evaluation {
             objective,
             constraints,
+            pointwise,
         })
     }
 
@@ -225,6 +308,18 @@ impl ConstrainedProblem {
             let (s, c) = term.sums(&prediction.detach(), batch)?;
             acc.0 += s.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
             acc.1 += c.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+        }
+        if totals.pointwise.is_empty() {
+            totals.pointwise = vec![PointwiseSummary::default(); self.pointwise.len()];
+        }
+        for (p, acc) in self.pointwise.iter().zip(totals.pointwise.iter_mut()) {
+            if let (Some((h, _)), _) = p.term.inside(&prediction.detach(), batch)? {
+                for v in h.to_dtype(candle_core::DType::F64)?.to_vec1::<f64>()? {
+                    acc.in_region += 1;
+                    acc.max = acc.max.max(v);
+                    acc.violated += (v > p.epsilon) as usize;
+                }
+            }
         }
         totals.rows += batch.len();
         Ok(())
@@ -246,10 +341,37 @@ impl ConstrainedProblem {
 #[derive(Clone, Debug, Default)]
 pub struct Totals {
     sums: Vec<(f64, f64)>,
+    pointwise: Vec<PointwiseSummary>,
     rows: usize,
 }
 
+/// A pointwise constraint over a whole data set.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointwiseSummary {
+    /// Samples in its region.
+    pub in_region: usize,
+    /// Samples with `h > ε`.
+    pub violated: usize,
+    /// The largest `h` in the region.
+    pub max: f64,
+}
+
+impl Default for PointwiseSummary {
+    fn default() -> Self {
+        PointwiseSummary {
+            in_region: 0,
+            violated: 0,
+            max: f64::NEG_INFINITY,
+        }
+    }
+}
+
 impl Totals {
+    /// Per pointwise constraint, its summary.
+    pub fn pointwise(&self) -> &[PointwiseSummary] {
+        &self.pointwise
+    }
+
     /// Rows seen.
     pub fn rows(&self) -> usize {
         self.rows
@@ -266,6 +388,7 @@ impl Totals {
 pub struct ProblemBuilder {
     objective: Option<Term>,
     constraints: Vec<Constraint>,
+    pointwise: Vec<Pointwise>,
     estimator: Estimator,
 }
 
@@ -289,6 +412,22 @@ impl ProblemBuilder {
         epsilon: f64,
     ) -> Self {
         self.constraints.push(Constraint {
+            name: name.into(),
+            term: Term::new(function, region),
+            epsilon,
+        });
+        self
+    }
+
+    /// Adds the pointwise constraint `h ≤ epsilon` for every sample in `region`, under `name`.
+    pub fn pointwise(
+        mut self,
+        name: impl Into<String>,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+        epsilon: f64,
+    ) -> Self {
+        self.pointwise.push(Pointwise {
             name: name.into(),
             term: Term::new(function, region),
             epsilon,
@@ -328,9 +467,24 @@ impl ProblemBuilder {
                 ));
             }
         }
+        for (i, p) in self.pointwise.iter().enumerate() {
+            if p.name.trim().is_empty() || self.pointwise[..i].iter().any(|q| q.name == p.name) {
+                return Err(Error::invalid(
+                    format!("pointwise[{i}].name"),
+                    "must be non-empty and unique",
+                ));
+            }
+            if !(p.epsilon.is_finite() && p.epsilon >= 0.0) {
+                return Err(Error::invalid(
+                    format!("pointwise[{i}].epsilon"),
+                    format!("`{}`: ε must be finite and ≥ 0, got {}", p.name, p.epsilon),
+                ));
+            }
+        }
         Ok(ConstrainedProblem {
             objective,
             constraints: self.constraints,
+            pointwise: self.pointwise,
             estimator: self.estimator,
         })
     }
@@ -358,6 +512,14 @@ impl std::fmt::Debug for ConstrainedProblem {
         f.debug_struct("ConstrainedProblem")
             .field("objective", &self.objective)
             .field("constraints", &self.constraints)
+            .field(
+                "pointwise",
+                &self
+                    .pointwise
+                    .iter()
+                    .map(|p| (&p.name, &p.term, p.epsilon))
+                    .collect::<Vec<_>>(),
+            )
             .field("estimator", &self.estimator)
             .finish()
     }

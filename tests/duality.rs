@@ -38,6 +38,7 @@ fn solver(primal_lr: f64, dual: DualConfig, lambda0: f64, order: UpdateOrder) ->
         dual,
         lambda0,
         order,
+        ..Default::default()
     }
     .build()
     .expect("valid config")

@@ -36,6 +36,16 @@ fn constrained_models_meet_their_constraints_on_held_out_data() {
     // the tight ε; so the tight constraint must bind, which shows in its multiplier.
     assert!(o.tight.report.constraints[0].lambda > 0.0);
     assert!(o.constrained.held_out_constraint > tight_eps);
+    // The pointwise version bounds every small label's error, not only their mean: far
+    // fewer held-out small labels exceed ε than under the expectation constraint.
+    let (n, pointwise) = example::small_label_violations(&o.pointwise.errors, 0.1, 0.1);
+    let (_, expectation) = example::small_label_violations(&o.constrained.errors, 0.1, 0.1);
+    eprintln!("small labels above ε: pointwise {pointwise}, expectation {expectation} of {n}");
+    assert!(
+        n > 0 && pointwise * 2 < expectation,
+        "{pointwise} vs {expectation}"
+    );
+    assert_eq!(o.pointwise.report.pointwise.len(), 1);
     // The unconstrained run has no constraint and its history records every step.
     assert!(o.unconstrained.report.constraints.is_empty());
     assert_eq!(Some(o.unconstrained.history.records.len() as u64), s.steps);

@@ -53,6 +53,7 @@ fn setup(problem: ConstrainedProblem, data: Dataset) -> Run {
         },
         lambda0: 0.1,
         order: UpdateOrder::Alternating,
+        ..Default::default()
     }
     .build()
     .unwrap();

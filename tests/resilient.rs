@@ -18,6 +18,7 @@ fn resilient(alpha: f64, lr_u: f64) -> PrimalDual {
         },
         lambda0: 0.0,
         order: UpdateOrder::Simultaneous,
+        ..Default::default()
     }
     .build()
     .unwrap()

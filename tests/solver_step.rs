@@ -22,6 +22,7 @@ fn run(dual: DualConfig, order: UpdateOrder, steps: u64) -> (Qp, PrimalDual, Vec
         dual,
         lambda0: 0.5,
         order,
+        ..Default::default()
     }
     .build()
     .unwrap();
@@ -147,6 +148,7 @@ fn projection_clips_at_zero() {
         dual: DualConfig::GradientAscent { lr: 0.2 },
         lambda0: 0.1,
         order: UpdateOrder::Simultaneous,
+        ..Default::default()
     }
     .build()
     .unwrap();

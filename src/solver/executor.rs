@@ -30,7 +30,7 @@ pub struct Convergence {
 ///     fn draw(&mut self) -> Result<()> { Ok(()) }
 ///     fn evaluate(&self) -> Result<Evaluation> {
 ///         let x = self.0.as_tensor();
-///         Ok(Evaluation { objective: x.affine(1.0, -2.0)?.sqr()?.sum_all()?, constraints: vec![x.sum_all()?] })
+///         Ok(Evaluation::new(x.affine(1.0, -2.0)?.sqr()?.sum_all()?, vec![x.sum_all()?]))
 ///     }
 /// }
 /// let mut p = Scalar(Var::from_tensor(&Tensor::new(&[0.0f64], &Device::Cpu)?)?);
@@ -204,6 +204,23 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
         }
         report.diagnose(&best, &lambda_mid);
+        let summaries = self.problem.pointwise_full()?;
+        for ((name, epsilon, _), (sum, mu)) in self
+            .problem
+            .pointwise()
+            .into_iter()
+            .zip(summaries.iter().zip(self.solver.pointwise_multipliers()))
+        {
+            report.pointwise.push(super::report::PointwiseReport {
+                name,
+                epsilon,
+                in_region: sum.in_region,
+                violated: sum.violated,
+                max: sum.max,
+                active: mu.iter().filter(|&&m| m > 0.0).count(),
+                max_multiplier: mu.iter().copied().fold(0.0, f64::max),
+            });
+        }
         for o in self.observers.iter_mut() {
             o.finish(&report)?;
         }

@@ -23,4 +23,4 @@ pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
 pub use problem::{ModelLearning, StochasticProblem};
-pub use report::{ConstraintReport, Infeasible, Report, StopReason};
+pub use report::{ConstraintReport, Infeasible, PointwiseReport, Report, StopReason};

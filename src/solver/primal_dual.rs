@@ -38,6 +38,14 @@ pub struct PrimalDualConfig {
     /// Update order.
     #[serde(default)]
     pub order: UpdateOrder,
+    /// Step size of the per-sample multipliers of pointwise constraints:
+    /// `μ_j ← [μ_j + η (h_j − ε)]_+` for each sample `j` of the batch in the region.
+    #[serde(default = "default_pointwise_lr")]
+    pub pointwise_lr: f64,
+}
+
+fn default_pointwise_lr() -> f64 {
+    1.0
 }
 
 impl Default for PrimalDualConfig {
@@ -48,6 +56,7 @@ impl Default for PrimalDualConfig {
             dual: DualConfig::default(),
             lambda0: 0.0,
             order: UpdateOrder::Simultaneous,
+            pointwise_lr: default_pointwise_lr(),
         }
     }
 }
@@ -62,7 +71,15 @@ impl PrimalDualConfig {
                 format!("must be finite and ≥ 0, got {}", self.lambda0),
             ));
         }
+        if !(self.pointwise_lr.is_finite() && self.pointwise_lr >= 0.0) {
+            return Err(Error::invalid(
+                "pointwise_lr",
+                format!("must be finite and ≥ 0, got {}", self.pointwise_lr),
+            ));
+        }
         Ok(PrimalDual {
+            pointwise_lr: self.pointwise_lr,
+            mu: Vec::new(),
             primal: self.primal.clone(),
             rule: self.dual.build()?,
             lambda0: self.lambda0,
@@ -91,6 +108,8 @@ pub struct StepRecord {
 
 /// The primal–dual solver and its running state (`λ`, the optimiser, the step count).
 pub struct PrimalDual {
+    pointwise_lr: f64,
+    mu: Vec<Vec<f64>>,
     primal: PrimalConfig,
     rule: Box<dyn DualRule>,
     lambda0: f64,
@@ -120,6 +139,10 @@ impl PrimalDual {
             if self.lambda.len() != m {
                 self.lambda = vec![self.lambda0; m];
             }
+            let sizes: Vec<usize> = problem.pointwise().iter().map(|p| p.2).collect();
+            if self.mu.iter().map(Vec::len).collect::<Vec<_>>() != sizes {
+                self.mu = sizes.iter().map(|&n| vec![0.0; n]).collect();
+            }
         }
         Ok(())
     }
@@ -143,6 +166,23 @@ impl PrimalDual {
             ));
         }
         self.lambda = lambda;
+        Ok(())
+    }
+
+    /// The per-sample multipliers of each pointwise constraint, indexed by sample.
+    pub fn pointwise_multipliers(&self) -> &[Vec<f64>] {
+        &self.mu
+    }
+
+    /// Sets them (to resume); the sizes must match the problem's.
+    pub fn set_pointwise_multipliers(&mut self, mu: Vec<Vec<f64>>) -> Result<()> {
+        if mu.iter().flatten().any(|m| !(m.is_finite() && *m >= 0.0)) {
+            return Err(Error::invalid(
+                "pointwise multipliers",
+                "must be finite and ≥ 0",
+            ));
+        }
+        self.mu = mu;
         Ok(())
     }
 
@@ -217,6 +257,42 @@ impl PrimalDual {
             lagrangian += self.lambda[i] * (v - eps[i]);
             values.push(v);
         }
+        let pw = problem.pointwise();
+        if pw.len() != eval.pointwise.len() || pw.len() != self.mu.len() {
+            return Err(Error::invalid(
+                "pointwise",
+                "the problem's pointwise constraints changed",
+            ));
+        }
+        let mut pointwise_slacks = Vec::with_capacity(pw.len());
+        for (k, (p, (_, eps_k, _))) in eval.pointwise.iter().zip(&pw).enumerate() {
+            if p.indices.is_empty() {
+                pointwise_slacks.push(Vec::new());
+                continue;
+            }
+            let mu = self.mu[k].as_slice();
+            let weights: Vec<f64> = p
+                .indices
+                .iter()
+                .map(|&j| mu.get(j).copied().unwrap_or(0.0))
+                .collect();
+            let w = Tensor::from_vec(weights, p.indices.len(), p.values.device())?
+                .to_dtype(p.values.dtype())?;
+            let slack = p.values.affine(1.0, -eps_k)?;
+            loss = (loss
+                + slack
+                    .mul(&w)?
+                    .sum_all()?
+                    .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
+            let s = slack.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            if s.iter().any(|v| !v.is_finite()) {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("pointwise constraint '{}'", pw[k].0),
+                });
+            }
+            pointwise_slacks.push(s);
+        }
         let grads = loss.backward()?;
         let optimizer = self
             .optimizer
@@ -245,6 +321,18 @@ impl PrimalDual {
                 });
             }
             *l = l.max(0.0);
+        }
+        for ((mu, p), slacks) in self
+            .mu
+            .iter_mut()
+            .zip(&eval.pointwise)
+            .zip(&pointwise_slacks)
+        {
+            for (&j, g) in p.indices.iter().zip(slacks) {
+                if let Some(m) = mu.get_mut(j) {
+                    *m = (*m + self.pointwise_lr * g).max(0.0);
+                }
+            }
         }
         self.step = step;
         Ok(StepRecord {

@@ -46,6 +46,17 @@ pub trait StochasticProblem {
         None
     }
 
+    /// The pointwise constraints: `(name, ε, number of samples)`, the last sizing the
+    /// multiplier store (one per sample index).
+    fn pointwise(&self) -> Vec<(String, f64, usize)> {
+        Vec::new()
+    }
+
+    /// Each pointwise constraint over all the data.
+    fn pointwise_full(&self) -> Result<Vec<crate::problem::PointwiseSummary>> {
+        Ok(Vec::new())
+    }
+
     /// The batch sampler, if the problem draws from one (it is part of a checkpoint).
     fn sampler(&self) -> Option<&Sampler> {
         None
@@ -192,6 +203,24 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn sampler(&self) -> Option<&Sampler> {
         Some(&self.sampler)
+    }
+
+    fn pointwise(&self) -> Vec<(String, f64, usize)> {
+        self.problem
+            .pointwise()
+            .iter()
+            .map(|p| (p.name.clone(), p.epsilon, self.data.len()))
+            .collect()
+    }
+
+    fn pointwise_full(&self) -> Result<Vec<crate::problem::PointwiseSummary>> {
+        let mut totals = Totals::default();
+        for batch in self.data.chunks(EVAL_CHUNK, &self.device) {
+            let batch = batch?;
+            let pred = self.model.forward(batch.input())?;
+            self.problem.accumulate(&pred, &batch, &mut totals)?;
+        }
+        Ok(totals.pointwise().to_vec())
     }
 
     fn restore_sampler(&mut self, sampler: Sampler) -> Result<()> {

@@ -49,6 +49,25 @@ pub struct Infeasible {
     pub suggestion: String,
 }
 
+/// A pointwise constraint at the end of a run, over all the data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointwiseReport {
+    /// Name.
+    pub name: String,
+    /// Tolerance `ε`.
+    pub epsilon: f64,
+    /// Samples in the region.
+    pub in_region: usize,
+    /// Samples with `h > ε`.
+    pub violated: usize,
+    /// The largest `h` in the region.
+    pub max: f64,
+    /// Samples whose multiplier is positive.
+    pub active: usize,
+    /// The largest multiplier.
+    pub max_multiplier: f64,
+}
+
 /// The result of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -68,6 +87,9 @@ pub struct Report {
     /// Constraints diagnosed as infeasible.
     #[serde(default)]
     pub infeasible: Vec<Infeasible>,
+    /// Pointwise constraints.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pointwise: Vec<PointwiseReport>,
 }
 
 impl Report {
@@ -111,6 +133,7 @@ impl Report {
             duality_gap: -penalty,
             constraints,
             infeasible: Vec::new(),
+            pointwise: Vec::new(),
         }
     }
 
@@ -161,6 +184,13 @@ impl fmt::Display for Report {
             if let Some(u) = c.relaxation {
                 writeln!(f, "  relaxed by u = {u:.6} (ε + u = {:.6})", c.epsilon + u)?;
             }
+        }
+        for p in &self.pointwise {
+            writeln!(
+                f,
+                "pointwise  {:<16} max {:.6} (ε = {}), {} of {} samples above ε, {} active multipliers (max {:.4})",
+                p.name, p.max, p.epsilon, p.violated, p.in_region, p.active, p.max_multiplier
+            )?;
         }
         for d in &self.infeasible {
             writeln!(f, "infeasible: {}", d.suggestion)?;

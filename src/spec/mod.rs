@@ -44,7 +44,7 @@ use crate::data::{Columns, Dataset};
 use crate::error::{Error, Result};
 use crate::function::{ErrorNorm, Huber, NormalizedError, SharedFn, SquaredError};
 use crate::model::{BoxModel, Mlp, MlpConfig, Residual};
-use crate::problem::{ConstrainedProblem, Constraint, Term};
+use crate::problem::{ConstrainedProblem, Constraint, Pointwise, Term};
 use crate::region::{self, And, Not, Or, SharedRegion};
 use crate::solver::PrimalDualConfig;
 use candle_core::Device;
@@ -240,7 +240,31 @@ fn check(
             epsilon: c.epsilon,
         });
     }
-    let problem = ConstrainedProblem::from_parts(objective, constraints, p.estimator);
+    let mut pointwise = Vec::with_capacity(p.pointwise.len());
+    for (i, c) in p.pointwise.iter().enumerate() {
+        let at = format!("problem.pointwise[{i}]");
+        if c.name.trim().is_empty() || p.pointwise[..i].iter().any(|d| d.name == c.name) {
+            return Err(bad(
+                format!("{at}.name"),
+                "expected a non-empty name used once",
+            ));
+        }
+        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
+            return Err(bad(
+                format!("{at}.epsilon"),
+                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
+            ));
+        }
+        pointwise.push(Pointwise {
+            name: c.name.clone(),
+            term: Term {
+                function: function(&c.function, &format!("{at}.function"), reg)?,
+                region: region(&c.region, &format!("{at}.region"), reg)?,
+            },
+            epsilon: c.epsilon,
+        });
+    }
+    let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
 
     let s = &spec.solver;
     let solver = PrimalDualConfig {
@@ -248,6 +272,7 @@ fn check(
         dual: s.dual.clone(),
         lambda0: s.lambda0,
         order: s.order,
+        pointwise_lr: s.pointwise_lr,
     };
     solver.build().map_err(|e| match e {
         Error::InvalidParameter { name, reason } => bad(format!("solver.{name}"), reason),

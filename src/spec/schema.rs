@@ -225,6 +225,9 @@ pub struct ProblemSpec {
     /// The constraints (none: unconstrained training, Eq. 1).
     #[serde(default)]
     pub constraints: Vec<ConstraintSpec>,
+    /// Pointwise constraints: `h ≤ ε` for every sample in the region, one multiplier each.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pointwise: Vec<ConstraintSpec>,
 }
 
 /// The solver.
@@ -242,6 +245,9 @@ pub struct SolverSpec {
     /// Update order.
     #[serde(default)]
     pub order: UpdateOrder,
+    /// Step size of the per-sample multipliers of pointwise constraints.
+    #[serde(default = "one")]
+    pub pointwise_lr: f64,
     /// Mini-batch size.
     pub batch_size: usize,
     /// Step limit (give this or `epochs`).
@@ -279,6 +285,10 @@ fn default_dir() -> PathBuf {
 
 fn yes() -> bool {
     true
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl Default for OutputSpec {

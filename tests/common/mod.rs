@@ -63,10 +63,7 @@ impl StochasticProblem for Qp {
         let constraints = (0..self.a.len())
             .map(|i| Ok(ax.get(i)?))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Evaluation {
-            objective,
-            constraints,
-        })
+        Ok(Evaluation::new(objective, constraints))
     }
 }
 
