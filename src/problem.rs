@@ -23,6 +23,9 @@ pub enum Estimator {
     Conditional,
 }
 
+/// `h` on the rows of a batch inside a region, and those rows' positions in the batch.
+pub type Inside = (Tensor, Vec<u32>);
+
 /// A per-sample function restricted to a region: `l · I_K0` or `h_i · I_Ki`.
 #[derive(Clone)]
 pub struct Term {
@@ -50,7 +53,7 @@ impl Term {
         &self,
         prediction: &Tensor,
         batch: &Batch,
-    ) -> Result<(Option<(Tensor, Vec<u32>)>, Tensor)> {
+    ) -> Result<(Option<Inside>, Tensor)> {
         let mask = self.region.mask(batch)?;
         let n = batch.len();
         if mask.dims() != [n] {
