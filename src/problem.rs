@@ -49,11 +49,7 @@ impl Term {
     ///
     /// `h` is evaluated only on the rows in `K`, so a function that is undefined outside
     /// its region (a division by a zero label, say) harms neither value nor gradient.
-    pub fn inside(
-        &self,
-        prediction: &Tensor,
-        batch: &Batch,
-    ) -> Result<(Option<Inside>, Tensor)> {
+    pub fn inside(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
         let mask = self.region.mask(batch)?;
         let n = batch.len();
         if mask.dims() != [n] {

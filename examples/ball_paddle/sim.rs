@@ -191,29 +191,3 @@ pub fn landing(from: Vector2<f64>, v: Vector3<f64>) -> Option<(Vector2<f64>, f64
         Vector3::new(v.x, v.y, -v.z),
     ))
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn frictionless_straight_impact_reverses_with_restitution() {
-        let p = Physics {
-            friction: 0.0,
-            ..Physics::default()
-        };
-        let r = p.impact(
-            Vector3::new(0.0, 0.0, -4.0),
-            Vector3::zeros(),
-            Vector3::zeros(),
-            0.0,
-            0.0,
-        );
-        assert!(
-            (r.velocity.z - 4.0 * p.restitution).abs() < 0.02,
-            "{:?}",
-            r.velocity
-        );
-        assert!(r.velocity.xy().norm() < 1e-4);
-    }
-}

@@ -379,3 +379,24 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     assert!(same, "same seed, same data set bytes");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn frictionless_straight_impact_reverses_with_restitution() {
+    let p = Physics {
+        friction: 0.0,
+        ..Physics::default()
+    };
+    let r = p.impact(
+        Vector3::new(0.0, 0.0, -4.0),
+        Vector3::zeros(),
+        Vector3::zeros(),
+        0.0,
+        0.0,
+    );
+    assert!(
+        (r.velocity.z - 4.0 * p.restitution).abs() < 0.02,
+        "{:?}",
+        r.velocity
+    );
+    assert!(r.velocity.xy().norm() < 1e-4);
+}

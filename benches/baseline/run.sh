@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Runs suffice's benchmark and the PyTorch/Cooper baseline on this machine, one after the
+# other, and prints the ratios. Installs torch and cooper-optim into target/bench-venv
+# (about 5 GB, a few minutes the first time). Not part of CI.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+venv=target/bench-venv
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install --quiet torch cooper-optim
+fi
+for threads in 1 2; do
+  RAYON_NUM_THREADS=$threads cargo bench --bench throughput --quiet -- --bench > /dev/null
+  cp target/suffice/bench.json "target/suffice/bench_suffice_$threads.json"
+  THREADS=$threads "$venv/bin/python" benches/baseline/torch_bench.py > "target/suffice/bench_torch_$threads.json"
+done
+python3 - <<'PY'
+import json
+rows = [("train_256_samples_per_s", "train b=256, samples/s", True),
+        ("train_4096_samples_per_s", "train b=4096, samples/s", True),
+        ("input_gradient_calls_per_s", "input gradient b=64, calls/s", True),
+        ("decision_median_ms", "decision (50 it.), median ms", False),
+        ("small_step_us", "small problem, µs/step", False)]
+for t in (1, 2):
+    s = json.load(open(f"target/suffice/bench_suffice_{t}.json"))
+    p = json.load(open(f"target/suffice/bench_torch_{t}.json"))
+    print(f"threads = {t}")
+    for key, name, higher in rows:
+        a, b = s.get(key), p.get(key)
+        if a is None or b is None:
+            print(f"  {name:<32} suffice {a}  torch {b}")
+            continue
+        ratio = a / b if higher else b / a
+        print(f"  {name:<32} suffice {a:>12.4g}  torch {b:>12.4g}  suffice/torch speed {ratio:.2f}x")
+PY

@@ -1,0 +1,171 @@
+"""The PyTorch side of benches/throughput.rs: the same computations, same sizes.
+
+Prints a JSON object with the same keys as target/suffice/bench.json. Threads come from
+torch.set_num_threads(THREADS) (env var, default 1).
+"""
+import json, math, os, time
+
+import torch
+
+threads = int(os.environ.get("THREADS", "1"))
+torch.set_num_threads(threads)
+torch.manual_seed(0)
+
+
+def mlp():
+    return torch.nn.Sequential(
+        torch.nn.Linear(8, 128), torch.nn.PReLU(128),
+        torch.nn.Linear(128, 128), torch.nn.PReLU(128),
+        torch.nn.Linear(128, 3),
+    )
+
+
+def train_throughput(batch, steps):
+    net = mlp()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    x = torch.rand(16384, 8) * 2 - 1
+    y = torch.rand(16384, 3) * 2 - 1
+    lam, eps, dual_lr = 0.0, 0.1, 0.01
+    perm = torch.randperm(16384)
+
+    def step(i):
+        nonlocal lam
+        idx = perm[(i * batch) % 16384:(i * batch) % 16384 + batch]
+        if len(idx) < batch:
+            idx = perm[:batch]
+        pred = net(x[idx])
+        err = pred - y[idx]
+        objective = (err ** 2).sum(1).mean()
+        constraint = (err.pow(2).sum(1) + 1e-12).sqrt().mean()
+        loss = objective + lam * (constraint - eps)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        lam = max(0.0, lam + dual_lr * (constraint.item() - eps))
+
+    for i in range(10):
+        step(i)
+    t = time.perf_counter()
+    for i in range(steps):
+        step(i)
+    return steps * batch / (time.perf_counter() - t)
+
+
+def input_gradient_rate(calls):
+    net = mlp()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    x0 = torch.rand(64, 8)
+    for _ in range(20):
+        x = x0.clone().requires_grad_(True)
+        net(x).sum().backward()
+    t = time.perf_counter()
+    for _ in range(calls):
+        x = x0.clone().requires_grad_(True)
+        net(x).sum().backward()
+        _ = x.grad
+    return calls / (time.perf_counter() - t)
+
+
+def decision_latency(decisions):
+    """Algorithm 2 on the ball-paddle problem through a residual model, 50 iterations."""
+    net = mlp()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    alpha, roll_err, g = 0.85, 0.1, 9.81
+    lower = torch.tensor([-1.0, -1.0, -1.0, -0.35, -0.35])
+    upper = torch.tensor([1.0, 1.0, 3.0, 0.35, 0.35])
+
+    def model(inp):
+        v_in, v_p, roll, pitch = inp[:, 0:3], inp[:, 3:6], inp[:, 6:7] + roll_err, inp[:, 7:8]
+        n = torch.cat([pitch.sin() * roll.cos(), -roll.sin(), pitch.cos() * roll.cos()], 1)
+        v_rel = v_in - v_p
+        base = alpha * (v_rel - 2 * n * (n * v_rel).sum(1, keepdim=True)) + v_p
+        return base + net(inp)
+
+    times = []
+    gen = torch.Generator().manual_seed(8)
+    for _ in range(decisions):
+        v_in = torch.tensor([[0.2, -0.1, -4.0]])
+        at = torch.rand(1, 2, generator=gen) * 2 - 1
+        goal = torch.rand(1, 2, generator=gen) * 2 - 1
+        v_min, v_max = 3.5, 5.0
+        t = time.perf_counter()
+        a = torch.tensor([[0.0, 0.0, 0.5, 0.0, 0.0]], requires_grad=True)
+        lam = torch.zeros(1, 6)
+        m1 = torch.zeros(1, 5)
+        m2 = torch.zeros(1, 5)
+        for it in range(50):
+            v_out = model(torch.cat([v_in, a], 1))
+            tf = v_out[:, 2:3].clamp(min=0.05) * (2 / g)
+            p = at + v_out[:, 0:2] * tf
+            cost = ((p - goal) ** 2).sum(1).add(1e-9).sqrt()
+            speed = ((v_in - a[:, 0:3]) ** 2).sum(1, keepdim=True).add(1e-9).sqrt()
+            roll, pitch = a[:, 3:4], a[:, 4:5]
+            n = torch.cat([pitch.sin() * roll.cos(), -roll.sin(), pitch.cos() * roll.cos()], 1)
+            receding = (n * (v_in - a[:, 0:3])).sum(1, keepdim=True) + 1.0
+            cons = torch.cat([speed - v_max, v_min - speed, 2.5 - v_out[:, 2:3], receding,
+                              torch.zeros(1, 2) - 1.0], 1)
+            lag = cost.sum() + (cons * lam).sum()
+            (grad,) = torch.autograd.grad(lag, a)
+            with torch.no_grad():
+                m1 = 0.9 * m1 + 0.1 * grad
+                m2 = 0.999 * m2 + 0.001 * grad * grad
+                rate = 0.05 * (1 - 0.9 * it / 50)
+                step = rate * (m1 / (1 - 0.9 ** (it + 1))) / ((m2 / (1 - 0.999 ** (it + 1))).sqrt() + 1e-8)
+                lam = (lam + 2.0 * cons.detach()).clamp(min=0)
+                a.copy_(torch.maximum(torch.minimum(a - step, upper), lower))
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return times[len(times) // 2] * 1e3, 1 / (sum(times) / len(times))
+
+
+def cooper_small_step(steps):
+    """min ‖x‖² over 10 variables s.t. 5 linear inequalities, Cooper's Lagrangian
+    formulation with simultaneous updates (SGD on x, gradient ascent on λ)."""
+    import cooper
+
+    gen = torch.Generator().manual_seed(5)
+    A = torch.rand(5, 10, generator=gen) * 2 - 1
+    b = -(torch.rand(5, generator=gen) * 0.4 + 0.1)
+
+    class Problem(cooper.ConstrainedMinimizationProblem):
+        def __init__(self):
+            super().__init__()
+            self.c = cooper.Constraint(
+                constraint_type=cooper.ConstraintType.INEQUALITY,
+                formulation_type=cooper.formulations.Lagrangian,
+                multiplier=cooper.multipliers.DenseMultiplier(num_constraints=5),
+            )
+
+        def compute_cmp_state(self, x):
+            loss = (x ** 2).sum()
+            state = cooper.ConstraintState(violation=A @ x - b)
+            return cooper.CMPState(loss=loss, observed_constraints={self.c: state})
+
+    cmp = Problem()
+    x = torch.zeros(10, requires_grad=True)
+    primal = torch.optim.SGD([x], lr=0.05)
+    dual = torch.optim.SGD(cmp.dual_parameters(), lr=0.05, maximize=True)
+    opt = cooper.optim.SimultaneousOptimizer(cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
+    for _ in range(50):
+        opt.roll(compute_cmp_state_kwargs={"x": x})
+    t = time.perf_counter()
+    for _ in range(steps):
+        opt.roll(compute_cmp_state_kwargs={"x": x})
+    return (time.perf_counter() - t) / steps * 1e6
+
+
+out = {
+    "threads": str(threads),
+    "train_256_samples_per_s": train_throughput(256, 400),
+    "train_4096_samples_per_s": train_throughput(4096, 40),
+    "input_gradient_calls_per_s": input_gradient_rate(3000),
+}
+out["decision_median_ms"], out["decisions_per_s"] = decision_latency(300)
+try:
+    out["small_step_us"] = cooper_small_step(2000)
+except Exception as e:  # Cooper's API moves between versions: say so rather than guess.
+    out["small_step_us"] = None
+    out["cooper_error"] = repr(e)
+print(json.dumps(out))

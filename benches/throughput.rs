@@ -1,0 +1,224 @@
+//! Throughput and latency of the hot paths, printed as a table and written to
+//! `target/suffice/bench.json`. Run: `cargo bench --bench throughput`.
+//!
+//! - one primal–dual training step of the paper's MLP (8 → 128 → 128 → 3, PReLU, MSE
+//!   objective, one constraint, Adam), at batch 256 and 4096: samples/s;
+//! - the input gradient of the frozen MLP at batch 64: calls/s;
+//! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
+//!   model): median latency;
+//! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step.
+//!
+//! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
+//! the ratios.
+
+#[path = "../examples/ball_paddle/analytic.rs"]
+#[allow(dead_code)]
+mod analytic;
+#[path = "../examples/ball_paddle/controller.rs"]
+#[allow(dead_code)]
+mod controller;
+#[path = "../examples/ball_paddle/sim.rs"]
+#[allow(dead_code)]
+mod sim;
+#[path = "../examples/ball_paddle/tasks.rs"]
+#[allow(dead_code)]
+mod tasks;
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use std::collections::HashMap;
+use std::time::Instant;
+use suffice::control::{ActionSolver, input_gradient};
+use suffice::prelude::*;
+
+fn data(rows: usize, seed: u64) -> Result<Dataset> {
+    let mut rng = Rng::seed_from(seed);
+    let mut draw = |w: usize| -> Vec<Vec<f32>> {
+        (0..rows)
+            .map(|_| (0..w).map(|_| rng.uniform(-1.0, 1.0) as f32).collect())
+            .collect()
+    };
+    let (s, a, f) = (draw(3), draw(5), draw(3));
+    Dataset::from_rows(&s, &a, &f)
+}
+
+fn train_throughput(batch: usize, steps: u64) -> Result<f64> {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", 1, &dev)?;
+    let problem = ConstrainedProblem::builder()
+        .objective(SquaredError, everywhere())
+        .constraint("error", ErrorNorm, everywhere(), 0.1)
+        .build()?;
+    let mut learning = ModelLearning::new(
+        problem,
+        net,
+        vm.all_vars(),
+        data(16_384, 2)?,
+        batch,
+        3,
+        &dev,
+    )?;
+    let mut solver = PrimalDualConfig::default().build()?;
+    for _ in 0..10 {
+        solver.step(&mut learning)?;
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        solver.step(&mut learning)?;
+    }
+    Ok(steps as f64 * batch as f64 / t.elapsed().as_secs_f64())
+}
+
+fn frozen_mlp() -> Result<Mlp> {
+    let vm = VarMap::new();
+    Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", 1, &Device::Cpu)?;
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| Error::invalid("varmap", "poisoned"))?;
+    let t: HashMap<String, Tensor> = data
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
+    Mlp::new(
+        &MlpConfig::paper(8, 3),
+        VarBuilder::from_tensors(t, DType::F32, &Device::Cpu).pp("net"),
+    )
+}
+
+fn input_gradient_rate(calls: usize) -> Result<f64> {
+    let net = frozen_mlp()?;
+    let x = data(64, 4)?.batch(&(0..64).collect::<Vec<_>>(), &Device::Cpu)?;
+    let f = |t: &Tensor| -> Result<Tensor> { Ok(net.forward(t)?) };
+    for _ in 0..20 {
+        input_gradient(f, x.input())?;
+    }
+    let t = Instant::now();
+    for _ in 0..calls {
+        input_gradient(f, x.input())?;
+    }
+    Ok(calls as f64 / t.elapsed().as_secs_f64())
+}
+
+fn decision_latency(decisions: usize) -> Result<(f64, f64)> {
+    let model = suffice::model::Residual::new(
+        analytic::Analytic {
+            alpha: 0.85,
+            roll_error: 0.1,
+        },
+        frozen_mlp()?,
+    );
+    let mut cfg = controller::control_config(50);
+    cfg.tol = 0.0; // always the full 50 iterations
+    let solver = ActionSolver::new(cfg)?;
+    let tasks = tasks::Task::list(decisions, 7);
+    let mut rng = Rng::seed_from(8);
+    let mut times = Vec::with_capacity(decisions);
+    for task in &tasks {
+        let s = [controller::Situation {
+            v_in: nalgebra::Vector3::new(
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.5, 0.5),
+                -rng.uniform(3.0, 4.5),
+            ),
+            at: nalgebra::Vector2::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)),
+            task,
+        }];
+        let t = Instant::now();
+        let problem = controller::PaddleProblem::new(&model, &s, &Device::Cpu)?;
+        let start = Tensor::new(&[[0.0f32, 0.0, 0.5, 0.0, 0.0]], &Device::Cpu)?;
+        let d = solver.solve(&problem, &start, None)?;
+        times.push(t.elapsed().as_secs_f64());
+        assert_eq!(d.iterations, 50);
+    }
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    Ok((
+        median * 1e3,
+        1.0 / (times.iter().sum::<f64>() / times.len() as f64),
+    ))
+}
+
+struct SmallQp {
+    x: Var,
+    a: Tensor,
+    b: Vec<f64>,
+}
+
+impl StochasticProblem for SmallQp {
+    fn constraint_names(&self) -> Vec<String> {
+        (0..5).map(|i| format!("c{i}")).collect()
+    }
+    fn tolerances(&self) -> Vec<f64> {
+        self.b.clone()
+    }
+    fn params(&self) -> Vec<Var> {
+        vec![self.x.clone()]
+    }
+    fn draw(&mut self) -> Result<()> {
+        Ok(())
+    }
+    fn evaluate(&self) -> Result<Evaluation> {
+        let x = self.x.as_tensor();
+        let ax = self.a.matmul(&x.unsqueeze(1)?)?.squeeze(1)?;
+        Ok(Evaluation::new(
+            x.sqr()?.sum_all()?,
+            (0..5).map(|i| Ok(ax.get(i)?)).collect::<Result<_>>()?,
+        ))
+    }
+}
+
+fn small_step_micros(steps: usize) -> Result<f64> {
+    let dev = Device::Cpu;
+    let mut rng = Rng::seed_from(5);
+    let a: Vec<f32> = (0..50).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    // x = 0 is infeasible for b < 0: the constraints bind.
+    let b: Vec<f64> = (0..5).map(|_| -rng.uniform(0.1, 0.5)).collect();
+    let mut qp = SmallQp {
+        x: Var::from_tensor(&Tensor::zeros(10, DType::F32, &dev)?)?,
+        a: Tensor::from_vec(a, (5, 10), &dev)?,
+        b,
+    };
+    let mut solver = PrimalDualConfig {
+        primal: PrimalConfig::sgd(0.05),
+        dual: DualConfig::GradientAscent { lr: 0.05 },
+        ..Default::default()
+    }
+    .build()?;
+    for _ in 0..50 {
+        solver.step(&mut qp)?;
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        solver.step(&mut qp)?;
+    }
+    Ok(t.elapsed().as_secs_f64() / steps as f64 * 1e6)
+}
+
+fn main() -> Result<()> {
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
+    let quick = std::env::args().any(|a| a == "--quick");
+    let k = if quick { 10 } else { 1 };
+    let b256 = train_throughput(256, 400 / k)?;
+    let b4096 = train_throughput(4096, 40 / k)?;
+    let grad = input_gradient_rate(3000 / k as usize)?;
+    let (median_ms, decisions) = decision_latency(300 / k as usize)?;
+    let small = small_step_micros(5000 / k as usize)?;
+    println!("suffice, candle CPU, RAYON_NUM_THREADS={threads}");
+    println!("train step, batch 256        {b256:>12.0} samples/s");
+    println!("train step, batch 4096       {b4096:>12.0} samples/s");
+    println!("input gradient, batch 64     {grad:>12.0} calls/s");
+    println!(
+        "decision, 50 iterations      {median_ms:>12.3} ms median ({decisions:.0} decisions/s)"
+    );
+    println!("small problem step           {small:>12.1} µs/step");
+    let json = format!(
+        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"small_step_us\":{small}}}\n"
+    );
+    suffice::io::write_atomic(
+        std::path::Path::new("target/suffice/bench.json"),
+        json.as_bytes(),
+    )?;
+    Ok(())
+}
