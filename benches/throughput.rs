@@ -25,6 +25,9 @@ mod sim;
 mod tasks;
 
 use candle_core::{DType, Device, Module, Tensor, Var};
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use candle_nn::{VarBuilder, VarMap};
 use std::collections::HashMap;
 use std::time::Instant;

@@ -10,6 +10,9 @@
 //! Run: `cargo run --release --example normalized_error [-- --quick]`
 
 use candle_core::Device;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use candle_nn::VarMap;
 use std::path::{Path, PathBuf};
 use suffice::prelude::*;

@@ -2,6 +2,9 @@
 
 mod plot;
 
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use candle_core::Device;
 use candle_nn::VarMap;
 use clap::{Parser, Subcommand};
