@@ -92,10 +92,8 @@ pub fn save(
     crate::io::write_atomic(path, &bytes)
 }
 
-/// Reads only the model weights of a checkpoint into `varmap` (build the model first).
-pub fn load_weights(path: &Path, varmap: &VarMap) -> Result<()> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+/// Sets every variable of `varmap` from `tensors` (read from `path`).
+fn set_weights(tensors: &HashMap<String, Tensor>, varmap: &VarMap, path: &Path) -> Result<()> {
     let data = varmap
         .data()
         .lock()
@@ -110,6 +108,16 @@ pub fn load_weights(path: &Path, varmap: &VarMap) -> Result<()> {
         var.set(&t.to_device(var.device())?)?;
     }
     Ok(())
+}
+
+/// Reads only the model weights of a checkpoint into `varmap` (build the model first).
+pub fn load_weights(path: &Path, varmap: &VarMap) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    set_weights(
+        &candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?,
+        varmap,
+        path,
+    )
 }
 
 /// Reads a checkpoint: sets every variable of `varmap` (build the model first), restores
@@ -131,18 +139,7 @@ pub fn load(path: &Path, varmap: &VarMap, solver: &mut PrimalDual) -> Result<Opt
         .ok_or_else(|| bad("no solver state in the header".into()))?;
     let state: SolverState = toml::from_str(text).map_err(|e| bad(e.to_string()))?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
-    {
-        let data = varmap
-            .data()
-            .lock()
-            .map_err(|_| Error::invalid("varmap", "the VarMap's lock is poisoned"))?;
-        for (name, var) in data.iter() {
-            let t = tensors
-                .get(name)
-                .ok_or_else(|| bad(format!("no tensor for variable `{name}`")))?;
-            var.set(&t.to_device(var.device())?)?;
-        }
-    }
+    set_weights(&tensors, varmap, path)?;
     let ids = names_by_id(varmap)?;
     if let Some(opt) = solver.optimizer_mut() {
         if !opt.moments().is_empty() {

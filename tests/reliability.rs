@@ -3,6 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use std::sync::Arc;
@@ -230,18 +232,7 @@ fn non_finite_training_stops_with_its_step_and_keeps_the_last_checkpoint() {
 #[test]
 fn an_epsilon_the_data_cannot_meet_is_diagnosed() {
     // Labels that are pure noise: no model gets the mean error near 0.001.
-    let mut rng = Rng::seed_from(3);
-    let rows: Vec<[f32; 1]> = (0..200).map(|_| [rng.uniform(-1.0, 1.0) as f32]).collect();
-    let noise: Vec<[f32; 3]> = (0..200)
-        .map(|_| {
-            [
-                rng.normal() as f32,
-                rng.normal() as f32,
-                rng.normal() as f32,
-            ]
-        })
-        .collect();
-    let data = Dataset::from_rows(&rows, &rows, &noise).unwrap();
+    let data = common::noise_labels(200, 3);
     let problem = ConstrainedProblem::builder()
         .objective(SquaredError, everywhere())
         .constraint("tight", ErrorNorm, everywhere(), 0.001)

@@ -85,18 +85,7 @@ fn an_infinite_price_gives_the_plain_solution() {
 #[test]
 fn a_tolerance_too_tight_to_meet_relaxes_instead_of_diverging() {
     // Labels that are pure noise: E‖φ − f‖ cannot get near 0.001.
-    let mut rng = Rng::seed_from(3);
-    let rows: Vec<[f32; 1]> = (0..200).map(|_| [rng.uniform(-1.0, 1.0) as f32]).collect();
-    let noise: Vec<[f32; 3]> = (0..200)
-        .map(|_| {
-            [
-                rng.normal() as f32,
-                rng.normal() as f32,
-                rng.normal() as f32,
-            ]
-        })
-        .collect();
-    let data = Dataset::from_rows(&rows, &rows, &noise).unwrap();
+    let data = common::noise_labels(200, 3);
     let run = |dual: DualConfig| {
         let problem = ConstrainedProblem::builder()
             .objective(SquaredError, everywhere())

@@ -11,6 +11,7 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use std::collections::HashMap;
 use suffice::control::ActionSolver;
+use suffice::model::BoxModel;
 use suffice::prelude::*;
 
 /// The example's own table of a spec (`[experiment]`).
@@ -282,39 +283,23 @@ pub fn train(
     let mut solver = s.solver.build()?;
     let mut history = History::default();
     let problem = problem(constrained, s);
-    let report = match kind {
-        Kind::Full => {
-            let mut l = ModelLearning::new(
-                problem,
-                net,
-                varmap.all_vars(),
-                data.clone(),
-                s.batch,
-                s.seed,
-                &dev,
-            )?;
-            Trainer::new(&mut l, &mut solver)
-                .max_steps(s.train_steps)
-                .observe(&mut history)
-                .run()?
-        }
-        Kind::Residual => {
-            let model = Residual::new(base, net);
-            let mut l = ModelLearning::new(
-                problem,
-                model,
-                varmap.all_vars(),
-                data.clone(),
-                s.batch,
-                s.seed,
-                &dev,
-            )?;
-            Trainer::new(&mut l, &mut solver)
-                .max_steps(s.train_steps)
-                .observe(&mut history)
-                .run()?
-        }
+    let model = match kind {
+        Kind::Full => BoxModel(Box::new(net)),
+        Kind::Residual => BoxModel(Box::new(Residual::new(base, net))),
     };
+    let mut l = ModelLearning::new(
+        problem,
+        model,
+        varmap.all_vars(),
+        data.clone(),
+        s.batch,
+        s.seed,
+        &dev,
+    )?;
+    let report = Trainer::new(&mut l, &mut solver)
+        .max_steps(s.train_steps)
+        .observe(&mut history)
+        .run()?;
     Ok(Trained {
         name: name.to_string(),
         kind,

@@ -114,3 +114,20 @@ pub fn active_conditioning(a: &[Vec<f64>], lambda: &[f64]) -> f64 {
 pub fn dtype_ok() -> DType {
     DType::F64
 }
+
+/// `n` samples whose labels are standard normal noise, independent of the input: no model
+/// gets their mean error anywhere near zero.
+pub fn noise_labels(n: usize, seed: u64) -> Dataset {
+    let mut rng = Rng::seed_from(seed);
+    let rows: Vec<[f32; 1]> = (0..n).map(|_| [rng.uniform(-1.0, 1.0) as f32]).collect();
+    let noise: Vec<[f32; 3]> = (0..n)
+        .map(|_| {
+            [
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            ]
+        })
+        .collect();
+    Dataset::from_rows(&rows, &rows, &noise).unwrap()
+}
