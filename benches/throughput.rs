@@ -5,7 +5,7 @@
 //!   objective, one constraint, Adam), at batch 256 and 4096: samples/s;
 //! - the input gradient of the frozen MLP at batch 64: calls/s;
 //! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
-//!   model): median latency;
+//!   model): median latency, through candle autograd and through the host fast path;
 //! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step.
 //!
 //! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
@@ -17,6 +17,9 @@ mod analytic;
 #[path = "../examples/ball_paddle/controller.rs"]
 #[allow(dead_code)]
 mod controller;
+#[path = "../examples/ball_paddle/dual.rs"]
+#[allow(dead_code)]
+mod dual;
 #[path = "../examples/ball_paddle/sim.rs"]
 #[allow(dead_code)]
 mod sim;
@@ -143,6 +146,44 @@ fn decision_latency(decisions: usize) -> Result<(f64, f64)> {
     ))
 }
 
+fn host_decision_latency(decisions: usize) -> Result<(f64, f64)> {
+    let mut host = suffice::model::HostMlp::from_mlp(&frozen_mlp()?)?;
+    let base = analytic::Analytic {
+        alpha: 0.85,
+        roll_error: 0.1,
+    };
+    let mut cfg = controller::control_config(50);
+    cfg.tol = 0.0;
+    let solver = ActionSolver::new(cfg)?;
+    let tasks = tasks::Task::list(decisions, 7);
+    let mut rng = Rng::seed_from(8);
+    let mut times = Vec::with_capacity(decisions);
+    for task in &tasks {
+        let v_in = nalgebra::Vector3::new(
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.5, 0.5),
+            -rng.uniform(3.0, 4.5),
+        );
+        let at = nalgebra::Vector2::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0));
+        let t = Instant::now();
+        let mut p = controller::HostPaddle {
+            base,
+            net: &mut host,
+            v_in,
+            at,
+            task,
+        };
+        let d = solver.solve_host(&mut p, &[0.0, 0.0, 0.5, 0.0, 0.0], None)?;
+        times.push(t.elapsed().as_secs_f64());
+        assert_eq!(d.iterations, 50);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((
+        times[times.len() / 2] * 1e3,
+        1.0 / (times.iter().sum::<f64>() / times.len() as f64),
+    ))
+}
+
 struct SmallQp {
     x: Var,
     a: Tensor,
@@ -207,6 +248,7 @@ fn main() -> Result<()> {
     let b4096 = train_throughput(4096, 40 / k)?;
     let grad = input_gradient_rate(3000 / k as usize)?;
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
+    let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
     let small = small_step_micros(5000 / k as usize)?;
     println!("suffice, candle CPU, RAYON_NUM_THREADS={threads}");
     println!("train step, batch 256        {b256:>12.0} samples/s");
@@ -215,9 +257,12 @@ fn main() -> Result<()> {
     println!(
         "decision, 50 iterations      {median_ms:>12.3} ms median ({decisions:.0} decisions/s)"
     );
+    println!(
+        "decision, host fast path     {host_ms:>12.3} ms median ({host_decisions:.0} decisions/s)"
+    );
     println!("small problem step           {small:>12.1} µs/step");
     let json = format!(
-        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"small_step_us\":{small}}}\n"
+        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small}}}\n"
     );
     suffice::io::write_atomic(
         std::path::Path::new("target/suffice/bench.json"),

@@ -193,3 +193,47 @@ fn zero_widths_are_refused() {
         other => panic!("{:?}", other.err()),
     }
 }
+
+#[test]
+fn host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
+    for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
+        let cfg = MlpConfig {
+            input: 8,
+            hidden: vec![128, 128],
+            output: 3,
+            activation,
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 11, &Device::Cpu).unwrap();
+        let mut host = suffice::model::HostMlp::from_mlp(&net).unwrap();
+        let mut r = Rng::seed_from(2);
+        for _ in 0..5 {
+            let x: Vec<f32> = (0..8).map(|_| r.uniform(-3.0, 3.0) as f32).collect();
+            let v: Vec<f32> = (0..3).map(|_| r.uniform(-1.0, 1.0) as f32).collect();
+            let y = host.forward(&x).unwrap();
+            let g = host.vjp(&v).unwrap();
+            let xt = Tensor::from_vec(x.clone(), (1, 8), &Device::Cpu).unwrap();
+            let vt = Tensor::from_vec(v.clone(), (1, 3), &Device::Cpu).unwrap();
+            let y_ref = net
+                .forward(&xt)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let g_ref =
+                suffice::control::input_gradient(|t: &Tensor| Ok(net.forward(t)?.mul(&vt)?), &xt)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+            for (a, b) in y.iter().zip(&y_ref).chain(g.iter().zip(&g_ref)) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "{activation:?}: {a} vs {b}"
+                );
+            }
+        }
+    }
+}

@@ -8,12 +8,15 @@
 //! along its normal at [`MIN_APPROACH`] or more (a paddle that recedes from the ball does
 //! not hit it, whatever Eq. 7 says).
 
+use crate::analytic::Analytic;
+use crate::dual::D;
 use crate::sim::G;
 use crate::tasks::{MAX_OBSTACLES, Task};
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;
-use suffice::control::{ActionProblem, ActionStep, ControlConfig};
+use suffice::control::{ActionProblem, ActionStep, ControlConfig, HostActionProblem};
+use suffice::model::HostMlp;
 
 /// Action layout: paddle velocity (3), roll, pitch.
 pub const ACTION_DIM: usize = 5;
@@ -151,5 +154,92 @@ impl ActionProblem for PaddleProblem<'_> {
             cost,
             Tensor::cat(&[too_fast, too_slow, weak, receding, inside], 1)?,
         ))
+    }
+}
+
+/// The same decision for one situation on the host (the fast path): Eq. 7 and the
+/// constraints by forward-mode dual numbers, the network by [`HostMlp::vjp`].
+pub struct HostPaddle<'a> {
+    /// The analytic base.
+    pub base: Analytic,
+    /// The residual network on the host.
+    pub net: &'a mut HostMlp,
+    /// The situation.
+    pub v_in: Vector3<f64>,
+    /// Where the ball is hit.
+    pub at: Vector2<f64>,
+    /// The task.
+    pub task: &'a Task,
+}
+
+type D5 = D<ACTION_DIM>;
+type D8 = D<8>;
+
+fn normal_dual<const N: usize>(roll: D<N>, pitch: D<N>) -> [D<N>; 3] {
+    let cr = roll.cos();
+    [pitch.sin() * cr, -roll.sin(), pitch.cos() * cr]
+}
+
+fn norm_dual<const N: usize>(x: &[D<N>]) -> D<N> {
+    (x.iter().fold(D::c(0.0), |s, v| s + *v * *v) + 1e-9).sqrt()
+}
+
+impl HostActionProblem for HostPaddle<'_> {
+    fn num_constraints(&self) -> usize {
+        4 + MAX_OBSTACLES
+    }
+
+    fn evaluate(&mut self, a: &[f64], lambda: &[f64], grad: &mut [f64]) -> Result<(f64, Vec<f64>)> {
+        // Eq. 7 with derivatives in the action.
+        let ad: [D5; ACTION_DIM] = std::array::from_fn(|k| D5::var(a[k], k));
+        let v_p = [ad[0], ad[1], ad[2]];
+        let n = normal_dual(ad[3] + self.base.roll_error, ad[4]);
+        let v_rel: [D5; 3] = std::array::from_fn(|j| D5::c(self.v_in[j]) - v_p[j]);
+        let dot = (0..3).fold(D5::c(0.0), |s, j| s + n[j] * v_rel[j]);
+        let base: [D5; 3] =
+            std::array::from_fn(|j| (v_rel[j] - n[j] * dot * 2.0) * self.base.alpha + v_p[j]);
+        // The network's correction.
+        let x: Vec<f32> = self
+            .v_in
+            .iter()
+            .chain(a.iter())
+            .map(|v| *v as f32)
+            .collect();
+        let y = self.net.forward(&x)?;
+        let v_out: [f64; 3] = std::array::from_fn(|j| base[j].v + y[j] as f64);
+
+        // The Lagrangian in (action, v_out): variables 0..5 and 5..8.
+        let a8: [D8; ACTION_DIM] = std::array::from_fn(|k| D8::var(a[k], k));
+        let vo: [D8; 3] = std::array::from_fn(|j| D8::var(v_out[j], 5 + j));
+        let t = vo[2].at_least(0.05) * (2.0 / G);
+        let p = [vo[0] * t + self.at.x, vo[1] * t + self.at.y];
+        let cost = norm_dual(&[p[0] + (-self.task.goal.x), p[1] + (-self.task.goal.y)]);
+        let rel: [D8; 3] = std::array::from_fn(|j| D8::c(self.v_in[j]) - a8[j]);
+        let speed = norm_dual(&rel);
+        let n8 = normal_dual(a8[3], a8[4]);
+        let mut g = vec![
+            speed + (-self.task.v_max),
+            -speed + self.task.v_min,
+            -vo[2] + MIN_UP_SPEED,
+            (0..3).fold(D8::c(0.0), |s, j| s + n8[j] * rel[j]) + MIN_APPROACH,
+        ];
+        for k in 0..MAX_OBSTACLES {
+            let (c, r) = self
+                .task
+                .obstacles
+                .get(k)
+                .copied()
+                .unwrap_or((Vector2::new(50.0, 50.0), 0.0));
+            g.push(-norm_dual(&[p[0] + (-c.x), p[1] + (-c.y)]) + r);
+        }
+        let lagrangian = g.iter().zip(lambda).fold(cost, |s, (gk, l)| s + *gk * *l);
+        // Chain rule: ∂L/∂a + (∂L/∂v_out)ᵀ (∂base/∂a + ∂net/∂a).
+        let dl_dv: [f64; 3] = std::array::from_fn(|j| lagrangian.d[5 + j]);
+        let net_part = self.net.vjp(&dl_dv.map(|v| v as f32))?;
+        for k in 0..ACTION_DIM {
+            let through_base: f64 = (0..3).map(|j| dl_dv[j] * base[j].d[k]).sum();
+            grad[k] = lagrangian.d[k] + through_base + net_part[3 + k] as f64;
+        }
+        Ok((cost.v, g.iter().map(|x| x.v).collect()))
     }
 }

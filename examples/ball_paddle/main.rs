@@ -13,6 +13,7 @@
 
 pub mod analytic;
 pub mod controller;
+pub mod dual;
 pub mod episodes;
 pub mod experiments;
 pub mod pipeline;

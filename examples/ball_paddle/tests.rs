@@ -400,3 +400,163 @@ fn frictionless_straight_impact_reverses_with_restitution() {
     );
     assert!(r.velocity.xy().norm() < 1e-4);
 }
+
+fn residual_and_host(
+    seed: u64,
+) -> (
+    suffice::model::Residual<Analytic, Mlp>,
+    suffice::model::HostMlp,
+) {
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", seed, &Device::Cpu).unwrap();
+    let host = suffice::model::HostMlp::from_mlp(&net).unwrap();
+    (
+        suffice::model::Residual::new(
+            Analytic {
+                alpha: 0.85,
+                roll_error: 0.1,
+            },
+            net,
+        ),
+        host,
+    )
+}
+
+#[test]
+fn the_host_fast_path_has_autograds_lagrangian_gradient() {
+    use crate::controller::HostPaddle;
+    use suffice::control::HostActionProblem;
+    let (model, mut host) = residual_and_host(21);
+    let tasks = Task::list(8, 9);
+    let mut rng = Rng::seed_from(4);
+    for task in &tasks {
+        let s = Situation {
+            v_in: Vector3::new(
+                rng.uniform(-0.8, 0.8),
+                rng.uniform(-0.8, 0.8),
+                -rng.uniform(3.0, 4.5),
+            ),
+            at: Vector2::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)),
+            task,
+        };
+        let a: Vec<f64> = vec![
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(0.0, 2.0),
+            rng.uniform(-0.3, 0.3),
+            rng.uniform(-0.3, 0.3),
+        ];
+        let lambda: Vec<f64> = (0..6).map(|_| rng.uniform(0.0, 2.0)).collect();
+        // Autograd through candle.
+        let problem = PaddleProblem::new(&model, std::slice::from_ref(&s), &Device::Cpu).unwrap();
+        let lt = Tensor::from_vec(
+            lambda.iter().map(|v| *v as f32).collect::<Vec<_>>(),
+            (1, 6),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let at = Tensor::from_vec(
+            a.iter().map(|v| *v as f32).collect::<Vec<_>>(),
+            (1, 5),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let want = input_gradient(
+            |t: &Tensor| {
+                let (c, g) = problem.evaluate(t)?;
+                Ok((c.sum_all()? + g.mul(&lt)?.sum_all()?)?)
+            },
+            &at,
+        )
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+        let (cost_ref, g_ref) = problem.evaluate(&at).unwrap();
+        // The host path.
+        let mut hp = HostPaddle {
+            base: Analytic {
+                alpha: 0.85,
+                roll_error: 0.1,
+            },
+            net: &mut host,
+            v_in: s.v_in,
+            at: s.at,
+            task,
+        };
+        let mut grad = vec![0.0; 5];
+        let (cost, g) = hp.evaluate(&a, &lambda, &mut grad).unwrap();
+        assert!((cost - cost_ref.to_vec1::<f32>().unwrap()[0] as f64).abs() < 1e-4);
+        for (x, y) in g
+            .iter()
+            .zip(g_ref.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        {
+            assert!(
+                (x - y as f64).abs() < 1e-4 * (1.0 + x.abs()),
+                "constraint {x} vs {y}"
+            );
+        }
+        for k in 0..5 {
+            assert!(
+                (grad[k] - want[k] as f64).abs() < 1e-3 * (1.0 + grad[k].abs()),
+                "∂L/∂a[{k}]: host {} vs autograd {}",
+                grad[k],
+                want[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn host_and_tensor_solvers_reach_the_same_decision() {
+    use crate::controller::HostPaddle;
+    let (model, mut host) = residual_and_host(5);
+    let solver = ActionSolver::new(control_config(50)).unwrap();
+    let task = Task {
+        goal: Vector2::new(0.4, -0.5),
+        v_min: 3.2,
+        v_max: 4.8,
+        obstacles: vec![(Vector2::new(0.0, -0.3), 0.15)],
+    };
+    let s = Situation {
+        v_in: Vector3::new(0.3, -0.2, -4.0),
+        at: Vector2::new(-0.2, 0.1),
+        task: &task,
+    };
+    let problem = PaddleProblem::new(&model, std::slice::from_ref(&s), &Device::Cpu).unwrap();
+    let start = [0.0, 0.0, 0.5, 0.0, 0.0];
+    let d = solver
+        .solve(
+            &problem,
+            &Tensor::new(&[start.map(|v| v as f32)], &Device::Cpu).unwrap(),
+            None,
+        )
+        .unwrap();
+    let mut hp = HostPaddle {
+        base: Analytic {
+            alpha: 0.85,
+            roll_error: 0.1,
+        },
+        net: &mut host,
+        v_in: s.v_in,
+        at: s.at,
+        task: &task,
+    };
+    let h = solver.solve_host(&mut hp, &start, None).unwrap();
+    let a = d.action.to_vec2::<f32>().unwrap();
+    for k in 0..5 {
+        assert!(
+            (h.action[k] - a[0][k] as f64).abs() < 5e-3,
+            "a[{k}]: host {} vs tensor {}",
+            h.action[k],
+            a[0][k]
+        );
+    }
+    assert!(
+        (h.cost - d.cost[0]).abs() < 5e-3,
+        "{} vs {}",
+        h.cost,
+        d.cost[0]
+    );
+}

@@ -6,6 +6,10 @@
 //! iterations: a gradient (or Adam) step on `a` through autograd, projected onto the
 //! action bounds, and projected ascent on one multiplier per constraint and row.
 
+mod host;
+
+pub use host::{HostActionProblem, HostDecision};
+
 use crate::error::{Error, Result};
 use candle_core::{DType, Tensor, Var};
 use serde::{Deserialize, Serialize};

@@ -189,6 +189,11 @@ impl Mlp {
         &self.layers
     }
 
+    /// The hidden activation.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// The PReLU slopes per hidden layer (empty for other activations).
     pub fn slopes(&self) -> &[Tensor] {
         &self.slopes

@@ -1,8 +1,10 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
 
+mod host;
 mod mlp;
 mod residual;
 
+pub use host::HostMlp;
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use residual::Residual;
 

@@ -1,0 +1,108 @@
+//! Forward-mode dual numbers over `N` variables: the derivatives of the controller's
+//! analytic parts (Eq. 7, the landing point, the constraints), for the host fast path.
+
+use std::ops::{Add, Mul, Neg, Sub};
+
+/// A value and its gradient with respect to `N` variables.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct D<const N: usize> {
+    /// The value.
+    pub v: f64,
+    /// Its partial derivatives.
+    pub d: [f64; N],
+}
+
+impl<const N: usize> D<N> {
+    /// A constant.
+    pub fn c(v: f64) -> Self {
+        D { v, d: [0.0; N] }
+    }
+    /// Variable number `i`.
+    pub fn var(v: f64, i: usize) -> Self {
+        let mut d = [0.0; N];
+        d[i] = 1.0;
+        D { v, d }
+    }
+    fn map(self, v: f64, dv: f64) -> Self {
+        D {
+            v,
+            d: self.d.map(|x| x * dv),
+        }
+    }
+    /// sin.
+    pub fn sin(self) -> Self {
+        self.map(self.v.sin(), self.v.cos())
+    }
+    /// cos.
+    pub fn cos(self) -> Self {
+        self.map(self.v.cos(), -self.v.sin())
+    }
+    /// sqrt.
+    pub fn sqrt(self) -> Self {
+        let s = self.v.sqrt();
+        self.map(s, 0.5 / s)
+    }
+    /// `max(self, lo)`, with zero derivative where the bound acts (as candle's clamp).
+    pub fn at_least(self, lo: f64) -> Self {
+        if self.v > lo { self } else { D::c(lo) }
+    }
+}
+
+impl<const N: usize> Add for D<N> {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        let mut d = self.d;
+        for (a, b) in d.iter_mut().zip(o.d) {
+            *a += b;
+        }
+        D { v: self.v + o.v, d }
+    }
+}
+
+impl<const N: usize> Sub for D<N> {
+    type Output = Self;
+    fn sub(self, o: Self) -> Self {
+        self + (-o)
+    }
+}
+
+impl<const N: usize> Neg for D<N> {
+    type Output = Self;
+    fn neg(self) -> Self {
+        D {
+            v: -self.v,
+            d: self.d.map(|x| -x),
+        }
+    }
+}
+
+impl<const N: usize> Mul for D<N> {
+    type Output = Self;
+    fn mul(self, o: Self) -> Self {
+        let mut d = [0.0; N];
+        for (k, x) in d.iter_mut().enumerate() {
+            *x = self.d[k] * o.v + self.v * o.d[k];
+        }
+        D { v: self.v * o.v, d }
+    }
+}
+
+impl<const N: usize> Mul<f64> for D<N> {
+    type Output = Self;
+    fn mul(self, k: f64) -> Self {
+        D {
+            v: self.v * k,
+            d: self.d.map(|x| x * k),
+        }
+    }
+}
+
+impl<const N: usize> Add<f64> for D<N> {
+    type Output = Self;
+    fn add(self, k: f64) -> Self {
+        D {
+            v: self.v + k,
+            ..self
+        }
+    }
+}

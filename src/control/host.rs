@@ -1,0 +1,130 @@
+//! Algorithm 2 on the host, one decision at a time, for fast control loops: the problem
+//! gives the gradient itself (for example through [`crate::model::HostMlp::vjp`]), and
+//! the iteration is the same as [`ActionSolver::solve`]'s, in `f64` without tensors.
+
+use super::{ActionSolver, ActionStep};
+use crate::error::{Error, Result};
+
+/// One decision whose Lagrangian gradient the problem computes itself.
+pub trait HostActionProblem {
+    /// Number of constraints.
+    fn num_constraints(&self) -> usize;
+
+    /// The cost and the constraint values at `action`; writes
+    /// `∇_a (cost + Σ_k lambda_k g_k)` into `grad`.
+    fn evaluate(
+        &mut self,
+        action: &[f64],
+        lambda: &[f64],
+        grad: &mut [f64],
+    ) -> Result<(f64, Vec<f64>)>;
+}
+
+/// The solution of one host decision.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HostDecision {
+    /// The action, within the bounds.
+    pub action: Vec<f64>,
+    /// The multipliers, for a warm start.
+    pub lambda: Vec<f64>,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// Cost at the action.
+    pub cost: f64,
+    /// Constraint values at the action.
+    pub constraints: Vec<f64>,
+}
+
+impl ActionSolver {
+    fn project_host(&self, a: &mut [f64]) {
+        let c = self.config();
+        for ((x, lo), hi) in a.iter_mut().zip(&c.lower).zip(&c.upper) {
+            *x = x.clamp(*lo, *hi);
+        }
+    }
+
+    /// [`ActionSolver::solve`] for one decision on the host.
+    pub fn solve_host(
+        &self,
+        problem: &mut dyn HostActionProblem,
+        initial: &[f64],
+        lambda: Option<&[f64]>,
+    ) -> Result<HostDecision> {
+        let c = self.config();
+        let d = c.lower.len();
+        let m = problem.num_constraints();
+        if initial.len() != d {
+            return Err(Error::Shape {
+                context: "host action".into(),
+                reason: format!("{} components for {d} bounds", initial.len()),
+            });
+        }
+        let mut lam: Vec<f64> = match lambda {
+            Some(l) if l.len() == m => l.iter().map(|v| v.max(0.0)).collect(),
+            Some(l) => {
+                return Err(Error::Shape {
+                    context: "warm-start multipliers".into(),
+                    reason: format!("{} for {m} constraints", l.len()),
+                });
+            }
+            None => vec![0.0; m],
+        };
+        let mut a = initial.to_vec();
+        self.project_host(&mut a);
+        let (mut m1, mut m2) = (vec![0.0; d], vec![0.0; d]);
+        let mut grad = vec![0.0; d];
+        let mut taken = 0;
+        for it in 0..c.iterations {
+            taken = it + 1;
+            grad.iter_mut().for_each(|g| *g = 0.0);
+            let (_, g) = problem.evaluate(&a, &lam, &mut grad)?;
+            let mut next = a.clone();
+            match c.step {
+                ActionStep::Gradient { lr } => {
+                    for (x, gr) in next.iter_mut().zip(&grad) {
+                        *x -= lr * gr;
+                    }
+                }
+                ActionStep::Adam { lr } => {
+                    let (b1, b2) = (0.9f64, 0.999f64);
+                    let t = (it + 1) as i32;
+                    let rate = lr * (1.0 - 0.9 * it as f64 / c.iterations as f64);
+                    for k in 0..d {
+                        m1[k] = b1 * m1[k] + (1.0 - b1) * grad[k];
+                        m2[k] = b2 * m2[k] + (1.0 - b2) * grad[k] * grad[k];
+                        let m_hat = m1[k] / (1.0 - b1.powi(t));
+                        let v_hat = m2[k] / (1.0 - b2.powi(t));
+                        next[k] -= rate * m_hat / (v_hat.sqrt() + 1e-8);
+                    }
+                }
+            }
+            for (l, gk) in lam.iter_mut().zip(&g) {
+                *l = (*l + c.dual_lr * gk).max(0.0);
+            }
+            self.project_host(&mut next);
+            let moved = next
+                .iter()
+                .zip(&a)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+            if !moved.is_finite() {
+                return Err(Error::NonFinite {
+                    step: taken as u64,
+                    quantity: "action".into(),
+                });
+            }
+            a = next;
+            if moved < c.tol {
+                break;
+            }
+        }
+        let (cost, constraints) = problem.evaluate(&a, &lam, &mut grad)?;
+        Ok(HostDecision {
+            action: a,
+            lambda: lam,
+            iterations: taken,
+            cost,
+            constraints,
+        })
+    }
+}
