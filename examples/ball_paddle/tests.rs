@@ -546,7 +546,10 @@ fn host_and_tensor_solvers_reach_the_same_decision() {
     let h = solver.solve_host(&mut hp, &start, None).unwrap();
     let a = d.action.to_vec2::<f32>().unwrap();
     for (k, (x, y)) in h.action.iter().zip(&a[0]).enumerate() {
-        assert!((x - *y as f64).abs() < 5e-3, "a[{k}]: host {x} vs tensor {y}");
+        assert!(
+            (x - *y as f64).abs() < 5e-3,
+            "a[{k}]: host {x} vs tensor {y}"
+        );
     }
     assert!(
         (h.cost - d.cost[0]).abs() < 5e-3,
