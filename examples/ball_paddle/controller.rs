@@ -89,12 +89,7 @@ impl<'a> PaddleProblem<'a> {
             vmin.push(s.task.v_min as f32);
             vmax.push(s.task.v_max as f32);
             for k in 0..MAX_OBSTACLES {
-                let (centre, radius) = s
-                    .task
-                    .obstacles
-                    .get(k)
-                    .copied()
-                    .unwrap_or((Vector2::new(50.0, 50.0), 0.0));
+                let (centre, radius) = s.task.obstacle_slot(k);
                 c.extend([centre.x as f32, centre.y as f32]);
                 r.push(radius as f32);
             }
@@ -224,12 +219,7 @@ impl HostActionProblem for HostPaddle<'_> {
             (0..3).fold(D8::c(0.0), |s, j| s + n8[j] * rel[j]) + MIN_APPROACH,
         ];
         for k in 0..MAX_OBSTACLES {
-            let (c, r) = self
-                .task
-                .obstacles
-                .get(k)
-                .copied()
-                .unwrap_or((Vector2::new(50.0, 50.0), 0.0));
+            let (c, r) = self.task.obstacle_slot(k);
             g.push(-norm_dual(&[p[0] + (-c.x), p[1] + (-c.y)]) + r);
         }
         let lagrangian = g.iter().zip(lambda).fold(cost, |s, (gk, l)| s + *gk * *l);

@@ -50,6 +50,14 @@ impl Task {
         (0..n).map(|_| Task::random(&mut rng)).collect()
     }
 
+    /// Obstacle slot `k`: the obstacle, or a point far away with radius 0 when unused.
+    pub fn obstacle_slot(&self, k: usize) -> (Vector2<f64>, f64) {
+        self.obstacles
+            .get(k)
+            .copied()
+            .unwrap_or((Vector2::new(50.0, 50.0), 0.0))
+    }
+
     /// Whether a point lies inside one of the obstacles.
     pub fn blocked(&self, p: Vector2<f64>) -> bool {
         self.obstacles.iter().any(|(c, r)| (p - c).norm() < *r)
