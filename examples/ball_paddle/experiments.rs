@@ -59,6 +59,8 @@ pub struct Settings {
     pub sweep_errors: Vec<f64>,
     /// Primal–dual iterations per control decision.
     pub control_iterations: usize,
+    /// Print training progress to stderr.
+    pub progress: bool,
 }
 
 /// The spec the example reads.
@@ -118,6 +120,7 @@ impl Settings {
             sweep_tasks: x.sweep_tasks,
             sweep_errors: x.sweep_errors,
             control_iterations: x.control_iterations,
+            progress: false,
         })
     }
 
@@ -296,10 +299,15 @@ pub fn train(
         s.seed,
         &dev,
     )?;
-    let report = Trainer::new(&mut l, &mut solver)
+    let mut progress =
+        suffice::solver::Progress::every(s.train_steps.div_ceil(5).max(1), format!("  [{name}]"));
+    let mut trainer = Trainer::new(&mut l, &mut solver)
         .max_steps(s.train_steps)
-        .observe(&mut history)
-        .run()?;
+        .observe(&mut history);
+    if s.progress {
+        trainer = trainer.observe(&mut progress);
+    }
+    let report = trainer.run()?;
     Ok(Trained {
         name: name.to_string(),
         kind,

@@ -57,6 +57,10 @@ fn main() -> suffice::Result<()> {
     } else {
         experiments::Settings::full()
     }?;
+    let settings = experiments::Settings {
+        progress: true,
+        ..settings
+    };
     let summary = pipeline::run(&settings, &out, true)?;
     println!("{summary}");
     Ok(())
