@@ -49,9 +49,17 @@ fn data(rows: usize, seed: u64) -> Result<Dataset> {
 }
 
 fn train_throughput(batch: usize, steps: u64) -> Result<f64> {
+    train_throughput_width(batch, 128, steps)
+}
+
+fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64> {
     let dev = Device::Cpu;
     let vm = VarMap::new();
-    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", 1, &dev)?;
+    let cfg = MlpConfig {
+        hidden: vec![width, width],
+        ..MlpConfig::paper(8, 3)
+    };
+    let net = Mlp::seeded(&cfg, &vm, "net", 1, &dev)?;
     let problem = ConstrainedProblem::builder()
         .objective(SquaredError, everywhere())
         .constraint("error", ErrorNorm, everywhere(), 0.1)
@@ -240,7 +248,29 @@ fn small_step_micros(steps: usize) -> Result<f64> {
     Ok(t.elapsed().as_secs_f64() / steps as f64 * 1e6)
 }
 
+/// Training samples/s over batch sizes and hidden widths (`-- --scaling`).
+fn scaling() -> Result<()> {
+    let widths = [64usize, 128, 256];
+    print!("{:>8}", "batch");
+    for w in widths {
+        print!(" {:>14}", format!("width {w}"));
+    }
+    println!("   (training samples/s)");
+    for batch in [64usize, 256, 1024, 4096] {
+        print!("{batch:>8}");
+        for w in widths {
+            let steps = (200_000 / (batch * w / 64).max(1)).clamp(20, 400) as u64;
+            print!(" {:>14.0}", train_throughput_width(batch, w, steps)?);
+        }
+        println!();
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
+    if std::env::args().any(|a| a == "--scaling") {
+        return scaling();
+    }
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
     let quick = std::env::args().any(|a| a == "--quick");
     let k = if quick { 10 } else { 1 };
