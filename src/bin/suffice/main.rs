@@ -108,10 +108,12 @@ fn check(cli: &Cli, specs: &[PathBuf], registry: &Registry) -> Result<ExitCode> 
         match Experiment::load(path, registry) {
             Ok(exp) => {
                 if !cli.quiet && !cli.json {
+                    let p = exp.problem();
                     println!(
-                        "ok    {} ({} constraints)",
+                        "ok    {} ({} constraints, {} pointwise)",
                         path.display(),
-                        exp.problem().constraints().len()
+                        p.constraints().len(),
+                        p.pointwise().len()
                     );
                 }
                 results.push(serde_json::json!({"spec": path, "ok": true}));
