@@ -248,6 +248,33 @@ fn small_step_micros(steps: usize) -> Result<f64> {
     Ok(t.elapsed().as_secs_f64() / steps as f64 * 1e6)
 }
 
+/// Forward and backward of PReLU on a (4096, 128) activation: fused against candle's
+/// elementwise form, side by side (µs per call).
+fn prelu_side_by_side(calls: usize) -> Result<(f64, f64)> {
+    let dev = Device::Cpu;
+    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4096, 128), &dev)?)?;
+    let a = Var::from_tensor(&Tensor::full(0.25f32, 128, &dev)?)?;
+    let elementwise = |x: &Tensor, a: &Tensor| -> candle_core::Result<Tensor> {
+        let r = x.relu()?;
+        r.clone() + (x - r)?.broadcast_mul(a)?
+    };
+    let time = |fused: bool| -> Result<f64> {
+        let t = Instant::now();
+        for _ in 0..calls {
+            let y = if fused {
+                suffice::model::prelu(x.as_tensor(), a.as_tensor())?
+            } else {
+                elementwise(x.as_tensor(), a.as_tensor())?
+            };
+            y.sum_all()?.backward()?;
+        }
+        Ok(t.elapsed().as_secs_f64() / calls as f64 * 1e6)
+    };
+    time(true)?;
+    time(false)?;
+    Ok((time(true)?, time(false)?))
+}
+
 /// Training samples/s over batch sizes and hidden widths (`-- --scaling`).
 fn scaling() -> Result<()> {
     let widths = [64usize, 128, 256];
@@ -270,6 +297,14 @@ fn scaling() -> Result<()> {
 fn main() -> Result<()> {
     if std::env::args().any(|a| a == "--scaling") {
         return scaling();
+    }
+    if std::env::args().any(|a| a == "--prelu") {
+        let (fused, elementwise) = prelu_side_by_side(200)?;
+        println!(
+            "PReLU forward + backward, (4096, 128): fused {fused:.0} µs, elementwise {elementwise:.0} µs ({:.2}x)",
+            elementwise / fused
+        );
+        return Ok(());
     }
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
     let quick = std::env::args().any(|a| a == "--quick");

@@ -237,3 +237,60 @@ fn host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
         }
     }
 }
+
+#[test]
+fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
+    let mut r = Rng::seed_from(6);
+    let xs: Vec<f32> = (0..64 * 16).map(|_| r.uniform(-2.0, 2.0) as f32).collect();
+    let al: Vec<f32> = (0..16).map(|_| r.uniform(0.0, 0.5) as f32).collect();
+    let x = Var::from_tensor(&Tensor::from_vec(xs, (64, 16), &Device::Cpu).unwrap()).unwrap();
+    let a = Var::from_tensor(&Tensor::from_vec(al, 16, &Device::Cpu).unwrap()).unwrap();
+    let w = Tensor::arange(0u32, 64 * 16, &Device::Cpu)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap()
+        .reshape((64, 16))
+        .unwrap()
+        .affine(1e-3, -0.3)
+        .unwrap();
+    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+    let relu = x.as_tensor().relu().unwrap();
+    let plain = (relu.clone()
+        + (x.as_tensor() - relu)
+            .unwrap()
+            .broadcast_mul(a.as_tensor())
+            .unwrap())
+    .unwrap();
+    let d = (&fused - &plain)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert_eq!(d, 0.0);
+    let g1 = fused
+        .mul(&w)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let g2 = plain
+        .mul(&w)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for v in [&x, &a] {
+        let e = (g1.get(v.as_tensor()).unwrap() - g2.get(v.as_tensor()).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap();
+        assert!(e.to_scalar::<f32>().unwrap() < 1e-5);
+    }
+}

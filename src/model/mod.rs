@@ -2,10 +2,12 @@
 
 mod host;
 mod mlp;
+mod prelu;
 mod residual;
 
 pub use host::HostMlp;
 pub use mlp::{Activation, Mlp, MlpConfig};
+pub use prelu::prelu;
 pub use residual::Residual;
 
 /// Any model behind a box: candle implements `Module` for closures but not for
