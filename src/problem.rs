@@ -151,16 +151,9 @@ pub struct PointwiseValues {
 }
 
 /// A pointwise constraint `h(s, a) ≤ ε` for every sample in `K`, with one multiplier per
-/// sample (Beyond the paper: its constraints hold in expectation).
-#[derive(Clone)]
-pub struct Pointwise {
-    /// Name, unique among the pointwise constraints.
-    pub name: String,
-    /// `h` and `K`.
-    pub term: Term,
-    /// The tolerance `ε ≥ 0`.
-    pub epsilon: f64,
-}
+/// sample (beyond the paper, whose constraints hold in expectation). Same parts as a
+/// [`Constraint`]; only the solver treats it differently.
+pub type Pointwise = Constraint;
 
 /// A validated constrained learning problem. Build one with [`ConstrainedProblem::builder`].
 ///
@@ -446,40 +439,8 @@ impl ProblemBuilder {
         let objective = self
             .objective
             .ok_or_else(|| Error::invalid("objective", "a problem needs an objective"))?;
-        for (i, c) in self.constraints.iter().enumerate() {
-            if c.name.trim().is_empty() {
-                return Err(Error::invalid(
-                    format!("constraints[{i}].name"),
-                    "must not be empty",
-                ));
-            }
-            if self.constraints[..i].iter().any(|d| d.name == c.name) {
-                return Err(Error::invalid(
-                    format!("constraints[{i}].name"),
-                    format!("`{}` is used twice", c.name),
-                ));
-            }
-            if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
-                return Err(Error::invalid(
-                    format!("constraints[{i}].epsilon"),
-                    format!("`{}`: ε must be finite and ≥ 0, got {}", c.name, c.epsilon),
-                ));
-            }
-        }
-        for (i, p) in self.pointwise.iter().enumerate() {
-            if p.name.trim().is_empty() || self.pointwise[..i].iter().any(|q| q.name == p.name) {
-                return Err(Error::invalid(
-                    format!("pointwise[{i}].name"),
-                    "must be non-empty and unique",
-                ));
-            }
-            if !(p.epsilon.is_finite() && p.epsilon >= 0.0) {
-                return Err(Error::invalid(
-                    format!("pointwise[{i}].epsilon"),
-                    format!("`{}`: ε must be finite and ≥ 0, got {}", p.name, p.epsilon),
-                ));
-            }
-        }
+        check_named("constraints", &self.constraints)?;
+        check_named("pointwise", &self.pointwise)?;
         Ok(ConstrainedProblem {
             objective,
             constraints: self.constraints,
@@ -487,6 +448,31 @@ impl ProblemBuilder {
             estimator: self.estimator,
         })
     }
+}
+
+/// Names non-empty and unique, every ε finite and ≥ 0; errors name `{list}[i].field`.
+fn check_named(list: &str, items: &[Constraint]) -> Result<()> {
+    for (i, c) in items.iter().enumerate() {
+        if c.name.trim().is_empty() {
+            return Err(Error::invalid(
+                format!("{list}[{i}].name"),
+                "must not be empty",
+            ));
+        }
+        if items[..i].iter().any(|d| d.name == c.name) {
+            return Err(Error::invalid(
+                format!("{list}[{i}].name"),
+                format!("`{}` is used twice", c.name),
+            ));
+        }
+        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
+            return Err(Error::invalid(
+                format!("{list}[{i}].epsilon"),
+                format!("`{}`: ε must be finite and ≥ 0, got {}", c.name, c.epsilon),
+            ));
+        }
+    }
+    Ok(())
 }
 
 impl std::fmt::Debug for Term {

@@ -44,7 +44,7 @@ use crate::data::{Columns, Dataset};
 use crate::error::{Error, Result};
 use crate::function::{ErrorNorm, Huber, NormalizedError, SharedFn, SquaredError};
 use crate::model::{BoxModel, Mlp, MlpConfig, Residual};
-use crate::problem::{ConstrainedProblem, Constraint, Pointwise, Term};
+use crate::problem::{ConstrainedProblem, Constraint, Term};
 use crate::region::{self, And, Not, Or, SharedRegion};
 use crate::solver::PrimalDualConfig;
 use candle_core::Device;
@@ -159,6 +159,42 @@ fn function(spec: &FunctionSpec, at: &str, reg: &Registry) -> Check<SharedFn> {
     })
 }
 
+/// Checks and builds a list of constraints (expected or pointwise); fields under `list[i]`.
+fn constraints_of(
+    specs: &[schema::ConstraintSpec],
+    list: &str,
+    reg: &Registry,
+) -> Check<Vec<Constraint>> {
+    let mut out = Vec::with_capacity(specs.len());
+    for (i, c) in specs.iter().enumerate() {
+        let at = format!("{list}[{i}]");
+        if c.name.trim().is_empty() {
+            return Err(bad(format!("{at}.name"), "expected a non-empty name"));
+        }
+        if specs[..i].iter().any(|d| d.name == c.name) {
+            return Err(bad(
+                format!("{at}.name"),
+                format!("`{}` names two constraints", c.name),
+            ));
+        }
+        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
+            return Err(bad(
+                format!("{at}.epsilon"),
+                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
+            ));
+        }
+        out.push(Constraint {
+            name: c.name.clone(),
+            term: Term {
+                function: function(&c.function, &format!("{at}.function"), reg)?,
+                region: region(&c.region, &format!("{at}.region"), reg)?,
+            },
+            epsilon: c.epsilon,
+        });
+    }
+    Ok(out)
+}
+
 fn held_out(spec: &DataSpec) -> f64 {
     match spec {
         DataSpec::Csv { held_out, .. }
@@ -213,57 +249,8 @@ fn check(
         function: function(&p.objective.function, "problem.objective.function", reg)?,
         region: region(&p.objective.region, "problem.objective.region", reg)?,
     };
-    let mut constraints = Vec::with_capacity(p.constraints.len());
-    for (i, c) in p.constraints.iter().enumerate() {
-        let at = format!("problem.constraints[{i}]");
-        if c.name.trim().is_empty() {
-            return Err(bad(format!("{at}.name"), "expected a non-empty name"));
-        }
-        if p.constraints[..i].iter().any(|d| d.name == c.name) {
-            return Err(bad(
-                format!("{at}.name"),
-                format!("`{}` names two constraints", c.name),
-            ));
-        }
-        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
-            return Err(bad(
-                format!("{at}.epsilon"),
-                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
-            ));
-        }
-        constraints.push(Constraint {
-            name: c.name.clone(),
-            term: Term {
-                function: function(&c.function, &format!("{at}.function"), reg)?,
-                region: region(&c.region, &format!("{at}.region"), reg)?,
-            },
-            epsilon: c.epsilon,
-        });
-    }
-    let mut pointwise = Vec::with_capacity(p.pointwise.len());
-    for (i, c) in p.pointwise.iter().enumerate() {
-        let at = format!("problem.pointwise[{i}]");
-        if c.name.trim().is_empty() || p.pointwise[..i].iter().any(|d| d.name == c.name) {
-            return Err(bad(
-                format!("{at}.name"),
-                "expected a non-empty name used once",
-            ));
-        }
-        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
-            return Err(bad(
-                format!("{at}.epsilon"),
-                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
-            ));
-        }
-        pointwise.push(Pointwise {
-            name: c.name.clone(),
-            term: Term {
-                function: function(&c.function, &format!("{at}.function"), reg)?,
-                region: region(&c.region, &format!("{at}.region"), reg)?,
-            },
-            epsilon: c.epsilon,
-        });
-    }
+    let constraints = constraints_of(&p.constraints, "problem.constraints", reg)?;
+    let pointwise = constraints_of(&p.pointwise, "problem.pointwise", reg)?;
     let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
 
     let s = &spec.solver;
