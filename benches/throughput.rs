@@ -306,6 +306,18 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
+    // `-- --profile train256|train4096|grad`: one workload alone, long enough for `perf`.
+    if let Some(i) = std::env::args().position(|a| a == "--profile") {
+        let what = std::env::args().nth(i + 1).unwrap_or_default();
+        let rate = match what.as_str() {
+            "train256" => train_throughput(256, 4000)?,
+            "train4096" => train_throughput(4096, 400)?,
+            "grad" => input_gradient_rate(30_000)?,
+            _ => return Err(Error::invalid("--profile", "train256, train4096 or grad")),
+        };
+        println!("{what}: {rate:.0} per second");
+        return Ok(());
+    }
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
     let quick = std::env::args().any(|a| a == "--quick");
     let k = if quick { 10 } else { 1 };

@@ -53,7 +53,7 @@ fn seeded_initialisation_is_reproducible() {
 }
 
 #[test]
-fn relu_form_prelu_matches_candle_nn_prelu_in_value_and_gradient() {
+fn mlp_matches_candle_nn_linear_and_prelu_in_value_and_gradient() {
     let cfg = MlpConfig {
         input: 4,
         hidden: vec![16],
@@ -292,5 +292,116 @@ fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
             .max_all()
             .unwrap();
         assert!(e.to_scalar::<f32>().unwrap() < 1e-5);
+    }
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+#[test]
+fn fused_linear_matches_candle_nn_linear_in_value_and_gradient() {
+    // Odd sizes too, so the vector tails and the product's edge tiles are exercised.
+    for (n, i, o) in [(64, 8, 128), (37, 13, 5), (1, 1, 1), (300, 128, 3)] {
+        let x = Var::from_tensor(&input(n, i, 11)).unwrap();
+        let w = Var::from_tensor(&input(o, i, 12)).unwrap();
+        let b = Var::from_tensor(&input(1, o, 13).squeeze(0).unwrap()).unwrap();
+        let fused = suffice::model::linear(x.as_tensor(), w.as_tensor(), b.as_tensor()).unwrap();
+        let plain = candle_nn::Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone()))
+            .forward(x.as_tensor())
+            .unwrap();
+        assert_eq!(fused.dims(), [n, o]);
+        assert!(max_diff(&fused, &plain) < 1e-5, "({n}, {i}, {o})");
+        // A weighting that is not all ones, so each gradient entry is distinct.
+        let r = input(n, o, 14);
+        let g1 = fused
+            .mul(&r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g2 = plain
+            .mul(&r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for v in [&x, &w, &b] {
+            let (a, c) = (
+                g1.get(v.as_tensor()).unwrap(),
+                g2.get(v.as_tensor()).unwrap(),
+            );
+            assert_eq!(a.dims(), c.dims());
+            assert!(max_diff(a, c) < 1e-4, "({n}, {i}, {o}): {}", max_diff(a, c));
+        }
+    }
+}
+
+#[test]
+fn fused_linear_skips_gradients_of_frozen_weights_and_falls_back_off_f32() {
+    let x = Var::from_tensor(&input(16, 8, 21)).unwrap();
+    let (w, b) = (input(4, 8, 22), input(1, 4, 23).squeeze(0).unwrap());
+    let y = suffice::model::linear(x.as_tensor(), &w, &b).unwrap();
+    let g = y.sum_all().unwrap().backward().unwrap();
+    assert!(g.get(&w).is_none() && g.get(&b).is_none());
+    // ∂(Σ y)/∂x_ri = Σ_o w_oi, the same for every row.
+    let expect = w.sum_keepdim(0).unwrap().broadcast_as((16, 8)).unwrap();
+    assert!(max_diff(g.get(x.as_tensor()).unwrap(), &expect) < 1e-5);
+    // f64 goes through candle's own ops and gives the same values.
+    let y64 = suffice::model::linear(
+        &x.as_tensor().to_dtype(DType::F64).unwrap(),
+        &w.to_dtype(DType::F64).unwrap(),
+        &b.to_dtype(DType::F64).unwrap(),
+    )
+    .unwrap();
+    assert!(max_diff(&y64.to_dtype(DType::F32).unwrap(), &y) < 1e-5);
+}
+
+#[test]
+fn fused_prelu_handles_widths_that_are_not_a_multiple_of_the_vector_width() {
+    let x = Var::from_tensor(&input(9, 13, 31)).unwrap();
+    let a = Var::from_tensor(&input(1, 13, 32).squeeze(0).unwrap()).unwrap();
+    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+    let r = x.as_tensor().relu().unwrap();
+    let plain = (r.clone()
+        + (x.as_tensor() - r)
+            .unwrap()
+            .broadcast_mul(a.as_tensor())
+            .unwrap())
+    .unwrap();
+    assert_eq!(max_diff(&fused, &plain), 0.0);
+    let wgt = input(9, 13, 33);
+    let g1 = fused
+        .mul(&wgt)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let g2 = plain
+        .mul(&wgt)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for v in [&x, &a] {
+        let (p, q) = (
+            g1.get(v.as_tensor()).unwrap(),
+            g2.get(v.as_tensor()).unwrap(),
+        );
+        assert_eq!(p.dims(), q.dims());
+        assert!(max_diff(p, q) < 1e-5);
     }
 }

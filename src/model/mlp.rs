@@ -201,12 +201,9 @@ impl Mlp {
 
     fn activate(&self, k: usize, x: Tensor) -> candle_core::Result<Tensor> {
         match self.activation {
-            // relu(x) + a (x − relu(x)): the same values and gradients as PReLU, with a much
-            // cheaper backward than candle-nn's `prelu`.
-            Activation::Prelu => {
-                let r = x.relu()?;
-                r.clone() + (x - r)?.broadcast_mul(&self.slopes[k])?
-            }
+            // Fused (one pass forward, two backward) where it can; candle-nn's `prelu`
+            // costs about fourteen elementwise ops backward.
+            Activation::Prelu => super::prelu(&x, &self.slopes[k]),
             Activation::Relu => x.relu(),
             Activation::Tanh => x.tanh(),
         }
@@ -218,7 +215,10 @@ impl Module for Mlp {
         let last = self.layers.len() - 1;
         let mut x = xs.clone();
         for (k, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(&x)?;
+            x = match layer.bias() {
+                Some(b) if x.rank() == 2 => super::linear(&x, layer.weight(), b)?,
+                _ => layer.forward(&x)?,
+            };
             if k < last {
                 x = self.activate(k, x)?;
             }

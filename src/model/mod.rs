@@ -1,11 +1,14 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
 
 mod host;
+mod kernels;
+mod linear;
 mod mlp;
 mod prelu;
 mod residual;
 
 pub use host::HostMlp;
+pub use linear::linear;
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use prelu::prelu;
 pub use residual::Residual;

@@ -1,0 +1,164 @@
+//! CPU `f32` building blocks of the fused layers: a bounds-checked matrix product on
+//! the `gemm` crate (the one candle's CPU matmul uses) and storage access helpers.
+
+use candle_core::{CpuStorage, Layout};
+
+/// A read-only strided matrix view: element `(r, c)` is `data[r * rs + c * cs]`.
+#[derive(Clone, Copy)]
+pub(crate) struct View<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a> View<'a> {
+    /// A contiguous row-major `(rows, cols)` matrix.
+    pub fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        View {
+            data,
+            rows,
+            cols,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    /// The transpose, without copying.
+    pub fn t(self) -> Self {
+        View {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+        }
+    }
+
+    fn fits(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `dst = a · b` (or `dst += a · b` with `accumulate`), `dst` row-major `(a.rows, b.cols)`.
+/// Threads as candle's matmul does (`RAYON_NUM_THREADS`).
+pub(crate) fn matmul(
+    dst: &mut [f32],
+    a: View,
+    b: View,
+    accumulate: bool,
+) -> candle_core::Result<()> {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if b.rows != k || dst.len() != m * n || !a.fits() || !b.fits() {
+        candle_core::bail!(
+            "matmul: shapes ({m}, {k}) · ({}, {n}) into {} elements do not fit",
+            b.rows,
+            dst.len()
+        );
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return Ok(());
+    }
+    let threads = candle_core::utils::get_num_threads();
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: every index the product reads or writes was checked above: `a` and `b`
+    // cover their last element (`fits`) and `dst` holds exactly m × n row-major values.
+    // The three slices are distinct borrows, so they do not alias.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+    Ok(())
+}
+
+/// The contiguous `f32` values of a CPU storage.
+pub(crate) fn values<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    op: &str,
+) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("{op}: f32 only")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("{op}: needs contiguous inputs"),
+    }
+}
+
+/// Whether the fused CPU kernels apply to these tensors (otherwise: plain candle ops).
+pub(crate) fn fusable(ts: &[&candle_core::Tensor]) -> bool {
+    ts.iter().all(|t| {
+        t.dtype() == candle_core::DType::F32 && matches!(t.device(), candle_core::Device::Cpu)
+    })
+}
+
+/// A loop body to compile for the widest vector unit the CPU has. The crate builds for
+/// baseline x86-64 (SSE2); `dispatch` re-compiles `run` with AVX-512 or AVX2 enabled and
+/// picks at run time. Elementwise work only: every lane does the same IEEE operations,
+/// so the results are the same bits on every path.
+pub(crate) trait Kernel {
+    /// The loop; implementations mark it `#[inline(always)]` so it inlines into the
+    /// feature-enabled callers below.
+    fn run(self);
+}
+
+/// Runs `k` on the widest available vector unit.
+pub(crate) fn dispatch<K: Kernel>(k: K) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked on the line above).
+            return unsafe { run_avx512(k) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { run_avx2(k) };
+        }
+    }
+    k.run()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512<K: Kernel>(k: K) {
+    k.run()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2<K: Kernel>(k: K) {
+    k.run()
+}
