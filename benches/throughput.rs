@@ -115,6 +115,26 @@ fn input_gradient_rate(calls: usize) -> Result<f64> {
     Ok(calls as f64 / t.elapsed().as_secs_f64())
 }
 
+/// The same input gradient through the host path (`HostMlp::forward_rows`, `vjp_rows`).
+fn host_input_gradient_rate(calls: usize) -> Result<f64> {
+    let mut net = suffice::model::HostMlp::from_mlp(&frozen_mlp()?)?;
+    let x = data(64, 4)?.batch(&(0..64).collect::<Vec<_>>(), &Device::Cpu)?;
+    let x: Vec<f32> = x.input().flatten_all()?.to_vec1()?;
+    let ones = vec![1.0f32; 64 * net.output_dim()];
+    let mut call = || -> Result<Vec<f32>> {
+        net.forward_rows(&x)?;
+        net.vjp_rows(&ones)
+    };
+    for _ in 0..20 {
+        call()?;
+    }
+    let t = Instant::now();
+    for _ in 0..calls {
+        std::hint::black_box(call()?);
+    }
+    Ok(calls as f64 / t.elapsed().as_secs_f64())
+}
+
 fn decision_latency(decisions: usize) -> Result<(f64, f64)> {
     let model = suffice::model::Residual::new(
         analytic::Analytic {
@@ -306,14 +326,20 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
-    // `-- --profile train256|train4096|grad`: one workload alone, long enough for `perf`.
+    // `-- --profile train256|train4096|grad|hostgrad`: one workload alone, long enough for `perf`.
     if let Some(i) = std::env::args().position(|a| a == "--profile") {
         let what = std::env::args().nth(i + 1).unwrap_or_default();
         let rate = match what.as_str() {
             "train256" => train_throughput(256, 4000)?,
             "train4096" => train_throughput(4096, 400)?,
             "grad" => input_gradient_rate(30_000)?,
-            _ => return Err(Error::invalid("--profile", "train256, train4096 or grad")),
+            "hostgrad" => host_input_gradient_rate(100_000)?,
+            _ => {
+                return Err(Error::invalid(
+                    "--profile",
+                    "train256, train4096, grad or hostgrad",
+                ));
+            }
         };
         println!("{what}: {rate:.0} per second");
         return Ok(());
@@ -324,6 +350,7 @@ fn main() -> Result<()> {
     let b256 = train_throughput(256, 400 / k)?;
     let b4096 = train_throughput(4096, 40 / k)?;
     let grad = input_gradient_rate(3000 / k as usize)?;
+    let host_grad = host_input_gradient_rate(10_000 / k as usize)?;
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
     let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
     let small = small_step_micros(5000 / k as usize)?;
@@ -331,6 +358,7 @@ fn main() -> Result<()> {
     println!("train step, batch 256        {b256:>12.0} samples/s");
     println!("train step, batch 4096       {b4096:>12.0} samples/s");
     println!("input gradient, batch 64     {grad:>12.0} calls/s");
+    println!("input gradient, host path    {host_grad:>12.0} calls/s");
     println!(
         "decision, 50 iterations      {median_ms:>12.3} ms median ({decisions:.0} decisions/s)"
     );
@@ -339,7 +367,7 @@ fn main() -> Result<()> {
     );
     println!("small problem step           {small:>12.1} µs/step");
     let json = format!(
-        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small}}}\n"
+        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small}}}\n"
     );
     suffice::io::write_atomic(
         std::path::Path::new("target/suffice/bench.json"),

@@ -6,6 +6,7 @@ pub mod data;
 pub mod error;
 pub mod function;
 pub mod io;
+mod kernels;
 pub mod model;
 pub mod prelude;
 pub mod problem;

@@ -110,7 +110,7 @@ fn mlp_matches_candle_nn_linear_and_prelu_in_value_and_gradient() {
 }
 
 #[test]
-fn adam_matches_candle_adamw_without_weight_decay() {
+fn adam_matches_candle_adamw_without_weight_decay_bit_for_bit() {
     let cfg = MlpConfig {
         input: 3,
         hidden: vec![8, 8],
@@ -153,7 +153,8 @@ fn adam_matches_candle_adamw_without_weight_decay() {
     let (wa, wb) = (weights(&va), weights(&vb));
     for (k, a) in &wa {
         for (x, y) in a.iter().zip(&wb[k]) {
-            assert!((x - y).abs() < 1e-6, "{k}: {x} vs {y}");
+            // The in-place passes compute candle's expressions in candle's order.
+            assert_eq!(x.to_bits(), y.to_bits(), "{k}: {x} vs {y}");
         }
     }
     assert_eq!(ours.steps(), 20);
@@ -404,4 +405,60 @@ fn fused_prelu_handles_widths_that_are_not_a_multiple_of_the_vector_width() {
         assert_eq!(p.dims(), q.dims());
         assert!(max_diff(p, q) < 1e-5);
     }
+}
+
+#[test]
+fn batched_host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
+    for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
+        let cfg = MlpConfig {
+            input: 8,
+            hidden: vec![128, 37],
+            output: 3,
+            activation,
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 12, &Device::Cpu).unwrap();
+        let mut host = suffice::model::HostMlp::from_mlp(&net).unwrap();
+        // Batch sizes that do and do not fill the product's tiles, and one row.
+        for rows in [64, 5, 1] {
+            let x = input(rows, 8, rows as u64);
+            let v = input(rows, 3, 100 + rows as u64);
+            let y = host
+                .forward_rows(&x.flatten_all().unwrap().to_vec1().unwrap())
+                .unwrap();
+            let g = host
+                .vjp_rows(&v.flatten_all().unwrap().to_vec1().unwrap())
+                .unwrap();
+            let y_ref: Vec<f32> = net
+                .forward(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let g_ref: Vec<f32> =
+                suffice::control::input_gradient(|t: &Tensor| Ok(net.forward(t)?.mul(&v)?), &x)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+            assert_eq!((y.len(), g.len()), (rows * 3, rows * 8));
+            for (a, b) in y.iter().zip(&y_ref).chain(g.iter().zip(&g_ref)) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "{activation:?}, {rows} rows: {a} vs {b}"
+                );
+            }
+        }
+    }
+    // Shapes that do not fit are errors, not panics.
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "", 1, &Device::Cpu).unwrap();
+    let mut host = suffice::model::HostMlp::from_mlp(&net).unwrap();
+    assert!(host.forward_rows(&[0.0; 7]).is_err());
+    assert!(host.vjp_rows(&[0.0; 3]).is_err());
+    host.forward_rows(&[0.0; 16]).unwrap();
+    assert!(host.vjp_rows(&[0.0; 3]).is_err());
+    assert_eq!(host.vjp_rows(&[0.0; 6]).unwrap().len(), 16);
 }

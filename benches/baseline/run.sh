@@ -19,6 +19,7 @@ import json
 rows = [("train_256_samples_per_s", "train b=256, samples/s", True),
         ("train_4096_samples_per_s", "train b=4096, samples/s", True),
         ("input_gradient_calls_per_s", "input gradient b=64, calls/s", True),
+        ("host_input_gradient_calls_per_s", "input gradient, host path", True),
         ("decision_median_ms", "decision (50 it.), median ms", False),
         ("host_decision_median_ms", "decision, host path, median ms", False),
         ("small_step_us", "small problem, µs/step", False)]
@@ -27,7 +28,9 @@ for t in (1, 2):
     p = json.load(open(f"target/suffice/bench_torch_{t}.json"))
     print(f"threads = {t}")
     for key, name, higher in rows:
-        a, b = s.get(key), p.get("decision_median_ms" if key.startswith("host_") else key)
+        # The host paths compute what PyTorch's autograd rows compute.
+        a, b = s.get(key), p.get(key.replace("host_", "") if key.startswith("host_input") else
+                                  "decision_median_ms" if key.startswith("host_") else key)
         if a is None or b is None:
             print(f"  {name:<32} suffice {a}  torch {b}")
             continue

@@ -1,9 +1,13 @@
 //! The MLP on the host, without autograd: for the controller's small batches, where
-//! candle's per-operation overhead dominates. Values and input gradients are checked
-//! against candle's autograd in `tests/model.rs`.
+//! candle's per-operation overhead dominates. One sample at a time ([`HostMlp::forward`],
+//! [`HostMlp::vjp`]) or a batch of rows through the same matrix kernels as the fused layers
+//! ([`HostMlp::forward_rows`], [`HostMlp::vjp_rows`]). Values and input gradients are
+//! checked against candle's autograd in `tests/model.rs`.
 
+use super::prelu::{ForwardLoop, MaskLoop};
 use super::{Activation, Mlp};
 use crate::error::{Error, Result};
+use crate::kernels::{View, dispatch, matmul_serial};
 
 struct Layer {
     w: Vec<f32>,
@@ -22,6 +26,10 @@ pub struct HostMlp {
     z: Vec<Vec<f32>>,
     /// Layer inputs (the sample, then each hidden activation), from the last forward pass.
     h: Vec<Vec<f32>>,
+    /// The same for the last batched pass, row-major, and its row count.
+    zb: Vec<Vec<f32>>,
+    hb: Vec<Vec<f32>>,
+    rows: usize,
 }
 
 impl HostMlp {
@@ -54,6 +62,9 @@ impl HostMlp {
             activation: mlp.activation(),
             z,
             h,
+            zb: Vec::new(),
+            hb: Vec::new(),
+            rows: 0,
         })
     }
 
@@ -145,6 +156,92 @@ impl HostMlp {
                     *b += w * gi;
                 }
             }
+            g = back;
+        }
+        Ok(g)
+    }
+
+    /// `φ` of each row of `x` (`rows × input_dim` values, row-major), as `rows ×
+    /// output_dim` values; keeps what [`HostMlp::vjp_rows`] needs.
+    pub fn forward_rows(&mut self, x: &[f32]) -> Result<Vec<f32>> {
+        let width = self.input_dim();
+        if width == 0 || x.len() % width != 0 {
+            return Err(Error::Shape {
+                context: "host MLP".into(),
+                reason: format!("{} values are not rows of width {width}", x.len()),
+            });
+        }
+        let rows = x.len() / width;
+        let n = self.layers.len();
+        self.zb.resize_with(n, Vec::new);
+        self.hb.resize_with(n, Vec::new);
+        self.rows = rows;
+        self.hb[0].clear();
+        self.hb[0].extend_from_slice(x);
+        for k in 0..n {
+            let l = &self.layers[k];
+            let z = &mut self.zb[k];
+            z.clear();
+            for _ in 0..rows {
+                z.extend_from_slice(&l.b);
+            }
+            let w = View::rows(&l.w, l.n_out, l.n_in).t();
+            matmul_serial(z, View::rows(&self.hb[k], rows, l.n_in), w, true)?;
+            if k + 1 < n {
+                let (z, h) = (&self.zb[k], &mut self.hb[k + 1]);
+                h.resize(z.len(), 0.0);
+                match self.activation {
+                    Activation::Prelu => dispatch(ForwardLoop {
+                        x: z,
+                        a: &self.slopes[k],
+                        y: h,
+                    }),
+                    Activation::Relu => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.max(0.0)),
+                    Activation::Tanh => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.tanh()),
+                }
+            }
+        }
+        Ok(self.zb[n - 1].clone())
+    }
+
+    /// `(∂φ/∂x)ᵀ v` for each row of the last [`HostMlp::forward_rows`], `v` holding one
+    /// cotangent row per input row; `rows × input_dim` values.
+    pub fn vjp_rows(&self, v: &[f32]) -> Result<Vec<f32>> {
+        if v.len() != self.rows * self.output_dim() || self.zb.len() != self.layers.len() {
+            return Err(Error::Shape {
+                context: "host MLP".into(),
+                reason: format!(
+                    "{} cotangent values for the last batch of {} rows of width {}",
+                    v.len(),
+                    self.rows,
+                    self.output_dim()
+                ),
+            });
+        }
+        let mut g = v.to_vec();
+        for k in (0..self.layers.len()).rev() {
+            let l = &self.layers[k];
+            if k + 1 < self.layers.len() {
+                let z = &self.zb[k];
+                match self.activation {
+                    Activation::Prelu => dispatch(MaskLoop {
+                        x: z,
+                        a: &self.slopes[k],
+                        g: &mut g,
+                    }),
+                    Activation::Relu => g
+                        .iter_mut()
+                        .zip(z)
+                        .for_each(|(g, &z)| *g *= f32::from(z > 0.0)),
+                    Activation::Tanh => g
+                        .iter_mut()
+                        .zip(z)
+                        .for_each(|(g, z)| *g *= 1.0 - z.tanh().powi(2)),
+                }
+            }
+            let mut back = vec![0.0f32; self.rows * l.n_in];
+            let w = View::rows(&l.w, l.n_out, l.n_in);
+            matmul_serial(&mut back, View::rows(&g, self.rows, l.n_out), w, false)?;
             g = back;
         }
         Ok(g)

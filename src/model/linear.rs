@@ -6,7 +6,7 @@
 //! one pass over the rows. Other devices and types fall back to candle's ops. Checked
 //! against `candle_nn::Linear` in value and gradient in `tests/model.rs`.
 
-use super::kernels::{View, fusable, matmul, values};
+use crate::kernels::{View, fusable, matmul, values};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 /// Rows and widths of `x` (`(n, i)`), `w` (`(o, i)`).

@@ -1,10 +1,9 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
 
 mod host;
-mod kernels;
 mod linear;
 mod mlp;
-mod prelu;
+pub(crate) mod prelu;
 mod residual;
 
 pub use host::HostMlp;

@@ -5,7 +5,7 @@
 //! backward, compiled for AVX-512 or AVX2 where the CPU has them. Other devices and types fall back to the elementwise form. Checked against
 //! the elementwise form in value and gradient in `tests/model.rs`.
 
-use super::kernels::{Kernel, dispatch, fusable, values};
+use crate::kernels::{Kernel, dispatch, fusable, values};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
@@ -15,10 +15,11 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
 /// `y = x` where `x > 0`, `a_j x` elsewhere, for `x` of shape `(n, h)` and `a` of shape `(h,)`.
 struct Forward;
 
-struct ForwardLoop<'a> {
-    x: &'a [f32],
-    a: &'a [f32],
-    y: &'a mut [f32],
+/// `y = prelu(x)` row by row, `a` the slopes of one row.
+pub(crate) struct ForwardLoop<'a> {
+    pub x: &'a [f32],
+    pub a: &'a [f32],
+    pub y: &'a mut [f32],
 }
 
 impl Kernel for ForwardLoop<'_> {
@@ -66,6 +67,25 @@ impl CustomOp2 for Forward {
         let gx = both.narrow(0, 0, n)?;
         let ga = both.narrow(0, n, 1)?.squeeze(0)?;
         Ok((Some(gx), a.track_op().then_some(ga)))
+    }
+}
+
+/// `g ← g · prelu'(x)` in place, row by row.
+pub(crate) struct MaskLoop<'a> {
+    pub x: &'a [f32],
+    pub a: &'a [f32],
+    pub g: &'a mut [f32],
+}
+
+impl Kernel for MaskLoop<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let h = self.a.len();
+        for (gr, xr) in self.g.chunks_exact_mut(h).zip(self.x.chunks_exact(h)) {
+            for ((g, &x), &a) in gr.iter_mut().zip(xr).zip(self.a) {
+                *g = if x > 0.0 { *g } else { a * *g };
+            }
+        }
     }
 }
 

@@ -7,6 +7,7 @@
 //! - [`executor`]: the [`Trainer`] that runs a solver with observers and stopping rules.
 //! - [`observer`], [`report`]: what a run tells you.
 
+mod adam;
 pub mod dual;
 pub mod executor;
 pub mod observer;

@@ -2,7 +2,8 @@
 //!
 //! Written here rather than taken from candle-nn so that their state (Adam's moments and
 //! step count) is ours to save and restore. Adam matches candle-nn's `AdamW` with
-//! `weight_decay: 0`, checked in `tests/optim.rs`.
+//! `weight_decay: 0`, checked in `tests/model.rs`; on the CPU in `f32` it runs as three
+//! in-place passes (`adam.rs`) that give the same bits as the tensor form.
 
 use crate::error::{Error, Result};
 use candle_core::backprop::GradStore;
@@ -143,6 +144,10 @@ impl PrimalOptimizer {
                     let Some(g) = grads.get(v.as_tensor()) else {
                         continue;
                     };
+                    let (betas, corrections) = ((beta1, beta2), (c1, c2));
+                    if super::adam::try_step(v.as_tensor(), m, s, g, betas, corrections, lr, eps)? {
+                        continue;
+                    }
                     *m = ((&*m * beta1)? + (g * (1.0 - beta1))?)?;
                     *s = ((&*s * beta2)? + (g.sqr()? * (1.0 - beta2))?)?;
                     let m_hat = (&*m * c1)?;
@@ -187,7 +192,11 @@ impl PrimalOptimizer {
                 ),
             ));
         }
-        self.moments = moments;
+        // Copies: the moments are updated in place from now on.
+        self.moments = moments
+            .into_iter()
+            .map(|(m, v)| Ok((m.copy()?, v.copy()?)))
+            .collect::<Result<_>>()?;
         self.t = t;
         Ok(())
     }

@@ -1,4 +1,4 @@
-//! CPU `f32` building blocks of the fused layers: a bounds-checked matrix product on
+//! CPU `f32` building blocks of the fused layers and optimiser: a bounds-checked matrix product on
 //! the `gemm` crate (the one candle's CPU matmul uses) and storage access helpers.
 
 use candle_core::{CpuStorage, Layout};
@@ -51,6 +51,33 @@ pub(crate) fn matmul(
     b: View,
     accumulate: bool,
 ) -> candle_core::Result<()> {
+    let threads = candle_core::utils::get_num_threads();
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    product(dst, a, b, accumulate, parallelism)
+}
+
+/// [`matmul`] on the calling thread only: for small products, where handing work to
+/// other threads costs more than it saves.
+pub(crate) fn matmul_serial(
+    dst: &mut [f32],
+    a: View,
+    b: View,
+    accumulate: bool,
+) -> candle_core::Result<()> {
+    product(dst, a, b, accumulate, gemm::Parallelism::None)
+}
+
+fn product(
+    dst: &mut [f32],
+    a: View,
+    b: View,
+    accumulate: bool,
+    parallelism: gemm::Parallelism,
+) -> candle_core::Result<()> {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     if b.rows != k || dst.len() != m * n || !a.fits() || !b.fits() {
         candle_core::bail!(
@@ -68,12 +95,6 @@ pub(crate) fn matmul(
         }
         return Ok(());
     }
-    let threads = candle_core::utils::get_num_threads();
-    let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
     // SAFETY: every index the product reads or writes was checked above: `a` and `b`
     // cover their last element (`fits`) and `dst` holds exactly m × n row-major values.
     // The three slices are distinct borrows, so they do not alias.
