@@ -183,3 +183,22 @@ unsafe fn run_avx512<K: Kernel>(k: K) {
 unsafe fn run_avx2<K: Kernel>(k: K) {
     k.run()
 }
+
+/// `out += Σ_rows m` for a row-major matrix `m` of width `out.len()`; each column summed
+/// in row order.
+pub(crate) struct ColumnSums<'a> {
+    pub m: &'a [f32],
+    pub out: &'a mut [f32],
+}
+
+impl Kernel for ColumnSums<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let w = self.out.len().max(1);
+        for row in self.m.chunks_exact(w) {
+            for (s, &v) in self.out.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+    }
+}

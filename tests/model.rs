@@ -462,3 +462,80 @@ fn batched_host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
     assert!(host.vjp_rows(&[0.0; 3]).is_err());
     assert_eq!(host.vjp_rows(&[0.0; 6]).unwrap().len(), 16);
 }
+
+#[test]
+fn whole_network_operation_matches_the_layer_by_layer_path() {
+    for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
+        let cfg = MlpConfig {
+            input: 7,
+            hidden: vec![33, 16],
+            output: 3,
+            activation,
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 4, &Device::Cpu).unwrap();
+        for rows in [50, 1] {
+            let x = Var::from_tensor(&input(rows, 7, 40 + rows as u64)).unwrap();
+            let whole = net.forward(x.as_tensor()).unwrap();
+            let layered = net.forward_by_layer(x.as_tensor()).unwrap();
+            // The same kernels in the same order: the same values.
+            assert_eq!(max_diff(&whole, &layered), 0.0, "{activation:?}");
+            let r = input(rows, 3, 41);
+            let g1 = whole
+                .mul(&r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g2 = layered
+                .mul(&r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let vars = vm.all_vars();
+            let tensors = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+            for t in tensors {
+                let (a, b) = (g1.get(t).unwrap(), g2.get(t).unwrap());
+                assert_eq!(a.dims(), b.dims());
+                assert_eq!(max_diff(a, b), 0.0, "{activation:?}, {rows} rows");
+            }
+        }
+    }
+    // Frozen weights (no variables behind them): only the input gets a gradient.
+    let net = frozen(&MlpConfig::paper(8, 3));
+    let x = Var::from_tensor(&input(10, 8, 50)).unwrap();
+    let g = net
+        .forward(x.as_tensor())
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let layered = net
+        .forward_by_layer(x.as_tensor())
+        .unwrap()
+        .sum_all()
+        .unwrap();
+    let g2 = layered.backward().unwrap();
+    let (a, b) = (
+        g.get(x.as_tensor()).unwrap(),
+        g2.get(x.as_tensor()).unwrap(),
+    );
+    assert_eq!(max_diff(a, b), 0.0);
+}
+
+fn frozen(cfg: &MlpConfig) -> Mlp {
+    let vm = VarMap::new();
+    Mlp::seeded(cfg, &vm, "", 9, &Device::Cpu).unwrap();
+    let t: HashMap<String, Tensor> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
+    Mlp::new(cfg, VarBuilder::from_tensors(t, DType::F32, &Device::Cpu)).unwrap()
+}

@@ -6,7 +6,7 @@
 //! one pass over the rows. Other devices and types fall back to candle's ops. Checked
 //! against `candle_nn::Linear` in value and gradient in `tests/model.rs`.
 
-use crate::kernels::{View, fusable, matmul, values};
+use crate::kernels::{ColumnSums, View, dispatch, fusable, matmul, values};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 /// Rows and widths of `x` (`(n, i)`), `w` (`(o, i)`).
@@ -139,11 +139,7 @@ impl CustomOp1 for GradBias {
         let g = values(gs, gl, op)?;
         let (_, o) = dims2(gl, op)?;
         let mut gb = vec![0.0f32; o];
-        for row in g.chunks_exact(o.max(1)) {
-            for (s, &v) in gb.iter_mut().zip(row) {
-                *s += v;
-            }
-        }
+        dispatch(ColumnSums { m: g, out: &mut gb });
         Ok((CpuStorage::F32(gb), Shape::from(o)))
     }
 }

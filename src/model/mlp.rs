@@ -1,6 +1,7 @@
 //! A multi-layer perceptron, built from a prefixed `VarBuilder` the candle-nn way, with
 //! a seeded initialisation (candle's CPU device cannot be seeded).
 
+use super::fused_mlp::{Forward, Plan};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 use candle_core::{DType, Device, Tensor, Var};
@@ -134,6 +135,7 @@ pub struct Mlp {
     layers: Vec<Linear>,
     slopes: Vec<Tensor>,
     activation: Activation,
+    plan: Plan,
 }
 
 impl Mlp {
@@ -156,6 +158,7 @@ impl Mlp {
             layers,
             slopes,
             activation: config.activation,
+            plan: Plan::new(w, config.activation),
         })
     }
 
@@ -210,8 +213,38 @@ impl Mlp {
     }
 }
 
-impl Module for Mlp {
-    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+impl Mlp {
+    /// The whole network as one fused operation, where it applies (CPU, `f32`, a batch
+    /// of rows, biases present).
+    fn fused(&self, xs: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        let weights: Option<Vec<(&Tensor, &Tensor)>> = self
+            .layers
+            .iter()
+            .map(|l| l.bias().map(|b| (l.weight(), b)))
+            .collect();
+        let Some(weights) = weights else {
+            return Ok(None);
+        };
+        let mut all: Vec<&Tensor> = weights.iter().flat_map(|(w, b)| [*w, *b]).collect();
+        all.extend(&self.slopes);
+        all.push(xs);
+        if xs.rank() != 2 || !crate::kernels::fusable(&all) {
+            return Ok(None);
+        }
+        let flat = Tensor::cat(&Plan::parts(&weights, &self.slopes)?, 0)?;
+        let op = Forward::new(self.plan.clone());
+        let xs = xs.contiguous()?;
+        Ok(Some(if xs.track_op() || flat.track_op() {
+            xs.apply_op2(&flat, op)?
+        } else {
+            xs.apply_op2_no_bwd(&flat, &op)?
+        }))
+    }
+
+    /// The forward pass layer by layer (the fused layers where they apply, candle's ops
+    /// otherwise), one autograd node per operation. `forward` runs the whole network as
+    /// one node where it can; both give the same values and gradients.
+    pub fn forward_by_layer(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
         let last = self.layers.len() - 1;
         let mut x = xs.clone();
         for (k, layer) in self.layers.iter().enumerate() {
@@ -224,5 +257,14 @@ impl Module for Mlp {
             }
         }
         Ok(x)
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        match self.fused(xs)? {
+            Some(y) => Ok(y),
+            None => self.forward_by_layer(xs),
+        }
     }
 }

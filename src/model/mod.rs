@@ -1,5 +1,6 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
 
+mod fused_mlp;
 mod host;
 mod linear;
 mod mlp;

@@ -89,6 +89,28 @@ impl Kernel for MaskLoop<'_> {
     }
 }
 
+/// [`BackwardLoop`] in place: `g ← ∂L/∂x`, `ga += ∂L/∂a`, with the same arithmetic.
+pub(crate) struct MaskGradLoop<'a> {
+    pub x: &'a [f32],
+    pub a: &'a [f32],
+    pub g: &'a mut [f32],
+    pub ga: &'a mut [f32],
+}
+
+impl Kernel for MaskGradLoop<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let h = self.a.len();
+        for (gr, xr) in self.g.chunks_exact_mut(h).zip(self.x.chunks_exact(h)) {
+            for (((g, s), &x), &a) in gr.iter_mut().zip(self.ga.iter_mut()).zip(xr).zip(self.a) {
+                let positive = x > 0.0;
+                *s += if positive { 0.0 } else { *g * x };
+                *g = if positive { *g } else { a * *g };
+            }
+        }
+    }
+}
+
 /// `∂L/∂x = g` where `x > 0`, `a_j g` elsewhere; `∂L/∂a_j = Σ_i g_ij min(x_ij, 0)`.
 struct Backward;
 

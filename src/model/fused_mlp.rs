@@ -1,0 +1,300 @@
+//! The whole [`Mlp`](super::Mlp) as one candle operation, on the CPU in `f32`: the
+//! parameters go in as one flat vector (a `cat` of the variables, so each still gets its
+//! gradient by autograd), the forward pass keeps its activations for the hand-written
+//! backward. candle's autograd then sees one node instead of a dozen, which saves the
+//! zero-fill and add it spends on every intermediate gradient.
+//!
+//! It runs the same kernels, in the same order, as the layer-by-layer fused path
+//! ([`linear`](super::linear), [`prelu`](super::prelu)), so both give the same values
+//! and gradients (checked in `tests/model.rs`).
+
+use super::Activation;
+use super::prelu::{ForwardLoop, MaskGradLoop, MaskLoop};
+use crate::kernels::{ColumnSums, View, dispatch, matmul, values};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
+use std::sync::{Arc, Mutex};
+
+/// Layer widths, activation, and where each layer's parameters sit in the flat vector:
+/// per layer its weight `(out, in)` row-major, its bias, then (PReLU, hidden layers)
+/// its slopes.
+#[derive(Clone, Debug)]
+pub(crate) struct Plan {
+    widths: Vec<usize>,
+    activation: Activation,
+    /// (weight, bias, slopes) offsets per layer.
+    offsets: Vec<(usize, usize, Option<usize>)>,
+    len: usize,
+}
+
+impl Plan {
+    pub fn new(widths: Vec<usize>, activation: Activation) -> Self {
+        let layers = widths.len().saturating_sub(1);
+        let mut offsets = Vec::with_capacity(layers);
+        let mut at = 0;
+        for k in 0..layers {
+            let (i, o) = (widths[k], widths[k + 1]);
+            let (w, b) = (at, at + o * i);
+            at = b + o;
+            let a = (activation == Activation::Prelu && k + 1 < layers).then(|| {
+                at += o;
+                at - o
+            });
+            offsets.push((w, b, a));
+        }
+        Plan {
+            widths,
+            activation,
+            offsets,
+            len: at,
+        }
+    }
+
+    /// The tensors to `cat` into the flat vector, in order.
+    pub fn parts(
+        weights: &[(&Tensor, &Tensor)],
+        slopes: &[Tensor],
+    ) -> Result<Vec<Tensor>, candle_core::Error> {
+        let mut parts = Vec::with_capacity(3 * weights.len());
+        for (k, (w, b)) in weights.iter().enumerate() {
+            parts.push(w.flatten_all()?);
+            parts.push((*b).clone());
+            if let Some(a) = slopes.get(k) {
+                parts.push(a.clone());
+            }
+        }
+        Ok(parts)
+    }
+
+    fn layers(&self) -> usize {
+        self.offsets.len()
+    }
+}
+
+/// What the backward pass needs from the forward: pre-activations and inputs of the
+/// hidden layers.
+struct Saved {
+    z: Vec<Vec<f32>>,
+    h: Vec<Vec<f32>>,
+}
+
+fn forward(plan: &Plan, x: &[f32], n: usize, p: &[f32]) -> candle_core::Result<(Vec<f32>, Saved)> {
+    let last = plan.layers() - 1;
+    let mut saved = Saved {
+        z: Vec::with_capacity(last),
+        h: Vec::with_capacity(last),
+    };
+    for (k, &(wo, bo, ao)) in plan.offsets.iter().enumerate() {
+        let (i, o) = (plan.widths[k], plan.widths[k + 1]);
+        let input: &[f32] = if k == 0 { x } else { &saved.h[k - 1] };
+        let mut z = Vec::with_capacity(n * o);
+        for _ in 0..n {
+            z.extend_from_slice(&p[bo..bo + o]);
+        }
+        matmul(
+            &mut z,
+            View::rows(input, n, i),
+            View::rows(&p[wo..wo + o * i], o, i).t(),
+            true,
+        )?;
+        if k == last {
+            return Ok((z, saved));
+        }
+        let mut h = vec![0.0; n * o];
+        match (plan.activation, ao) {
+            (Activation::Prelu, Some(ao)) => dispatch(ForwardLoop {
+                x: &z,
+                a: &p[ao..ao + o],
+                y: &mut h,
+            }),
+            (Activation::Tanh, _) => h.iter_mut().zip(&z).for_each(|(h, z)| *h = z.tanh()),
+            _ => h.iter_mut().zip(&z).for_each(|(h, z)| *h = z.max(0.0)),
+        }
+        saved.z.push(z);
+        saved.h.push(h);
+    }
+    candle_core::bail!("fused mlp: no layers")
+}
+
+/// `[∂L/∂p | ∂L/∂x]` from `gy = ∂L/∂y`; each part only if wanted.
+fn backward(
+    plan: &Plan,
+    (x, n, p): (&[f32], usize, &[f32]),
+    saved: &Saved,
+    gy: &[f32],
+    (want_p, want_x): (bool, bool),
+) -> candle_core::Result<Vec<f32>> {
+    let i0 = plan.widths[0];
+    let np = if want_p { plan.len } else { 0 };
+    let mut out = vec![0.0f32; np + if want_x { n * i0 } else { 0 }];
+    let (gp, gx) = out.split_at_mut(np);
+    let mut g = gy.to_vec();
+    for k in (0..plan.layers()).rev() {
+        let (wo, bo, _) = plan.offsets[k];
+        let (i, o) = (plan.widths[k], plan.widths[k + 1]);
+        let input: &[f32] = if k == 0 { x } else { &saved.h[k - 1] };
+        let w = View::rows(&p[wo..wo + o * i], o, i);
+        if want_p {
+            let gw = &mut gp[wo..wo + o * i];
+            matmul(gw, View::rows(&g, n, o).t(), View::rows(input, n, i), false)?;
+            let gb = &mut gp[bo..bo + o];
+            dispatch(ColumnSums { m: &g, out: gb });
+        }
+        if k == 0 {
+            if want_x {
+                matmul(gx, View::rows(&g, n, o), w, false)?;
+            }
+            break;
+        }
+        let mut gh = vec![0.0f32; n * i];
+        matmul(&mut gh, View::rows(&g, n, o), w, false)?;
+        // Through the activation that made this layer's input; the expressions are
+        // candle's backward ones (ReLU's mask is `z ≥ 0`, tanh's `1 − h²`).
+        let (z, h) = (&saved.z[k - 1], &saved.h[k - 1]);
+        match (plan.activation, plan.offsets[k - 1].2) {
+            (Activation::Prelu, Some(ao)) if want_p => {
+                let (a, ga) = (&p[ao..ao + i], &mut gp[ao..ao + i]);
+                dispatch(MaskGradLoop {
+                    x: z,
+                    a,
+                    g: &mut gh,
+                    ga,
+                });
+            }
+            (Activation::Prelu, Some(ao)) => {
+                let a = &p[ao..ao + i];
+                dispatch(MaskLoop {
+                    x: z,
+                    a,
+                    g: &mut gh,
+                });
+            }
+            (Activation::Tanh, _) => gh
+                .iter_mut()
+                .zip(h)
+                .for_each(|(g, &h)| *g = 0.0 - *g * (h * h - 1.0)),
+            _ => gh
+                .iter_mut()
+                .zip(z)
+                .for_each(|(g, &z)| *g *= if z >= 0.0 { 1.0 } else { 0.0 }),
+        }
+        g = gh;
+    }
+    Ok(out)
+}
+
+/// Shapes of `x` (`(n, widths[0])`) and `p` (`(plan.len,)`), checked.
+fn check(plan: &Plan, xl: &Layout, pl: &Layout, op: &str) -> candle_core::Result<usize> {
+    match (xl.dims(), pl.dims()) {
+        (&[n, i], &[len]) if i == plan.widths[0] && len == plan.len => Ok(n),
+        (x, p) => candle_core::bail!(
+            "{op}: input {x:?} and parameters {p:?} for widths {:?}",
+            plan.widths
+        ),
+    }
+}
+
+/// The forward operation; keeps its activations for [`Backward`].
+pub(crate) struct Forward {
+    plan: Plan,
+    saved: Mutex<Option<Arc<Saved>>>,
+}
+
+impl Forward {
+    pub fn new(plan: Plan) -> Self {
+        Forward {
+            plan,
+            saved: Mutex::new(None),
+        }
+    }
+}
+
+impl CustomOp2 for Forward {
+    fn name(&self) -> &'static str {
+        "suffice-mlp"
+    }
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ps: &CpuStorage,
+        pl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let n = check(&self.plan, xl, pl, op)?;
+        let (x, p) = (values(xs, xl, op)?, values(ps, pl, op)?);
+        let (y, saved) = forward(&self.plan, x, n, p)?;
+        if let Ok(mut slot) = self.saved.lock() {
+            *slot = Some(Arc::new(saved));
+        }
+        let out = self.plan.widths[self.plan.layers()];
+        Ok((CpuStorage::F32(y), Shape::from((n, out))))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        p: &Tensor,
+        _y: &Tensor,
+        g: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let saved = match self.saved.lock() {
+            Ok(slot) => slot.clone(),
+            Err(_) => None,
+        };
+        let Some(saved) = saved else {
+            candle_core::bail!("suffice-mlp: backward without a saved forward pass")
+        };
+        let (want_p, want_x) = (p.track_op(), x.track_op());
+        let back = Backward {
+            plan: self.plan.clone(),
+            saved,
+            want: (want_p, want_x),
+        };
+        let out = g.contiguous()?.apply_op3_no_bwd(x, p, &back)?;
+        let np = if want_p { self.plan.len } else { 0 };
+        let gp = want_p.then(|| out.narrow(0, 0, np)).transpose()?;
+        let gx = if want_x {
+            let (n, i) = x.dims2()?;
+            Some(out.narrow(0, np, n * i)?.reshape((n, i))?)
+        } else {
+            None
+        };
+        Ok((gx, gp))
+    }
+}
+
+/// The backward pass as an operation on `(∂L/∂y, x, p)`, so that it reads the storages.
+struct Backward {
+    plan: Plan,
+    saved: Arc<Saved>,
+    /// Gradients wanted: (parameters, input).
+    want: (bool, bool),
+}
+
+impl CustomOp3 for Backward {
+    fn name(&self) -> &'static str {
+        "suffice-mlp-grad"
+    }
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ps: &CpuStorage,
+        pl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let n = check(&self.plan, xl, pl, op)?;
+        let (g, x, p) = (
+            values(gs, gl, op)?,
+            values(xs, xl, op)?,
+            values(ps, pl, op)?,
+        );
+        if g.len() != n * self.plan.widths[self.plan.layers()] {
+            candle_core::bail!("{op}: {} output gradients for {n} rows", g.len());
+        }
+        let out = backward(&self.plan, (x, n, p), &self.saved, g, self.want)?;
+        let len = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(len)))
+    }
+}
