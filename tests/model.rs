@@ -539,3 +539,40 @@ fn frozen(cfg: &MlpConfig) -> Mlp {
         .collect();
     Mlp::new(cfg, VarBuilder::from_tensors(t, DType::F32, &Device::Cpu)).unwrap()
 }
+
+#[test]
+fn big_batches_run_in_row_shards_with_the_same_values_and_gradients() {
+    // 2500 rows: three shards (1024, 1024, 452) on rayon's threads.
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "", 6, &Device::Cpu).unwrap();
+    let x = Var::from_tensor(&input(2500, 8, 60)).unwrap();
+    let r = input(2500, 3, 61);
+    let run = |layered: bool| {
+        let y = if layered {
+            net.forward_by_layer(x.as_tensor()).unwrap()
+        } else {
+            net.forward(x.as_tensor()).unwrap()
+        };
+        let g = y.mul(&r).unwrap().sum_all().unwrap().backward().unwrap();
+        (y, g)
+    };
+    let ((y1, g1), (y2, g2), (y3, g3)) = (run(false), run(true), run(false));
+    assert_eq!(max_diff(&y1, &y3), 0.0);
+    // Rows are independent: the forward pass is exact.
+    assert_eq!(max_diff(&y1, &y2), 0.0);
+    let vars = vm.all_vars();
+    let tensors = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+    for t in tensors {
+        let (a, b, c) = (g1.get(t).unwrap(), g2.get(t).unwrap(), g3.get(t).unwrap());
+        // Parameter gradients are sums over the shards, added in shard order: the same
+        // up to rounding, and the same bits from run to run.
+        let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+        let scale = scale.to_scalar::<f32>().unwrap().max(1.0);
+        assert!(
+            max_diff(a, b) <= 1e-5 * scale,
+            "{} vs {scale}",
+            max_diff(a, b)
+        );
+        assert_eq!(max_diff(a, c), 0.0);
+    }
+}

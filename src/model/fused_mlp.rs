@@ -10,8 +10,9 @@
 
 use super::Activation;
 use super::prelu::{ForwardLoop, MaskGradLoop, MaskLoop};
-use crate::kernels::{ColumnSums, View, dispatch, matmul, values};
+use crate::kernels::{ColumnSums, View, dispatch, matmul_serial as matmul, values};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
+use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
 
 /// Layer widths, activation, and where each layer's parameters sit in the flat vector:
@@ -77,7 +78,10 @@ struct Saved {
     h: Vec<Vec<f32>>,
 }
 
-fn forward(plan: &Plan, x: &[f32], n: usize, p: &[f32]) -> candle_core::Result<(Vec<f32>, Saved)> {
+fn forward(
+    plan: &Plan,
+    (x, n, p): (&[f32], usize, &[f32]),
+) -> candle_core::Result<(Vec<f32>, Saved)> {
     let last = plan.layers() - 1;
     let mut saved = Saved {
         z: Vec::with_capacity(last),
@@ -182,6 +186,91 @@ fn backward(
     Ok(out)
 }
 
+/// Rows per shard for big batches. Shards run on rayon's threads; the split depends on
+/// the batch size only, never on the thread count, so results do not either. Batches
+/// under two shards run as one, on the calling thread (handing a product this small to
+/// other threads costs more than it saves), and give the layer-by-layer path's bits.
+const SHARD_ROWS: usize = 1024;
+
+fn shards(n: usize) -> Vec<std::ops::Range<usize>> {
+    if n < 2 * SHARD_ROWS {
+        return std::iter::once(0..n).collect();
+    }
+    (0..n)
+        .step_by(SHARD_ROWS)
+        .map(|s| s..(s + SHARD_ROWS).min(n))
+        .collect()
+}
+
+fn forward_sharded(
+    plan: &Plan,
+    (x, n, p): (&[f32], usize, &[f32]),
+) -> candle_core::Result<(Vec<f32>, Vec<Saved>)> {
+    let parts = shards(n);
+    if parts.len() == 1 {
+        let (y, saved) = forward(plan, (x, n, p))?;
+        return Ok((y, vec![saved]));
+    }
+    let i0 = plan.widths[0];
+    let run =
+        |r: &std::ops::Range<usize>| forward(plan, (&x[r.start * i0..r.end * i0], r.len(), p));
+    let done: Vec<_> = if candle_core::utils::get_num_threads() > 1 {
+        parts
+            .par_iter()
+            .map(run)
+            .collect::<candle_core::Result<_>>()?
+    } else {
+        parts.iter().map(run).collect::<candle_core::Result<_>>()?
+    };
+    let mut y = Vec::with_capacity(n * plan.widths[plan.layers()]);
+    let mut saved = Vec::with_capacity(done.len());
+    for (ys, s) in done {
+        y.extend_from_slice(&ys);
+        saved.push(s);
+    }
+    Ok((y, saved))
+}
+
+fn backward_sharded(
+    plan: &Plan,
+    (x, n, p): (&[f32], usize, &[f32]),
+    saved: &[Saved],
+    gy: &[f32],
+    want: (bool, bool),
+) -> candle_core::Result<Vec<f32>> {
+    let parts = shards(n);
+    if parts.len() != saved.len() {
+        candle_core::bail!("suffice-mlp: {} saved shards for {} rows", saved.len(), n);
+    }
+    if parts.len() == 1 {
+        return backward(plan, (x, n, p), &saved[0], gy, want);
+    }
+    let (i0, out) = (plan.widths[0], plan.widths[plan.layers()]);
+    let run = |(r, s): (&std::ops::Range<usize>, &Saved)| {
+        let xs = &x[r.start * i0..r.end * i0];
+        let gs = &gy[r.start * out..r.end * out];
+        backward(plan, (xs, r.len(), p), s, gs, want)
+    };
+    let done: Vec<Vec<f32>> = if candle_core::utils::get_num_threads() > 1 {
+        let work = parts.par_iter().zip(saved);
+        work.map(run).collect::<candle_core::Result<_>>()?
+    } else {
+        let work = parts.iter().zip(saved);
+        work.map(run).collect::<candle_core::Result<_>>()?
+    };
+    // Parameter gradients: the shards' sums, added in shard order; input gradients: the
+    // shards' rows, in order.
+    let np = if want.0 { plan.len } else { 0 };
+    let mut all = vec![0.0f32; np];
+    for d in &done {
+        all.iter_mut().zip(&d[..np]).for_each(|(a, &b)| *a += b);
+    }
+    for d in &done {
+        all.extend_from_slice(&d[np..]);
+    }
+    Ok(all)
+}
+
 /// Shapes of `x` (`(n, widths[0])`) and `p` (`(plan.len,)`), checked.
 fn check(plan: &Plan, xl: &Layout, pl: &Layout, op: &str) -> candle_core::Result<usize> {
     match (xl.dims(), pl.dims()) {
@@ -196,7 +285,7 @@ fn check(plan: &Plan, xl: &Layout, pl: &Layout, op: &str) -> candle_core::Result
 /// The forward operation; keeps its activations for [`Backward`].
 pub(crate) struct Forward {
     plan: Plan,
-    saved: Mutex<Option<Arc<Saved>>>,
+    saved: Mutex<Option<Arc<Vec<Saved>>>>,
 }
 
 impl Forward {
@@ -222,7 +311,7 @@ impl CustomOp2 for Forward {
         let op = self.name();
         let n = check(&self.plan, xl, pl, op)?;
         let (x, p) = (values(xs, xl, op)?, values(ps, pl, op)?);
-        let (y, saved) = forward(&self.plan, x, n, p)?;
+        let (y, saved) = forward_sharded(&self.plan, (x, n, p))?;
         if let Ok(mut slot) = self.saved.lock() {
             *slot = Some(Arc::new(saved));
         }
@@ -265,7 +354,7 @@ impl CustomOp2 for Forward {
 /// The backward pass as an operation on `(∂L/∂y, x, p)`, so that it reads the storages.
 struct Backward {
     plan: Plan,
-    saved: Arc<Saved>,
+    saved: Arc<Vec<Saved>>,
     /// Gradients wanted: (parameters, input).
     want: (bool, bool),
 }
@@ -293,7 +382,7 @@ impl CustomOp3 for Backward {
         if g.len() != n * self.plan.widths[self.plan.layers()] {
             candle_core::bail!("{op}: {} output gradients for {n} rows", g.len());
         }
-        let out = backward(&self.plan, (x, n, p), &self.saved, g, self.want)?;
+        let out = backward_sharded(&self.plan, (x, n, p), &self.saved, g, self.want)?;
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))
     }
