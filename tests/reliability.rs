@@ -267,3 +267,62 @@ fn an_epsilon_the_data_cannot_meet_is_diagnosed() {
     assert!(d.suggestion.contains("loosen ε"), "{}", d.suggestion);
     assert!(report.to_string().contains("infeasible: `tight`"));
 }
+
+/// Trains at batch 4096 (four row shards of the fused MLP) and prints a checksum of the
+/// checkpoint; run in a child process per thread count by the test below.
+fn thread_count_child() {
+    let dir = tmp(&format!(
+        "threads-{}",
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_default()
+    ));
+    let varmap = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(3, 3), &varmap, "net", 5, &Device::Cpu).unwrap();
+    let data = suffice::data::synthetic::multiscale(4096, 4).unwrap();
+    let mut learning = ModelLearning::new(
+        problem(),
+        net,
+        varmap.all_vars(),
+        data,
+        4096,
+        9,
+        &Device::Cpu,
+    )
+    .unwrap();
+    let mut solver = PrimalDualConfig::default().build().unwrap();
+    let file = dir.join("run.st");
+    Trainer::new(&mut learning, &mut solver)
+        .max_steps(3)
+        .checkpoint_every(3, &file, &varmap)
+        .run()
+        .unwrap();
+    let bytes = std::fs::read(&file).unwrap();
+    // FNV-1a over the checkpoint's bytes.
+    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    });
+    println!("CHECKSUM {hash:016x}");
+}
+
+#[test]
+fn determinism_one_and_two_threads_give_equal_bytes_at_a_sharded_batch() {
+    if std::env::var_os("SUFFICE_THREADS_CHILD").is_some() {
+        return thread_count_child();
+    }
+    let exe = std::env::current_exe().unwrap();
+    let name = "determinism_one_and_two_threads_give_equal_bytes_at_a_sharded_batch";
+    let checksum = |threads: &str| {
+        let out = std::process::Command::new(&exe)
+            .args(["--exact", name, "--nocapture", "--test-threads=1"])
+            .env("SUFFICE_THREADS_CHILD", "1")
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(out.status.success(), "child failed: {text}");
+        let line = text
+            .lines()
+            .find_map(|l| l.split_once("CHECKSUM ").map(|(_, h)| h.trim().to_string()));
+        line.unwrap_or_else(|| panic!("no checksum in: {text}"))
+    };
+    assert_eq!(checksum("1"), checksum("2"));
+}
