@@ -326,7 +326,7 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
-    // `-- --profile train256|train4096|grad|hostgrad`: one workload alone, long enough for `perf`.
+    // `-- --profile train256|train4096|grad|hostgrad|hostdecision`: one workload alone, long enough for `perf`.
     if let Some(i) = std::env::args().position(|a| a == "--profile") {
         let what = std::env::args().nth(i + 1).unwrap_or_default();
         let rate = match what.as_str() {
@@ -334,10 +334,11 @@ fn main() -> Result<()> {
             "train4096" => train_throughput(4096, 400)?,
             "grad" => input_gradient_rate(30_000)?,
             "hostgrad" => host_input_gradient_rate(100_000)?,
+            "hostdecision" => host_decision_latency(5000)?.1,
             _ => {
                 return Err(Error::invalid(
                     "--profile",
-                    "train256, train4096, grad or hostgrad",
+                    "train256, train4096, grad, hostgrad or hostdecision",
                 ));
             }
         };

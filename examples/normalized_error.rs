@@ -5,7 +5,9 @@
 //! `constraints/`: `unconstrained.toml` (Eq. 1, `min E‖φ − f‖`), `normalized_error.toml`
 //! (Eq. 5, `min E[‖φ − f‖/‖f‖ · I_K]  s.t.  E[‖φ − f‖ · I_K^C] ≤ ε`, `K = {‖f‖ ≥ δ}`,
 //! δ = ε = 0.1) and `normalized_error_tight.toml` (ε = 0.01). The error distribution per
-//! label-magnitude bin is printed for all three, on held-out data.
+//! label-magnitude bin is printed for all three, on held-out data; then the held-out
+//! numbers of every model over five training seeds, since one seed's comparison is not
+//! to be trusted on its own.
 //!
 //! Run: `cargo run --release --example normalized_error [-- --quick]`
 
@@ -38,6 +40,12 @@ pub struct Settings {
     pub steps: Option<u64>,
     /// Override of the hidden widths.
     pub hidden: Option<Vec<usize>>,
+    /// Override of every spec's training seed (initial weights and batch order); the
+    /// data and its split stay as the specs say.
+    pub seed: Option<u64>,
+    /// Training seeds after the specs' one to repeat the four models with, for the spread
+    /// of the held-out numbers (`main` only).
+    pub repeats: u64,
     /// Where histories and per-sample errors are written (none when `None`).
     pub out: Option<PathBuf>,
     /// Print progress lines.
@@ -56,6 +64,8 @@ impl Settings {
             samples: None,
             steps: None,
             hidden: None,
+            seed: None,
+            repeats: 4,
             out: Some("target/suffice/normalized_error".into()),
             verbose: true,
         }
@@ -67,6 +77,7 @@ impl Settings {
             samples: Some(4_000),
             steps: Some(800),
             hidden: Some(vec![64, 64]),
+            repeats: 0,
             out: None,
             verbose: false,
             ..Self::full()
@@ -124,14 +135,15 @@ fn train(
     if let Some(h) = &s.hidden {
         cfg.hidden = h.clone();
     }
-    let model = Mlp::seeded(&cfg, &varmap, "net", spec.solver.seed, &dev)?;
+    let seed = s.seed.unwrap_or(spec.solver.seed);
+    let model = Mlp::seeded(&cfg, &varmap, "net", seed, &dev)?;
     let mut learning = ModelLearning::new(
         exp.problem().clone(),
         model,
         varmap.all_vars(),
         train.clone(),
         spec.solver.batch_size,
-        spec.solver.seed,
+        seed,
         &dev,
     )?;
     let mut solver = exp.solver().build()?;
@@ -339,6 +351,65 @@ fn print_violations(o: &Outcome) {
     }
 }
 
+/// The four models again from `repeats` further training seeds: per model, the held-out
+/// objective and constraint and the small-label violations of every seed (the specs'
+/// seed first).
+fn spread(s: &Settings, first: &Outcome) -> Result<()> {
+    let base = Experiment::load(&s.constrained, &Registry::default())?
+        .spec()
+        .solver
+        .seed;
+    let mut all = vec![first.clone()];
+    for k in 1..=s.repeats {
+        let quiet = Settings {
+            seed: Some(base + k),
+            out: None,
+            verbose: false,
+            ..s.clone()
+        };
+        all.push(run(&quiet)?);
+    }
+    let stats = |v: Vec<f64>| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        format!("{mean:.4} ± {sd:.4} ({lo:.4}–{hi:.4})")
+    };
+    println!(
+        "over {} training seeds ({base}–{}): mean ± sd (min–max)",
+        all.len(),
+        base + s.repeats
+    );
+    let pick: [(&str, fn(&Outcome) -> &Trained); 4] = [
+        ("unconstrained (Eq. 1)", |o| &o.unconstrained),
+        ("Eq. 5, ε = 0.1", |o| &o.constrained),
+        ("Eq. 5, ε = 0.01", |o| &o.tight),
+        ("pointwise, ε = 0.1", |o| &o.pointwise),
+    ];
+    for (name, get) in pick {
+        let obj = stats(all.iter().map(|o| get(o).held_out_objective).collect());
+        let con = stats(all.iter().map(|o| get(o).held_out_constraint).collect());
+        let viol: Vec<String> = all
+            .iter()
+            .map(|o| {
+                small_label_violations(&get(o).errors, 0.1, 0.1)
+                    .1
+                    .to_string()
+            })
+            .collect();
+        println!(
+            "{name:>22}: objective {obj}, constraint {con}, small labels above 0.1: {}",
+            viol.join(" / ")
+        );
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let s = if quick {
@@ -353,6 +424,7 @@ fn main() -> Result<()> {
     let outcome = run(&s)?;
     print(&outcome);
     print_violations(&outcome);
+    spread(&s, &outcome)?;
     println!("{:.1}s", started.elapsed().as_secs_f64());
     if let Some(out) = &s.out {
         println!("histories and per-sample errors in {}", out.display());
