@@ -351,6 +351,9 @@ fn print_violations(o: &Outcome) {
     }
 }
 
+/// One of an outcome's four models.
+type Pick = fn(&Outcome) -> &Trained;
+
 /// The four models again from `repeats` further training seeds: per model, the held-out
 /// objective and constraint and the small-label violations of every seed (the specs'
 /// seed first).
@@ -385,7 +388,7 @@ fn spread(s: &Settings, first: &Outcome) -> Result<()> {
         all.len(),
         base + s.repeats
     );
-    let pick: [(&str, fn(&Outcome) -> &Trained); 4] = [
+    let pick: [(&str, Pick); 4] = [
         ("unconstrained (Eq. 1)", |o| &o.unconstrained),
         ("Eq. 5, ε = 0.1", |o| &o.constrained),
         ("Eq. 5, ε = 0.01", |o| &o.tight),
