@@ -6,7 +6,8 @@
 //! - the input gradient of the frozen MLP at batch 64: calls/s;
 //! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
 //!   model): median latency, through candle autograd and through the host fast path;
-//! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step.
+//! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step;
+//! - with `-- --pipeline`, the whole ball-paddle reproduction: wall time.
 //!
 //! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
 //! the ratios.
@@ -20,6 +21,18 @@ mod controller;
 #[path = "../examples/ball_paddle/dual.rs"]
 #[allow(dead_code)]
 mod dual;
+#[path = "../examples/ball_paddle/episodes.rs"]
+#[allow(dead_code)]
+mod episodes;
+#[path = "../examples/ball_paddle/experiments.rs"]
+#[allow(dead_code)]
+mod experiments;
+#[path = "../examples/ball_paddle/pipeline.rs"]
+#[allow(dead_code)]
+mod pipeline;
+#[path = "../examples/ball_paddle/plots.rs"]
+#[allow(dead_code)]
+mod plots;
 #[path = "../examples/ball_paddle/sim.rs"]
 #[allow(dead_code)]
 mod sim;
@@ -324,6 +337,15 @@ fn main() -> Result<()> {
             "PReLU forward + backward, (4096, 128): fused {fused:.0} µs, elementwise {elementwise:.0} µs ({:.2}x)",
             elementwise / fused
         );
+        return Ok(());
+    }
+    // `-- --pipeline`: the whole reproduction (`cargo run --release --example ball_paddle`),
+    // its wall time; outputs in target/suffice/bench_pipeline.
+    if std::env::args().any(|a| a == "--pipeline") {
+        let settings = experiments::Settings::full()?;
+        let out = std::path::Path::new("target/suffice/bench_pipeline");
+        let summary = pipeline::run(&settings, out, false)?;
+        println!("reproduction pipeline        {:>12.1} s wall", summary.seconds);
         return Ok(());
     }
     // `-- --profile train256|train4096|grad|hostgrad|hostdecision`: one workload alone, long enough for `perf`.
