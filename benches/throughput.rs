@@ -254,23 +254,35 @@ impl StochasticProblem for SmallQp {
     }
 }
 
-fn small_step_micros(steps: usize) -> Result<f64> {
-    let dev = Device::Cpu;
+/// The small problem's data, `(A (5 × 10, row-major), b)`; written to
+/// `target/suffice/small_problem.json` so that the Cooper side solves the same instance.
+fn small_problem_data() -> (Vec<f32>, Vec<f32>) {
     let mut rng = Rng::seed_from(5);
     let a: Vec<f32> = (0..50).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     // x = 0 is infeasible for b < 0: the constraints bind.
-    let b: Vec<f64> = (0..5).map(|_| -rng.uniform(0.1, 0.5)).collect();
-    let mut qp = SmallQp {
+    let b: Vec<f32> = (0..5).map(|_| -rng.uniform(0.1, 0.5) as f32).collect();
+    (a, b)
+}
+
+fn small_problem() -> Result<(SmallQp, PrimalDual)> {
+    let dev = Device::Cpu;
+    let (a, b) = small_problem_data();
+    let qp = SmallQp {
         x: Var::from_tensor(&Tensor::zeros(10, DType::F32, &dev)?)?,
         a: Tensor::from_vec(a, (5, 10), &dev)?,
-        b,
+        b: b.iter().map(|&v| f64::from(v)).collect(),
     };
-    let mut solver = PrimalDualConfig {
+    let solver = PrimalDualConfig {
         primal: PrimalConfig::sgd(0.05),
         dual: DualConfig::GradientAscent { lr: 0.05 },
         ..Default::default()
     }
     .build()?;
+    Ok((qp, solver))
+}
+
+fn small_step_micros(steps: usize) -> Result<f64> {
+    let (mut qp, mut solver) = small_problem()?;
     for _ in 0..50 {
         solver.step(&mut qp)?;
     }
@@ -279,6 +291,21 @@ fn small_step_micros(steps: usize) -> Result<f64> {
         solver.step(&mut qp)?;
     }
     Ok(t.elapsed().as_secs_f64() / steps as f64 * 1e6)
+}
+
+/// `x` after 2 050 steps from `x = 0, λ = 0`: Cooper's side reports the same, for
+/// comparing accuracy at equal steps.
+fn small_problem_x() -> Result<Vec<f32>> {
+    let (mut qp, mut solver) = small_problem()?;
+    for _ in 0..2050 {
+        solver.step(&mut qp)?;
+    }
+    Ok(qp.x.as_tensor().to_vec1()?)
+}
+
+fn json_list(v: &[f32]) -> String {
+    let items: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
+    format!("[{}]", items.join(","))
 }
 
 /// Forward and backward of PReLU on a (4096, 128) activation: fused against candle's
@@ -345,7 +372,10 @@ fn main() -> Result<()> {
         let settings = experiments::Settings::full()?;
         let out = std::path::Path::new("target/suffice/bench_pipeline");
         let summary = pipeline::run(&settings, out, false)?;
-        println!("reproduction pipeline        {:>12.1} s wall", summary.seconds);
+        println!(
+            "reproduction pipeline        {:>12.1} s wall",
+            summary.seconds
+        );
         return Ok(());
     }
     // `-- --profile train256|train4096|grad|hostgrad|hostdecision`: one workload alone, long enough for `perf`.
@@ -377,6 +407,12 @@ fn main() -> Result<()> {
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
     let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
     let small = small_step_micros(5000 / k as usize)?;
+    let small_x = small_problem_x()?;
+    let (a, b) = small_problem_data();
+    suffice::io::write_atomic(
+        std::path::Path::new("target/suffice/small_problem.json"),
+        format!("{{\"a\":{},\"b\":{}}}\n", json_list(&a), json_list(&b)).as_bytes(),
+    )?;
     println!("suffice, candle CPU, RAYON_NUM_THREADS={threads}");
     println!("train step, batch 256        {b256:>12.0} samples/s");
     println!("train step, batch 4096       {b4096:>12.0} samples/s");
@@ -390,7 +426,8 @@ fn main() -> Result<()> {
     );
     println!("small problem step           {small:>12.1} µs/step");
     let json = format!(
-        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small}}}\n"
+        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_x\":{}}}\n",
+        json_list(&small_x)
     );
     suffice::io::write_atomic(
         std::path::Path::new("target/suffice/bench.json"),

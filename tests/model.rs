@@ -576,3 +576,26 @@ fn big_batches_run_in_row_shards_with_the_same_values_and_gradients() {
         assert_eq!(max_diff(a, c), 0.0);
     }
 }
+
+#[test]
+fn fused_network_handles_no_hidden_layer_and_an_empty_batch() {
+    let cfg = MlpConfig {
+        input: 4,
+        hidden: vec![],
+        output: 2,
+        activation: Activation::Prelu,
+    };
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&cfg, &vm, "", 3, &Device::Cpu).unwrap();
+    let x = Var::from_tensor(&input(6, 4, 70)).unwrap();
+    let (a, b) = (
+        net.forward(x.as_tensor()).unwrap(),
+        net.forward_by_layer(x.as_tensor()).unwrap(),
+    );
+    assert_eq!(max_diff(&a, &b), 0.0);
+    let g = a.sum_all().unwrap().backward().unwrap();
+    assert_eq!(g.get(x.as_tensor()).unwrap().dims(), [6, 4]);
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &VarMap::new(), "", 3, &Device::Cpu).unwrap();
+    let empty = Tensor::zeros((0, 8), DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(net.forward(&empty).unwrap().dims(), [0, 3]);
+}

@@ -36,4 +36,9 @@ for t in (1, 2):
             continue
         ratio = a / b if higher else b / a
         print(f"  {name:<32} suffice {a:>12.4g}  torch {b:>12.4g}  suffice/torch speed {ratio:.2f}x")
+    xs, xc = s.get("small_x"), p.get("small_x")
+    if xs and xc:
+        gap = max(abs(u - v) for u, v in zip(xs, xc))
+        print(f"  small problem, same instance, x after 2050 steps: max |x_suffice - x_cooper| = {gap:.2e}"
+              f" (|x| = {sum(v * v for v in xc) ** 0.5:.4f})")
 PY

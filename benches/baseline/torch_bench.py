@@ -125,9 +125,17 @@ def cooper_small_step(steps):
     formulation with simultaneous updates (SGD on x, gradient ascent on λ)."""
     import cooper
 
-    gen = torch.Generator().manual_seed(5)
-    A = torch.rand(5, 10, generator=gen) * 2 - 1
-    b = -(torch.rand(5, generator=gen) * 0.4 + 0.1)
+    # The instance suffice's bench solved (it writes it first), so that the final iterates
+    # can be compared; our own draw when run alone.
+    try:
+        with open("target/suffice/small_problem.json") as f:
+            data = json.load(f)
+        A = torch.tensor(data["a"], dtype=torch.float32).reshape(5, 10)
+        b = torch.tensor(data["b"], dtype=torch.float32)
+    except FileNotFoundError:
+        gen = torch.Generator().manual_seed(5)
+        A = torch.rand(5, 10, generator=gen) * 2 - 1
+        b = -(torch.rand(5, generator=gen) * 0.4 + 0.1)
 
     class Problem(cooper.ConstrainedMinimizationProblem):
         def __init__(self):
@@ -143,17 +151,27 @@ def cooper_small_step(steps):
             state = cooper.ConstraintState(violation=A @ x - b)
             return cooper.CMPState(loss=loss, observed_constraints={self.c: state})
 
-    cmp = Problem()
-    x = torch.zeros(10, requires_grad=True)
-    primal = torch.optim.SGD([x], lr=0.05)
-    dual = torch.optim.SGD(cmp.dual_parameters(), lr=0.05, maximize=True)
-    opt = cooper.optim.SimultaneousOptimizer(cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
+    def fresh():
+        cmp = Problem()
+        x = torch.zeros(10, requires_grad=True)
+        primal = torch.optim.SGD([x], lr=0.05)
+        dual = torch.optim.SGD(cmp.dual_parameters(), lr=0.05, maximize=True)
+        opt = cooper.optim.SimultaneousOptimizer(
+            cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
+        return x, opt
+
+    x, opt = fresh()
     for _ in range(50):
         opt.roll(compute_cmp_state_kwargs={"x": x})
     t = time.perf_counter()
     for _ in range(steps):
         opt.roll(compute_cmp_state_kwargs={"x": x})
-    return (time.perf_counter() - t) / steps * 1e6
+    micros = (time.perf_counter() - t) / steps * 1e6
+    # The iterate after 2 050 steps from x = 0, λ = 0, as suffice's bench reports it.
+    x, opt = fresh()
+    for _ in range(2050):
+        opt.roll(compute_cmp_state_kwargs={"x": x})
+    return micros, x.detach().tolist()
 
 
 out = {
@@ -164,7 +182,7 @@ out = {
 }
 out["decision_median_ms"], out["decisions_per_s"] = decision_latency(300)
 try:
-    out["small_step_us"] = cooper_small_step(2000)
+    out["small_step_us"], out["small_x"] = cooper_small_step(2000)
 except Exception as e:  # Cooper's API moves between versions: say so rather than guess.
     out["small_step_us"] = None
     out["cooper_error"] = repr(e)
