@@ -136,6 +136,8 @@ pub struct Mlp {
     slopes: Vec<Tensor>,
     activation: Activation,
     plan: Plan,
+    /// The flat parameter vector of frozen weights, made on first use.
+    frozen: std::sync::OnceLock<Tensor>,
 }
 
 impl Mlp {
@@ -159,6 +161,7 @@ impl Mlp {
             slopes,
             activation: config.activation,
             plan: Plan::new(w, config.activation),
+            frozen: std::sync::OnceLock::new(),
         })
     }
 
@@ -231,7 +234,19 @@ impl Mlp {
         if xs.rank() != 2 || !crate::kernels::fusable(&all) {
             return Ok(None);
         }
-        let flat = Tensor::cat(&Plan::parts(&weights, &self.slopes)?, 0)?;
+        // Frozen weights (no variable behind any of them) cannot change: their flat copy
+        // is made once. Variables are copied every call, so training sees every update.
+        let frozen = !all[..all.len() - 1].iter().any(|t| t.track_op());
+        let flat = match self.frozen.get() {
+            Some(flat) if frozen => flat.clone(),
+            _ => {
+                let flat = Tensor::cat(&Plan::parts(&weights, &self.slopes)?, 0)?;
+                if frozen {
+                    let _ = self.frozen.set(flat.clone());
+                }
+                flat
+            }
+        };
         let op = Forward::new(self.plan.clone());
         let xs = xs.contiguous()?;
         Ok(Some(if xs.track_op() || flat.track_op() {
