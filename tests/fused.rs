@@ -1,0 +1,322 @@
+//! The fused CPU paths (linear layer, PReLU, the whole MLP as one operation, row
+//! shards) against the plain candle computation, in value and gradient.
+
+#![allow(clippy::unwrap_used)]
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use std::collections::HashMap;
+use suffice::prelude::*;
+
+fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
+    let mut r = Rng::seed_from(seed);
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| r.uniform(-2.0, 2.0) as f32)
+        .collect();
+    Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
+}
+
+#[test]
+fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
+    let mut r = Rng::seed_from(6);
+    let xs: Vec<f32> = (0..64 * 16).map(|_| r.uniform(-2.0, 2.0) as f32).collect();
+    let al: Vec<f32> = (0..16).map(|_| r.uniform(0.0, 0.5) as f32).collect();
+    let x = Var::from_tensor(&Tensor::from_vec(xs, (64, 16), &Device::Cpu).unwrap()).unwrap();
+    let a = Var::from_tensor(&Tensor::from_vec(al, 16, &Device::Cpu).unwrap()).unwrap();
+    let w = Tensor::arange(0u32, 64 * 16, &Device::Cpu)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap()
+        .reshape((64, 16))
+        .unwrap()
+        .affine(1e-3, -0.3)
+        .unwrap();
+    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+    let relu = x.as_tensor().relu().unwrap();
+    let plain = (relu.clone()
+        + (x.as_tensor() - relu)
+            .unwrap()
+            .broadcast_mul(a.as_tensor())
+            .unwrap())
+    .unwrap();
+    let d = (&fused - &plain)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert_eq!(d, 0.0);
+    let g1 = fused
+        .mul(&w)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let g2 = plain
+        .mul(&w)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for v in [&x, &a] {
+        let e = (g1.get(v.as_tensor()).unwrap() - g2.get(v.as_tensor()).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap();
+        assert!(e.to_scalar::<f32>().unwrap() < 1e-5);
+    }
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+#[test]
+fn fused_linear_matches_candle_nn_linear_in_value_and_gradient() {
+    // Odd sizes too, so the vector tails and the product's edge tiles are exercised.
+    for (n, i, o) in [(64, 8, 128), (37, 13, 5), (1, 1, 1), (300, 128, 3)] {
+        let x = Var::from_tensor(&input(n, i, 11)).unwrap();
+        let w = Var::from_tensor(&input(o, i, 12)).unwrap();
+        let b = Var::from_tensor(&input(1, o, 13).squeeze(0).unwrap()).unwrap();
+        let fused = suffice::model::linear(x.as_tensor(), w.as_tensor(), b.as_tensor()).unwrap();
+        let plain = candle_nn::Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone()))
+            .forward(x.as_tensor())
+            .unwrap();
+        assert_eq!(fused.dims(), [n, o]);
+        assert!(max_diff(&fused, &plain) < 1e-5, "({n}, {i}, {o})");
+        // A weighting that is not all ones, so each gradient entry is distinct.
+        let r = input(n, o, 14);
+        let g1 = fused
+            .mul(&r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g2 = plain
+            .mul(&r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for v in [&x, &w, &b] {
+            let (a, c) = (
+                g1.get(v.as_tensor()).unwrap(),
+                g2.get(v.as_tensor()).unwrap(),
+            );
+            assert_eq!(a.dims(), c.dims());
+            assert!(max_diff(a, c) < 1e-4, "({n}, {i}, {o}): {}", max_diff(a, c));
+        }
+    }
+}
+
+#[test]
+fn fused_linear_skips_gradients_of_frozen_weights_and_falls_back_off_f32() {
+    let x = Var::from_tensor(&input(16, 8, 21)).unwrap();
+    let (w, b) = (input(4, 8, 22), input(1, 4, 23).squeeze(0).unwrap());
+    let y = suffice::model::linear(x.as_tensor(), &w, &b).unwrap();
+    let g = y.sum_all().unwrap().backward().unwrap();
+    assert!(g.get(&w).is_none() && g.get(&b).is_none());
+    // ∂(Σ y)/∂x_ri = Σ_o w_oi, the same for every row.
+    let expect = w.sum_keepdim(0).unwrap().broadcast_as((16, 8)).unwrap();
+    assert!(max_diff(g.get(x.as_tensor()).unwrap(), &expect) < 1e-5);
+    // f64 goes through candle's own ops and gives the same values.
+    let y64 = suffice::model::linear(
+        &x.as_tensor().to_dtype(DType::F64).unwrap(),
+        &w.to_dtype(DType::F64).unwrap(),
+        &b.to_dtype(DType::F64).unwrap(),
+    )
+    .unwrap();
+    assert!(max_diff(&y64.to_dtype(DType::F32).unwrap(), &y) < 1e-5);
+}
+
+#[test]
+fn fused_prelu_handles_widths_that_are_not_a_multiple_of_the_vector_width() {
+    let x = Var::from_tensor(&input(9, 13, 31)).unwrap();
+    let a = Var::from_tensor(&input(1, 13, 32).squeeze(0).unwrap()).unwrap();
+    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+    let r = x.as_tensor().relu().unwrap();
+    let plain = (r.clone()
+        + (x.as_tensor() - r)
+            .unwrap()
+            .broadcast_mul(a.as_tensor())
+            .unwrap())
+    .unwrap();
+    assert_eq!(max_diff(&fused, &plain), 0.0);
+    let wgt = input(9, 13, 33);
+    let g1 = fused
+        .mul(&wgt)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let g2 = plain
+        .mul(&wgt)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for v in [&x, &a] {
+        let (p, q) = (
+            g1.get(v.as_tensor()).unwrap(),
+            g2.get(v.as_tensor()).unwrap(),
+        );
+        assert_eq!(p.dims(), q.dims());
+        assert!(max_diff(p, q) < 1e-5);
+    }
+}
+
+#[test]
+fn whole_network_operation_matches_the_layer_by_layer_path() {
+    for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
+        let cfg = MlpConfig {
+            input: 7,
+            hidden: vec![33, 16],
+            output: 3,
+            activation,
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 4, &Device::Cpu).unwrap();
+        for rows in [50, 1] {
+            let x = Var::from_tensor(&input(rows, 7, 40 + rows as u64)).unwrap();
+            let whole = net.forward(x.as_tensor()).unwrap();
+            let layered = net.forward_by_layer(x.as_tensor()).unwrap();
+            // The same kernels in the same order: the same values.
+            assert_eq!(max_diff(&whole, &layered), 0.0, "{activation:?}");
+            let r = input(rows, 3, 41);
+            let g1 = whole
+                .mul(&r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g2 = layered
+                .mul(&r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let vars = vm.all_vars();
+            let tensors = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+            for t in tensors {
+                let (a, b) = (g1.get(t).unwrap(), g2.get(t).unwrap());
+                assert_eq!(a.dims(), b.dims());
+                assert_eq!(max_diff(a, b), 0.0, "{activation:?}, {rows} rows");
+            }
+        }
+    }
+    // Frozen weights (no variables behind them): only the input gets a gradient.
+    let net = frozen(&MlpConfig::paper(8, 3));
+    let x = Var::from_tensor(&input(10, 8, 50)).unwrap();
+    let g = net
+        .forward(x.as_tensor())
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let layered = net
+        .forward_by_layer(x.as_tensor())
+        .unwrap()
+        .sum_all()
+        .unwrap();
+    let g2 = layered.backward().unwrap();
+    let (a, b) = (
+        g.get(x.as_tensor()).unwrap(),
+        g2.get(x.as_tensor()).unwrap(),
+    );
+    assert_eq!(max_diff(a, b), 0.0);
+}
+
+fn frozen(cfg: &MlpConfig) -> Mlp {
+    let vm = VarMap::new();
+    Mlp::seeded(cfg, &vm, "", 9, &Device::Cpu).unwrap();
+    let t: HashMap<String, Tensor> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
+    Mlp::new(cfg, VarBuilder::from_tensors(t, DType::F32, &Device::Cpu)).unwrap()
+}
+
+#[test]
+fn big_batches_run_in_row_shards_with_the_same_values_and_gradients() {
+    // 2500 rows: three shards (1024, 1024, 452) on rayon's threads.
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "", 6, &Device::Cpu).unwrap();
+    let x = Var::from_tensor(&input(2500, 8, 60)).unwrap();
+    let r = input(2500, 3, 61);
+    let run = |layered: bool| {
+        let y = if layered {
+            net.forward_by_layer(x.as_tensor()).unwrap()
+        } else {
+            net.forward(x.as_tensor()).unwrap()
+        };
+        let g = y.mul(&r).unwrap().sum_all().unwrap().backward().unwrap();
+        (y, g)
+    };
+    let ((y1, g1), (y2, g2), (y3, g3)) = (run(false), run(true), run(false));
+    assert_eq!(max_diff(&y1, &y3), 0.0);
+    // Rows are independent: the forward pass is exact.
+    assert_eq!(max_diff(&y1, &y2), 0.0);
+    let vars = vm.all_vars();
+    let tensors = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+    for t in tensors {
+        let (a, b, c) = (g1.get(t).unwrap(), g2.get(t).unwrap(), g3.get(t).unwrap());
+        // Parameter gradients are sums over the shards, added in shard order: the same
+        // up to rounding, and the same bits from run to run.
+        let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+        let scale = scale.to_scalar::<f32>().unwrap().max(1.0);
+        assert!(
+            max_diff(a, b) <= 1e-5 * scale,
+            "{} vs {scale}",
+            max_diff(a, b)
+        );
+        assert_eq!(max_diff(a, c), 0.0);
+    }
+}
+
+#[test]
+fn fused_network_handles_no_hidden_layer_and_an_empty_batch() {
+    let cfg = MlpConfig {
+        input: 4,
+        hidden: vec![],
+        output: 2,
+        activation: Activation::Prelu,
+    };
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&cfg, &vm, "", 3, &Device::Cpu).unwrap();
+    let x = Var::from_tensor(&input(6, 4, 70)).unwrap();
+    let (a, b) = (
+        net.forward(x.as_tensor()).unwrap(),
+        net.forward_by_layer(x.as_tensor()).unwrap(),
+    );
+    assert_eq!(max_diff(&a, &b), 0.0);
+    let g = a.sum_all().unwrap().backward().unwrap();
+    assert_eq!(g.get(x.as_tensor()).unwrap().dims(), [6, 4]);
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &VarMap::new(), "", 3, &Device::Cpu).unwrap();
+    let empty = Tensor::zeros((0, 8), DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(net.forward(&empty).unwrap().dims(), [0, 3]);
+}
