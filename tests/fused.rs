@@ -3,6 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use std::collections::HashMap;
@@ -16,74 +17,55 @@ fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
     Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
 }
 
-#[test]
-fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
-    let mut r = Rng::seed_from(6);
-    let xs: Vec<f32> = (0..64 * 16).map(|_| r.uniform(-2.0, 2.0) as f32).collect();
-    let al: Vec<f32> = (0..16).map(|_| r.uniform(0.0, 0.5) as f32).collect();
-    let x = Var::from_tensor(&Tensor::from_vec(xs, (64, 16), &Device::Cpu).unwrap()).unwrap();
-    let a = Var::from_tensor(&Tensor::from_vec(al, 16, &Device::Cpu).unwrap()).unwrap();
-    let w = Tensor::arange(0u32, 64 * 16, &Device::Cpu)
-        .unwrap()
-        .to_dtype(DType::F32)
-        .unwrap()
-        .reshape((64, 16))
-        .unwrap()
-        .affine(1e-3, -0.3)
-        .unwrap();
-    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
-    let relu = x.as_tensor().relu().unwrap();
-    let plain = (relu.clone()
-        + (x.as_tensor() - relu)
-            .unwrap()
-            .broadcast_mul(a.as_tensor())
-            .unwrap())
-    .unwrap();
-    let d = (&fused - &plain)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
-    assert_eq!(d, 0.0);
-    let g1 = fused
-        .mul(&w)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    let g2 = plain
-        .mul(&w)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    for v in [&x, &a] {
-        let e = (g1.get(v.as_tensor()).unwrap() - g2.get(v.as_tensor()).unwrap())
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap();
-        assert!(e.to_scalar::<f32>().unwrap() < 1e-5);
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    let d = (a - b).unwrap().abs().unwrap().flatten_all().unwrap();
+    d.max(0).unwrap().to_scalar::<f32>().unwrap()
+}
+
+/// The gradients of `Σ y ⊙ w`: a weighting that is not all ones, so that every gradient
+/// entry is distinct.
+fn grads(y: &Tensor, w: &Tensor) -> GradStore {
+    y.mul(w).unwrap().sum_all().unwrap().backward().unwrap()
+}
+
+/// Asserts that `a` and `b` hold gradients of the same shape within `tol` for each of `ts`.
+fn assert_same_grads<'a>(
+    a: &GradStore,
+    b: &GradStore,
+    ts: impl IntoIterator<Item = &'a Tensor>,
+    tol: f32,
+) {
+    for t in ts {
+        let (p, q) = (a.get(t).unwrap(), b.get(t).unwrap());
+        assert_eq!(p.dims(), q.dims());
+        assert!(
+            max_diff(p, q) <= tol,
+            "gradients differ by {}",
+            max_diff(p, q)
+        );
     }
 }
 
-fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+/// candle's elementwise PReLU: `relu(x) + a (x − relu(x))`.
+fn elementwise_prelu(x: &Tensor, a: &Tensor) -> Tensor {
+    let r = x.relu().unwrap();
+    (r.clone() + (x - r).unwrap().broadcast_mul(a).unwrap()).unwrap()
+}
+
+#[test]
+fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
+    // A width that is a multiple of the vector width and one that is not.
+    for (n, h) in [(64, 16), (9, 13)] {
+        let x = Var::from_tensor(&input(n, h, 6 + h as u64)).unwrap();
+        let a = Var::from_tensor(&input(1, h, 7).squeeze(0).unwrap().affine(0.1, 0.2).unwrap())
+            .unwrap();
+        let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+        let plain = elementwise_prelu(x.as_tensor(), a.as_tensor());
+        assert_eq!(max_diff(&fused, &plain), 0.0);
+        let w = input(n, h, 8);
+        let ts = [x.as_tensor(), a.as_tensor()];
+        assert_same_grads(&grads(&fused, &w), &grads(&plain, &w), ts, 1e-5);
+    }
 }
 
 #[test]
@@ -99,30 +81,9 @@ fn fused_linear_matches_candle_nn_linear_in_value_and_gradient() {
             .unwrap();
         assert_eq!(fused.dims(), [n, o]);
         assert!(max_diff(&fused, &plain) < 1e-5, "({n}, {i}, {o})");
-        // A weighting that is not all ones, so each gradient entry is distinct.
         let r = input(n, o, 14);
-        let g1 = fused
-            .mul(&r)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let g2 = plain
-            .mul(&r)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        for v in [&x, &w, &b] {
-            let (a, c) = (
-                g1.get(v.as_tensor()).unwrap(),
-                g2.get(v.as_tensor()).unwrap(),
-            );
-            assert_eq!(a.dims(), c.dims());
-            assert!(max_diff(a, c) < 1e-4, "({n}, {i}, {o}): {}", max_diff(a, c));
-        }
+        let ts = [x.as_tensor(), w.as_tensor(), b.as_tensor()];
+        assert_same_grads(&grads(&fused, &r), &grads(&plain, &r), ts, 1e-4);
     }
 }
 
@@ -147,44 +108,6 @@ fn fused_linear_skips_gradients_of_frozen_weights_and_falls_back_off_f32() {
 }
 
 #[test]
-fn fused_prelu_handles_widths_that_are_not_a_multiple_of_the_vector_width() {
-    let x = Var::from_tensor(&input(9, 13, 31)).unwrap();
-    let a = Var::from_tensor(&input(1, 13, 32).squeeze(0).unwrap()).unwrap();
-    let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
-    let r = x.as_tensor().relu().unwrap();
-    let plain = (r.clone()
-        + (x.as_tensor() - r)
-            .unwrap()
-            .broadcast_mul(a.as_tensor())
-            .unwrap())
-    .unwrap();
-    assert_eq!(max_diff(&fused, &plain), 0.0);
-    let wgt = input(9, 13, 33);
-    let g1 = fused
-        .mul(&wgt)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    let g2 = plain
-        .mul(&wgt)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    for v in [&x, &a] {
-        let (p, q) = (
-            g1.get(v.as_tensor()).unwrap(),
-            g2.get(v.as_tensor()).unwrap(),
-        );
-        assert_eq!(p.dims(), q.dims());
-        assert!(max_diff(p, q) < 1e-5);
-    }
-}
-
-#[test]
 fn whole_network_operation_matches_the_layer_by_layer_path() {
     for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
         let cfg = MlpConfig {
@@ -202,50 +125,19 @@ fn whole_network_operation_matches_the_layer_by_layer_path() {
             // The same kernels in the same order: the same values.
             assert_eq!(max_diff(&whole, &layered), 0.0, "{activation:?}");
             let r = input(rows, 3, 41);
-            let g1 = whole
-                .mul(&r)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let g2 = layered
-                .mul(&r)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
             let vars = vm.all_vars();
-            let tensors = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
-            for t in tensors {
-                let (a, b) = (g1.get(t).unwrap(), g2.get(t).unwrap());
-                assert_eq!(a.dims(), b.dims());
-                assert_eq!(max_diff(a, b), 0.0, "{activation:?}, {rows} rows");
-            }
+            let ts = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+            assert_same_grads(&grads(&whole, &r), &grads(&layered, &r), ts, 0.0);
         }
     }
     // Frozen weights (no variables behind them): only the input gets a gradient.
     let net = frozen(&MlpConfig::paper(8, 3));
     let x = Var::from_tensor(&input(10, 8, 50)).unwrap();
-    let g = net
-        .forward(x.as_tensor())
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    let layered = net
-        .forward_by_layer(x.as_tensor())
-        .unwrap()
-        .sum_all()
-        .unwrap();
-    let g2 = layered.backward().unwrap();
-    let (a, b) = (
-        g.get(x.as_tensor()).unwrap(),
-        g2.get(x.as_tensor()).unwrap(),
-    );
-    assert_eq!(max_diff(a, b), 0.0);
+    let ones = Tensor::ones((10, 3), DType::F32, &Device::Cpu).unwrap();
+    let g = grads(&net.forward(x.as_tensor()).unwrap(), &ones);
+    let g2 = grads(&net.forward_by_layer(x.as_tensor()).unwrap(), &ones);
+    assert!(g.get(net.layers()[0].weight()).is_none());
+    assert_same_grads(&g, &g2, [x.as_tensor()], 0.0);
 }
 
 fn frozen(cfg: &MlpConfig) -> Mlp {
@@ -274,7 +166,7 @@ fn big_batches_run_in_row_shards_with_the_same_values_and_gradients() {
         } else {
             net.forward(x.as_tensor()).unwrap()
         };
-        let g = y.mul(&r).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = grads(&y, &r);
         (y, g)
     };
     let ((y1, g1), (y2, g2), (y3, g3)) = (run(false), run(true), run(false));
