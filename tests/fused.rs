@@ -3,19 +3,14 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
+use common::input;
 use std::collections::HashMap;
 use suffice::prelude::*;
-
-fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
-    let mut r = Rng::seed_from(seed);
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| r.uniform(-2.0, 2.0) as f32)
-        .collect();
-    Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
-}
 
 fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
     let d = (a - b).unwrap().abs().unwrap().flatten_all().unwrap();

@@ -3,19 +3,14 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{Optimizer, VarBuilder, VarMap};
+use common::input;
 use std::collections::HashMap;
 use suffice::prelude::*;
 use suffice::solver::PrimalOptimizer;
-
-fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
-    let mut r = Rng::seed_from(seed);
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| r.uniform(-2.0, 2.0) as f32)
-        .collect();
-    Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
-}
 
 fn weights(vm: &VarMap) -> HashMap<String, Vec<f32>> {
     let data = vm.data().lock().unwrap();

@@ -131,3 +131,12 @@ pub fn noise_labels(n: usize, seed: u64) -> Dataset {
         .collect();
     Dataset::from_rows(&rows, &rows, &noise).unwrap()
 }
+
+/// A `(rows, cols)` f32 matrix of seeded draws from U(−2, 2).
+pub fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
+    let mut r = Rng::seed_from(seed);
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| r.uniform(-2.0, 2.0) as f32)
+        .collect();
+    Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
+}
