@@ -207,7 +207,7 @@ impl Mlp {
 
     fn activate(&self, k: usize, x: Tensor) -> candle_core::Result<Tensor> {
         match self.activation {
-            // Fused (one pass forward, two backward) where it can; candle-nn's `prelu`
+            // Fused (one pass forward, one backward) where it can; candle-nn's `prelu`
             // costs about fourteen elementwise ops backward.
             Activation::Prelu => super::prelu(&x, &self.slopes[k]),
             Activation::Relu => x.relu(),
