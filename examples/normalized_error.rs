@@ -103,6 +103,8 @@ pub struct Trained {
     pub held_out_constraint: f64,
     /// `E[‖φ − f‖/‖f‖ · I_K]` on held-out data: the objective of Eq. 5.
     pub held_out_objective: f64,
+    /// The same on the training data (all of it, not a batch).
+    pub train_objective: f64,
     /// The training history.
     pub history: History,
 }
@@ -193,6 +195,7 @@ fn train(
         &dev,
     )?;
     let (held_out_objective, c) = scorer.evaluate_on(held_out)?;
+    let (train_objective, _) = scorer.evaluate_on(train)?;
     Ok(Trained {
         epsilon: exp
             .problem()
@@ -204,6 +207,7 @@ fn train(
         errors,
         held_out_constraint: c[0],
         held_out_objective,
+        train_objective,
         history,
     })
 }
@@ -330,8 +334,9 @@ fn print(o: &Outcome) {
             .map(|c| format!("{:.3}", c.lambda))
             .collect();
         println!(
-            "{name:>22}: held-out objective E[rel·I_K] = {:.4}, constraint E[err·I_K^C] = {:.4}{}, final λ = [{}]",
+            "{name:>22}: held-out objective E[rel·I_K] = {:.4} (training data {:.4}), constraint E[err·I_K^C] = {:.4}{}, final λ = [{}]",
             t.held_out_objective,
+            t.train_objective,
             t.held_out_constraint,
             eps.map_or(String::new(), |e| format!(" (ε = {e})")),
             lambda.join(", ")
