@@ -9,7 +9,7 @@
 //! numbers of every model over five training seeds, since one seed's comparison is not
 //! to be trusted on its own.
 //!
-//! Run: `cargo run --release --example normalized_error [-- --quick]`
+//! Run: `cargo run --release --example normalized_error [-- --quick] [--steps N] [--repeats N]`
 
 use candle_core::Device;
 
@@ -418,6 +418,19 @@ fn spread(s: &Settings, first: &Outcome) -> Result<()> {
     Ok(())
 }
 
+/// The value after `--name` on the command line, if any.
+fn flag(name: &str) -> Result<Option<u64>> {
+    let args: Vec<String> = std::env::args().collect();
+    match args.iter().position(|a| a == name) {
+        None => Ok(None),
+        Some(i) => args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .map(Some)
+            .ok_or_else(|| Error::invalid(name, "expects a whole number")),
+    }
+}
+
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "--quick");
     let s = if quick {
@@ -427,6 +440,13 @@ fn main() -> Result<()> {
         }
     } else {
         Settings::full()
+    };
+    // `--steps N` and `--repeats N` override the specs' step count and the number of
+    // further seeds.
+    let s = Settings {
+        steps: flag("--steps")?.or(s.steps),
+        repeats: flag("--repeats")?.unwrap_or(s.repeats),
+        ..s
     };
     let started = std::time::Instant::now();
     let outcome = run(&s)?;
