@@ -190,6 +190,35 @@ fn zero_widths_are_refused() {
     }
 }
 
+/// candle's value and input gradient `(∂φ/∂x)ᵀ v` of `net` at the rows of `x`, flattened.
+fn autograd_reference(net: &Mlp, x: &Tensor, v: &Tensor) -> (Vec<f32>, Vec<f32>) {
+    let y = net
+        .forward(x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let g = suffice::control::input_gradient(|t: &Tensor| Ok(net.forward(t)?.mul(v)?), x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    (y, g)
+}
+
+/// Host values against the reference, within 1e-5 relative.
+fn assert_close(host: &[f32], reference: &[f32], what: &str) {
+    assert_eq!(host.len(), reference.len(), "{what}");
+    for (a, b) in host.iter().zip(reference) {
+        assert!(
+            (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+            "{what}: {a} vs {b}"
+        );
+    }
+}
+
 #[test]
 fn host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
     for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
@@ -208,28 +237,12 @@ fn host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
             let v: Vec<f32> = (0..3).map(|_| r.uniform(-1.0, 1.0) as f32).collect();
             let y = host.forward(&x).unwrap();
             let g = host.vjp(&v).unwrap();
-            let xt = Tensor::from_vec(x.clone(), (1, 8), &Device::Cpu).unwrap();
-            let vt = Tensor::from_vec(v.clone(), (1, 3), &Device::Cpu).unwrap();
-            let y_ref = net
-                .forward(&xt)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap();
-            let g_ref =
-                suffice::control::input_gradient(|t: &Tensor| Ok(net.forward(t)?.mul(&vt)?), &xt)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap();
-            for (a, b) in y.iter().zip(&y_ref).chain(g.iter().zip(&g_ref)) {
-                assert!(
-                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "{activation:?}: {a} vs {b}"
-                );
-            }
+            let xt = Tensor::from_vec(x, (1, 8), &Device::Cpu).unwrap();
+            let vt = Tensor::from_vec(v, (1, 3), &Device::Cpu).unwrap();
+            let (y_ref, g_ref) = autograd_reference(&net, &xt, &vt);
+            let what = format!("{activation:?}");
+            assert_close(&y, &y_ref, &what);
+            assert_close(&g, &g_ref, &what);
         }
     }
 }
@@ -256,27 +269,11 @@ fn batched_host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
             let g = host
                 .vjp_rows(&v.flatten_all().unwrap().to_vec1().unwrap())
                 .unwrap();
-            let y_ref: Vec<f32> = net
-                .forward(&x)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            let g_ref: Vec<f32> =
-                suffice::control::input_gradient(|t: &Tensor| Ok(net.forward(t)?.mul(&v)?), &x)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1()
-                    .unwrap();
+            let (y_ref, g_ref) = autograd_reference(&net, &x, &v);
             assert_eq!((y.len(), g.len()), (rows * 3, rows * 8));
-            for (a, b) in y.iter().zip(&y_ref).chain(g.iter().zip(&g_ref)) {
-                assert!(
-                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "{activation:?}, {rows} rows: {a} vs {b}"
-                );
-            }
+            let what = format!("{activation:?}, {rows} rows");
+            assert_close(&y, &y_ref, &what);
+            assert_close(&g, &g_ref, &what);
         }
     }
     // Shapes that do not fit are errors, not panics.
