@@ -2,6 +2,11 @@
 //!
 //! A [`SampleFn`] maps the model's prediction `φ_θ(s, a)` and the batch to one value per
 //! sample. Any `Fn(&Tensor, &Batch) -> Result<Tensor>` is one too.
+//!
+//! A **row function** gives one value per sample, `(rows,)`; a **component function** one
+//! per sample and output component, `(rows, width)` ([`AbsError`], [`NormalizedAbsError`]).
+//! On a component region each value counts where its component is inside; on a row
+//! region all components of the rows inside count (see [`crate::problem::Term`]).
 
 use crate::data::Batch;
 use crate::error::{Error, Result};
@@ -10,7 +15,8 @@ use std::sync::Arc;
 
 /// A function of one sample and the model's prediction for it.
 pub trait SampleFn: Send + Sync {
-    /// Values for every row: a `(rows,)` tensor, differentiable in `prediction`.
+    /// Values for every row: a `(rows,)` tensor (or `(rows, width)`, one per component),
+    /// differentiable in `prediction`.
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor>;
 
     /// A short human-readable description, for reports.
@@ -135,6 +141,59 @@ impl SampleFn for NormalizedError {
     }
     fn describe(&self) -> String {
         "‖φ − f‖ / ‖f‖".into()
+    }
+}
+
+/// `|φ_j − f_j|` for each output component: a component function.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AbsError;
+
+impl SampleFn for AbsError {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        Ok(residual(prediction, batch)?.abs()?)
+    }
+    fn describe(&self) -> String {
+        "|φ_j − f_j|".into()
+    }
+}
+
+/// `|φ_j − f_j| / max(|f_j|, floor)` for each output component: the normalized error of
+/// Eq. 5 read per component, a component function.
+///
+/// The floor keeps every component finite, so components outside the region (zero labels
+/// among them) get a zero gradient rather than `0 · ∞`.
+#[derive(Clone, Copy, Debug)]
+pub struct NormalizedAbsError {
+    floor: f64,
+}
+
+impl NormalizedAbsError {
+    /// With the default floor of 1e-6.
+    pub fn new() -> Self {
+        NormalizedAbsError { floor: 1e-6 }
+    }
+
+    /// With a given floor on `|f_j|` (finite, positive).
+    pub fn with_floor(floor: f64) -> Result<Self> {
+        NormalizedError::with_floor(floor)?;
+        Ok(NormalizedAbsError { floor })
+    }
+}
+
+impl Default for NormalizedAbsError {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SampleFn for NormalizedAbsError {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        let err = residual(prediction, batch)?.abs()?;
+        let scale = batch.target().abs()?.clamp(self.floor, f64::MAX)?;
+        Ok(err.div(&scale)?)
+    }
+    fn describe(&self) -> String {
+        "|φ_j − f_j| / |f_j|".into()
     }
 }
 

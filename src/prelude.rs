@@ -2,11 +2,14 @@
 
 pub use crate::data::{Batch, Block, Columns, Dataset, Sampler, Table};
 pub use crate::error::{Error, Result};
-pub use crate::function::{ErrorNorm, Huber, NormalizedError, SampleFn, SquaredError};
+pub use crate::function::{
+    AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SampleFn, SquaredError,
+};
 pub use crate::model::{Activation, Mlp, MlpConfig, Residual};
 pub use crate::problem::{ConstrainedProblem, Estimator, Evaluation};
 pub use crate::region::{
-    Region, RegionExt, everywhere, half_space, in_box, norm_at_least, norm_below,
+    Region, RegionExt, abs_at_least, abs_below, components, everywhere, half_space, in_box,
+    norm_at_least, norm_below,
 };
 pub use crate::rng::Rng;
 pub use crate::solver::{

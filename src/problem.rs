@@ -45,18 +45,28 @@ impl Term {
     }
 
     /// `h` on the rows of the batch inside `K`, with their positions in the batch and the
-    /// mask's sum; `None` for the values when no row is inside.
+    /// number of values that count; `None` for the values when no row is inside.
     ///
     /// `h` is evaluated only on the rows in `K`, so a function that is undefined outside
-    /// its region (a division by a zero label, say) harms neither value nor gradient.
+    /// its region (a division by a zero label, say) harms neither value nor gradient. For
+    /// a component region (a `(rows, width)` mask) a row is inside when any of its
+    /// components is; the components outside are set to 0 and do not count. A component
+    /// function on a row region counts every component of the rows inside. The values are
+    /// then `(k,)` for a row function on a row region and `(k, width)` otherwise.
     pub fn inside(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
         let mask = self.region.mask(batch)?;
         let n = batch.len();
-        if mask.dims() != [n] {
-            return Err(self.shape_error("region mask", n, mask.dims()));
-        }
-        let count = mask.sum_all()?;
-        let inside: Vec<u32> = mask
+        let component = match mask.dims() {
+            [r] if *r == n => false,
+            [r, _] if *r == n => true,
+            got => return Err(self.shape_error("region mask", n, got)),
+        };
+        let rows = if component {
+            mask.max(1)?
+        } else {
+            mask.clone()
+        };
+        let inside: Vec<u32> = rows
             .ne(0.0)?
             .to_vec1::<u8>()?
             .iter()
@@ -65,23 +75,52 @@ impl Term {
             .map(|(i, _)| i as u32)
             .collect();
         if inside.is_empty() {
-            return Ok((None, count));
+            return Ok((None, mask.sum_all()?));
         }
-        let h = if inside.len() == n {
-            self.function.eval(prediction, batch)?
+        let (h, mask) = if inside.len() == n {
+            (self.function.eval(prediction, batch)?, mask)
         } else {
             let idx = Tensor::from_vec(inside.clone(), inside.len(), prediction.device())?;
             let sub = batch.select(&idx)?;
-            self.function
-                .eval(&prediction.index_select(&idx, 0)?, &sub)?
+            let h = self
+                .function
+                .eval(&prediction.index_select(&idx, 0)?, &sub)?;
+            (h, mask.index_select(&idx, 0)?)
         };
-        if h.dims() != [inside.len()] {
-            return Err(self.shape_error("function", inside.len(), h.dims()));
-        }
-        Ok((Some((h, inside)), count))
+        let k = inside.len();
+        let (values, count) = match (h.dims(), component) {
+            ([r], false) if *r == k => (h, mask.sum_all()?),
+            ([r, _], false) if *r == k => {
+                let count = mask.sum_all()?.affine(h.dim(1)? as f64, 0.0)?;
+                (h, count)
+            }
+            ([r, w], true) if *r == k && [*r, *w] == mask.dims() => {
+                // `where_cond`, not a product: a value outside its region may be ±∞.
+                let zeros = h.zeros_like()?;
+                (mask.ne(0.0)?.where_cond(&h, &zeros)?, mask.sum_all()?)
+            }
+            ([r], true) if *r == k => {
+                return Err(Error::Shape {
+                    context: format!(
+                        "`{}` on the component region `{}`",
+                        self.function.describe(),
+                        self.region.describe()
+                    ),
+                    reason: "a row function (one value per row) on a component region: use a \
+                             component function such as AbsError or a row region"
+                        .into(),
+                });
+            }
+            (got, _) => {
+                return Err(self.shape_error("function", k, got));
+            }
+        };
+        Ok((Some((values, inside)), count))
     }
 
-    /// `(Σ h·I_K, Σ I_K)` over the batch, as scalar tensors (the first differentiable).
+    /// `(Σ h·I_K, number of values counted)` over the batch, as scalar tensors (the first
+    /// differentiable). For row terms the count is `Σ I_K`; for component terms it counts
+    /// (row, component) pairs.
     pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
         match self.inside(prediction, batch)? {
             (Some((h, _)), count) => Ok((h.sum_all()?, count)),
@@ -99,7 +138,9 @@ impl Term {
                 self.function.describe(),
                 self.region.describe()
             ),
-            reason: format!("expected one value per row ({rows}), got {got:?}"),
+            reason: format!(
+                "expected one value per row ({rows}) or per row and component, got {got:?}"
+            ),
         }
     }
 }
@@ -113,6 +154,22 @@ pub struct Constraint {
     pub term: Term,
     /// The tolerance `ε_i ≥ 0`.
     pub epsilon: f64,
+}
+
+impl Constraint {
+    /// A pointwise constraint's values, one per row: component terms have no per-sample
+    /// multiplier to key.
+    fn row_values(&self, inside: Inside) -> Result<Inside> {
+        if inside.0.rank() == 1 {
+            return Ok(inside);
+        }
+        Err(Error::Shape {
+            context: format!("pointwise constraint `{}`", self.name),
+            reason: "pointwise constraints need one value per row: a row function on a row \
+                     region"
+                .into(),
+        })
+    }
 }
 
 /// The estimates on one batch: the objective and each constraint's `E[h_i · I_Ki]`
@@ -259,7 +316,7 @@ impl ConstrainedProblem {
             .iter()
             .map(|p| {
                 let (inside, _) = p.term.inside(prediction, batch)?;
-                let (values, positions) = match inside {
+                let (values, positions) = match inside.map(|v| p.row_values(v)).transpose()? {
                     Some(v) => v,
                     None => (
                         Tensor::zeros(0, prediction.dtype(), prediction.device())?,
@@ -295,17 +352,28 @@ impl ConstrainedProblem {
             std::iter::once(&self.objective).chain(self.constraints.iter().map(|c| &c.term));
         if totals.sums.is_empty() {
             totals.sums = vec![(0.0, 0.0); 1 + self.constraints.len()];
+            totals.widths = vec![1; 1 + self.constraints.len()];
         }
-        for (term, acc) in terms.zip(totals.sums.iter_mut()) {
-            let (s, c) = term.sums(&prediction.detach(), batch)?;
-            acc.0 += s.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
-            acc.1 += c.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+        let scalar = |t: Tensor| -> Result<f64> {
+            Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+        };
+        for ((term, acc), width) in terms
+            .zip(totals.sums.iter_mut())
+            .zip(totals.widths.iter_mut())
+        {
+            let (inside, count) = term.inside(&prediction.detach(), batch)?;
+            if let Some((h, _)) = inside {
+                acc.0 += scalar(h.sum_all()?)?;
+                *width = if h.rank() == 2 { h.dim(1)? } else { 1 };
+            }
+            acc.1 += scalar(count)?;
         }
         if totals.pointwise.is_empty() {
             totals.pointwise = vec![PointwiseSummary::default(); self.pointwise.len()];
         }
         for (p, acc) in self.pointwise.iter().zip(totals.pointwise.iter_mut()) {
-            if let (Some((h, _)), _) = p.term.inside(&prediction.detach(), batch)? {
+            if let (Some(inside), _) = p.term.inside(&prediction.detach(), batch)? {
+                let (h, _) = p.row_values(inside)?;
                 for v in h.to_dtype(candle_core::DType::F64)?.to_vec1::<f64>()? {
                     acc.in_region += 1;
                     acc.max = acc.max.max(v);
@@ -333,6 +401,8 @@ impl ConstrainedProblem {
 #[derive(Clone, Debug, Default)]
 pub struct Totals {
     sums: Vec<(f64, f64)>,
+    /// Values per row of each term: 1, or the width of a component term.
+    widths: Vec<usize>,
     pointwise: Vec<PointwiseSummary>,
     rows: usize,
 }
@@ -369,9 +439,20 @@ impl Totals {
         self.rows
     }
 
-    /// Per term (objective first, then each constraint): `(Σ h·I_K, Σ I_K)`.
+    /// Per term (objective first, then each constraint): `(Σ h·I_K, Σ I_K)`; for a
+    /// component term `Σ I_K` counts (sample, component) pairs.
     pub fn sums(&self) -> &[(f64, f64)] {
         &self.sums
+    }
+
+    /// Per term, the share of its values that lie in its region: of the rows, or of the
+    /// (row, component) pairs for a component term.
+    pub fn fractions_in_region(&self) -> Vec<f64> {
+        self.sums
+            .iter()
+            .zip(&self.widths)
+            .map(|(&(_, c), &w)| c / (self.rows.max(1) * w.max(1)) as f64)
+            .collect()
     }
 }
 

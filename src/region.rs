@@ -3,6 +3,12 @@
 //! A region sees the whole sample, label included: the paper's
 //! `K = {(s, a) : ‖f(s, a)‖ ≥ δ}` is [`norm_at_least`]`(Block::Target, δ)` and its
 //! complement `K^C` is `.not()` of it. Any `Fn(&Batch) -> Result<Tensor>` is a region too.
+//!
+//! A region is either a **row region**, one indicator per sample (`(rows,)`), or a
+//! **component region**, one indicator per sample and output component (`(rows, width)`),
+//! such as [`abs_below`]`(Block::Target, δ)` = `{|f_j| < δ}` for each `j`: the paper's
+//! proof of Proposition 1 reads `|f|` element-wise. [`components`] picks some, so one
+//! constraint per component is `abs_below(..)?.and(components(Block::Target, [j])?)`.
 
 use crate::data::{Batch, Block};
 use crate::error::{Error, Result};
@@ -11,8 +17,8 @@ use std::sync::Arc;
 
 /// A subset of the sample space.
 pub trait Region: Send + Sync {
-    /// The indicator `I_K` over the batch: a `(rows,)` tensor of 0.0 and 1.0 in the
-    /// batch's float type.
+    /// The indicator `I_K` over the batch, 0.0 and 1.0 in the batch's float type: a
+    /// `(rows,)` tensor for a row region, `(rows, width)` for a component region.
     fn mask(&self, batch: &Batch) -> Result<Tensor>;
 
     /// A short human-readable description, for reports.
@@ -270,6 +276,113 @@ impl Region for HalfSpace {
     }
 }
 
+/// `{|x_j| ≥ δ}` (or `< δ` when `below`) for each component `j` of a block: a component
+/// region.
+#[derive(Clone, Copy, Debug)]
+pub struct Abs {
+    block: Block,
+    delta: f64,
+    below: bool,
+}
+
+/// `{|x_j| ≥ δ}` for each component of `block`, a `(rows, width)` mask; `δ` finite and
+/// positive.
+///
+/// ```
+/// use suffice::prelude::*;
+/// let batch = Dataset::from_rows(&[[0.0f32]; 2], &[[0.0f32]; 2], &[[0.05f32, 2.0], [-0.3, 0.0]])?
+///     .batch(&[0, 1], &candle_core::Device::Cpu)?;
+/// let k = abs_at_least(Block::Target, 0.1)?;
+/// assert_eq!(k.mask(&batch)?.to_vec2::<f32>()?, [[0.0, 1.0], [1.0, 0.0]]);
+/// // One component only: the region of small x components.
+/// let small_x = abs_below(Block::Target, 0.1)?.and(components(Block::Target, [0])?);
+/// assert_eq!(small_x.mask(&batch)?.to_vec2::<f32>()?, [[1.0, 0.0], [0.0, 0.0]]);
+/// # Ok::<(), suffice::Error>(())
+/// ```
+pub fn abs_at_least(block: Block, delta: f64) -> Result<Abs> {
+    check_delta("delta", delta)?;
+    Ok(Abs {
+        block,
+        delta,
+        below: false,
+    })
+}
+
+/// `{|x_j| < δ}` for each component of `block`, the complement of [`abs_at_least`].
+pub fn abs_below(block: Block, delta: f64) -> Result<Abs> {
+    check_delta("delta", delta)?;
+    Ok(Abs {
+        block,
+        delta,
+        below: true,
+    })
+}
+
+impl Region for Abs {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        let a = batch.block(self.block).abs()?;
+        let m = if self.below {
+            a.lt(self.delta)?
+        } else {
+            a.ge(self.delta)?
+        };
+        float(m, batch)
+    }
+    fn describe(&self) -> String {
+        let op = if self.below { "<" } else { "≥" };
+        format!("|{}_j| {op} {}", self.block.name(), self.delta)
+    }
+}
+
+/// Chosen components of a block, in every row: a `(rows, width)` mask with ones in the
+/// chosen columns.
+#[derive(Clone, Debug)]
+pub struct Components {
+    block: Block,
+    columns: Vec<usize>,
+}
+
+/// The components `columns` of `block` (0-based); at least one, no repeats. A column past
+/// the block's width is a shape error when the mask is made.
+pub fn components(block: Block, columns: impl Into<Vec<usize>>) -> Result<Components> {
+    let columns = columns.into();
+    if columns.is_empty() {
+        return Err(Error::invalid("columns", "name at least one component"));
+    }
+    for (i, c) in columns.iter().enumerate() {
+        if columns[..i].contains(c) {
+            return Err(Error::invalid(
+                format!("columns[{i}]"),
+                format!("column {c} is named twice"),
+            ));
+        }
+    }
+    Ok(Components { block, columns })
+}
+
+impl Region for Components {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        let x = batch.block(self.block);
+        let width = x.dim(1)?;
+        let mut row = vec![0f32; width];
+        for &c in &self.columns {
+            *row.get_mut(c).ok_or_else(|| Error::Shape {
+                context: "components region".into(),
+                reason: format!(
+                    "column {c} of {} which has {width} columns",
+                    self.block.name()
+                ),
+            })? = 1.0;
+        }
+        let row = Tensor::from_vec(row, (1, width), batch.device())?;
+        let m = row.broadcast_as((batch.len(), width))?.contiguous()?;
+        Ok(m.to_dtype(batch.target().dtype())?)
+    }
+    fn describe(&self) -> String {
+        format!("{} columns {:?}", self.block.name(), self.columns)
+    }
+}
+
 /// The intersection of regions.
 #[derive(Clone)]
 pub struct And(pub Vec<SharedRegion>);
@@ -282,12 +395,30 @@ pub struct Or(pub Vec<SharedRegion>);
 #[derive(Clone)]
 pub struct Not(pub SharedRegion);
 
+/// A row mask `(rows,)` as a column `(rows, 1)`, so that it broadcasts over components.
+fn as_column(m: &Tensor) -> Result<Tensor> {
+    Ok(if m.rank() == 1 {
+        m.unsqueeze(1)?
+    } else {
+        m.clone()
+    })
+}
+
 fn fold(parts: &[SharedRegion], batch: &Batch, union: bool) -> Result<Tensor> {
     let mut acc: Option<Tensor> = None;
     for r in parts {
         let m = r.mask(batch)?;
         acc = Some(match acc {
             None => m,
+            // Row and component regions combine component by component.
+            Some(a) if a.rank() != m.rank() => {
+                let (a, m) = (as_column(&a)?, as_column(&m)?);
+                if union {
+                    a.broadcast_maximum(&m)?
+                } else {
+                    a.broadcast_mul(&m)?
+                }
+            }
             Some(a) if union => a.maximum(&m)?,
             Some(a) => a.mul(&m)?,
         });

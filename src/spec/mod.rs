@@ -42,7 +42,9 @@ pub use schema::Spec;
 
 use crate::data::{Columns, Dataset};
 use crate::error::{Error, Result};
-use crate::function::{ErrorNorm, Huber, NormalizedError, SharedFn, SquaredError};
+use crate::function::{
+    AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SharedFn, SquaredError,
+};
 use crate::model::{BoxModel, Mlp, MlpConfig, Residual};
 use crate::problem::{ConstrainedProblem, Constraint, Term};
 use crate::region::{self, And, Not, Or, SharedRegion};
@@ -103,6 +105,19 @@ fn region(spec: &RegionSpec, at: &str, reg: &Registry) -> Check<SharedRegion> {
                 region::norm_below(*block, *delta).map_err(|e| lib(&format!("{at}.delta"), e))?,
             )
         }
+        RegionSpec::AbsAtLeast { block, delta } | RegionSpec::AbsBelow { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            let r = if matches!(spec, RegionSpec::AbsBelow { .. }) {
+                region::abs_below(*block, *delta)
+            } else {
+                region::abs_at_least(*block, *delta)
+            };
+            Arc::new(r.map_err(|e| lib(&format!("{at}.delta"), e))?)
+        }
+        RegionSpec::Components { block, columns } => Arc::new(
+            region::components(*block, columns.clone())
+                .map_err(|e| lib(&format!("{at}.columns"), e))?,
+        ),
         RegionSpec::Box {
             block,
             lower,
@@ -149,6 +164,10 @@ fn function(spec: &FunctionSpec, at: &str, reg: &Registry) -> Check<SharedFn> {
         FunctionSpec::SquaredError => Arc::new(SquaredError),
         FunctionSpec::NormalizedError { floor } => Arc::new(
             NormalizedError::with_floor(*floor).map_err(|e| lib(&format!("{at}.floor"), e))?,
+        ),
+        FunctionSpec::AbsError => Arc::new(AbsError),
+        FunctionSpec::NormalizedAbsError { floor } => Arc::new(
+            NormalizedAbsError::with_floor(*floor).map_err(|e| lib(&format!("{at}.floor"), e))?,
         ),
         FunctionSpec::Huber { delta } => {
             Arc::new(Huber::new(*delta).map_err(|e| lib(&format!("{at}.delta"), e))?)

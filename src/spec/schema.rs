@@ -113,6 +113,27 @@ pub enum RegionSpec {
         /// δ > 0.
         delta: f64,
     },
+    /// `|x_j| ≥ δ` for each component `j` of the block (a component region).
+    AbsAtLeast {
+        /// Which block.
+        block: Block,
+        /// δ > 0.
+        delta: f64,
+    },
+    /// `|x_j| < δ` for each component `j` of the block (a component region).
+    AbsBelow {
+        /// Which block.
+        block: Block,
+        /// δ > 0.
+        delta: f64,
+    },
+    /// The given components of the block (0-based), in every row (a component region).
+    Components {
+        /// Which block.
+        block: Block,
+        /// The components.
+        columns: Vec<usize>,
+    },
     /// `lower ≤ x_block ≤ upper`.
     Box {
         /// Which block.
@@ -164,6 +185,14 @@ pub enum FunctionSpec {
     /// `‖φ − f‖ / max(‖f‖, floor)`.
     NormalizedError {
         /// Floor on `‖f‖`.
+        #[serde(default = "default_floor")]
+        floor: f64,
+    },
+    /// `|φ_j − f_j|` per output component.
+    AbsError,
+    /// `|φ_j − f_j| / max(|f_j|, floor)` per output component.
+    NormalizedAbsError {
+        /// Floor on `|f_j|`.
         #[serde(default = "default_floor")]
         floor: f64,
     },

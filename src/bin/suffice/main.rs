@@ -281,7 +281,7 @@ fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Resul
         problem.accumulate(&pred, &batch, &mut totals)?;
     }
     let (objective, values) = problem.finish(&totals);
-    let n = totals.rows().max(1) as f64;
+    let fractions = totals.fractions_in_region();
     let mut rows = Vec::new();
     let terms = std::iter::once(("objective".to_string(), problem.objective(), None)).chain(
         problem
@@ -295,7 +295,7 @@ fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Resul
             "term": name,
             "function": term.function.describe(),
             "region": term.region.describe(),
-            "fraction_in_region": count / n,
+            "fraction_in_region": fractions.get(i).copied().unwrap_or(0.0),
             "mean_in_region": if count > 0.0 { sum / count } else { 0.0 },
             "value": value,
             "epsilon": eps,
