@@ -43,6 +43,14 @@ impl<'a> View<'a> {
     }
 }
 
+/// The thread count candle's matmul would use (`RAYON_NUM_THREADS`, else the physical
+/// cores), looked up once: candle 0.11 re-reads the CPU topology from the kernel's files on
+/// every lookup, which cost the small problems up to 3× their step time.
+pub(crate) fn threads() -> usize {
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(candle_core::utils::get_num_threads)
+}
+
 /// `dst = a · b` (or `dst += a · b` with `accumulate`), `dst` row-major `(a.rows, b.cols)`.
 /// Threads as candle's matmul does (`RAYON_NUM_THREADS`).
 pub(crate) fn matmul(
@@ -51,7 +59,7 @@ pub(crate) fn matmul(
     b: View,
     accumulate: bool,
 ) -> candle_core::Result<()> {
-    let threads = candle_core::utils::get_num_threads();
+    let threads = threads();
     let parallelism = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {

@@ -214,7 +214,7 @@ fn forward_sharded(
     let i0 = plan.widths[0];
     let run =
         |r: &std::ops::Range<usize>| forward(plan, (&x[r.start * i0..r.end * i0], r.len(), p));
-    let done: Vec<_> = if candle_core::utils::get_num_threads() > 1 {
+    let done: Vec<_> = if crate::kernels::threads() > 1 {
         parts
             .par_iter()
             .map(run)
@@ -251,7 +251,7 @@ fn backward_sharded(
         let gs = &gy[r.start * out..r.end * out];
         backward(plan, (xs, r.len(), p), s, gs, want)
     };
-    let done: Vec<Vec<f32>> = if candle_core::utils::get_num_threads() > 1 {
+    let done: Vec<Vec<f32>> = if crate::kernels::threads() > 1 {
         let work = parts.par_iter().zip(saved);
         work.map(run).collect::<candle_core::Result<_>>()?
     } else {
