@@ -18,6 +18,9 @@ mod analytic;
 #[path = "../examples/ball_paddle/controller.rs"]
 #[allow(dead_code)]
 mod controller;
+#[path = "../examples/ball_paddle/diagnostics.rs"]
+#[allow(dead_code)]
+mod diagnostics;
 #[path = "../examples/ball_paddle/dual.rs"]
 #[allow(dead_code)]
 mod dual;
@@ -36,6 +39,12 @@ mod plots;
 #[path = "../examples/ball_paddle/sim.rs"]
 #[allow(dead_code)]
 mod sim;
+#[path = "../examples/ball_paddle/stats.rs"]
+#[allow(dead_code)]
+mod stats;
+#[path = "../examples/ball_paddle/table.rs"]
+#[allow(dead_code)]
+mod table;
 #[path = "../examples/ball_paddle/tasks.rs"]
 #[allow(dead_code)]
 mod tasks;

@@ -1,4 +1,4 @@
-//! The paper's analytic impact model (Eq. 7), `v_ball = α (v_rel − 2 n (n · v_rel)) + v_paddle`,
+//! The paper's analytic impact model (Eq. 15), `v_ball = α (v_rel − 2 n (n · v_rel)) + v_paddle`,
 //! with the paddle normal observed with a roll error.
 //!
 //! Model input, as for the learned models: ball velocity before impact (3), paddle
@@ -8,7 +8,7 @@ use crate::sim::normal;
 use candle_core::{Module, Tensor};
 use nalgebra::Vector3;
 
-/// Eq. 7 with restitution guess `alpha` and roll error `roll_error` (rad).
+/// Eq. 15 with restitution guess `alpha` and roll error `roll_error` (rad).
 #[derive(Clone, Copy, Debug)]
 pub struct Analytic {
     /// The coefficient of restitution α.

@@ -1,4 +1,4 @@
-//! The paper's controller (Eq. 8) as an [`ActionProblem`]: choose paddle velocity, roll and
+//! The paper's controller (Eq. 14) as an [`ActionProblem`]: choose paddle velocity, roll and
 //! pitch so that the ball next comes down at the goal, with the impact speed in a band and
 //! the landing point outside the obstacles. The landing point runs through the model, so
 //! the gradients with respect to the action come from autograd through the network.
@@ -6,7 +6,7 @@
 //! Two constraints are ours, not the paper's: the predicted rebound must rise at least
 //! [`MIN_UP_SPEED`] (so the ball stays in play), and the ball must approach the paddle
 //! along its normal at [`MIN_APPROACH`] or more (a paddle that recedes from the ball does
-//! not hit it, whatever Eq. 7 says).
+//! not hit it, whatever Eq. 15 says).
 
 use crate::analytic::Analytic;
 use crate::dual::D;
@@ -152,7 +152,7 @@ impl ActionProblem for PaddleProblem<'_> {
     }
 }
 
-/// The same decision for one situation on the host (the fast path): Eq. 7 and the
+/// The same decision for one situation on the host (the fast path): Eq. 15 and the
 /// constraints by forward-mode dual numbers, the network by [`HostMlp::vjp`].
 pub struct HostPaddle<'a> {
     /// The analytic base.
@@ -185,7 +185,7 @@ impl HostActionProblem for HostPaddle<'_> {
     }
 
     fn evaluate(&mut self, a: &[f64], lambda: &[f64], grad: &mut [f64]) -> Result<(f64, Vec<f64>)> {
-        // Eq. 7 with derivatives in the action.
+        // Eq. 15 with derivatives in the action.
         let ad: [D5; ACTION_DIM] = std::array::from_fn(|k| D5::var(a[k], k));
         let v_p = [ad[0], ad[1], ad[2]];
         let n = normal_dual(ad[3] + self.base.roll_error, ad[4]);

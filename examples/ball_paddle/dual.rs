@@ -1,5 +1,5 @@
 //! Forward-mode dual numbers over `N` variables: the derivatives of the controller's
-//! analytic parts (Eq. 7, the landing point, the constraints), for the host fast path.
+//! analytic parts (Eq. 15, the landing point, the constraints), for the host fast path.
 
 use std::ops::{Add, Mul, Neg, Sub};
 

@@ -22,6 +22,48 @@ pub struct Sample {
     pub action: [f64; ACTION_DIM],
     /// Ball velocity after impact (the label).
     pub v_out: Vector3<f64>,
+    /// Ball spin before impact, rad/s: not in the model's state (the data set leaves it
+    /// out, as the paper's does), kept to measure what it explains.
+    pub spin_in: Vector3<f64>,
+}
+
+/// Why an episode was lost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Failure {
+    /// The rebound rose at under `Physics::min_rebound`.
+    WeakRebound,
+    /// The ball came down outside the arm's reach.
+    OutOfReach,
+}
+
+impl Physics {
+    /// Whether a rebound at `v_out` from `at` loses the ball, and why: it rises at under
+    /// `min_rebound`, or comes down outside `|x|, |y| ≤ workspace`.
+    pub fn lost(&self, at: Vector2<f64>, v_out: Vector3<f64>) -> Option<Failure> {
+        if v_out.z < self.min_rebound {
+            return Some(Failure::WeakRebound);
+        }
+        match sim::landing(at, v_out) {
+            None => Some(Failure::WeakRebound),
+            Some((p, _, _)) if p.x.abs() > self.workspace || p.y.abs() > self.workspace => {
+                Some(Failure::OutOfReach)
+            }
+            Some(_) => None,
+        }
+    }
+}
+
+impl Failure {
+    /// Both causes, in table order.
+    pub const ALL: [Failure; 2] = [Failure::WeakRebound, Failure::OutOfReach];
+
+    /// A short name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Failure::WeakRebound => "weak rebound",
+            Failure::OutOfReach => "out of reach",
+        }
+    }
 }
 
 /// What happened in one episode.
@@ -29,6 +71,14 @@ pub struct Sample {
 pub struct Episode {
     /// Whether the ball was lost.
     pub failed: bool,
+    /// Why, and at which hit (0-based).
+    pub failure: Option<(Failure, usize)>,
+    /// Landings inside an obstacle (not a failure under our rule, counted apart).
+    pub obstacle_landings: usize,
+    /// Duration of each flight, s, from the drop to the first hit and then hit to hit.
+    pub flights: Vec<f64>,
+    /// Per hit, the model's predicted rebound for the action taken.
+    pub predicted: Vec<Vector3<f64>>,
     /// Where the ball came down after each hit.
     pub landings: Vec<Vector2<f64>>,
     /// Distance of each landing from the goal.
@@ -45,6 +95,27 @@ impl Episode {
     /// Mean landing error over the episode.
     pub fn mean_error(&self) -> f64 {
         self.errors.iter().sum::<f64>() / self.errors.len().max(1) as f64
+    }
+
+    /// The paper's mean error: the ball's horizontal distance to the goal averaged over
+    /// time, from the first hit to the last landing (the ball moves in a straight line
+    /// over the plane between hits).
+    pub fn mean_error_over_time(&self, start: Vector2<f64>, goal: Vector2<f64>) -> f64 {
+        let (mut area, mut time) = (0.0, 0.0);
+        let mut from = start;
+        for (p, t) in self.landings.iter().zip(self.flights.iter().skip(1)) {
+            // Simpson's rule on 8 panels of |from + (p − from)·u − goal|, u in [0, 1].
+            let d = |u: f64| (from + (p - from) * u - goal).norm();
+            let k = 8;
+            let mut acc = d(0.0) + d(1.0);
+            for i in 1..k {
+                acc += if i % 2 == 1 { 4.0 } else { 2.0 } * d(i as f64 / k as f64);
+            }
+            area += t * acc / (3.0 * k as f64);
+            time += t;
+            from = *p;
+        }
+        if time > 0.0 { area / time } else { 0.0 }
     }
 }
 
@@ -88,7 +159,13 @@ impl Runner<'_> {
                 })
             })
             .collect();
-        let mut episodes: Vec<Episode> = tasks.iter().map(|_| Episode::default()).collect();
+        let mut episodes: Vec<Episode> = tasks
+            .iter()
+            .map(|_| Episode {
+                flights: vec![drop_speed / sim::G],
+                ..Episode::default()
+            })
+            .collect();
         if self.trajectories {
             for e in episodes.iter_mut() {
                 let top = Vector3::new(0.0, 0.0, DROP_HEIGHT);
@@ -102,7 +179,7 @@ impl Runner<'_> {
             }
         }
         let mut lambda: Option<Tensor> = None;
-        for _ in 0..self.hits {
+        for hit in 0..self.hits {
             let idx: Vec<usize> = (0..tasks.len()).filter(|&i| live[i].is_some()).collect();
             if idx.is_empty() {
                 break;
@@ -130,6 +207,19 @@ impl Runner<'_> {
                 lambda.as_ref().filter(|l| l.dim(0).ok() == Some(idx.len())),
             )?;
             let actions = decision.action.to_vec2::<f32>()?;
+            // What the model expects of the chosen actions, to tell model errors from plans.
+            let v_in: Vec<f32> = situations
+                .iter()
+                .flat_map(|x| [x.v_in.x as f32, x.v_in.y as f32, x.v_in.z as f32])
+                .collect();
+            let input = Tensor::cat(
+                &[
+                    Tensor::from_vec(v_in, (idx.len(), 3), &dev)?,
+                    decision.action.clone(),
+                ],
+                1,
+            )?;
+            let predicted = model.forward(&input)?.to_vec2::<f32>()?;
             let mut keep = Vec::new();
             for (row, &i) in idx.iter().enumerate() {
                 let Some(l) = live[i].as_mut() else { continue };
@@ -143,16 +233,21 @@ impl Runner<'_> {
                 let v_p = Vector3::new(a[0], a[1], a[2]);
                 let out = self.physics.impact(l.v_in, l.spin, v_p, a[3], a[4]);
                 let ep = &mut episodes[i];
+                let q = &predicted[row];
+                ep.predicted
+                    .push(Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64));
                 ep.samples.push(Sample {
                     v_in: l.v_in,
                     action: a,
                     v_out: out.velocity,
+                    spin_in: l.spin,
                 });
-                let landed = (out.velocity.z >= self.physics.min_rebound)
-                    .then(|| sim::landing(l.at, out.velocity))
-                    .flatten();
-                let Some((p, t, v_next)) = landed else {
+                let lost = self.physics.lost(l.at, out.velocity);
+                let landed = sim::landing(l.at, out.velocity);
+                let (Some((p, t, v_next)), false) = (landed, lost == Some(Failure::WeakRebound))
+                else {
                     ep.failed = true;
+                    ep.failure = Some((Failure::WeakRebound, hit));
                     live[i] = None;
                     continue;
                 };
@@ -165,10 +260,13 @@ impl Runner<'_> {
                     }
                 }
                 ep.seconds += t;
+                ep.flights.push(t);
                 ep.landings.push(p);
                 ep.errors.push((p - tasks[i].goal).norm());
-                if p.x.abs() > self.physics.workspace || p.y.abs() > self.physics.workspace {
+                ep.obstacle_landings += tasks[i].blocked(p) as usize;
+                if lost == Some(Failure::OutOfReach) {
                     ep.failed = true;
+                    ep.failure = Some((Failure::OutOfReach, hit));
                     live[i] = None;
                     continue;
                 }

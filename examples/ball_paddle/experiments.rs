@@ -26,6 +26,7 @@ struct ExperimentTable {
     sweep_tasks: usize,
     sweep_errors: Vec<f64>,
     control_iterations: usize,
+    seeds: usize,
 }
 
 /// Everything the pipeline does, and how much of it.
@@ -47,8 +48,12 @@ pub struct Settings {
     pub batch: usize,
     /// Hidden widths of the networks.
     pub hidden: Vec<usize>,
-    /// The constrained models' problem (the spec's; Eq. 5).
+    /// Eq. 5 read over whole rows (`constraints/ball_paddle.toml`).
     pub problem: ConstrainedProblem,
+    /// Eq. 5 read per component (`constraints/ball_paddle_components.toml`).
+    pub components: ConstrainedProblem,
+    /// Independent training seeds per model.
+    pub seeds: usize,
     /// The solver settings.
     pub solver: PrimalDualConfig,
     /// Tasks per controller in Table 1 (the paper: 500).
@@ -68,15 +73,22 @@ pub fn spec_path() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints/ball_paddle.toml")
 }
 
+/// The spec of the per-component reading, next to it.
+pub fn components_spec_path() -> std::path::PathBuf {
+    spec_path().with_file_name("ball_paddle_components.toml")
+}
+
 impl Settings {
     /// The experiment as `constraints/ball_paddle.toml` says.
     pub fn full() -> Result<Self> {
-        Self::from_spec(&spec_path())
+        Self::from_spec(&spec_path(), &components_spec_path())
     }
 
-    /// The experiment a spec file describes.
-    pub fn from_spec(path: &std::path::Path) -> Result<Self> {
-        let exp = suffice::spec::Experiment::load(path, &suffice::spec::Registry::default())?;
+    /// The experiment a spec file describes, with the per-component problem from a second.
+    pub fn from_spec(path: &std::path::Path, components: &std::path::Path) -> Result<Self> {
+        let registry = suffice::spec::Registry::default();
+        let per_component = suffice::spec::Experiment::load(components, &registry)?;
+        let exp = suffice::spec::Experiment::load(path, &registry)?;
         let spec = exp.spec();
         let bad = |m: String| Error::invalid(format!("{}: experiment", path.display()), m);
         let table = spec
@@ -97,6 +109,7 @@ impl Settings {
             ("hits", x.hits),
             ("eval_tasks", x.eval_tasks),
             ("control_iterations", x.control_iterations),
+            ("seeds", x.seeds),
         ] {
             if v == 0 {
                 return Err(bad(format!("{name} must be at least 1")));
@@ -115,6 +128,8 @@ impl Settings {
             batch: spec.solver.batch_size,
             hidden: spec.model.hidden.clone(),
             problem: exp.problem().clone(),
+            components: per_component.problem().clone(),
+            seeds: x.seeds,
             solver: exp.solver().clone(),
             eval_tasks: x.eval_tasks,
             sweep_tasks: x.sweep_tasks,
@@ -136,6 +151,7 @@ impl Settings {
             sweep_tasks: 6,
             sweep_errors: vec![0.0, 0.2],
             control_iterations: 60,
+            seeds: 2,
             ..Self::full()?
         })
     }
@@ -149,11 +165,14 @@ impl Settings {
 const STATE: [&str; 3] = ["vin_x", "vin_y", "vin_z"];
 const ACTION: [&str; ACTION_DIM] = ["vp_x", "vp_y", "vp_z", "roll", "pitch"];
 const TARGET: [&str; 3] = ["vout_x", "vout_y", "vout_z"];
+const SPIN: [&str; 3] = ["spin_x", "spin_y", "spin_z"];
 
 /// What data collection produced.
 pub struct Collected {
     /// The `(s, a, f(s, a))` samples.
     pub data: Dataset,
+    /// The ball's spin before each impact (rad/s), row by row with `data`.
+    pub spin: Table,
     /// Per sample, as CSV: its episode and that episode's task.
     pub tasks_csv: String,
     /// Episodes run.
@@ -176,6 +195,7 @@ pub fn collect(
     let solver = s.solver()?;
     let (mut seconds, mut round) = (0.0, 0u64);
     let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
+    let mut spins = Vec::new();
     let (mut episodes, mut failures) = (0, 0);
     let mut tasks_csv = String::from("sample,episode,goal_x,goal_y,v_min,v_max,obstacles\n");
     while seconds < s.minutes * 60.0 {
@@ -207,6 +227,7 @@ pub fn collect(
                 rows_s.push(x.v_in.map(|v| v as f32).as_slice().to_vec());
                 rows_a.push(x.action.map(|v| v as f32).to_vec());
                 rows_f.push(x.v_out.map(|v| v as f32).as_slice().to_vec());
+                spins.push(x.spin_in.map(|v| v as f32).as_slice().to_vec());
             }
             seconds += e.seconds;
         }
@@ -223,6 +244,7 @@ pub fn collect(
     )?;
     Ok(Collected {
         data,
+        spin: table(&SPIN, &spins)?,
         tasks_csv,
         episodes,
         failures,
@@ -236,6 +258,38 @@ pub enum Kind {
     Full,
     /// The network predicts `f − f̂` over the analytic model.
     Residual,
+}
+
+impl Kind {
+    /// A name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Full => "full",
+            Kind::Residual => "residual",
+        }
+    }
+
+    /// A name for files.
+    pub fn file(self) -> &'static str {
+        self.name()
+    }
+}
+
+/// The data set with `extra` columns appended to its state (row by row).
+pub fn with_state_columns(data: &Dataset, extra: &Table) -> Result<Dataset> {
+    let state = data.table(Block::State);
+    let (a, b) = (state.dim(), extra.dim());
+    let mut values = Vec::with_capacity(data.len() * (a + b));
+    for i in 0..data.len() {
+        values.extend_from_slice(state.row(i));
+        values.extend_from_slice(extra.row(i));
+    }
+    let names = state.names().iter().chain(extra.names()).cloned().collect();
+    Dataset::new(
+        Table::new(names, values)?,
+        data.table(Block::Action).clone(),
+        data.table(Block::Target).clone(),
+    )
 }
 
 /// A trained model.
@@ -256,36 +310,106 @@ pub struct Trained {
     pub history: History,
 }
 
-/// The unconstrained (Eq. 1) or the spec's sufficiently accurate (Eq. 5) problem.
-pub fn problem(constrained: bool, s: &Settings) -> ConstrainedProblem {
-    if constrained {
-        s.problem.clone()
-    } else {
-        ConstrainedProblem::unconstrained(ErrorNorm, everywhere())
+/// Which learning problem.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reading {
+    /// Eq. 1: `min E‖φ − f‖`.
+    Unconstrained,
+    /// Eq. 5 over whole rows: `K = {‖f‖ ≥ δ}`.
+    Rows,
+    /// Eq. 5 per component: `K_j = {|f_j| ≥ δ}`.
+    Components,
+}
+
+impl Reading {
+    /// All three, in table order.
+    pub const ALL: [Reading; 3] = [Reading::Unconstrained, Reading::Rows, Reading::Components];
+
+    /// A name for tables and files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Reading::Unconstrained => "unconstrained",
+            Reading::Rows => "Eq. 5 rows",
+            Reading::Components => "Eq. 5 components",
+        }
+    }
+
+    /// A name for files.
+    pub fn file(self) -> &'static str {
+        match self {
+            Reading::Unconstrained => "unconstrained",
+            Reading::Rows => "rows",
+            Reading::Components => "components",
+        }
+    }
+
+    /// Its learning problem.
+    pub fn problem(self, s: &Settings) -> ConstrainedProblem {
+        match self {
+            Reading::Unconstrained => ConstrainedProblem::unconstrained(ErrorNorm, everywhere()),
+            Reading::Rows => s.problem.clone(),
+            Reading::Components => s.components.clone(),
+        }
     }
 }
 
-/// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3).
+/// The training seed of repeat `r`: the weights' initialisation and the batch order.
+pub fn training_seed(s: &Settings, r: usize) -> u64 {
+    s.seed + 1000 * r as u64
+}
+
+/// `job(j)` for every `j` in `jobs`, on rayon's threads, results in the order of `jobs`.
+///
+/// Each job owns its model and data order, and the kernels split work by batch size only,
+/// so the results do not depend on how many run at once.
+/// With `progress`, a line on stderr counts the jobs done.
+pub fn parallel<J: Sync, T: Send>(
+    jobs: &[J],
+    progress: bool,
+    job: impl Fn(&J) -> Result<T> + Sync,
+) -> Result<Vec<T>> {
+    use rayon::prelude::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let done = AtomicUsize::new(0);
+    let out = jobs
+        .par_iter()
+        .map(|j| {
+            let r = job(j);
+            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if progress {
+                eprint!("\r  {k}/{} done", jobs.len());
+            }
+            r
+        })
+        .collect();
+    if progress {
+        eprintln!();
+    }
+    out
+}
+
+/// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3) from training seed `seed`.
+#[allow(clippy::too_many_arguments)]
 pub fn train(
     name: &str,
     kind: Kind,
-    constrained: bool,
+    problem: ConstrainedProblem,
     base: Analytic,
     data: &Dataset,
     s: &Settings,
+    seed: u64,
 ) -> Result<Trained> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
     let config = MlpConfig {
-        input: 8,
+        input: data.dim(Block::Input),
         hidden: s.hidden.clone(),
         output: 3,
         activation: Activation::Prelu,
     };
-    let net = Mlp::seeded(&config, &varmap, "net", s.seed, &dev)?;
+    let net = Mlp::seeded(&config, &varmap, "net", seed, &dev)?;
     let mut solver = s.solver.build()?;
     let mut history = History::default();
-    let problem = problem(constrained, s);
     let model = match kind {
         Kind::Full => BoxModel(Box::new(net)),
         Kind::Residual => BoxModel(Box::new(Residual::new(base, net))),
@@ -296,11 +420,13 @@ pub fn train(
         varmap.all_vars(),
         data.clone(),
         s.batch,
-        s.seed,
+        seed,
         &dev,
     )?;
-    let mut progress =
-        suffice::solver::Progress::every(s.train_steps.div_ceil(5).max(1), format!("  [{name}]"));
+    let mut progress = suffice::solver::Progress::every(
+        s.train_steps.div_ceil(5).max(1),
+        format!("  [{name}, seed {seed}]"),
+    );
     let mut trainer = Trainer::new(&mut l, &mut solver)
         .max_steps(s.train_steps)
         .observe(&mut history);
@@ -341,22 +467,24 @@ impl Trained {
         })
     }
 
-    /// `‖φ − f‖` and `‖f‖` per sample of `data`.
-    pub fn errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
+    /// `(|f_j|, |φ_j − f_j|)` per sample and component of `data`, row-major.
+    pub fn component_errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
+        crate::diagnostics::module_errors(self.frozen()?.as_ref(), data)
+    }
+
+    /// Each constraint of `problem` over the whole of `data`.
+    pub fn constraint_values(
+        &self,
+        problem: &ConstrainedProblem,
+        data: &Dataset,
+    ) -> Result<Vec<f64>> {
         let model = self.frozen()?;
-        let mut out = Vec::with_capacity(data.len());
+        let mut totals = suffice::problem::Totals::default();
         for batch in data.chunks(4096, &Device::Cpu) {
             let batch = batch?;
-            let pred = model.forward(batch.input())?;
-            let err = (pred - batch.target())?
-                .sqr()?
-                .sum(1)?
-                .sqrt()?
-                .to_vec1::<f32>()?;
-            let norm = batch.target().sqr()?.sum(1)?.sqrt()?.to_vec1::<f32>()?;
-            out.extend(norm.iter().zip(&err).map(|(n, e)| (*n as f64, *e as f64)));
+            problem.accumulate(&model.forward(batch.input())?, &batch, &mut totals)?;
         }
-        Ok(out)
+        Ok(problem.finish(&totals).1)
     }
 }
 

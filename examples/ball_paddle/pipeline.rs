@@ -1,10 +1,13 @@
 //! The whole experiment as one function, writing everything to one folder.
 
 use crate::analytic::Analytic;
+use crate::diagnostics::{self, Roughness, SpinStudy};
 use crate::episodes::{Episode, Runner};
-use crate::experiments::{self, Kind, Row, Settings, Trained};
+use crate::experiments::{self, Kind, Reading, Row, Settings, Trained};
 use crate::plots;
 use crate::sim::Physics;
+use crate::stats::{self, Paired};
+use crate::table::{self, Comparison, ModelRow, Outcomes};
 use crate::tasks::Task;
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -13,12 +16,79 @@ use std::time::Instant;
 use suffice::Result;
 use suffice::io::write_atomic;
 
+/// How small the labels are: the row reading needs ‖f‖ < δ, the per-component one |f_j| < δ.
+fn labels_markdown(data: &suffice::data::Dataset) -> String {
+    let t = data.table(suffice::data::Block::Target);
+    let rows = (0..data.len()).map(|i| t.row(i));
+    let norms: Vec<f64> = rows
+        .clone()
+        .map(|r| r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt())
+        .collect();
+    let min = norms.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = norms.iter().copied().fold(0.0, f64::max);
+    let mut s = format!(
+        "{} labels; ‖f‖ from {min:.2} to {max:.2} m/s; rows with ‖f‖ < 0.1: {}\n\n| component | \\|f_j\\| < 0.05 | \\|f_j\\| < 0.1 | \\|f_j\\| < 0.2 | smallest \\|f_j\\|, m/s |\n|---|---|---|---|---|\n",
+        data.len(),
+        norms.iter().filter(|&&n| n < 0.1).count()
+    );
+    for (j, name) in t.names().iter().enumerate() {
+        let a: Vec<f64> = rows.clone().map(|r| (r[j] as f64).abs()).collect();
+        let share =
+            |d: f64| 100.0 * a.iter().filter(|&&x| x < d).count() as f64 / a.len().max(1) as f64;
+        let _ = writeln!(
+            s,
+            "| {name} | {:.1} % | {:.1} % | {:.1} % | {:.4} |",
+            share(0.05),
+            share(0.1),
+            share(0.2),
+            a.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+    }
+    s
+}
+
+/// How a constrained training went: does the constraint act?
+#[derive(Clone, Debug)]
+pub struct Acting {
+    /// The model.
+    pub name: String,
+    /// Per seed, the share of steps that ended with λ > 0.
+    pub active_share: Vec<f64>,
+    /// Per seed, the final λ.
+    pub final_lambda: Vec<f64>,
+    /// Per seed, the constraint's value over the training data at the end.
+    pub value: Vec<f64>,
+}
+
+/// One point of the Fig. 5 sweep.
+#[derive(Clone, Debug)]
+pub struct SweepPoint {
+    /// Roll error of the analytic base, rad.
+    pub roll_error: f64,
+    /// The analytic controller on the sweep tasks.
+    pub analytic: Row,
+    /// The constrained residual models, all seeds pooled.
+    pub residual: Row,
+    /// The residual models' mean error per seed.
+    pub residual_per_seed: Vec<f64>,
+    /// Per task, analytic minus residual (seed-averaged) landing error.
+    pub gap: Option<Paired>,
+}
+
 /// What the pipeline measured.
 pub struct Summary {
-    /// Table 1 rows.
-    pub table: Vec<Row>,
-    /// Fig. 5: `(roll error, analytic row, residual row)`.
-    pub sweep: Vec<(f64, Row, Row)>,
+    /// Table 1 rows (the analytic controller first).
+    pub table: Vec<ModelRow>,
+    /// Paired comparisons, constrained against unconstrained.
+    pub comparisons: Vec<Comparison>,
+    /// Whether each constrained training's constraint acted.
+    pub acting: Vec<Acting>,
+    /// Fig. 5.
+    pub sweep: Vec<SweepPoint>,
+    /// The models' landing points and gradients against the simulator's.
+    pub roughness: Vec<Roughness>,
+    /// What the ball's spin explains of the model error.
+    pub spin: SpinStudy,
     /// Samples collected.
     pub samples: usize,
     /// Wall time, s.
@@ -27,17 +97,50 @@ pub struct Summary {
     pub out: std::path::PathBuf,
 }
 
+fn list(v: &[f64], precision: usize) -> String {
+    let s: Vec<String> = v.iter().map(|x| format!("{x:.precision$}")).collect();
+    s.join(", ")
+}
+
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&table_markdown(&self.table))?;
-        writeln!(f, "\nroll error sweep (mean error ± sd, m):")?;
-        for (e, a, r) in &self.sweep {
+        f.write_str(&table::rows_markdown(&self.table))?;
+        writeln!(f)?;
+        f.write_str(&table::comparisons_markdown(&self.comparisons))?;
+        writeln!(f, "\nconstraint activity (per seed):")?;
+        for a in &self.acting {
             writeln!(
                 f,
-                "  {e:.2} rad: analytic {:.4} ± {:.4} ({} failed), constrained residual {:.4} ± {:.4} ({} failed)",
-                a.mean_error, a.error_sd, a.failures, r.mean_error, r.error_sd, r.failures
+                "  {}: steps with λ > 0 {}; final λ {}; value {}",
+                a.name,
+                list(&a.active_share, 2),
+                list(&a.final_lambda, 3),
+                list(&a.value, 4)
             )?;
         }
+        writeln!(f, "\nroll error sweep (landing error, m):")?;
+        for p in &self.sweep {
+            writeln!(
+                f,
+                "  {:.2} rad: analytic {:.3} ± {:.3} ({} failed); residual {:.3} ± {:.3} over seeds {} ({} failed); gap {}",
+                p.roll_error,
+                p.analytic.mean_error,
+                p.analytic.error_sd,
+                p.analytic.failures,
+                p.residual.mean_error,
+                stats::sd(&p.residual_per_seed),
+                list(&p.residual_per_seed, 3),
+                p.residual.failures,
+                p.gap.map_or("—".into(), |g| format!(
+                    "{:+.3} ({:+.3} to {:+.3})",
+                    g.mean, g.ci.0, g.ci.1
+                ))
+            )?;
+        }
+        writeln!(f)?;
+        f.write_str(&diagnostics::roughness_markdown(&self.roughness))?;
+        writeln!(f)?;
+        f.write_str(&self.spin.markdown())?;
         writeln!(
             f,
             "{} samples; {:.0} s; outputs in {}",
@@ -48,51 +151,45 @@ impl std::fmt::Display for Summary {
     }
 }
 
-/// Table 1 as Markdown.
-pub fn table_markdown(rows: &[Row]) -> String {
-    let mut s =
-        String::from("| model | failure % (95 % CI) | mean error, m (95 % CI) |\n|---|---|---|\n");
-    for r in rows {
-        let _ = writeln!(
-            s,
-            "| {} | {:.1} ({:.1}–{:.1}) | {:.4} ± {:.4} |",
-            r.name,
-            100.0 * r.failures as f64 / r.episodes.max(1) as f64,
-            r.failure_ci.0,
-            r.failure_ci.1,
-            r.mean_error,
-            r.error_ci
-        );
-    }
-    s
-}
-
 fn stage(verbose: bool, started: &Instant, what: &str) {
     if verbose {
         eprintln!("[{:>6.1}s] {what}", started.elapsed().as_secs_f64());
     }
 }
 
-fn rows_csv(rows: &[Row]) -> String {
+fn rows_csv(rows: &[ModelRow]) -> String {
     let mut s = String::from(
-        "model,episodes,failures,failure_pct,failure_ci_lo,failure_ci_hi,mean_error,error_ci,error_sd\n",
+        "model,seeds,failure_pct_mean,failure_pct_sd,failure_pct_min,failure_pct_max,landing_error_mean,landing_error_sd,time_error_mean,time_error_sd\n",
     );
     for r in rows {
+        let f = |v: Option<table::Spread>| {
+            v.map_or(",".to_string(), |s| format!("{},{}", s.mean, s.sd))
+        };
+        let range = r
+            .failure
+            .map_or(",".to_string(), |s| format!("{},{}", s.range.0, s.range.1));
+        let failure = f(r.failure);
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{failure},{range},{},{}",
             r.name,
-            r.episodes,
-            r.failures,
-            100.0 * r.failures as f64 / r.episodes.max(1) as f64,
-            r.failure_ci.0,
-            r.failure_ci.1,
-            r.mean_error,
-            r.error_ci,
-            r.error_sd
+            r.seeds,
+            f(r.landing_error),
+            f(r.time_error)
         );
     }
     s
+}
+
+fn save_model(out: &Path, t: &Trained, file: &str) -> Result<()> {
+    write_atomic(
+        &out.join(format!("history_{file}.csv")),
+        t.history.to_csv().as_bytes(),
+    )?;
+    let tmp = out.join(format!(".{file}.safetensors.tmp"));
+    t.varmap.save(&tmp)?;
+    std::fs::rename(&tmp, out.join(format!("model_{file}.safetensors")))
+        .map_err(|e| suffice::Error::io(out, e))
 }
 
 /// Runs everything; `verbose` prints progress to stderr.
@@ -144,35 +241,11 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ),
     );
 
+    write_atomic(&out.join("labels.md"), labels_markdown(&data).as_bytes())?;
     let base = Analytic {
         alpha: physics.restitution,
         roll_error: s.roll_error,
     };
-    let mut models: Vec<Trained> = Vec::new();
-    for (name, kind, constrained) in [
-        ("full, unconstrained", Kind::Full, false),
-        ("full, constrained", Kind::Full, true),
-        ("residual, unconstrained", Kind::Residual, false),
-        ("residual, constrained", Kind::Residual, true),
-    ] {
-        stage(
-            verbose,
-            &started,
-            &format!("training {name} ({} steps)", s.train_steps),
-        );
-        let t = experiments::train(name, kind, constrained, base, &train_set, s)?;
-        let file = name.replace(", ", "_");
-        write_atomic(
-            &out.join(format!("history_{file}.csv")),
-            t.history.to_csv().as_bytes(),
-        )?;
-        let tmp = out.join(format!(".{file}.safetensors.tmp"));
-        t.varmap.save(&tmp)?;
-        std::fs::rename(&tmp, out.join(format!("model_{file}.safetensors")))
-            .map_err(|e| suffice::Error::io(out, e))?;
-        models.push(t);
-    }
-
     let tasks = Task::list(s.eval_tasks, s.seed ^ 0x7AB1E);
     let runner = Runner {
         physics: &physics,
@@ -181,30 +254,89 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         noise: None,
         trajectories: false,
     };
-    let mut table = Vec::new();
+    stage(verbose, &started, "Table 1: analytic controller");
+    let analytic_eps = runner.run(&base, &tasks)?;
+    let mut outcomes = vec![Outcomes {
+        name: "analytic (roll off by 0.1 rad)".into(),
+        per_seed: vec![analytic_eps],
+    }];
+    // Every (kind, reading, seed) at once: 30 jobs keep both cores busy to the end.
+    let jobs: Vec<(Kind, Reading, usize)> = [Kind::Full, Kind::Residual]
+        .into_iter()
+        .flat_map(|k| Reading::ALL.into_iter().map(move |r| (k, r)))
+        .flat_map(|(k, r)| (0..s.seeds).map(move |i| (k, r, i)))
+        .collect();
     stage(
         verbose,
         &started,
         &format!(
-            "Table 1: {} tasks × {} hits, analytic controller",
-            tasks.len(),
-            s.hits
+            "Table 1: {} trainings ({} kinds × {} readings × {} seeds, {} steps each), each controller on {} tasks",
+            jobs.len(),
+            2,
+            Reading::ALL.len(),
+            s.seeds,
+            s.train_steps,
+            tasks.len()
         ),
     );
-    table.push(experiments::summarise(
-        "analytic (roll off by 0.1 rad)",
-        &runner.run(&base, &tasks)?,
-    ));
-    for m in &models {
-        stage(verbose, &started, &format!("Table 1: {}", m.name));
-        let model = m.frozen()?;
-        table.push(experiments::summarise(
-            &m.name,
-            &runner.run(model.as_ref(), &tasks)?,
-        ));
+    let mut runs = experiments::parallel(&jobs, verbose, |&(kind, reading, r)| {
+        let name = format!("{}, {}", kind.name(), reading.name());
+        let seed = experiments::training_seed(s, r);
+        let t = experiments::train(&name, kind, reading.problem(s), base, &train_set, s, seed)?;
+        let episodes = runner.run(t.frozen()?.as_ref(), &tasks)?;
+        Ok((t, episodes))
+    })?
+    .into_iter();
+    // models[kind][reading][seed]
+    let mut models: Vec<Vec<Vec<Trained>>> = Vec::new();
+    let mut acting = Vec::new();
+    for kind in [Kind::Full, Kind::Residual] {
+        let mut by_reading = Vec::new();
+        for reading in Reading::ALL {
+            let name = format!("{}, {}", kind.name(), reading.name());
+            let (seeds, per_seed): (Vec<Trained>, Vec<Vec<Episode>>) =
+                runs.by_ref().take(s.seeds).unzip();
+            let first = seeds
+                .first()
+                .ok_or_else(|| suffice::Error::invalid("seeds", "at least one seed"))?;
+            save_model(out, first, &format!("{}_{}", kind.file(), reading.file()))?;
+            if reading != Reading::Unconstrained {
+                acting.push(acting_of(&name, &seeds, &train_set, reading, s)?);
+            }
+            outcomes.push(Outcomes { name, per_seed });
+            by_reading.push(seeds);
+        }
+        models.push(by_reading);
+    }
+    let table: Vec<ModelRow> = outcomes
+        .iter()
+        .map(|o| table::model_row(o, &tasks))
+        .collect();
+    // Constrained against unconstrained, kind by kind: outcomes 1–3 full, 4–6 residual.
+    let mut comparisons = Vec::new();
+    for k in 0..2 {
+        let unc = &outcomes[1 + 3 * k];
+        for c in 1..3 {
+            comparisons.push(table::compare(
+                unc,
+                &outcomes[1 + 3 * k + c],
+                s.seed + c as u64,
+            ));
+        }
     }
     write_atomic(&out.join("table1.csv"), rows_csv(&table).as_bytes())?;
-    write_atomic(&out.join("table1.md"), table_markdown(&table).as_bytes())?;
+    let mut md = table::rows_markdown(&table);
+    md.push('\n');
+    md.push_str(&table::comparisons_markdown(&comparisons));
+    write_atomic(&out.join("table1.md"), md.as_bytes())?;
+    write_atomic(
+        &out.join("episodes.csv"),
+        table::episodes_csv(&outcomes, &tasks).as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("failures.md"),
+        table::failures_markdown(&outcomes, &physics, s.hits).as_bytes(),
+    )?;
 
     // Fig. 3: one task, the faulty analytic model against the constrained residual model.
     let traj_runner = Runner {
@@ -212,39 +344,53 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ..runner
     };
     let one = &tasks[..1];
+    let residual_components = &models[1][2][0];
     let traj_analytic = traj_runner.run(&base, one)?;
-    let traj_residual = traj_runner.run(models[3].frozen()?.as_ref(), one)?;
+    let traj_residual = traj_runner.run(residual_components.frozen()?.as_ref(), one)?;
 
-    let sweep_tasks = Task::list(s.sweep_tasks, s.seed ^ 0x5EE9);
-    let mut sweep = Vec::new();
-    for &err in &s.sweep_errors {
-        stage(verbose, &started, &format!("Fig. 5: roll error {err} rad"));
-        let b = Analytic {
-            alpha: physics.restitution,
-            roll_error: err,
-        };
-        let analytic = experiments::summarise("analytic", &runner.run(&b, &sweep_tasks)?);
-        let r = experiments::train("residual", Kind::Residual, true, b, &train_set, s)?;
-        let residual =
-            experiments::summarise("residual", &runner.run(r.frozen()?.as_ref(), &sweep_tasks)?);
-        sweep.push((err, analytic, residual));
-    }
+    let sweep = sweep(s, &runner, &physics, &train_set, verbose, &started)?;
     let mut csv = String::from(
-        "roll_error,analytic_mean,analytic_sd,analytic_failures,residual_mean,residual_sd,residual_failures\n",
+        "roll_error,analytic_mean,analytic_sd,analytic_failures,residual_mean,residual_sd,residual_failures,residual_seed_sd,gap_mean,gap_lo,gap_hi,gap_p\n",
     );
-    for (e, a, r) in &sweep {
+    for p in &sweep {
+        let gap = p.gap.map_or(",,,".to_string(), |g| {
+            format!("{},{},{},{}", g.mean, g.ci.0, g.ci.1, g.p)
+        });
         let _ = writeln!(
             csv,
-            "{e},{},{},{},{},{},{}",
-            a.mean_error, a.error_sd, a.failures, r.mean_error, r.error_sd, r.failures
+            "{},{},{},{},{},{},{},{},{gap}",
+            p.roll_error,
+            p.analytic.mean_error,
+            p.analytic.error_sd,
+            p.analytic.failures,
+            p.residual.mean_error,
+            p.residual.error_sd,
+            p.residual.failures,
+            stats::sd(&p.residual_per_seed)
         );
     }
     write_atomic(&out.join("sweep.csv"), csv.as_bytes())?;
 
+    stage(verbose, &started, "gradients along lines in action space");
+    let probe: Vec<(String, &Trained)> = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 2)]
+        .iter()
+        .map(|&(k, r)| (models[k][r][0].name.clone(), &models[k][r][0]))
+        .collect();
+    let roughness = diagnostics::roughness(&physics, &probe, &base, &held_out, s.seed)?;
+    write_atomic(
+        &out.join("roughness.md"),
+        diagnostics::roughness_markdown(&roughness).as_bytes(),
+    )?;
+    stage(verbose, &started, "what the ball's spin explains");
+    let spin = diagnostics::spin_study(&collected, s)?;
+    write_atomic(&out.join("spin.md"), spin.markdown().as_bytes())?;
+
     stage(verbose, &started, "figures");
-    let errors_unc = models[0].errors(&held_out)?;
-    let errors_con = models[1].errors(&held_out)?;
-    let mut csv = String::from("label_norm,error_unconstrained,error_constrained\n");
+    let full_unc = &models[0][0][0];
+    let full_components = &models[0][2][0];
+    let errors_unc = full_unc.component_errors(&held_out)?;
+    let errors_con = full_components.component_errors(&held_out)?;
+    let mut csv = String::from("label_abs,error_unconstrained,error_components\n");
     for ((n, u), (_, c)) in errors_unc.iter().zip(&errors_con) {
         let _ = writeln!(csv, "{n},{u},{c}");
     }
@@ -260,21 +406,149 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         }
     }
     write_atomic(&out.join("fig3_trajectory.csv"), csv.as_bytes())?;
+    let eps = |p: &suffice::prelude::ConstrainedProblem| {
+        p.constraints().first().map_or(0.0, |c| c.epsilon)
+    };
     plots::training_curves(
         &out.join("fig2_training"),
-        &models[1].history,
-        s.problem.constraints().first().map_or(0.0, |c| c.epsilon),
+        &full_components.history,
+        eps(&s.components),
+        "Fig. 2: constrained full model, Eq. 5 per component (scaled)",
+    )?;
+    plots::training_curves(
+        &out.join("fig2_training_rows"),
+        &models[0][1][0].history,
+        eps(&s.problem),
+        "Fig. 2 (row reading): K^C is empty, λ stays 0 (scaled)",
     )?;
     plots::trajectory(&out.join("fig3_trajectory"), &trajectories, &one[0])?;
     plots::errors_vs_magnitude(&out.join("fig4_errors"), &errors_unc, &errors_con)?;
-    plots::sweep(&out.join("fig5_sweep"), &sweep)?;
+    let points: Vec<(f64, Row, Row)> = sweep
+        .iter()
+        .map(|p| (p.roll_error, p.analytic.clone(), p.residual.clone()))
+        .collect();
+    plots::sweep(&out.join("fig5_sweep"), &points)?;
     let seconds = started.elapsed().as_secs_f64();
     stage(verbose, &started, "done");
     Ok(Summary {
         table,
+        comparisons,
+        acting,
         sweep,
+        roughness,
+        spin,
         samples: data.len(),
         seconds,
         out: out.to_path_buf(),
     })
+}
+
+/// How much a constrained training's first constraint acted, per seed.
+fn acting_of(
+    name: &str,
+    seeds: &[Trained],
+    data: &suffice::data::Dataset,
+    reading: Reading,
+    s: &Settings,
+) -> Result<Acting> {
+    let mut a = Acting {
+        name: name.to_string(),
+        active_share: Vec::new(),
+        final_lambda: Vec::new(),
+        value: Vec::new(),
+    };
+    for t in seeds {
+        let lambdas: Vec<f64> = t
+            .history
+            .records
+            .iter()
+            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
+            .collect();
+        let active = lambdas.iter().filter(|&&l| l > 0.0).count();
+        a.active_share
+            .push(active as f64 / lambdas.len().max(1) as f64);
+        a.final_lambda.push(lambdas.last().copied().unwrap_or(0.0));
+        a.value.push(
+            t.constraint_values(&reading.problem(s), data)?
+                .first()
+                .copied()
+                .unwrap_or(0.0),
+        );
+    }
+    Ok(a)
+}
+
+/// Fig. 5: per roll error, the analytic controller and constrained residual models over
+/// every training seed, on the same sweep tasks.
+fn sweep(
+    s: &Settings,
+    runner: &Runner,
+    physics: &Physics,
+    train_set: &suffice::data::Dataset,
+    verbose: bool,
+    started: &Instant,
+) -> Result<Vec<SweepPoint>> {
+    let sweep_tasks = Task::list(s.sweep_tasks, s.seed ^ 0x5EE9);
+    stage(
+        verbose,
+        started,
+        &format!(
+            "Fig. 5: {} roll errors × {} seeds, {} tasks each",
+            s.sweep_errors.len(),
+            s.seeds,
+            sweep_tasks.len()
+        ),
+    );
+    let base = |err: f64| Analytic {
+        alpha: physics.restitution,
+        roll_error: err,
+    };
+    let jobs: Vec<(f64, usize)> = s
+        .sweep_errors
+        .iter()
+        .flat_map(|&e| (0..s.seeds).map(move |r| (e, r)))
+        .collect();
+    let mut runs = experiments::parallel(&jobs, verbose, |&(err, r)| {
+        let t = experiments::train(
+            "residual",
+            Kind::Residual,
+            s.components.clone(),
+            base(err),
+            train_set,
+            s,
+            experiments::training_seed(s, r),
+        )?;
+        runner.run(t.frozen()?.as_ref(), &sweep_tasks)
+    })?
+    .into_iter();
+    let mut points = Vec::new();
+    for &err in &s.sweep_errors {
+        let analytic_eps = runner.run(&base(err), &sweep_tasks)?;
+        let mut pooled = Vec::new();
+        let mut per_seed = Vec::new();
+        let mut per_task: Vec<Vec<f64>> = vec![Vec::new(); sweep_tasks.len()];
+        for eps in runs.by_ref().take(s.seeds) {
+            per_seed.push(experiments::summarise("residual", &eps).mean_error);
+            for (k, e) in eps.iter().enumerate() {
+                if !e.failed {
+                    per_task[k].push(e.mean_error());
+                }
+            }
+            pooled.extend(eps);
+        }
+        let gaps: Vec<f64> = analytic_eps
+            .iter()
+            .zip(&per_task)
+            .filter(|(a, r)| !a.failed && !r.is_empty())
+            .filter_map(|(a, r)| Some(a.mean_error() - stats::mean(r)?))
+            .collect();
+        points.push(SweepPoint {
+            roll_error: err,
+            analytic: experiments::summarise("analytic", &analytic_eps),
+            residual: experiments::summarise("residual", &pooled),
+            residual_per_seed: per_seed,
+            gap: stats::paired(&gaps, s.seed ^ err.to_bits()),
+        });
+    }
+    Ok(points)
 }

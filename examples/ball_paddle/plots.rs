@@ -71,7 +71,7 @@ fn scaled(v: &[f64]) -> Vec<f64> {
 
 /// Fig. 2: objective, constraint slack and λ of the constrained full model, each scaled
 /// to at most 1 in magnitude, raw and smoothed.
-pub fn training_curves(stem: &Path, h: &History, epsilon: f64) -> Result<()> {
+pub fn training_curves(stem: &Path, h: &History, epsilon: f64, caption: &str) -> Result<()> {
     let steps: Vec<f64> = h.records.iter().map(|r| r.step as f64).collect();
     let obj: Vec<f64> = h.records.iter().map(|r| r.objective).collect();
     let slack: Vec<f64> = h
@@ -100,10 +100,7 @@ pub fn training_curves(stem: &Path, h: &History, epsilon: f64) -> Result<()> {
         (900, 500),
         |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
             let mut chart = ChartBuilder::on(root)
-                .caption(
-                    "Fig. 2: training the constrained full model (scaled)",
-                    ("sans-serif", 20),
-                )
+                .caption(caption, ("sans-serif", 20))
                 .margin(10)
                 .x_label_area_size(35)
                 .y_label_area_size(45)
@@ -232,7 +229,7 @@ pub fn errors_vs_magnitude(
             let halves = root.split_evenly((1, 2));
             for (area, (name, pts)) in halves.iter().zip([
                 ("Eq. 1, unconstrained", unconstrained),
-                ("Eq. 5, constrained", constrained),
+                ("Eq. 5 per component, constrained", constrained),
             ]) {
                 let mut chart = ChartBuilder::on(area)
                     .caption(format!("Fig. 4: {name}"), ("sans-serif", 18))
@@ -243,8 +240,8 @@ pub fn errors_vs_magnitude(
                     .map_err(|e| e.to_string())?;
                 chart
                     .configure_mesh()
-                    .x_desc("‖f(s, a)‖, m/s")
-                    .y_desc("‖φ − f‖, m/s")
+                    .x_desc("|f_j(s, a)|, m/s (x, y, z components)")
+                    .y_desc("|φ_j − f_j|, m/s")
                     .draw()
                     .map_err(|e| e.to_string())?;
                 chart
@@ -279,7 +276,7 @@ pub fn sweep(stem: &Path, points: &[(f64, Row, Row)]) -> Result<()> {
         |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
             let mut chart = ChartBuilder::on(root)
                 .caption(
-                    "Fig. 5: analytic vs constrained residual model",
+                    "Fig. 5: analytic vs constrained residual models (Eq. 5 per component, all seeds)",
                     ("sans-serif", 20),
                 )
                 .margin(10)

@@ -140,7 +140,7 @@ fn frictionless_impacts_match_eq7_up_to_its_tangential_scaling() {
             .impact(v_in, Vector3::zeros(), v_p, roll, pitch)
             .velocity;
         let eq7 = model.predict(v_in, v_p, roll, pitch);
-        // Eq. 7 scales the whole reflected velocity by α; a frictionless engine keeps the
+        // Eq. 15 scales the whole reflected velocity by α; a frictionless engine keeps the
         // tangential part. So they differ by (1 − α)·|v_rel,t|, plus the contact solver's error.
         let tangential = (v_rel - n * n.dot(&v_rel)).norm();
         let excess = (truth - eq7).norm() - (1.0 - model.alpha) * tangential;
@@ -345,18 +345,47 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     let dir = std::env::temp_dir().join(format!("suffice-ball-paddle-{}", std::process::id()));
     let s = Settings::quick().unwrap();
     let summary = crate::pipeline::run(&s, &dir, false).expect("pipeline runs");
-    assert_eq!(summary.table.len(), 5);
+    // The analytic controller and 2 kinds × 3 readings, each from `seeds` seeds.
+    assert_eq!(summary.table.len(), 7);
+    assert!(summary.table[1..].iter().all(|r| r.seeds == s.seeds));
+    assert_eq!(summary.comparisons.len(), 4);
+    assert!(
+        summary
+            .comparisons
+            .iter()
+            .all(|c| c.mcnemar.len() == s.seeds)
+    );
     assert_eq!(summary.sweep.len(), s.sweep_errors.len());
+    assert!(
+        summary
+            .sweep
+            .iter()
+            .all(|p| p.residual_per_seed.len() == s.seeds)
+    );
+    assert_eq!(
+        summary.roughness.len(),
+        7,
+        "simulator, analytic, five models"
+    );
+    assert_eq!(summary.spin.rows.len(), 4);
+    // The row reading's K^C is empty on these data: its λ never leaves 0.
+    assert!(summary.acting[0].final_lambda.iter().all(|&l| l == 0.0));
     assert!(summary.samples > 50);
     for f in [
         "dataset.safetensors",
         "table1.csv",
+        "table1.md",
+        "episodes.csv",
+        "failures.md",
+        "roughness.md",
+        "spin.md",
         "sweep.csv",
         "fig2_training.png",
+        "fig2_training_rows.svg",
         "fig3_trajectory.svg",
         "fig4_errors.png",
         "fig5_sweep.svg",
-        "model_residual_constrained.safetensors",
+        "model_residual_components.safetensors",
     ] {
         assert!(
             dir.join(f).metadata().map(|m| m.len() > 0).unwrap_or(false),
@@ -373,6 +402,11 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         first,
         std::fs::read(again.join("table1.csv")).unwrap(),
         "same seed, same table"
+    );
+    assert_eq!(
+        std::fs::read(dir.join("episodes.csv")).unwrap(),
+        std::fs::read(again.join("episodes.csv")).unwrap(),
+        "same seed, same episodes"
     );
     let same = std::fs::read(dir.join("dataset.safetensors")).unwrap()
         == std::fs::read(again.join("dataset.safetensors")).unwrap();
@@ -557,4 +591,70 @@ fn host_and_tensor_solvers_reach_the_same_decision() {
         h.cost,
         d.cost[0]
     );
+}
+
+#[test]
+fn the_papers_mean_error_averages_the_distance_over_time() {
+    use crate::episodes::Episode;
+    // From the origin to (2, 0) in 1 s, then a second flight of 3 s landing there again;
+    // goal (1, 0). First flight: |2u − 1| averages 0.5; second: 1 throughout.
+    let e = Episode {
+        landings: vec![Vector2::new(2.0, 0.0), Vector2::new(2.0, 0.0)],
+        flights: vec![0.45, 1.0, 3.0],
+        ..Episode::default()
+    };
+    let m = e.mean_error_over_time(Vector2::zeros(), Vector2::new(1.0, 0.0));
+    assert!((m - (0.5 * 1.0 + 1.0 * 3.0) / 4.0).abs() < 1e-12, "{m}");
+    assert_eq!(
+        Episode::default().mean_error_over_time(Vector2::zeros(), Vector2::zeros()),
+        0.0
+    );
+}
+
+#[test]
+fn failures_are_classified_by_cause_and_hit() {
+    use crate::episodes::{Failure, Runner};
+    let physics = Physics::default();
+    // The rule itself.
+    let at = Vector2::zeros();
+    assert_eq!(
+        physics.lost(at, Vector3::new(0.0, 0.0, 0.3)),
+        Some(Failure::WeakRebound)
+    );
+    assert_eq!(
+        physics.lost(at, Vector3::new(0.0, 0.0, -2.0)),
+        Some(Failure::WeakRebound)
+    );
+    // 4 m/s up stays 0.82 s in the air: 2 m/s sideways lands 1.6 m out.
+    assert_eq!(
+        physics.lost(at, Vector3::new(2.0, 0.0, 4.0)),
+        Some(Failure::OutOfReach)
+    );
+    assert_eq!(physics.lost(at, Vector3::new(0.5, -0.5, 4.0)), None);
+    // Through a whole run: an untrained network as the model loses balls both ways; every
+    // lost ball has a cause and the hit it was lost at.
+    let solver = ActionSolver::new(control_config(20)).unwrap();
+    let runner = Runner {
+        physics: &physics,
+        solver: &solver,
+        hits: 6,
+        noise: None,
+        trajectories: false,
+    };
+    let (net, _) = f64_mlp(3);
+    let net = |x: &Tensor| -> candle_core::Result<Tensor> {
+        net.forward(&x.to_dtype(DType::F64)?)?.to_dtype(DType::F32)
+    };
+    let eps = runner.run(&net, &Task::list(24, 8)).unwrap();
+    assert!(eps.iter().any(|e| e.failed));
+    for e in &eps {
+        assert_eq!(e.failed, e.failure.is_some());
+        if let Some((cause, hit)) = e.failure {
+            // An out-of-reach ball landed once more than the hits before it.
+            let landed = hit + (cause == Failure::OutOfReach) as usize;
+            assert_eq!(e.landings.len(), landed, "{cause:?} at hit {hit}");
+        } else {
+            assert_eq!(e.landings.len(), 6);
+        }
+    }
 }

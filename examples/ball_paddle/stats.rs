@@ -1,0 +1,140 @@
+//! The statistics behind the tables: intervals over seeds and tasks, paired tests.
+
+use suffice::rng::Rng;
+
+/// Two-sided 97.5 % quantiles of Student's t for 1–30 degrees of freedom.
+const T975: [f64; 30] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+    2.052, 2.048, 2.045, 2.042,
+];
+
+/// Mean of a sample; `None` when it is empty.
+pub fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Sample standard deviation; 0 for fewer than two values.
+pub fn sd(v: &[f64]) -> f64 {
+    match mean(v) {
+        Some(m) if v.len() > 1 => {
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+        }
+        _ => 0.0,
+    }
+}
+
+/// Mean and the half-width of its 95 % t-interval; `None` for fewer than two values.
+pub fn t_interval(v: &[f64]) -> Option<(f64, f64)> {
+    let m = mean(v)?;
+    let df = v.len().checked_sub(1).filter(|&d| d > 0)?;
+    let t = T975.get(df - 1).copied().unwrap_or(1.96);
+    Some((m, t * sd(v) / (v.len() as f64).sqrt()))
+}
+
+/// Wilson score 95 % interval of a proportion `k / n`, in [0, 1].
+pub fn wilson(k: usize, n: usize) -> (f64, f64) {
+    let (m, z) = (n.max(1) as f64, 1.96f64);
+    let p = k as f64 / m;
+    let centre = (p + z * z / (2.0 * m)) / (1.0 + z * z / m);
+    let half = z * (p * (1.0 - p) / m + z * z / (4.0 * m * m)).sqrt() / (1.0 + z * z / m);
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// McNemar's exact test: two-sided p-value of `b` discordant pairs one way and `c` the
+/// other under a fair coin.
+pub fn mcnemar(b: usize, c: usize) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    // P(X ≤ min(b, c)) for X ~ Bin(n, ½), doubled; the pmf by its ratio recurrence.
+    let k = b.min(c);
+    let mut pmf = 0.5f64.powi(n as i32);
+    let mut tail = pmf;
+    for i in 0..k {
+        pmf *= (n - i) as f64 / (i + 1) as f64;
+        tail += pmf;
+    }
+    (2.0 * tail).min(1.0)
+}
+
+/// A paired comparison over tasks: the mean of per-task differences, its 95 % percentile
+/// bootstrap interval (tasks resampled) and the two-sided p-value of a sign-flip
+/// permutation test. `None` without differences.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Paired {
+    /// Mean difference.
+    pub mean: f64,
+    /// 95 % interval.
+    pub ci: (f64, f64),
+    /// Two-sided p-value.
+    pub p: f64,
+    /// Tasks compared.
+    pub n: usize,
+}
+
+/// Resamples used by [`paired`].
+const RESAMPLES: usize = 10_000;
+
+/// The paired comparison of per-task differences `d`, seeded.
+pub fn paired(d: &[f64], seed: u64) -> Option<Paired> {
+    let m = mean(d)?;
+    let n = d.len();
+    let mut rng = Rng::seed_from(seed);
+    let mut means = Vec::with_capacity(RESAMPLES);
+    let mut extreme = 0usize;
+    for _ in 0..RESAMPLES {
+        let boot: f64 = (0..n).map(|_| d[rng.below(n)]).sum();
+        means.push(boot / n as f64);
+    }
+    // The sign-flip test: each task's difference keeps its size, its sign is a coin.
+    for _ in 0..RESAMPLES {
+        let s: f64 = d
+            .iter()
+            .map(|x| if rng.below(2) == 0 { *x } else { -*x })
+            .sum();
+        extreme += ((s / n as f64).abs() >= m.abs() - 1e-15) as usize;
+    }
+    means.sort_by(f64::total_cmp);
+    let at = |q: f64| means[((RESAMPLES as f64 * q) as usize).min(RESAMPLES - 1)];
+    Some(Paired {
+        mean: m,
+        ci: (at(0.025), at(0.975)),
+        p: (extreme + 1) as f64 / (RESAMPLES + 1) as f64,
+        n,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mcnemar_matches_the_binomial_tail() {
+        // 2·P(X ≤ 1), X ~ Bin(10, ½) = 2·11/1024.
+        assert!((mcnemar(1, 9) - 22.0 / 1024.0).abs() < 1e-12);
+        assert_eq!(mcnemar(5, 5), 1.0);
+        assert_eq!(mcnemar(0, 0), 1.0);
+    }
+
+    #[test]
+    fn t_interval_and_wilson_by_hand() {
+        let (m, h) = t_interval(&[1.0, 2.0, 3.0]).expect("three values");
+        assert!((m - 2.0).abs() < 1e-12 && (h - 4.303 / 3f64.sqrt()).abs() < 1e-12);
+        assert!(t_interval(&[1.0]).is_none());
+        let (lo, hi) = wilson(0, 100);
+        assert!(lo == 0.0 && (hi - 0.037).abs() < 1e-3);
+    }
+
+    #[test]
+    fn paired_separates_a_shift_from_noise() {
+        let mut rng = Rng::seed_from(3);
+        let noise: Vec<f64> = (0..400).map(|_| rng.normal()).collect();
+        let shifted: Vec<f64> = noise.iter().map(|x| x + 0.5).collect();
+        let a = paired(&shifted, 1).expect("values");
+        assert!(a.ci.0 > 0.3 && a.ci.1 < 0.7 && a.p < 0.001, "{a:?}");
+        let b = paired(&noise, 1).expect("values");
+        assert!(b.ci.0 < 0.0 && b.ci.1 > 0.0 && b.p > 0.05, "{b:?}");
+    }
+}

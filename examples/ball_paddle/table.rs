@@ -1,0 +1,357 @@
+//! Table 1 over training seeds: per-model rows, paired comparisons on the same tasks, and
+//! why episodes failed.
+
+use crate::episodes::{Episode, Failure};
+use crate::stats::{self, Paired};
+use crate::tasks::Task;
+use nalgebra::Vector2;
+use std::fmt::Write as _;
+
+/// One controller's episodes on the shared tasks, one list per training seed.
+pub struct Outcomes {
+    /// The model's name.
+    pub name: String,
+    /// `per_seed[r][t]`: seed `r`, task `t`.
+    pub per_seed: Vec<Vec<Episode>>,
+}
+
+/// A value per seed, summarised.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Spread {
+    /// Mean over seeds.
+    pub mean: f64,
+    /// Standard deviation over seeds.
+    pub sd: f64,
+    /// Smallest and largest seed.
+    pub range: (f64, f64),
+    /// Seeds.
+    pub n: usize,
+}
+
+impl Spread {
+    /// From per-seed values; `None` when there are none or one is not finite.
+    pub fn of(v: &[f64]) -> Option<Self> {
+        if v.iter().any(|x| !x.is_finite()) {
+            return None;
+        }
+        Some(Spread {
+            mean: stats::mean(v)?,
+            sd: stats::sd(v),
+            range: (
+                v.iter().copied().fold(f64::INFINITY, f64::min),
+                v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ),
+            n: v.len(),
+        })
+    }
+}
+
+impl std::fmt::Display for Spread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = f.precision().unwrap_or(3);
+        if self.n == 1 {
+            // One value has no spread to show.
+            return write!(f, "{:.p$}", self.mean);
+        }
+        write!(
+            f,
+            "{:.p$} ± {:.p$} ({:.p$}–{:.p$})",
+            self.mean, self.sd, self.range.0, self.range.1
+        )
+    }
+}
+
+/// What an episode list gives per seed.
+fn failure_pct(e: &[Episode]) -> f64 {
+    100.0 * e.iter().filter(|e| e.failed).count() as f64 / e.len().max(1) as f64
+}
+
+fn landing_error(e: &[Episode]) -> f64 {
+    let ok: Vec<f64> = e
+        .iter()
+        .filter(|e| !e.failed)
+        .map(Episode::mean_error)
+        .collect();
+    stats::mean(&ok).unwrap_or(f64::NAN)
+}
+
+fn time_error(e: &[Episode], tasks: &[Task]) -> f64 {
+    let ok: Vec<f64> = e
+        .iter()
+        .zip(tasks)
+        .filter(|(e, _)| !e.failed)
+        .map(|(e, t)| e.mean_error_over_time(Vector2::zeros(), t.goal))
+        .collect();
+    stats::mean(&ok).unwrap_or(f64::NAN)
+}
+
+/// One row of Table 1: each figure's spread over the training seeds.
+#[derive(Clone, Debug)]
+pub struct ModelRow {
+    /// The model.
+    pub name: String,
+    /// Training seeds.
+    pub seeds: usize,
+    /// Failure rate, %.
+    pub failure: Option<Spread>,
+    /// Mean landing error of the episodes that did not fail, m.
+    pub landing_error: Option<Spread>,
+    /// The paper's mean error (distance to the goal averaged over time), m.
+    pub time_error: Option<Spread>,
+}
+
+/// Table 1's row for one model.
+pub fn model_row(o: &Outcomes, tasks: &[Task]) -> ModelRow {
+    let per = |f: &dyn Fn(&[Episode]) -> f64| -> Vec<f64> {
+        o.per_seed.iter().map(|e| f(e)).collect::<Vec<_>>()
+    };
+    ModelRow {
+        name: o.name.clone(),
+        seeds: o.per_seed.len(),
+        failure: Spread::of(&per(&failure_pct)),
+        landing_error: Spread::of(&per(&landing_error)),
+        time_error: Spread::of(&per(&|e| time_error(e, tasks))),
+    }
+}
+
+/// A constrained model against the unconstrained one of the same kind, on the same tasks.
+#[derive(Clone, Debug)]
+pub struct Comparison {
+    /// `"constrained vs unconstrained"`.
+    pub name: String,
+    /// Per task, failure indicator averaged over seeds, constrained minus unconstrained,
+    /// in percentage points.
+    pub failure: Option<Paired>,
+    /// McNemar's exact p-value per seed (seed `r` of one against seed `r` of the other:
+    /// the same initial weights and batch order).
+    pub mcnemar: Vec<f64>,
+    /// Per task, the landing error difference averaged over the seeds where both
+    /// succeeded, m.
+    pub error: Option<Paired>,
+}
+
+/// The paired comparison of `b` against `a` (differences are `b − a`).
+pub fn compare(a: &Outcomes, b: &Outcomes, seed: u64) -> Comparison {
+    let tasks = a.per_seed.first().map_or(0, Vec::len);
+    let seeds = a.per_seed.len().min(b.per_seed.len());
+    let mut fail_d = Vec::with_capacity(tasks);
+    let mut err_d = Vec::new();
+    for t in 0..tasks {
+        let (mut f, mut e, mut k) = (0.0, 0.0, 0usize);
+        for r in 0..seeds {
+            let (x, y) = (&a.per_seed[r][t], &b.per_seed[r][t]);
+            f += (y.failed as u8 as f64 - x.failed as u8 as f64) * 100.0;
+            if !x.failed && !y.failed {
+                e += y.mean_error() - x.mean_error();
+                k += 1;
+            }
+        }
+        fail_d.push(f / seeds.max(1) as f64);
+        if k > 0 {
+            err_d.push(e / k as f64);
+        }
+    }
+    let mcnemar = (0..seeds)
+        .map(|r| {
+            let pairs = a.per_seed[r].iter().zip(&b.per_seed[r]);
+            let only_a = pairs.clone().filter(|(x, y)| x.failed && !y.failed).count();
+            let only_b = pairs.filter(|(x, y)| !x.failed && y.failed).count();
+            stats::mcnemar(only_a, only_b)
+        })
+        .collect();
+    Comparison {
+        name: format!("{} vs {}", b.name, a.name),
+        failure: stats::paired(&fail_d, seed),
+        mcnemar,
+        error: stats::paired(&err_d, seed ^ 0xE),
+    }
+}
+
+/// Why one model's episodes failed, over all its seeds.
+#[derive(Clone, Debug, Default)]
+pub struct FailureCauses {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Weak rebounds.
+    pub weak: usize,
+    /// Out of reach although the model predicted a landing within reach: a model error.
+    pub model_error: usize,
+    /// Out of reach as the model predicted: the controller's plan sent it there.
+    pub planned: usize,
+    /// Failures per hit (0-based).
+    pub by_hit: Vec<usize>,
+    /// Mean ‖φ − f‖ of the model at the hit that lost the ball, m/s (`None`: no failure).
+    pub error_at_failure: Option<f64>,
+    /// Mean ‖φ − f‖ over every hit of the episodes that did not fail, m/s.
+    pub error_elsewhere: Option<f64>,
+}
+
+/// Classifies every failure of `o`.
+pub fn failures(o: &Outcomes, physics: &crate::sim::Physics, hits: usize) -> FailureCauses {
+    let mut c = FailureCauses {
+        by_hit: vec![0; hits],
+        ..FailureCauses::default()
+    };
+    let (mut at_fail, mut n_fail, mut rest, mut n_rest) = (0.0, 0usize, 0.0, 0usize);
+    let err = |e: &Episode, h: usize| -> Option<f64> {
+        Some((e.predicted.get(h)? - e.samples.get(h)?.v_out).norm())
+    };
+    for e in o.per_seed.iter().flatten() {
+        c.episodes += 1;
+        let Some((cause, h)) = e.failure else {
+            for h in 0..e.samples.len() {
+                if let Some(x) = err(e, h) {
+                    rest += x;
+                    n_rest += 1;
+                }
+            }
+            continue;
+        };
+        if let Some(slot) = c.by_hit.get_mut(h) {
+            *slot += 1;
+        }
+        if let Some(x) = err(e, h) {
+            at_fail += x;
+            n_fail += 1;
+        }
+        match cause {
+            Failure::WeakRebound => c.weak += 1,
+            Failure::OutOfReach => {
+                let at = if h == 0 {
+                    Vector2::zeros()
+                } else {
+                    e.landings
+                        .get(h - 1)
+                        .copied()
+                        .unwrap_or_else(Vector2::zeros)
+                };
+                let expected = e.predicted.get(h).and_then(|v| physics.lost(at, *v));
+                if expected.is_some() {
+                    c.planned += 1;
+                } else {
+                    c.model_error += 1;
+                }
+            }
+        }
+    }
+    c.error_at_failure = (n_fail > 0).then(|| at_fail / n_fail as f64);
+    c.error_elsewhere = (n_rest > 0).then(|| rest / n_rest as f64);
+    c
+}
+
+fn or_dash(v: Option<Spread>, precision: usize) -> String {
+    v.map_or("—".into(), |s| format!("{s:.precision$}"))
+}
+
+/// Table 1 as Markdown.
+pub fn rows_markdown(rows: &[ModelRow]) -> String {
+    let mut s = String::from(
+        "| model | seeds | failure %, mean ± sd (range) | landing error, m | paper's mean error (over time), m |\n|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} |",
+            r.name,
+            r.seeds,
+            or_dash(r.failure, 1),
+            or_dash(r.landing_error, 3),
+            or_dash(r.time_error, 3)
+        );
+    }
+    s
+}
+
+fn paired_cell(p: Option<Paired>, precision: usize) -> String {
+    p.map_or("—".into(), |p| {
+        format!(
+            "{:+.precision$} ({:+.precision$} to {:+.precision$}), p = {:.3}",
+            p.mean, p.ci.0, p.ci.1, p.p
+        )
+    })
+}
+
+/// Whether an interval excludes zero at p < 0.05.
+pub fn verdict(p: Option<Paired>) -> &'static str {
+    match p {
+        Some(p) if p.p < 0.05 && (p.ci.0 > 0.0 || p.ci.1 < 0.0) => "real",
+        Some(_) => "noise",
+        None => "—",
+    }
+}
+
+/// The paired comparisons as Markdown.
+pub fn comparisons_markdown(c: &[Comparison]) -> String {
+    let mut s = String::from(
+        "| comparison (b vs a: b − a) | failure, pp (95 % CI), sign-flip p | | McNemar p per seed | landing error, m (95 % CI), p | |\n|---|---|---|---|---|---|\n",
+    );
+    for x in c {
+        let mc: Vec<String> = x.mcnemar.iter().map(|p| format!("{p:.2}")).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} |",
+            x.name,
+            paired_cell(x.failure, 1),
+            verdict(x.failure),
+            mc.join(", "),
+            paired_cell(x.error, 4),
+            verdict(x.error)
+        );
+    }
+    s
+}
+
+/// The failure causes as Markdown.
+pub fn failures_markdown(
+    models: &[Outcomes],
+    physics: &crate::sim::Physics,
+    hits: usize,
+) -> String {
+    let mut s = String::from(
+        "| model | episodes | failed | weak rebound | out of reach, model predicted it in reach | out of reach as the model predicted | ‖φ − f‖ at the losing hit, m/s | ‖φ − f‖ at the hits of episodes kept, m/s | failures at hit 1, 2, … |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for o in models {
+        let c = failures(o, physics, hits);
+        let hist: Vec<String> = c.by_hit.iter().map(usize::to_string).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            o.name,
+            c.episodes,
+            c.weak + c.model_error + c.planned,
+            c.weak,
+            c.model_error,
+            c.planned,
+            c.error_at_failure.map_or("—".into(), |x| format!("{x:.3}")),
+            c.error_elsewhere.map_or("—".into(), |x| format!("{x:.3}")),
+            hist.join(" ")
+        );
+    }
+    s
+}
+
+/// Every episode as CSV: model, seed, task, failed, cause, hit, errors, obstacle landings.
+pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> String {
+    let mut s = String::from(
+        "model,seed,task,failed,cause,failed_at_hit,landing_error,time_error,obstacle_landings\n",
+    );
+    for o in models {
+        for (r, eps) in o.per_seed.iter().enumerate() {
+            for (t, (e, task)) in eps.iter().zip(tasks).enumerate() {
+                let (cause, hit) = e.failure.map_or(("", String::new()), |(c, h)| {
+                    (c.name(), (h + 1).to_string())
+                });
+                let _ = writeln!(
+                    s,
+                    "{},{r},{t},{},{cause},{hit},{},{},{}",
+                    o.name,
+                    e.failed,
+                    e.mean_error(),
+                    e.mean_error_over_time(Vector2::zeros(), task.goal),
+                    e.obstacle_landings
+                );
+            }
+        }
+    }
+    s
+}
