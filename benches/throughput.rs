@@ -40,7 +40,7 @@ mod plots;
 #[allow(dead_code)]
 mod sim;
 #[path = "../examples/ball_paddle/stats.rs"]
-#[allow(dead_code)]
+#[allow(dead_code, unused_imports)]
 mod stats;
 #[path = "../examples/ball_paddle/table.rs"]
 #[allow(dead_code)]

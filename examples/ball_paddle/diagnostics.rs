@@ -303,12 +303,8 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
     })?;
     for (v, chunk) in runs.chunks(k).enumerate() {
         let totals: Vec<f64> = chunk.iter().map(|c| c.0).collect();
-        let mut comps = [0.0; 3];
-        for c in chunk {
-            for j in 0..3 {
-                comps[j] += c.1[j] / k as f64;
-            }
-        }
+        let comps: [f64; 3] =
+            std::array::from_fn(|j| chunk.iter().map(|c| c.1[j]).sum::<f64>() / k as f64);
         rows.push(SpinRow {
             name: variants[v].0.into(),
             error: Spread::of(&totals),
