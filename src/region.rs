@@ -149,19 +149,27 @@ pub fn norm_below(block: Block, delta: f64) -> Result<Norm> {
     })
 }
 
+/// `{x ≥ δ}` or `{x < δ}` elementwise, as a float mask.
+fn threshold(x: &Tensor, delta: f64, below: bool, batch: &Batch) -> Result<Tensor> {
+    let m = if below { x.lt(delta)? } else { x.ge(delta)? };
+    float(m, batch)
+}
+
+fn op(below: bool) -> &'static str {
+    if below { "<" } else { "≥" }
+}
+
 impl Region for Norm {
     fn mask(&self, batch: &Batch) -> Result<Tensor> {
-        let n = row_norm(batch.block(self.block))?;
-        let m = if self.below {
-            n.lt(self.delta)?
-        } else {
-            n.ge(self.delta)?
-        };
-        float(m, batch)
+        threshold(
+            &row_norm(batch.block(self.block))?,
+            self.delta,
+            self.below,
+            batch,
+        )
     }
     fn describe(&self) -> String {
-        let op = if self.below { "<" } else { "≥" };
-        format!("‖{}‖ {op} {}", self.block.name(), self.delta)
+        format!("‖{}‖ {} {}", self.block.name(), op(self.below), self.delta)
     }
 }
 
@@ -320,17 +328,20 @@ pub fn abs_below(block: Block, delta: f64) -> Result<Abs> {
 
 impl Region for Abs {
     fn mask(&self, batch: &Batch) -> Result<Tensor> {
-        let a = batch.block(self.block).abs()?;
-        let m = if self.below {
-            a.lt(self.delta)?
-        } else {
-            a.ge(self.delta)?
-        };
-        float(m, batch)
+        threshold(
+            &batch.block(self.block).abs()?,
+            self.delta,
+            self.below,
+            batch,
+        )
     }
     fn describe(&self) -> String {
-        let op = if self.below { "<" } else { "≥" };
-        format!("|{}_j| {op} {}", self.block.name(), self.delta)
+        format!(
+            "|{}_j| {} {}",
+            self.block.name(),
+            op(self.below),
+            self.delta
+        )
     }
 }
 

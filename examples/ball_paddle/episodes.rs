@@ -141,7 +141,18 @@ struct Live {
     time: f64,
 }
 
-impl Runner<'_> {
+impl<'a> Runner<'a> {
+    /// A runner for evaluation: no exploration noise, no trajectories.
+    pub fn evaluation(physics: &'a Physics, solver: &'a ActionSolver, hits: usize) -> Self {
+        Runner {
+            physics,
+            solver,
+            hits,
+            noise: None,
+            trajectories: false,
+        }
+    }
+
     /// Runs one episode per task through `model`, all in lockstep.
     pub fn run(&self, model: &dyn Module, tasks: &[Task]) -> Result<Vec<Episode>> {
         let dev = Device::Cpu;

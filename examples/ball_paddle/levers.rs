@@ -155,13 +155,7 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
         let solver = suffice::control::ActionSolver::new(crate::controller::control_config(
             lever.iterations,
         ))?;
-        let runner = Runner {
-            physics: &physics,
-            solver: &solver,
-            hits: s.hits,
-            noise: None,
-            trajectories: false,
-        };
+        let runner = Runner::evaluation(&physics, &solver, s.hits);
         let set = match lever.data {
             Data::Half => &half,
             Data::Full => &train_set,

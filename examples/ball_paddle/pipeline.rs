@@ -247,13 +247,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         roll_error: s.roll_error,
     };
     let tasks = Task::list(s.eval_tasks, s.seed ^ 0x7AB1E);
-    let runner = Runner {
-        physics: &physics,
-        solver: &solver,
-        hits: s.hits,
-        noise: None,
-        trajectories: false,
-    };
+    let runner = Runner::evaluation(&physics, &solver, s.hits);
     stage(verbose, &started, "Table 1: analytic controller");
     let analytic_eps = runner.run(&base, &tasks)?;
     let mut outcomes = vec![Outcomes {

@@ -634,13 +634,7 @@ fn failures_are_classified_by_cause_and_hit() {
     // Through a whole run: an untrained network as the model loses balls both ways; every
     // lost ball has a cause and the hit it was lost at.
     let solver = ActionSolver::new(control_config(20)).unwrap();
-    let runner = Runner {
-        physics: &physics,
-        solver: &solver,
-        hits: 6,
-        noise: None,
-        trajectories: false,
-    };
+    let runner = Runner::evaluation(&physics, &solver, 6);
     let (net, _) = f64_mlp(3);
     let net = |x: &Tensor| -> candle_core::Result<Tensor> {
         net.forward(&x.to_dtype(DType::F64)?)?.to_dtype(DType::F32)
