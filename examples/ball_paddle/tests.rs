@@ -370,6 +370,8 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     assert_eq!(summary.spin.rows.len(), 4);
     // The row reading's K^C is empty on these data: its λ never leaves 0.
     assert!(summary.acting[0].final_lambda.iter().all(|&l| l == 0.0));
+    // The per-component reading's does: λ > 0 in some steps of every seed.
+    assert!(summary.acting[1].active_share.iter().all(|&a| a > 0.0));
     assert!(summary.samples > 50);
     for f in [
         "dataset.safetensors",
