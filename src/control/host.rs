@@ -102,12 +102,14 @@ impl ActionSolver {
                 *l = (*l + c.dual_lr * gk).max(0.0);
             }
             self.project_host(&mut next);
+            // `f64::max` skips NaN, so a NaN action would look as if it had not moved.
+            let finite = next.iter().chain(&lam).all(|v| v.is_finite());
             let moved = next
                 .iter()
                 .zip(&a)
                 .map(|(x, y)| (x - y).abs())
                 .fold(0.0, f64::max);
-            if !moved.is_finite() {
+            if !finite || !moved.is_finite() {
                 return Err(Error::NonFinite {
                     step: taken as u64,
                     quantity: "action".into(),
@@ -119,6 +121,12 @@ impl ActionSolver {
             }
         }
         let (cost, constraints) = problem.evaluate(&a, &lam, &mut grad)?;
+        if !cost.is_finite() || constraints.iter().any(|g| !g.is_finite()) {
+            return Err(Error::NonFinite {
+                step: taken as u64,
+                quantity: "cost or constraint at the final action".into(),
+            });
+        }
         Ok(HostDecision {
             action: a,
             lambda: lam,

@@ -197,6 +197,19 @@ impl Dataset {
         A: AsRef<[f32]>,
         T: AsRef<[f32]>,
     {
+        // An empty slice is not "no columns" (rows of width 0 are): it would silently drop
+        // the block.
+        for (block, rows) in [("states", states.len()), ("actions", actions.len())] {
+            if rows != targets.len() {
+                return Err(Error::Shape {
+                    context: "Dataset::from_rows".into(),
+                    reason: format!(
+                        "{rows} rows of {block} for {} targets (a block without columns is rows of width 0)",
+                        targets.len()
+                    ),
+                });
+            }
+        }
         Dataset::new(
             Table::from_rows("s", states)?,
             Table::from_rows("a", actions)?,

@@ -233,6 +233,18 @@ impl PrimalDual {
         }
         problem.draw()?;
         let eval = problem.evaluate()?;
+        let names = problem.constraint_names();
+        if eval.constraints.len() != eps.len() || names.len() != eps.len() {
+            return Err(Error::Shape {
+                context: "StochasticProblem".into(),
+                reason: format!(
+                    "{} tolerances, {} constraint names and {} constraint values: one of each per constraint",
+                    eps.len(),
+                    names.len(),
+                    eval.constraints.len()
+                ),
+            });
+        }
         let objective = scalar(&eval.objective)?;
         if !objective.is_finite() {
             return Err(Error::NonFinite {
@@ -240,7 +252,6 @@ impl PrimalDual {
                 quantity: "objective".into(),
             });
         }
-        let names = problem.constraint_names();
         let mut loss = eval.objective.clone();
         let mut values = Vec::with_capacity(eps.len());
         let mut lagrangian = objective;
