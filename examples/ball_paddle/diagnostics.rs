@@ -253,7 +253,7 @@ pub fn module_errors(model: &dyn Module, data: &Dataset) -> Result<Vec<(f64, f64
 /// analytic models'.
 pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
     let data = &collected.data;
-    let with_spin = experiments::with_state_columns(data, &collected.spin)?;
+    let with_spin = with_state_columns(data, &collected.spin)?;
     // The same seed splits both the same way: the same rows are held out.
     let (train, held) = data.split(0.1, s.seed)?;
     let (train_spin, held_spin) = with_spin.split(0.1, s.seed)?;
@@ -313,4 +313,21 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
         });
     }
     Ok(SpinStudy { rows })
+}
+
+/// The data set with `extra` columns appended to its state (row by row).
+pub fn with_state_columns(data: &Dataset, extra: &Table) -> Result<Dataset> {
+    let state = data.table(Block::State);
+    let (a, b) = (state.dim(), extra.dim());
+    let mut values = Vec::with_capacity(data.len() * (a + b));
+    for i in 0..data.len() {
+        values.extend_from_slice(state.row(i));
+        values.extend_from_slice(extra.row(i));
+    }
+    let names = state.names().iter().chain(extra.names()).cloned().collect();
+    Dataset::new(
+        Table::new(names, values)?,
+        data.table(Block::Action).clone(),
+        data.table(Block::Target).clone(),
+    )
 }

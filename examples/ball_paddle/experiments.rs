@@ -4,7 +4,7 @@
 
 use crate::analytic::Analytic;
 use crate::controller::{ACTION_DIM, control_config};
-use crate::episodes::{Episode, Runner};
+use crate::episodes::Runner;
 use crate::sim::Physics;
 use crate::tasks::Task;
 use candle_core::{DType, Device, Module, Tensor};
@@ -275,23 +275,6 @@ impl Kind {
     }
 }
 
-/// The data set with `extra` columns appended to its state (row by row).
-pub fn with_state_columns(data: &Dataset, extra: &Table) -> Result<Dataset> {
-    let state = data.table(Block::State);
-    let (a, b) = (state.dim(), extra.dim());
-    let mut values = Vec::with_capacity(data.len() * (a + b));
-    for i in 0..data.len() {
-        values.extend_from_slice(state.row(i));
-        values.extend_from_slice(extra.row(i));
-    }
-    let names = state.names().iter().chain(extra.names()).cloned().collect();
-    Dataset::new(
-        Table::new(names, values)?,
-        data.table(Block::Action).clone(),
-        data.table(Block::Target).clone(),
-    )
-}
-
 /// A trained model.
 pub struct Trained {
     /// Its name in tables and files.
@@ -485,54 +468,5 @@ impl Trained {
             problem.accumulate(&model.forward(batch.input())?, &batch, &mut totals)?;
         }
         Ok(problem.finish(&totals).1)
-    }
-}
-
-/// One row of Table 1.
-#[derive(Clone, Debug)]
-pub struct Row {
-    /// Controller's model.
-    pub name: String,
-    /// Episodes run.
-    pub episodes: usize,
-    /// Failed episodes.
-    pub failures: usize,
-    /// Wilson 95 % interval of the failure rate, in %.
-    pub failure_ci: (f64, f64),
-    /// Mean landing error over the episodes that did not fail, m.
-    pub mean_error: f64,
-    /// Half-width of its 95 % interval.
-    pub error_ci: f64,
-    /// Standard deviation of the per-episode mean error.
-    pub error_sd: f64,
-}
-
-/// Summarises episodes as a table row.
-pub fn summarise(name: &str, episodes: &[Episode]) -> Row {
-    let n = episodes.len();
-    let failures = episodes.iter().filter(|e| e.failed).count();
-    let ok: Vec<f64> = episodes
-        .iter()
-        .filter(|e| !e.failed)
-        .map(Episode::mean_error)
-        .collect();
-    let k = ok.len().max(1) as f64;
-    let mean = ok.iter().sum::<f64>() / k;
-    let sd = (ok.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (k - 1.0).max(1.0)).sqrt();
-    // Wilson score interval for a proportion.
-    let (p, z, m) = (failures as f64 / n.max(1) as f64, 1.96f64, n.max(1) as f64);
-    let centre = (p + z * z / (2.0 * m)) / (1.0 + z * z / m);
-    let half = z * (p * (1.0 - p) / m + z * z / (4.0 * m * m)).sqrt() / (1.0 + z * z / m);
-    Row {
-        name: name.to_string(),
-        episodes: n,
-        failures,
-        failure_ci: (
-            100.0 * (centre - half).max(0.0),
-            100.0 * (centre + half).min(1.0),
-        ),
-        mean_error: mean,
-        error_ci: 1.96 * sd / k.sqrt(),
-        error_sd: sd,
     }
 }

@@ -12,7 +12,7 @@ use crate::analytic::Analytic;
 use crate::episodes::{Failure, Runner};
 use crate::experiments::{self, Kind, Reading, Settings};
 use crate::sim::Physics;
-use crate::table::Spread;
+use crate::table::{self, Spread};
 use crate::tasks::Task;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -199,7 +199,7 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
         let share: Vec<f64> = seeds.iter().map(|x| x.1.0).collect();
         let value: Vec<f64> = seeds.iter().map(|x| x.1.1).collect();
         for (eps, _) in seeds {
-            let row = experiments::summarise(&lever.name, eps);
+            let row = table::summarise(&lever.name, eps);
             fail.push(100.0 * row.failures as f64 / row.episodes.max(1) as f64);
             err.push(row.mean_error);
             for e in eps {

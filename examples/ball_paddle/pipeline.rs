@@ -3,11 +3,11 @@
 use crate::analytic::Analytic;
 use crate::diagnostics::{self, Roughness, SpinStudy};
 use crate::episodes::{Episode, Runner};
-use crate::experiments::{self, Kind, Reading, Row, Settings, Trained};
+use crate::experiments::{self, Kind, Reading, Settings, Trained};
 use crate::plots;
 use crate::sim::Physics;
 use crate::stats::{self, Paired};
-use crate::table::{self, Comparison, ModelRow, Outcomes};
+use crate::table::{self, Comparison, ModelRow, Outcomes, Row};
 use crate::tasks::Task;
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -15,37 +15,6 @@ use std::path::Path;
 use std::time::Instant;
 use suffice::Result;
 use suffice::io::write_atomic;
-
-/// How small the labels are: the row reading needs ‖f‖ < δ, the per-component one |f_j| < δ.
-fn labels_markdown(data: &suffice::data::Dataset) -> String {
-    let t = data.table(suffice::data::Block::Target);
-    let rows = (0..data.len()).map(|i| t.row(i));
-    let norms: Vec<f64> = rows
-        .clone()
-        .map(|r| r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt())
-        .collect();
-    let min = norms.iter().copied().fold(f64::INFINITY, f64::min);
-    let max = norms.iter().copied().fold(0.0, f64::max);
-    let mut s = format!(
-        "{} labels; ‖f‖ from {min:.2} to {max:.2} m/s; rows with ‖f‖ < 0.1: {}\n\n| component | \\|f_j\\| < 0.05 | \\|f_j\\| < 0.1 | \\|f_j\\| < 0.2 | smallest \\|f_j\\|, m/s |\n|---|---|---|---|---|\n",
-        data.len(),
-        norms.iter().filter(|&&n| n < 0.1).count()
-    );
-    for (j, name) in t.names().iter().enumerate() {
-        let a: Vec<f64> = rows.clone().map(|r| (r[j] as f64).abs()).collect();
-        let share =
-            |d: f64| 100.0 * a.iter().filter(|&&x| x < d).count() as f64 / a.len().max(1) as f64;
-        let _ = writeln!(
-            s,
-            "| {name} | {:.1} % | {:.1} % | {:.1} % | {:.4} |",
-            share(0.05),
-            share(0.1),
-            share(0.2),
-            a.iter().copied().fold(f64::INFINITY, f64::min)
-        );
-    }
-    s
-}
 
 /// How a constrained training went: does the constraint act?
 #[derive(Clone, Debug)]
@@ -157,30 +126,6 @@ fn stage(verbose: bool, started: &Instant, what: &str) {
     }
 }
 
-fn rows_csv(rows: &[ModelRow]) -> String {
-    let mut s = String::from(
-        "model,seeds,failure_pct_mean,failure_pct_sd,failure_pct_min,failure_pct_max,landing_error_mean,landing_error_sd,time_error_mean,time_error_sd\n",
-    );
-    for r in rows {
-        let f = |v: Option<table::Spread>| {
-            v.map_or(",".to_string(), |s| format!("{},{}", s.mean, s.sd))
-        };
-        let range = r
-            .failure
-            .map_or(",".to_string(), |s| format!("{},{}", s.range.0, s.range.1));
-        let failure = f(r.failure);
-        let _ = writeln!(
-            s,
-            "{},{},{failure},{range},{},{}",
-            r.name,
-            r.seeds,
-            f(r.landing_error),
-            f(r.time_error)
-        );
-    }
-    s
-}
-
 fn save_model(out: &Path, t: &Trained, file: &str) -> Result<()> {
     write_atomic(
         &out.join(format!("history_{file}.csv")),
@@ -241,7 +186,10 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ),
     );
 
-    write_atomic(&out.join("labels.md"), labels_markdown(&data).as_bytes())?;
+    write_atomic(
+        &out.join("labels.md"),
+        table::labels_markdown(&data).as_bytes(),
+    )?;
     let base = Analytic {
         alpha: physics.restitution,
         roll_error: s.roll_error,
@@ -318,7 +266,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
             ));
         }
     }
-    write_atomic(&out.join("table1.csv"), rows_csv(&table).as_bytes())?;
+    write_atomic(&out.join("table1.csv"), table::rows_csv(&table).as_bytes())?;
     let mut md = table::rows_markdown(&table);
     md.push('\n');
     md.push_str(&table::comparisons_markdown(&comparisons));
@@ -522,7 +470,7 @@ fn sweep(
         let mut per_seed = Vec::new();
         let mut per_task: Vec<Vec<f64>> = vec![Vec::new(); sweep_tasks.len()];
         for eps in runs.by_ref().take(s.seeds) {
-            per_seed.push(experiments::summarise("residual", &eps).mean_error);
+            per_seed.push(table::summarise("residual", &eps).mean_error);
             for (k, e) in eps.iter().enumerate() {
                 if !e.failed {
                     per_task[k].push(e.mean_error());
@@ -538,8 +486,8 @@ fn sweep(
             .collect();
         points.push(SweepPoint {
             roll_error: err,
-            analytic: experiments::summarise("analytic", &analytic_eps),
-            residual: experiments::summarise("residual", &pooled),
+            analytic: table::summarise("analytic", &analytic_eps),
+            residual: table::summarise("residual", &pooled),
             residual_per_seed: per_seed,
             gap: stats::paired(&gaps, s.seed ^ err.to_bits()),
         });

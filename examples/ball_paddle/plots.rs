@@ -1,7 +1,7 @@
 //! The paper's figures, as PNG and SVG (plotters, with a bundled font).
 
 use crate::episodes::Episode;
-use crate::experiments::Row;
+use crate::table::Row;
 use crate::tasks::Task;
 use plotters::coord::Shift;
 use plotters::prelude::*;

@@ -355,3 +355,105 @@ pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> String {
     }
     s
 }
+
+/// Table 1 as CSV.
+pub fn rows_csv(rows: &[ModelRow]) -> String {
+    let mut s = String::from(
+        "model,seeds,failure_pct_mean,failure_pct_sd,failure_pct_min,failure_pct_max,landing_error_mean,landing_error_sd,time_error_mean,time_error_sd\n",
+    );
+    for r in rows {
+        let f = |v: Option<Spread>| v.map_or(",".to_string(), |s| format!("{},{}", s.mean, s.sd));
+        let range = r
+            .failure
+            .map_or(",".to_string(), |s| format!("{},{}", s.range.0, s.range.1));
+        let failure = f(r.failure);
+        let _ = writeln!(
+            s,
+            "{},{},{failure},{range},{},{}",
+            r.name,
+            r.seeds,
+            f(r.landing_error),
+            f(r.time_error)
+        );
+    }
+    s
+}
+
+/// How small the labels are: the row reading needs ‖f‖ < δ, the per-component one |f_j| < δ.
+pub fn labels_markdown(data: &suffice::data::Dataset) -> String {
+    let t = data.table(suffice::data::Block::Target);
+    let rows = (0..data.len()).map(|i| t.row(i));
+    let norms: Vec<f64> = rows
+        .clone()
+        .map(|r| r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt())
+        .collect();
+    let min = norms.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = norms.iter().copied().fold(0.0, f64::max);
+    let mut s = format!(
+        "{} labels; ‖f‖ from {min:.2} to {max:.2} m/s; rows with ‖f‖ < 0.1: {}\n\n| component | \\|f_j\\| < 0.05 | \\|f_j\\| < 0.1 | \\|f_j\\| < 0.2 | smallest \\|f_j\\|, m/s |\n|---|---|---|---|---|\n",
+        data.len(),
+        norms.iter().filter(|&&n| n < 0.1).count()
+    );
+    for (j, name) in t.names().iter().enumerate() {
+        let a: Vec<f64> = rows.clone().map(|r| (r[j] as f64).abs()).collect();
+        let share =
+            |d: f64| 100.0 * a.iter().filter(|&&x| x < d).count() as f64 / a.len().max(1) as f64;
+        let _ = writeln!(
+            s,
+            "| {name} | {:.1} % | {:.1} % | {:.1} % | {:.4} |",
+            share(0.05),
+            share(0.1),
+            share(0.2),
+            a.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+    }
+    s
+}
+
+/// Episodes pooled into one row (over seeds, for Fig. 5 and the levers).
+#[derive(Clone, Debug)]
+pub struct Row {
+    /// Controller's model.
+    pub name: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Failed episodes.
+    pub failures: usize,
+    /// Wilson 95 % interval of the failure rate, in %.
+    pub failure_ci: (f64, f64),
+    /// Mean landing error over the episodes that did not fail, m.
+    pub mean_error: f64,
+    /// Half-width of its 95 % interval.
+    pub error_ci: f64,
+    /// Standard deviation of the per-episode mean error.
+    pub error_sd: f64,
+}
+
+/// Summarises episodes as a table row.
+pub fn summarise(name: &str, episodes: &[Episode]) -> Row {
+    let n = episodes.len();
+    let failures = episodes.iter().filter(|e| e.failed).count();
+    let ok: Vec<f64> = episodes
+        .iter()
+        .filter(|e| !e.failed)
+        .map(Episode::mean_error)
+        .collect();
+    // No episode kept: no mean error to report (NaN, shown as "—" in tables).
+    let mean = stats::mean(&ok).unwrap_or(f64::NAN);
+    let sd = if ok.is_empty() {
+        f64::NAN
+    } else {
+        stats::sd(&ok)
+    };
+    let k = ok.len().max(1) as f64;
+    let (lo, hi) = stats::wilson(failures, n);
+    Row {
+        name: name.to_string(),
+        episodes: n,
+        failures,
+        failure_ci: (100.0 * lo, 100.0 * hi),
+        mean_error: mean,
+        error_ci: 1.96 * sd / k.sqrt(),
+        error_sd: sd,
+    }
+}
