@@ -450,6 +450,22 @@ impl Trained {
         })
     }
 
+    /// How much the first constraint acted: the share of steps that ended with λ > 0,
+    /// and the final λ.
+    pub fn lambda_activity(&self) -> (f64, f64) {
+        let lambdas: Vec<f64> = self
+            .history
+            .records
+            .iter()
+            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
+            .collect();
+        let active = lambdas.iter().filter(|&&l| l > 0.0).count();
+        (
+            active as f64 / lambdas.len().max(1) as f64,
+            lambdas.last().copied().unwrap_or(0.0),
+        )
+    }
+
     /// `(|f_j|, |φ_j − f_j|)` per sample and component of `data`, row-major.
     pub fn component_errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
         crate::diagnostics::module_errors(self.frozen()?.as_ref(), data)

@@ -179,19 +179,12 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
             &settings,
             experiments::training_seed(s, r),
         )?;
-        let lambdas: Vec<f64> = t
-            .history
-            .records
-            .iter()
-            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
-            .collect();
-        let active = lambdas.iter().filter(|&&l| l > 0.0).count() as f64;
         let value = t
             .constraint_values(&problem, set)?
             .first()
             .copied()
             .unwrap_or(f64::NAN);
-        let activity = (active / lambdas.len().max(1) as f64, value);
+        let activity = (t.lambda_activity().0, value);
         Ok((runner.run(t.frozen()?.as_ref(), &tasks)?, activity))
     })?;
     for (lever, seeds) in all.iter().zip(runs.chunks(SEEDS)) {

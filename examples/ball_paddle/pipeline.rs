@@ -400,16 +400,9 @@ fn acting_of(
         value: Vec::new(),
     };
     for t in seeds {
-        let lambdas: Vec<f64> = t
-            .history
-            .records
-            .iter()
-            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
-            .collect();
-        let active = lambdas.iter().filter(|&&l| l > 0.0).count();
-        a.active_share
-            .push(active as f64 / lambdas.len().max(1) as f64);
-        a.final_lambda.push(lambdas.last().copied().unwrap_or(0.0));
+        let (share, last) = t.lambda_activity();
+        a.active_share.push(share);
+        a.final_lambda.push(last);
         a.value.push(
             t.constraint_values(&reading.problem(s), data)?
                 .first()
