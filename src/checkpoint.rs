@@ -1,180 +1,461 @@
 //! Checkpoints: the model's weights and the whole solver state in one safetensors file,
 //! written atomically, so that a run can stop and resume exactly.
 //!
-//! The file holds every model variable under its `VarMap` name, Adam's moments under
-//! `__adam.m.<name>` and `__adam.v.<name>`, and in the header (key `suffice`) the step
-//! counter, `λ`, the dual rule's state, the optimiser's step count and the batch sampler
-//! (its permutation, position and RNG state), as TOML.
+//! Tensors: every model variable under its `VarMap` name, Adam's moments under
+//! `__adam.m.<name>` and `__adam.v.<name>`, the sampler's permutation as `__sampler.order`
+//! (`i64`) and the per-sample multipliers as `__pointwise.<k>` (`f64`): nothing that grows
+//! with the data lives in the header, which safetensors caps at 100 MB. The header (key
+//! `suffice`, TOML) holds the format and version, the step counter, `λ`, the dual rule's
+//! state, the optimiser's step count, the sampler's position and generator, and a
+//! [`Fingerprint`] of the run; its first line, `# crc32 …`, is a checksum of the rest and
+//! of every tensor (one key, so equal runs write equal bytes).
+//!
+//! Loading checks everything before it changes anything: the checksum, the format, the
+//! fingerprint against the run that reads it, every variable's name, shape and values,
+//! and every solver field. A damaged or foreign file is an [`Error::Checkpoint`] that
+//! says what is wrong.
 
-use crate::data::Sampler;
+use crate::data::{Sampler, SamplerState};
 use crate::error::{Error, Result};
 use crate::solver::{PrimalDual, StochasticProblem};
-use candle_core::{Device, Tensor};
+use candle_core::safetensors::Load;
+use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
+use safetensors::View;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-/// The solver's state as stored in the header.
+/// The `format` a checkpoint header names.
+pub const FORMAT: &str = "suffice-checkpoint";
+/// The layout this build writes and reads.
+pub const VERSION: u32 = 2;
+
+const STATE_KEY: &str = "suffice";
+/// The header text's first line; the checksum of the rest and of the tensors follows.
+const CRC_LINE: &str = "# crc32 ";
+const ORDER: &str = "__sampler.order";
+
+/// What a checkpoint belongs to: named descriptions (model architecture, problem, data
+/// columns, …) written with it and compared when it is read back, so that a checkpoint is
+/// never loaded into a run it was not made by.
+///
+/// A reader checks the keys *it* sets: `suffice eval` compares the model and the columns,
+/// a resumed run everything.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fingerprint(BTreeMap<String, String>);
+
+impl Fingerprint {
+    /// An empty fingerprint (only the variables' names and shapes are then checked).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds (or replaces) an entry.
+    pub fn with(mut self, key: impl Into<String>, value: impl Into<String>) -> Self {
+        self.0.insert(key.into(), value.into());
+        self
+    }
+
+    /// An entry.
+    pub fn get(&self, key: &str) -> Option<&str> {
+        self.0.get(key).map(String::as_str)
+    }
+
+    /// The entries of `self` that `stored` lacks or holds otherwise, described.
+    pub fn differences(&self, stored: &Fingerprint) -> Vec<String> {
+        self.0
+            .iter()
+            .filter_map(|(k, here)| match stored.0.get(k) {
+                Some(there) if there == here => None,
+                Some(there) => Some(format!(
+                    "`{k}` is `{}` here, `{}` in the checkpoint",
+                    crate::io::quote(here),
+                    crate::io::quote(there)
+                )),
+                None => Some(format!("the checkpoint records no `{k}`")),
+            })
+            .collect()
+    }
+}
+
+/// The header's solver state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SolverState {
-    /// Steps taken.
-    pub step: u64,
-    /// Multipliers.
-    pub lambda: Vec<f64>,
-    /// The dual rule's internal state.
-    pub rule: Vec<f64>,
-    /// The primal optimiser's step count.
-    pub optimizer_steps: u64,
-    /// The batch sampler, when there is one.
-    pub sampler: Option<Sampler>,
-    /// Per-sample multipliers of the pointwise constraints.
-    #[serde(default)]
-    pub pointwise: Vec<Vec<f64>>,
+struct Header {
+    format: String,
+    version: u32,
+    step: u64,
+    lambda: Vec<f64>,
+    rule: Vec<f64>,
+    optimizer_steps: u64,
+    sampler: Option<SamplerState>,
+    pointwise: usize,
+    fingerprint: Fingerprint,
 }
 
-fn names_by_id(varmap: &VarMap) -> Result<HashMap<candle_core::TensorId, String>> {
-    let data = varmap
-        .data()
-        .lock()
-        .map_err(|_| Error::invalid("varmap", "the VarMap's lock is poisoned"))?;
-    Ok(data
-        .iter()
-        .map(|(k, v)| (v.as_tensor().id(), k.clone()))
-        .collect())
+fn lock_err() -> Error {
+    Error::invalid("varmap", "the VarMap's lock is poisoned")
 }
 
-/// Writes model and solver state to `path` (atomically).
+fn variables(varmap: &VarMap) -> Result<Vec<(String, candle_core::Var)>> {
+    let data = varmap.data().lock().map_err(|_| lock_err())?;
+    let mut vars: Vec<_> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(vars)
+}
+
+/// The first non-finite entry of a float tensor, as its flat index.
+pub(crate) fn first_non_finite(t: &Tensor) -> Result<Option<usize>> {
+    Ok(match t.dtype() {
+        DType::F64 => t
+            .flatten_all()?
+            .to_vec1::<f64>()?
+            .iter()
+            .position(|v| !v.is_finite()),
+        DType::F32 | DType::F16 | DType::BF16 => t
+            .flatten_all()?
+            .to_dtype(DType::F32)?
+            .to_vec1::<f32>()?
+            .iter()
+            .position(|v| !v.is_finite()),
+        _ => None,
+    })
+}
+
+/// The checksum of a header text and tensors (sorted by name): names, dtypes, shapes and
+/// bytes all count.
+fn checksum<'a, V: View + 'a>(text: &str, tensors: impl Iterator<Item = (&'a str, V)>) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(text.as_bytes());
+    for (name, t) in tensors {
+        h.update(name.as_bytes());
+        h.update(format!("{:?}{:?}", t.dtype(), t.shape()).as_bytes());
+        h.update(&t.data());
+    }
+    h.finalize()
+}
+
+/// Writes model and solver state to `path` (atomically). A non-finite weight is an
+/// error, and the file already at `path` is kept.
 pub fn save(
     path: &Path,
     varmap: &VarMap,
     solver: &PrimalDual,
     sampler: Option<&Sampler>,
+    fingerprint: &Fingerprint,
 ) -> Result<()> {
-    let mut tensors: Vec<(String, Tensor)> = {
-        let data = varmap
-            .data()
-            .lock()
-            .map_err(|_| Error::invalid("varmap", "the VarMap's lock is poisoned"))?;
-        data.iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect()
-    };
-    let ids = names_by_id(varmap)?;
+    let vars = variables(varmap)?;
+    let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
+    for (name, var) in &vars {
+        if let Some(i) = first_non_finite(var.as_tensor())? {
+            return Err(Error::NonFinite {
+                step: solver.steps(),
+                quantity: format!("weight `{name}` (entry {i}); the checkpoint was not written"),
+            });
+        }
+        tensors.insert(name.clone(), var.as_tensor().clone());
+    }
     let mut optimizer_steps = 0;
     if let Some(opt) = solver.optimizer() {
         optimizer_steps = opt.steps();
         for (var, (m, v)) in opt.vars().iter().zip(opt.moments()) {
-            let name = ids.get(&var.as_tensor().id()).ok_or_else(|| {
-                Error::invalid(
-                    "varmap",
-                    "the solver trains a variable that is not in this VarMap",
-                )
-            })?;
-            tensors.push((format!("__adam.m.{name}"), m.clone()));
-            tensors.push((format!("__adam.v.{name}"), v.clone()));
+            let (name, _) = vars
+                .iter()
+                .find(|(_, w)| w.as_tensor().id() == var.as_tensor().id())
+                .ok_or_else(|| {
+                    Error::invalid(
+                        "varmap",
+                        "the solver trains a variable that is not in this VarMap",
+                    )
+                })?;
+            tensors.insert(format!("__adam.m.{name}"), m.clone());
+            tensors.insert(format!("__adam.v.{name}"), v.clone());
         }
     }
-    let state = SolverState {
+    let sampler_state = sampler.map(|s| {
+        let (state, order) = s.to_parts();
+        let order: Vec<i64> = order.iter().map(|&i| i as i64).collect();
+        (state, order)
+    });
+    if let Some((_, order)) = &sampler_state {
+        tensors.insert(
+            ORDER.into(),
+            Tensor::from_slice(order, order.len(), &Device::Cpu)?,
+        );
+    }
+    let pointwise = solver.pointwise_multipliers();
+    for (k, mu) in pointwise.iter().enumerate() {
+        tensors.insert(
+            format!("__pointwise.{k}"),
+            Tensor::from_slice(mu, mu.len(), &Device::Cpu)?,
+        );
+    }
+    let header = Header {
+        format: FORMAT.into(),
+        version: VERSION,
         step: solver.steps(),
         lambda: solver.lambda().to_vec(),
         rule: solver.rule().state(),
         optimizer_steps,
-        sampler: sampler.cloned(),
-        pointwise: solver.pointwise_multipliers().to_vec(),
+        sampler: sampler_state.map(|(s, _)| s),
+        pointwise: pointwise.len(),
+        fingerprint: fingerprint.clone(),
     };
-    let header =
-        toml::to_string(&state).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
-    let meta = HashMap::from([("suffice".to_string(), header)]);
+    let text = toml::to_string(&header).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
+    let crc = checksum(&text, tensors.iter().map(|(k, t)| (k.as_str(), t)));
+    let meta = HashMap::from([(
+        STATE_KEY.to_string(),
+        format!("{CRC_LINE}{crc:08x}\n{text}"),
+    )]);
     let bytes =
         safetensors::tensor::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
             .map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
     crate::io::write_atomic(path, &bytes)
 }
 
-/// Sets every variable of `varmap` from `tensors` (read from `path`).
-fn set_weights(tensors: &HashMap<String, Tensor>, varmap: &VarMap, path: &Path) -> Result<()> {
-    let data = varmap
-        .data()
-        .lock()
-        .map_err(|_| Error::invalid("varmap", "the VarMap's lock is poisoned"))?;
-    for (name, var) in data.iter() {
-        let t = tensors.get(name).ok_or_else(|| Error::Data {
-            origin: path.display().to_string(),
-            row: 0,
-            column: "<checkpoint>".into(),
-            reason: format!("no tensor for variable `{name}`"),
-        })?;
-        var.set(&t.to_device(var.device())?)?;
+/// A checkpoint read and checked: its header and its tensors.
+struct Loaded {
+    header: Header,
+    tensors: HashMap<String, Tensor>,
+}
+
+fn read(path: &Path, expected: &Fingerprint) -> Result<Loaded> {
+    let bad = |reason: String| Error::Checkpoint {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let bytes = crate::io::read_bytes(path, u64::MAX)?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let full = meta
+        .get(STATE_KEY)
+        .ok_or_else(|| bad("not a suffice checkpoint (no solver state in its header)".into()))?;
+    let (stored, text) = full
+        .strip_prefix(CRC_LINE)
+        .and_then(|rest| rest.split_once('\n'))
+        .ok_or_else(|| bad("no content checksum (written by an older suffice?)".into()))?;
+    let mut views = st.tensors();
+    views.sort_by(|a, b| a.0.cmp(&b.0));
+    let crc = checksum(text, views.iter().map(|(k, v)| (k.as_str(), v)));
+    if stored != format!("{crc:08x}") {
+        return Err(bad(format!(
+            "damaged: its content checksum is {crc:08x}, the header says {}",
+            crate::io::quote(stored)
+        )));
+    }
+    let header: Header = toml::from_str(text).map_err(|e| {
+        bad(format!(
+            "its header is not this format ({}): written by another version of suffice?",
+            crate::io::quote(e.message())
+        ))
+    })?;
+    if header.format != FORMAT || header.version != VERSION {
+        return Err(bad(format!(
+            "format `{}` version {}; this build reads `{FORMAT}` version {VERSION}",
+            crate::io::quote(&header.format),
+            header.version
+        )));
+    }
+    let diff = expected.differences(&header.fingerprint);
+    if !diff.is_empty() {
+        return Err(bad(format!(
+            "it belongs to another run: {}",
+            diff.join("; ")
+        )));
+    }
+    let tensors = views
+        .iter()
+        .map(|(k, v)| Ok((k.clone(), v.load(&Device::Cpu)?)))
+        .collect::<Result<HashMap<_, _>>>()?;
+    Ok(Loaded { header, tensors })
+}
+
+/// Sets every variable of `varmap` from the checkpoint, after checking that the file
+/// holds exactly these variables, with these shapes and finite values.
+fn set_weights(loaded: &Loaded, varmap: &VarMap, path: &Path) -> Result<()> {
+    let bad = |reason: String| Error::Checkpoint {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let vars = variables(varmap)?;
+    let mut checked = Vec::with_capacity(vars.len());
+    for (name, var) in &vars {
+        let t = loaded
+            .tensors
+            .get(name)
+            .ok_or_else(|| bad(format!("no weights for the model's variable `{name}`")))?;
+        if t.dims() != var.dims() {
+            return Err(bad(format!(
+                "variable `{name}` is {:?} in the checkpoint, {:?} in this model",
+                t.dims(),
+                var.dims()
+            )));
+        }
+        if let Some(i) = first_non_finite(t)? {
+            return Err(bad(format!(
+                "variable `{name}` holds a non-finite value (entry {i})"
+            )));
+        }
+        checked.push((var, t.to_dtype(var.dtype())?.to_device(var.device())?));
+    }
+    if let Some(extra) = loaded
+        .tensors
+        .keys()
+        .find(|k| !k.starts_with("__") && !vars.iter().any(|(n, _)| n == *k))
+    {
+        return Err(bad(format!(
+            "it holds weights `{extra}` that this model lacks (another architecture?)"
+        )));
+    }
+    for (var, t) in checked {
+        var.set(&t)?;
     }
     Ok(())
 }
 
-/// Reads only the model weights of a checkpoint into `varmap` (build the model first).
-pub fn load_weights(path: &Path, varmap: &VarMap) -> Result<()> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    set_weights(
-        &candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?,
-        varmap,
-        path,
-    )
+/// Reads only the model weights of a checkpoint into `varmap` (build the model first),
+/// checking the entries of `expected` against the checkpoint's fingerprint.
+pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Result<()> {
+    set_weights(&read(path, expected)?, varmap, path)
 }
 
 /// Reads a checkpoint: sets every variable of `varmap` (build the model first), restores
-/// the solver (initialised on the same problem) and returns the stored sampler.
-pub fn load(path: &Path, varmap: &VarMap, solver: &mut PrimalDual) -> Result<Option<Sampler>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let bad = |m: String| Error::Data {
-        origin: path.display().to_string(),
-        row: 0,
-        column: "<checkpoint>".into(),
-        reason: m,
+/// the solver (initialised on the same problem) and returns the stored sampler. Nothing
+/// is changed unless the whole file checks out.
+pub fn load(
+    path: &Path,
+    varmap: &VarMap,
+    solver: &mut PrimalDual,
+    expected: &Fingerprint,
+) -> Result<Option<Sampler>> {
+    let bad = |reason: String| Error::Checkpoint {
+        path: path.to_path_buf(),
+        reason,
     };
-    let (_, header) =
-        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-    let text = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("suffice"))
-        .ok_or_else(|| bad("no solver state in the header".into()))?;
-    let state: SolverState = toml::from_str(text).map_err(|e| bad(e.to_string()))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
-    set_weights(&tensors, varmap, path)?;
-    let ids = names_by_id(varmap)?;
-    if let Some(opt) = solver.optimizer_mut() {
-        if !opt.moments().is_empty() {
-            let moments = opt
-                .vars()
-                .iter()
-                .map(|var| {
-                    let name = ids
-                        .get(&var.as_tensor().id())
-                        .ok_or_else(|| bad("unknown variable".into()))?;
-                    let get = |k: String| {
-                        tensors
-                            .get(&k)
-                            .cloned()
-                            .ok_or_else(|| bad(format!("no tensor `{k}`")))
-                    };
-                    Ok((
-                        get(format!("__adam.m.{name}"))?,
-                        get(format!("__adam.v.{name}"))?,
-                    ))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            opt.restore(moments, state.optimizer_steps)?;
-        }
-    } else if state.step > 0 {
+    let loaded = read(path, expected)?;
+    let h = &loaded.header;
+    let Some(opt) = solver.optimizer() else {
         return Err(Error::invalid(
             "solver",
             "initialise the solver on its problem before loading a checkpoint",
         ));
+    };
+    let m = solver.lambda().len();
+    if h.lambda.len() != m {
+        return Err(bad(format!(
+            "{} multipliers for a problem with {m} constraints",
+            h.lambda.len()
+        )));
     }
-    solver.set_lambda(state.lambda)?;
-    solver.set_pointwise_multipliers(state.pointwise)?;
-    solver.rule_mut().set_state(&state.rule)?;
-    solver.set_steps(state.step);
-    Ok(state.sampler)
+    if let Some((i, l)) = h
+        .lambda
+        .iter()
+        .enumerate()
+        .find(|(_, l)| !(l.is_finite() && **l >= 0.0))
+    {
+        return Err(bad(format!("lambda[{i}] = {l}, not finite and ≥ 0")));
+    }
+    if !(h.rule.is_empty() || h.rule.len() == m) || h.rule.iter().any(|v| !v.is_finite()) {
+        return Err(bad(format!(
+            "the dual rule's state {:?} is not {m} finite values",
+            h.rule
+        )));
+    }
+    if h.optimizer_steps > h.step {
+        return Err(bad(format!(
+            "{} optimiser steps in {} solver steps",
+            h.optimizer_steps, h.step
+        )));
+    }
+    let mut moments = Vec::with_capacity(opt.vars().len());
+    if !opt.moments().is_empty() {
+        let vars = variables(varmap)?;
+        for var in opt.vars() {
+            let (name, _) = vars
+                .iter()
+                .find(|(_, w)| w.as_tensor().id() == var.as_tensor().id())
+                .ok_or_else(|| {
+                    Error::invalid(
+                        "varmap",
+                        "the solver trains a variable that is not in this VarMap",
+                    )
+                })?;
+            let get = |k: String| -> Result<Tensor> {
+                let t = loaded
+                    .tensors
+                    .get(&k)
+                    .ok_or_else(|| bad(format!("no optimiser state `{k}`")))?;
+                if t.dims() != var.dims() || first_non_finite(t)?.is_some() {
+                    return Err(bad(format!(
+                        "optimiser state `{k}` is not {:?} finite values",
+                        var.dims()
+                    )));
+                }
+                Ok(t.to_dtype(var.dtype())?.to_device(var.device())?)
+            };
+            moments.push((
+                get(format!("__adam.m.{name}"))?,
+                get(format!("__adam.v.{name}"))?,
+            ));
+        }
+    }
+    let sizes: Vec<usize> = solver
+        .pointwise_multipliers()
+        .iter()
+        .map(Vec::len)
+        .collect();
+    if h.pointwise != sizes.len() {
+        return Err(bad(format!(
+            "{} pointwise constraints for a problem with {}",
+            h.pointwise,
+            sizes.len()
+        )));
+    }
+    let mut mu = Vec::with_capacity(sizes.len());
+    for (k, &n) in sizes.iter().enumerate() {
+        let name = format!("__pointwise.{k}");
+        let values = loaded
+            .tensors
+            .get(&name)
+            .ok_or_else(|| bad(format!("no tensor `{name}`")))?
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        if values.len() != n || values.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(bad(format!("`{name}` is not {n} finite values ≥ 0")));
+        }
+        mu.push(values);
+    }
+    let sampler = match &h.sampler {
+        None => None,
+        Some(state) => {
+            let order = loaded
+                .tensors
+                .get(ORDER)
+                .ok_or_else(|| bad(format!("no tensor `{ORDER}`")))?
+                .to_dtype(DType::I64)?
+                .to_vec1::<i64>()?
+                .into_iter()
+                .map(|i| usize::try_from(i).unwrap_or(usize::MAX))
+                .collect();
+            Some(Sampler::from_parts(state.clone(), order).map_err(|e| bad(e.to_string()))?)
+        }
+    };
+    // Everything checked: now change the model and the solver.
+    set_weights(&loaded, varmap, path)?;
+    if let Some(opt) = solver.optimizer_mut()
+        && !moments.is_empty()
+    {
+        opt.restore(moments, h.optimizer_steps)?;
+    }
+    solver.set_lambda(h.lambda.clone())?;
+    solver.set_pointwise_multipliers(mu)?;
+    solver.rule_mut().set_state(&h.rule)?;
+    solver.set_steps(h.step);
+    Ok(sampler)
 }
 
 /// Resumes a run: initialises `solver` on `problem`, loads the checkpoint into `varmap`
@@ -185,9 +466,10 @@ pub fn resume<P: StochasticProblem + ?Sized>(
     varmap: &VarMap,
     solver: &mut PrimalDual,
     problem: &mut P,
+    expected: &Fingerprint,
 ) -> Result<()> {
     solver.init(&*problem)?;
-    if let Some(sampler) = load(path, varmap, solver)? {
+    if let Some(sampler) = load(path, varmap, solver, expected)? {
         problem.restore_sampler(sampler)?;
     }
     Ok(())

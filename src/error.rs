@@ -68,6 +68,15 @@ pub enum Error {
         message: String,
     },
 
+    /// A checkpoint is damaged, foreign, or belongs to another run.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// What is wrong with it, or what differs from the run that reads it.
+        reason: String,
+    },
+
     /// Training produced a NaN or an infinity.
     #[error("non-finite {quantity} at step {step}")]
     NonFinite {

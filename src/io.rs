@@ -1,11 +1,40 @@
-//! File helpers: every output is written whole or not at all.
+//! File helpers: every output is written whole or not at all, through files nobody else
+//! can plant; inputs are regular files read with bounds; a run folder is locked while a
+//! run writes to it.
 
 use crate::error::{Error, Result};
-use std::io::Write;
-use std::path::Path;
+use std::fs::{File, OpenOptions};
+use std::io::{ErrorKind, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// The most characters of a file's content an error message quotes.
+pub const QUOTE_CHARS: usize = 48;
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Creates a fresh temporary file beside `path`, exclusively: `create_new` fails on any
+/// existing entry, a planted symbolic link included, so it never writes through one.
+fn create_temp(dir: &Path, name: &str) -> std::io::Result<(PathBuf, File)> {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let mut last = None;
+    for _ in 0..1000 {
+        let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let tmp = dir.join(format!(".{name}.{}.{n}.{nanos:09}.tmp", std::process::id()));
+        match OpenOptions::new().write(true).create_new(true).open(&tmp) {
+            Ok(f) => return Ok((tmp, f)),
+            Err(e) if e.kind() == ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| ErrorKind::AlreadyExists.into()))
+}
 
 /// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so
-/// a reader (or a crash) never sees a half-written file.
+/// a reader (or a crash) never sees a half-written file. A link at `path` itself is
+/// replaced, not followed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
@@ -15,15 +44,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| Error::invalid("path", format!("{} names no file", path.display())))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    let (tmp, mut f) = create_temp(dir, &name.to_string_lossy()).map_err(|e| Error::io(dir, e))?;
     let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
+        drop(f);
         std::fs::rename(&tmp, path)
     })();
     result.map_err(|e| {
@@ -32,7 +57,137 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
-/// Reads a whole file as text, naming the file on failure.
+/// Opens `path` for reading if it is a regular file of at most `max_bytes` bytes (a FIFO
+/// would block, a device never ends, a folder is no input).
+pub fn open_regular(path: &Path, max_bytes: u64) -> Result<File> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let kind = |m: &std::fs::Metadata| {
+        let t = m.file_type();
+        if t.is_dir() {
+            "a folder"
+        } else {
+            "not a regular file (a FIFO, socket or device)"
+        }
+    };
+    if !meta.is_file() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(ErrorKind::InvalidInput, kind(&meta)),
+        ));
+    }
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // Checked again on the handle: the path may have been swapped in between.
+    let meta = file.metadata().map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(ErrorKind::InvalidInput, kind(&meta)),
+        ));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(
+                ErrorKind::InvalidInput,
+                format!(
+                    "{} bytes is more than the {} this input may have",
+                    meta.len(),
+                    max_bytes
+                ),
+            ),
+        ));
+    }
+    Ok(file)
+}
+
+/// Reads a whole regular file of at most `max_bytes`, naming the file on failure.
+pub fn read_bytes(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
+    let mut file = open_regular(path, max_bytes)?;
+    let mut out = Vec::new();
+    std::io::Read::read_to_end(&mut file, &mut out).map_err(|e| Error::io(path, e))?;
+    Ok(out)
+}
+
+/// Reads a whole text file (a spec: at most 4 MiB), naming the file on failure.
 pub fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    let bytes = read_bytes(path, 4 << 20)?;
+    String::from_utf8(bytes).map_err(|e| {
+        Error::io(
+            path,
+            std::io::Error::new(
+                ErrorKind::InvalidData,
+                format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+            ),
+        )
+    })
+}
+
+/// `text` as an error may quote it: at most [`QUOTE_CHARS`] characters, control
+/// characters escaped, an ellipsis where it was cut.
+pub fn quote(text: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in text.chars().enumerate() {
+        if i == QUOTE_CHARS {
+            out.push('…');
+            break;
+        }
+        if c.is_control() || c == '\u{feff}' {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// A run's output folder, created, checked writable and locked for as long as this
+/// value lives, so two runs never write into one folder at once.
+#[derive(Debug)]
+pub struct RunFolder {
+    dir: PathBuf,
+    _lock: File,
+}
+
+impl RunFolder {
+    /// Creates `dir` if needed and takes its lock (the file `.lock` inside). Fails at once
+    /// when the folder cannot be written or another run holds it.
+    pub fn lock(dir: impl Into<PathBuf>) -> Result<Self> {
+        let dir = dir.into();
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let path = dir.join(".lock");
+        let lock = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match lock.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                return Err(Error::io(
+                    &dir,
+                    std::io::Error::new(
+                        ErrorKind::WouldBlock,
+                        "another run is writing to this folder (its `.lock` is held)",
+                    ),
+                ));
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(&path, e)),
+        }
+        // The lock file exists either way; prove that new files can be made too.
+        let (tmp, f) = create_temp(&dir, "probe").map_err(|e| Error::io(&dir, e))?;
+        drop(f);
+        std::fs::remove_file(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        Ok(RunFolder { dir, _lock: lock })
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// A file inside it.
+    pub fn join(&self, name: impl AsRef<Path>) -> PathBuf {
+        self.dir.join(name)
+    }
 }

@@ -35,6 +35,12 @@ impl Rng {
         }
     }
 
+    /// Whether the state is all zeros, the one state xoshiro never leaves (only a damaged
+    /// file can hold it).
+    pub fn is_degenerate(&self) -> bool {
+        self.s == [0; 4]
+    }
+
     /// An independent generator for a named sub-task, so that adding draws in one part of a
     /// pipeline does not shift the stream of another.
     pub fn fork(&mut self, stream: u64) -> Self {

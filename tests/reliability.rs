@@ -86,6 +86,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         &a.varmap,
         &a.solver,
         a.learning.sampler(),
+        &Default::default(),
     )
     .unwrap();
 
@@ -104,6 +105,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         &c.varmap,
         &mut c.solver,
         &mut c.learning,
+        &Default::default(),
     )
     .unwrap();
     assert_eq!(c.solver.steps(), 37);
@@ -117,6 +119,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         &c.varmap,
         &c.solver,
         c.learning.sampler(),
+        &Default::default(),
     )
     .unwrap();
 
@@ -224,6 +227,7 @@ fn non_finite_training_stops_with_its_step_and_keeps_the_last_checkpoint() {
         &fresh.varmap,
         &mut solver,
         &mut fresh.learning,
+        &Default::default(),
     )
     .unwrap();
     assert_eq!(solver.steps(), 5);

@@ -128,6 +128,21 @@ impl Batch {
     }
 }
 
+/// A [`Sampler`] without its permutation (a checkpoint stores that as a tensor).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SamplerState {
+    /// Samples it draws from.
+    pub n: usize,
+    /// Rows per batch.
+    pub batch_size: usize,
+    /// Position in the current permutation.
+    pub pos: usize,
+    /// Completed epochs.
+    pub epoch: u64,
+    /// The generator that draws the next permutation.
+    pub rng: Rng,
+}
+
 /// Draws shuffled mini-batches, a new permutation each epoch, from a seeded generator.
 ///
 /// The last batch of an epoch holds what is left over, so every sample is seen exactly
@@ -164,6 +179,61 @@ impl Sampler {
         };
         s.rng.shuffle(&mut s.order);
         Ok(s)
+    }
+
+    /// Its state and its current permutation, apart.
+    pub fn to_parts(&self) -> (SamplerState, &[usize]) {
+        let state = SamplerState {
+            n: self.n,
+            batch_size: self.batch_size,
+            pos: self.pos,
+            epoch: self.epoch,
+            rng: self.rng.clone(),
+        };
+        (state, &self.order)
+    }
+
+    /// A sampler from what [`Sampler::to_parts`] gave, every field checked: a damaged
+    /// checkpoint is an error here, never a panic or empty batches later.
+    pub fn from_parts(state: SamplerState, order: Vec<usize>) -> Result<Self> {
+        let bad = |reason: String| Err(Error::invalid("sampler", reason));
+        if state.n == 0 {
+            return bad("it draws from no samples".into());
+        }
+        if state.batch_size == 0 || state.batch_size > state.n {
+            return bad(format!(
+                "batch size {} for {} samples",
+                state.batch_size, state.n
+            ));
+        }
+        if order.len() != state.n {
+            return bad(format!(
+                "its order holds {} entries for {} samples",
+                order.len(),
+                state.n
+            ));
+        }
+        if state.pos > state.n {
+            return bad(format!("position {} past {} samples", state.pos, state.n));
+        }
+        if state.rng.is_degenerate() {
+            return bad("its generator's state is all zeros".into());
+        }
+        let mut seen = vec![false; state.n];
+        for (k, &i) in order.iter().enumerate() {
+            match seen.get_mut(i) {
+                Some(s) if !*s => *s = true,
+                _ => return bad(format!("its order is not a permutation (entry {k} is {i})")),
+            }
+        }
+        Ok(Sampler {
+            n: state.n,
+            batch_size: state.batch_size,
+            order,
+            pos: state.pos,
+            epoch: state.epoch,
+            rng: state.rng,
+        })
     }
 
     /// The indices of the next batch.

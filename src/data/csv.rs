@@ -6,6 +6,7 @@
 use super::{Block, Dataset, Table};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
+use std::io::Read;
 use std::path::Path;
 
 /// Which CSV columns form the state, the action and the target.
@@ -46,93 +47,115 @@ impl Columns {
     }
 }
 
+/// The longest line a data file may have: a file without line breaks (or a sparse file
+/// of zeros) is refused at this length instead of filling memory.
+const MAX_LINE: usize = 1 << 20;
+
+/// Why [`Guard`] stopped reading, at which line.
+#[derive(Debug)]
+struct Refused {
+    line: usize,
+    reason: &'static str,
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.reason)
+    }
+}
+
+impl std::error::Error for Refused {}
+
+/// A reader that refuses what is not line-based text (UTF-16, NUL bytes, endless lines)
+/// and keeps the offsets of the line breaks the parser has not passed yet, for row numbers
+/// that count blank lines (the `csv` crate's own line count skips them).
+struct Guard<R> {
+    inner: R,
+    line: usize,
+    since_break: usize,
+    start: bool,
+    offset: u64,
+    breaks: std::collections::VecDeque<u64>,
+    passed: usize,
+}
+
+impl<R> Guard<R> {
+    /// The 1-based line of the byte at `offset` (offsets asked for never decrease).
+    fn line_at(&mut self, offset: u64) -> usize {
+        while self.breaks.front().is_some_and(|&b| b < offset) {
+            self.breaks.pop_front();
+            self.passed += 1;
+        }
+        self.passed + 1
+    }
+}
+
+impl<R: Read> Read for Guard<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        let refuse = |line, reason| {
+            Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                Refused { line, reason },
+            ))
+        };
+        if self.start && n >= 2 {
+            self.start = false;
+            if buf[..2] == [0xFF, 0xFE] || buf[..2] == [0xFE, 0xFF] {
+                return refuse(1, "UTF-16 text: save the file as UTF-8");
+            }
+        }
+        for &b in &buf[..n] {
+            self.offset += 1;
+            match b {
+                0 => {
+                    return refuse(
+                        self.line,
+                        "a NUL byte: not a text file (UTF-16? save it as UTF-8)",
+                    );
+                }
+                b'\n' => {
+                    self.line += 1;
+                    self.since_break = 0;
+                    self.breaks.push_back(self.offset - 1);
+                }
+                _ => {
+                    self.since_break += 1;
+                    if self.since_break > MAX_LINE {
+                        return refuse(self.line, "a line longer than 1 MiB: not a CSV file");
+                    }
+                }
+            }
+        }
+        Ok(n)
+    }
+}
+
 impl Dataset {
     /// Reads a data set from a CSV file with a header row.
     ///
     /// A missing column, a row of the wrong width, a field that is not a number, or a
-    /// value that is not finite is an [`Error::Data`] naming the file, row and column.
+    /// value that is not finite is an [`Error::Data`] naming the file, row and column. A
+    /// UTF-8 byte-order mark, quoted fields and CRLF line ends are read as expected; a
+    /// path that is not a regular file, and a file that is not text, are refused.
     pub fn from_csv(path: impl AsRef<Path>, columns: &Columns) -> Result<Self> {
-        let path = path.as_ref();
-        let text = crate::io::read_text(path)?;
-        Self::parse_csv(&text, columns, &path.display().to_string())
+        Self::read_csv_file(path.as_ref(), columns, None)
+    }
+
+    /// The first `rows` rows of a CSV file (a dry run checks columns and widths on them).
+    pub fn from_csv_head(path: impl AsRef<Path>, columns: &Columns, rows: usize) -> Result<Self> {
+        Self::read_csv_file(path.as_ref(), columns, Some(rows))
+    }
+
+    fn read_csv_file(path: &Path, columns: &Columns, limit: Option<usize>) -> Result<Self> {
+        let file = crate::io::open_regular(path, u64::MAX)?;
+        let reader = std::io::BufReader::with_capacity(1 << 16, file);
+        read_csv(reader, columns, &path.display().to_string(), limit)
     }
 
     /// Parses CSV text; `origin` names it in errors.
     pub fn parse_csv(text: &str, columns: &Columns, origin: &str) -> Result<Self> {
-        let data_err = |row: usize, column: &str, reason: String| Error::Data {
-            origin: origin.to_string(),
-            row,
-            column: column.to_string(),
-            reason,
-        };
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty());
-        let (_, header) = lines
-            .next()
-            .ok_or_else(|| data_err(1, "<header>", "the file is empty".into()))?;
-        let header: Vec<&str> = header.split(',').map(str::trim).collect();
-        let mut picks: Vec<(Block, Vec<usize>)> = Vec::new();
-        for (block, names) in columns.blocks() {
-            let mut idx = Vec::with_capacity(names.len());
-            for name in names {
-                let found: Vec<usize> = (0..header.len()).filter(|&j| header[j] == name).collect();
-                match found.as_slice() {
-                    [j] => idx.push(*j),
-                    [] => {
-                        return Err(data_err(
-                            1,
-                            name,
-                            format!("no such column in the header ({})", header.join(", ")),
-                        ));
-                    }
-                    _ => {
-                        return Err(data_err(
-                            1,
-                            name,
-                            "the header names this column twice".into(),
-                        ));
-                    }
-                }
-            }
-            picks.push((block, idx));
-        }
-        let mut values: Vec<Vec<f32>> = vec![Vec::new(); 3];
-        for (line_no, line) in lines {
-            let row = line_no + 1;
-            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-            if fields.len() != header.len() {
-                return Err(data_err(
-                    row,
-                    "<row>",
-                    format!("expected {} fields, found {}", header.len(), fields.len()),
-                ));
-            }
-            for (k, (_, idx)) in picks.iter().enumerate() {
-                for &j in idx {
-                    let v: f32 = fields[j].parse().map_err(|_| {
-                        data_err(row, header[j], format!("`{}` is not a number", fields[j]))
-                    })?;
-                    if !v.is_finite() {
-                        return Err(data_err(row, header[j], format!("value {v} is not finite")));
-                    }
-                    values[k].push(v);
-                }
-            }
-        }
-        let mut tables = columns
-            .blocks()
-            .into_iter()
-            .zip(values)
-            .map(|((_, names), vals)| Table::new(names.clone(), vals));
-        let mut next = || {
-            tables
-                .next()
-                .unwrap_or_else(|| Table::new(Vec::new(), Vec::new()))
-        };
-        let (s, a, t) = (next()?, next()?, next()?);
-        Dataset::with_origin(s, a, t, origin.to_string())
+        read_csv(text.as_bytes(), columns, origin, None)
     }
 
     /// The data set as CSV text: state, action and target columns with their names.
@@ -170,6 +193,146 @@ impl Dataset {
     }
 }
 
+fn read_csv<R: Read>(
+    reader: R,
+    columns: &Columns,
+    origin: &str,
+    limit: Option<usize>,
+) -> Result<Dataset> {
+    let data_err = |row: usize, column: &str, reason: String| Error::Data {
+        origin: origin.to_string(),
+        row,
+        column: column.to_string(),
+        reason,
+    };
+    let from_csv = |e: ::csv::Error| {
+        let row = e.position().map_or(0, |p| p.line() as usize);
+        match e.into_kind() {
+            ::csv::ErrorKind::Io(io) => {
+                match io.get_ref().and_then(|r| r.downcast_ref::<Refused>()) {
+                    Some(r) => data_err(r.line, "<file>", r.reason.to_string()),
+                    None => Error::io(origin, io),
+                }
+            }
+            kind => data_err(row, "<file>", format!("{kind:?}")),
+        }
+    };
+    let guard = Guard {
+        inner: reader,
+        line: 1,
+        since_break: 0,
+        start: true,
+        offset: 0,
+        breaks: Default::default(),
+        passed: 0,
+    };
+    let mut rdr = ::csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(::csv::Trim::All)
+        .from_reader(guard);
+    let header: Vec<String> = rdr
+        .byte_headers()
+        .map_err(from_csv)?
+        .iter()
+        .map(|f| {
+            String::from_utf8_lossy(f)
+                .trim_start_matches('\u{feff}')
+                .to_string()
+        })
+        .collect();
+    if header.iter().all(String::is_empty) {
+        return Err(data_err(1, "<header>", "the file is empty".into()));
+    }
+    let shown = || {
+        let mut names: Vec<String> = header.iter().take(8).map(|h| crate::io::quote(h)).collect();
+        if header.len() > 8 {
+            names.push(format!("… {} more", header.len() - 8));
+        }
+        names.join(", ")
+    };
+    let mut picks: Vec<Vec<usize>> = Vec::new();
+    for (_, names) in columns.blocks() {
+        let mut idx = Vec::with_capacity(names.len());
+        for name in names {
+            let found: Vec<usize> = (0..header.len()).filter(|&j| header[j] == *name).collect();
+            match found.as_slice() {
+                [j] => idx.push(*j),
+                [] => {
+                    return Err(data_err(
+                        1,
+                        name,
+                        format!("no such column in the header ({})", shown()),
+                    ));
+                }
+                _ => {
+                    return Err(data_err(
+                        1,
+                        name,
+                        "the header names this column twice".into(),
+                    ));
+                }
+            }
+        }
+        picks.push(idx);
+    }
+    let mut values: Vec<Vec<f32>> = vec![Vec::new(); 3];
+    let mut record = ::csv::ByteRecord::new();
+    let mut rows = 0;
+    while limit.is_none_or(|l| rows < l) && rdr.read_byte_record(&mut record).map_err(from_csv)? {
+        // The line of the record's last byte: its start may lie before skipped blank lines.
+        let end = rdr.position().byte().saturating_sub(1);
+        let row = rdr.get_mut().line_at(end);
+        if record.iter().all(<[u8]>::is_empty) {
+            continue;
+        }
+        if record.len() != header.len() {
+            return Err(data_err(
+                row,
+                "<row>",
+                format!("expected {} fields, found {}", header.len(), record.len()),
+            ));
+        }
+        for (k, idx) in picks.iter().enumerate() {
+            for &j in idx {
+                let field = &record[j];
+                let v: f32 = std::str::from_utf8(field)
+                    .ok()
+                    .and_then(|t| t.parse().ok())
+                    .ok_or_else(|| {
+                        let text = String::from_utf8_lossy(field);
+                        data_err(
+                            row,
+                            &header[j],
+                            format!("`{}` is not a number", crate::io::quote(&text)),
+                        )
+                    })?;
+                if !v.is_finite() {
+                    return Err(data_err(
+                        row,
+                        &header[j],
+                        format!("value {v} is not finite"),
+                    ));
+                }
+                values[k].push(v);
+            }
+        }
+        rows += 1;
+    }
+    let mut tables = columns
+        .blocks()
+        .into_iter()
+        .zip(values)
+        .map(|((_, names), vals)| Table::new(names.clone(), vals));
+    let mut next = || {
+        tables
+            .next()
+            .unwrap_or_else(|| Table::new(Vec::new(), Vec::new()))
+    };
+    let (s, a, t) = (next()?, next()?, next()?);
+    Dataset::with_origin(s, a, t, origin.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -194,6 +357,15 @@ mod tests {
             ("x,u,y\n1,abc,3\n", "row 2, column `u`"),
             ("x,u,y\n1,2,3\n\n4,5,NaN\n", "row 4, column `y`"),
             ("x,u,y\n1,2,inf\n", "row 2, column `y`"),
+            ("x,u,y\r\n1,2,3\r\n1,\"q\",3\r\n", "row 3, column `u`"),
+            (
+                "\u{feff}s,u,y\n1,2,3\n",
+                "no such column in the header (s, u, y)",
+            ),
+            (
+                "x,u,y\n1,2,3\n1,\u{0}2,3\n",
+                "row 3, column `<file>`: a NUL byte",
+            ),
         ];
         for (text, want) in cases {
             let msg = Dataset::parse_csv(text, &cols(), "t.csv")
@@ -204,6 +376,42 @@ mod tests {
                 "{text:?}: {msg}"
             );
         }
+    }
+
+    #[test]
+    fn reads_bom_quotes_and_crlf() {
+        let text = "\u{feff}task,x,\"u\",y\r\n7,\"1.5\", 2 ,3\r\n\r\n8,4,5,\"6\"\r\n";
+        let d = Dataset::parse_csv(text, &cols(), "t.csv").unwrap();
+        assert_eq!(d.table(Block::State).values(), &[1.5, 4.0]);
+        assert_eq!(d.table(Block::Target).values(), &[3.0, 6.0]);
+    }
+
+    #[test]
+    fn refuses_utf16_and_endless_lines_with_bounded_quotes() {
+        let utf16: Vec<u8> = [0xFF, 0xFE]
+            .into_iter()
+            .chain("x,u,y\n".bytes().flat_map(|b| [b, 0]))
+            .collect();
+        let msg = read_csv(utf16.as_slice(), &cols(), "t.csv", None)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("row 1") && msg.contains("UTF-16"), "{msg}");
+        let long = vec![b'a'; MAX_LINE + 10];
+        let msg = read_csv(long.as_slice(), &cols(), "t.csv", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("longer than 1 MiB") && msg.len() < 200,
+            "{msg}"
+        );
+        let text = format!("x,u,y\n1,{},3\n", "9".repeat(5000) + "z");
+        let msg = Dataset::parse_csv(&text, &cols(), "t.csv")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("row 2, column `u`") && msg.len() < 200,
+            "{msg}"
+        );
     }
 
     #[test]

@@ -9,7 +9,7 @@ mod csv;
 mod safetensors_io;
 pub mod synthetic;
 
-pub use batch::{Batch, Sampler};
+pub use batch::{Batch, Sampler, SamplerState};
 pub use csv::Columns;
 
 use crate::error::{Error, Result};
@@ -60,7 +60,7 @@ impl Table {
                     "values given for a table with no columns",
                 ));
             }
-        } else if values.len() % names.len() != 0 {
+        } else if !values.len().is_multiple_of(names.len()) {
             return Err(Error::Shape {
                 context: "table".into(),
                 reason: format!(

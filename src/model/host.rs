@@ -165,7 +165,7 @@ impl HostMlp {
     /// output_dim` values; keeps what [`HostMlp::vjp_rows`] needs.
     pub fn forward_rows(&mut self, x: &[f32]) -> Result<Vec<f32>> {
         let width = self.input_dim();
-        if width == 0 || x.len() % width != 0 {
+        if width == 0 || !x.len().is_multiple_of(width) {
             return Err(Error::Shape {
                 context: "host MLP".into(),
                 reason: format!("{} values are not rows of width {width}", x.len()),

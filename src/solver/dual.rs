@@ -128,6 +128,12 @@ impl DualRule for NuPi {
         self.xi.clone()
     }
     fn set_state(&mut self, state: &[f64]) -> Result<()> {
+        if let Some(v) = state.iter().find(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                "rule",
+                format!("nuPI state {v} is not finite"),
+            ));
+        }
         self.xi = state.to_vec();
         Ok(())
     }
@@ -204,6 +210,12 @@ impl DualRule for Resilient {
         self.u.clone()
     }
     fn set_state(&mut self, state: &[f64]) -> Result<()> {
+        if let Some(v) = state.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return Err(Error::invalid(
+                "rule",
+                format!("relaxation {v} is not finite and ≥ 0"),
+            ));
+        }
         self.u = state.to_vec();
         Ok(())
     }

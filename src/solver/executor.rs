@@ -54,6 +54,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     max_epochs: Option<u64>,
     convergence: Option<Convergence>,
     checkpoint: Option<(u64, std::path::PathBuf, &'a candle_nn::VarMap)>,
+    fingerprint: crate::checkpoint::Fingerprint,
 }
 
 #[derive(Default)]
@@ -75,11 +76,19 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             max_epochs: None,
             convergence: None,
             checkpoint: None,
+            fingerprint: Default::default(),
         }
     }
 
+    /// What the checkpoints belong to (see [`crate::checkpoint::Fingerprint`]).
+    pub fn fingerprint(mut self, fingerprint: crate::checkpoint::Fingerprint) -> Self {
+        self.fingerprint = fingerprint;
+        self
+    }
+
     /// Writes a checkpoint of `varmap` and the solver to `path` every `every` steps and at
-    /// the end (see [`crate::checkpoint`]); a run stopped by an error keeps the last one.
+    /// the end (see [`crate::checkpoint`]); a run stopped by an error keeps the last one,
+    /// and a model whose weights or whole-data values are not finite is never saved.
     pub fn checkpoint_every(
         mut self,
         every: u64,
@@ -138,13 +147,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     /// Runs to the step limit or convergence and reports on all the data.
     pub fn run(mut self) -> Result<Report> {
         let max_steps = self.limit()?;
-        if let Some(c) = self.convergence {
-            if !(c.tol.is_finite() && c.tol >= 0.0) {
-                return Err(Error::invalid(
-                    "tol",
-                    format!("must be finite and ≥ 0, got {}", c.tol),
-                ));
-            }
+        if let Some(c) = self.convergence
+            && !(c.tol.is_finite() && c.tol >= 0.0)
+        {
+            return Err(Error::invalid(
+                "tol",
+                format!("must be finite and ≥ 0, got {}", c.tol),
+            ));
         }
         self.solver.init(&*self.problem)?;
         let names = self.problem.constraint_names();
@@ -173,22 +182,63 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             for o in self.observers.iter_mut() {
                 o.observe(&record)?;
             }
-            if let Some((every, path, varmap)) = &self.checkpoint {
-                if record.step % every == 0 {
-                    crate::checkpoint::save(path, varmap, self.solver, self.problem.sampler())?;
-                }
+            if let Some((every, path, varmap)) = &self.checkpoint
+                && record.step % every == 0
+            {
+                crate::checkpoint::save(
+                    path,
+                    varmap,
+                    self.solver,
+                    self.problem.sampler(),
+                    &self.fingerprint,
+                )?;
             }
-            if let Some(c) = self.convergence {
-                if window.push(&record.objective, &record.constraints, c, &tolerances) {
-                    stop = StopReason::Converged;
-                    break;
-                }
+            if let Some(c) = self.convergence
+                && window.push(&record.objective, &record.constraints, c, &tolerances)
+            {
+                stop = StopReason::Converged;
+                break;
+            }
+        }
+        // A step's record is taken before its update: the last update is checked here.
+        let step = self.solver.steps();
+        let params = self.problem.params();
+        for (i, p) in params.iter().enumerate() {
+            if let Some(k) = crate::checkpoint::first_non_finite(p.as_tensor())? {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!(
+                        "parameter {} of {} ({:?}, entry {k})",
+                        i + 1,
+                        params.len(),
+                        p.dims()
+                    ),
+                });
+            }
+        }
+        let (objective, values) = self.problem.evaluate_full()?;
+        for (v, what) in std::iter::once((objective, "objective".to_string())).chain(
+            values
+                .iter()
+                .zip(&names)
+                .map(|(v, n)| (*v, format!("constraint '{n}'"))),
+        ) {
+            if !v.is_finite() {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("{what} on the whole data set (value {v})"),
+                });
             }
         }
         if let Some((_, path, varmap)) = &self.checkpoint {
-            crate::checkpoint::save(path, varmap, self.solver, self.problem.sampler())?;
+            crate::checkpoint::save(
+                path,
+                varmap,
+                self.solver,
+                self.problem.sampler(),
+                &self.fingerprint,
+            )?;
         }
-        let (objective, values) = self.problem.evaluate_full()?;
         let mut report = Report::new(
             self.solver.steps(),
             stop,

@@ -118,7 +118,7 @@ impl CsvLog {
                     column: "<row>".into(),
                     reason: "not a number".into(),
                 })?;
-            if v.len() < 3 || v.len() % 2 == 0 {
+            if v.len() < 3 || v.len().is_multiple_of(2) {
                 return Err(crate::Error::Data {
                     origin: origin.clone(),
                     row: i + 1,
@@ -152,7 +152,7 @@ impl Observer for CsvLog {
     }
     fn observe(&mut self, record: &StepRecord) -> Result<()> {
         self.history.observe(record)?;
-        if record.step % self.every == 0 {
+        if record.step.is_multiple_of(self.every) {
             self.flush()
         } else {
             Ok(())
@@ -190,7 +190,7 @@ impl Observer for Progress {
         Ok(())
     }
     fn observe(&mut self, r: &StepRecord) -> Result<()> {
-        if r.step % self.every == 0 || r.step == self.max_steps {
+        if r.step.is_multiple_of(self.every) || r.step == self.max_steps {
             let secs = self.started.elapsed().as_secs_f64();
             let eta = secs / r.step as f64 * self.max_steps.saturating_sub(r.step) as f64;
             eprintln!(

@@ -30,6 +30,7 @@
 //! ```
 
 mod locate;
+mod preflight;
 mod registry;
 pub mod schema;
 
@@ -37,10 +38,11 @@ pub mod schema;
 #[doc = include_str!("../../constraints/README.md")]
 pub mod guide {}
 
+pub use preflight::Preflight;
 pub use registry::{Base, Registry};
 pub use schema::Spec;
 
-use crate::data::{Columns, Dataset};
+use crate::data::Dataset;
 use crate::error::{Error, Result};
 use crate::function::{
     AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SharedFn, SquaredError,
@@ -59,6 +61,8 @@ use std::sync::Arc;
 pub struct Experiment {
     spec: Spec,
     file: PathBuf,
+    text: String,
+    data_override: Option<PathBuf>,
     problem: ConstrainedProblem,
     solver: PrimalDualConfig,
     base: Option<Base>,
@@ -229,6 +233,21 @@ fn check(
     if spec.name.trim().is_empty() {
         return Err(bad("name", "expected a non-empty name"));
     }
+    let plain = |c: char| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.');
+    if !spec.name.chars().all(plain) || spec.name.starts_with('.') || spec.name.len() > 128 {
+        return Err(bad(
+            "name",
+            "a run's name is one folder name (letters, digits, `-`, `_`, `.`; not starting \
+             with `.`): the run writes to `outputs.dir/<name>`",
+        ));
+    }
+    if !preflight::stays_inside(&spec.outputs.dir) || spec.outputs.dir.as_os_str().is_empty() {
+        return Err(bad(
+            "outputs.dir",
+            "a spec writes inside the working folder (a relative path without `..`); \
+             give `--out DIR` on the command line to write elsewhere",
+        ));
+    }
     let h = held_out(&spec.data);
     if !(0.0..1.0).contains(&h) {
         return Err(bad(
@@ -377,9 +396,36 @@ impl Experiment {
                 message,
             }
         })?;
+        let located = |field: &str, message: String| {
+            let (line, column) = locate::line_col(text, locate::offset_of(text, field));
+            Error::Spec {
+                file: file.to_path_buf(),
+                line,
+                column,
+                field: field.to_string(),
+                message,
+            }
+        };
+        if let DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } = &spec.data {
+            let cwd = std::env::current_dir().map_err(|e| Error::io(".", e))?;
+            let dir = preflight::normalize(&cwd.join(file.parent().unwrap_or(Path::new(""))));
+            let target = preflight::normalize(&dir.join(path));
+            if !(target.starts_with(&dir) || target.starts_with(preflight::normalize(&cwd))) {
+                return Err(located(
+                    "data.path",
+                    format!(
+                        "`{}` is outside the spec's folder and the working folder; give \
+                         `--data PATH` on the command line to read a file elsewhere",
+                        crate::io::quote(&path.display().to_string())
+                    ),
+                ));
+            }
+        }
         Ok(Experiment {
             spec,
             file: file.to_path_buf(),
+            text: text.to_string(),
+            data_override: None,
             problem,
             solver,
             base,
@@ -412,44 +458,21 @@ impl Experiment {
         &self.file
     }
 
-    fn relative(&self, p: &Path) -> PathBuf {
-        match self.file.parent() {
-            Some(dir) if p.is_relative() => dir.join(p),
-            _ => p.to_path_buf(),
+    /// An error located at `field` of the spec text.
+    fn located(&self, field: &str, message: String) -> Error {
+        let (line, column) = locate::line_col(&self.text, locate::offset_of(&self.text, field));
+        Error::Spec {
+            file: self.file.clone(),
+            line,
+            column,
+            field: field.to_string(),
+            message,
         }
     }
 
     /// Loads the data and splits off the held-out part: `(train, held_out)`.
     pub fn load_data(&self) -> Result<(Dataset, Dataset)> {
-        let data = match &self.spec.data {
-            DataSpec::Csv {
-                path,
-                state,
-                action,
-                target,
-                ..
-            } => {
-                let columns = Columns {
-                    state: state.clone(),
-                    action: action.clone(),
-                    target: target.clone(),
-                };
-                Dataset::from_csv(self.relative(path), &columns)?
-            }
-            DataSpec::Safetensors { path, .. } => Dataset::from_safetensors(self.relative(path))?.0,
-            DataSpec::Generated {
-                generator,
-                samples,
-                seed,
-                ..
-            } => {
-                let g = self
-                    .registry
-                    .generator(generator)
-                    .map_err(|m| Error::invalid("data.generator", m))?;
-                g(*samples, *seed)?
-            }
-        };
+        let data = self.read_data(false)?;
         data.split(held_out(&self.spec.data), self.spec.solver.seed)
     }
 
@@ -470,6 +493,7 @@ impl Experiment {
         varmap: &VarMap,
         device: &Device,
     ) -> Result<BoxModel> {
+        self.check_memory(data, 0.0)?;
         let net = Mlp::seeded(
             &self.mlp_config(data),
             varmap,

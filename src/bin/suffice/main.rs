@@ -40,6 +40,9 @@ enum Command {
         /// Spec files.
         #[arg(required = true)]
         specs: Vec<PathBuf>,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
     },
     /// Train the spec's model on its data; write checkpoint, metrics, report and plot.
     Train {
@@ -54,6 +57,9 @@ enum Command {
         /// Continue from the output folder's checkpoint, if there is one.
         #[arg(long)]
         resume: bool,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -62,6 +68,9 @@ enum Command {
         /// A checkpoint written by `suffice train`.
         #[arg(long)]
         checkpoint: PathBuf,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
     },
 }
 
@@ -69,21 +78,29 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let registry = Registry::default();
     let result = match &cli.command {
-        Command::Check { specs } => check(&cli, specs, &registry),
+        Command::Check { specs, data } => check(&cli, specs, data.as_deref(), &registry),
         Command::Train {
             spec,
             out,
             checkpoint_every,
             resume,
-        } => train(
-            &cli,
+            data,
+        } => load(spec, data.as_deref(), &registry).and_then(|(spec, exp)| {
+            train(
+                &cli,
+                &spec,
+                &exp,
+                out.as_deref(),
+                *checkpoint_every,
+                *resume,
+            )
+        }),
+        Command::Eval {
             spec,
-            out.as_deref(),
-            *checkpoint_every,
-            *resume,
-            &registry,
-        ),
-        Command::Eval { spec, checkpoint } => eval(&cli, spec, checkpoint, &registry),
+            checkpoint,
+            data,
+        } => load(spec, data.as_deref(), &registry)
+            .and_then(|(spec, exp)| eval(&cli, &spec, &exp, checkpoint)),
     };
     match result {
         Ok(code) => code,
@@ -94,6 +111,15 @@ fn main() -> ExitCode {
     }
 }
 
+/// A spec, with the data file the command line names instead of its own.
+fn load(spec: &Path, data: Option<&Path>, registry: &Registry) -> Result<(PathBuf, Experiment)> {
+    let mut exp = Experiment::load(spec, registry)?;
+    if let Some(d) = data {
+        exp.set_data_path(d)?;
+    }
+    Ok((spec.to_path_buf(), exp))
+}
+
 fn json(v: &serde_json::Value) {
     println!(
         "{}",
@@ -101,22 +127,44 @@ fn json(v: &serde_json::Value) {
     );
 }
 
-fn check(cli: &Cli, specs: &[PathBuf], registry: &Registry) -> Result<ExitCode> {
+fn check(
+    cli: &Cli,
+    specs: &[PathBuf],
+    data: Option<&Path>,
+    registry: &Registry,
+) -> Result<ExitCode> {
     let mut results = Vec::new();
     let mut failed = 0;
     for path in specs {
-        match Experiment::load(path, registry) {
-            Ok(exp) => {
+        let checked =
+            load(path, data, registry).and_then(|(_, exp)| exp.preflight().map(|pre| (exp, pre)));
+        match checked {
+            Ok((exp, pre)) => {
+                let p = exp.problem();
+                let found = pre.data_found;
+                let note = match (&pre.data_path, found) {
+                    (Some(d), false) => format!(
+                        "; data {} not found, columns and widths not checked",
+                        d.display()
+                    ),
+                    _ => format!("; {pre}"),
+                };
                 if !cli.quiet && !cli.json {
-                    let p = exp.problem();
                     println!(
-                        "ok    {} ({} constraints, {} pointwise)",
+                        "ok    {} ({} constraints, {} pointwise{note})",
                         path.display(),
                         p.constraints().len(),
                         p.pointwise().len()
                     );
                 }
-                results.push(serde_json::json!({"spec": path, "ok": true}));
+                results.push(serde_json::json!({
+                    "spec": path,
+                    "ok": true,
+                    "data_found": found,
+                    "rows": pre.rows,
+                    "parameters": found.then_some(pre.parameters),
+                    "bytes": found.then_some(pre.bytes),
+                }));
             }
             Err(e) => {
                 failed += 1;
@@ -151,7 +199,7 @@ impl Observer for Bar {
     fn observe(&mut self, r: &StepRecord) -> Result<()> {
         if let Some(b) = &self.0 {
             b.set_position(r.step);
-            if r.step % 50 == 0 {
+            if r.step.is_multiple_of(50) {
                 b.set_message(format!("objective {:.4e} λ {:.3?}", r.objective, r.lambda));
             }
         }
@@ -168,18 +216,22 @@ impl Observer for Bar {
 fn train(
     cli: &Cli,
     spec: &Path,
+    exp: &Experiment,
     out: Option<&Path>,
     checkpoint_every: Option<u64>,
     resume: bool,
-    registry: &Registry,
 ) -> Result<ExitCode> {
-    let exp = Experiment::load(spec, registry)?;
     let s = exp.spec();
     let out = out
         .map(Path::to_path_buf)
         .unwrap_or_else(|| s.outputs.dir.join(&s.name));
+    // Before any training: the folder is writable and no other run holds it, the spec
+    // fits its data and this machine's memory.
+    let folder = suffice::io::RunFolder::lock(&out)?;
+    exp.preflight()?;
     let dev = Device::Cpu;
     let (train_set, held_out) = exp.load_data()?;
+    let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
     let model = exp.build_model(&train_set, &varmap, &dev)?;
     let mut learning = ModelLearning::new(
@@ -192,15 +244,22 @@ fn train(
         &dev,
     )?;
     let mut solver = exp.solver().build()?;
-    let checkpoint = out.join("checkpoint.safetensors");
+    let checkpoint = folder.join("checkpoint.safetensors");
     let resumed = resume && checkpoint.exists();
     if resumed {
-        suffice::checkpoint::resume(&checkpoint, &varmap, &mut solver, &mut learning)?;
+        suffice::checkpoint::resume(
+            &checkpoint,
+            &varmap,
+            &mut solver,
+            &mut learning,
+            &fingerprint,
+        )?;
     }
     let mut history = History::default();
     // The log is rewritten with every checkpoint (and before it), so a resumed run finds
     // every row up to its checkpoint.
-    let mut metrics = CsvLog::new(out.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
+    let mut metrics =
+        CsvLog::new(folder.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
     if resumed {
         metrics = metrics.resume_from(solver.steps())?;
     }
@@ -216,6 +275,7 @@ fn train(
     });
     let mut bar = Bar(bar);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
+        .fingerprint(fingerprint)
         .observe(&mut history)
         .observe(&mut bar);
     if s.outputs.metrics {
@@ -240,10 +300,10 @@ fn train(
     }
     let text =
         serde_json::to_string_pretty(&doc).map_err(|e| Error::invalid("report", e.to_string()))?;
-    suffice::io::write_atomic(&out.join("report.json"), text.as_bytes())?;
-    suffice::io::write_atomic(&out.join("report.txt"), report.to_string().as_bytes())?;
+    suffice::io::write_atomic(&folder.join("report.json"), text.as_bytes())?;
+    suffice::io::write_atomic(&folder.join("report.txt"), report.to_string().as_bytes())?;
     if s.outputs.plot {
-        plot::training_curve(&out.join("training.png"), &history)?;
+        plot::training_curve(&folder.join("training.png"), &history)?;
     }
     if cli.json {
         json(&doc);
@@ -261,8 +321,7 @@ fn train(
     })
 }
 
-fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Result<ExitCode> {
-    let exp = Experiment::load(spec, registry)?;
+fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<ExitCode> {
     let dev = Device::Cpu;
     let (train_set, held_out) = exp.load_data()?;
     let data = if held_out.is_empty() {
@@ -272,7 +331,7 @@ fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Resul
     };
     let varmap = VarMap::new();
     let model = exp.build_model(&data, &varmap, &dev)?;
-    suffice::checkpoint::load_weights(checkpoint, &varmap)?;
+    suffice::checkpoint::load_weights(checkpoint, &varmap, &exp.model_fingerprint(&data)?)?;
     let problem = exp.problem();
     let mut totals = Totals::default();
     for batch in data.chunks(8192, &dev) {
@@ -291,12 +350,24 @@ fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Resul
     );
     for ((name, term, eps), (i, &(sum, count))) in terms.zip(totals.sums().iter().enumerate()) {
         let value = if i == 0 { objective } else { values[i - 1] };
+        let mean = (count > 0.0).then(|| sum / count);
+        // A number a user reads is right or an error: NaN never becomes `0.000000`.
+        if !value.is_finite() || mean.is_some_and(|m| !m.is_finite()) {
+            return Err(Error::Checkpoint {
+                path: checkpoint.to_path_buf(),
+                reason: format!(
+                    "the model gives a non-finite `{name}` ({value}) on {} rows of {}",
+                    data.len(),
+                    data.origin()
+                ),
+            });
+        }
         rows.push(serde_json::json!({
             "term": name,
             "function": term.function.describe(),
             "region": term.region.describe(),
             "fraction_in_region": fractions.get(i).copied().unwrap_or(0.0),
-            "mean_in_region": if count > 0.0 { sum / count } else { 0.0 },
+            "mean_in_region": mean,
             "value": value,
             "epsilon": eps,
             "satisfied": eps.map(|e| value <= e),
@@ -308,14 +379,16 @@ fn eval(cli: &Cli, spec: &Path, checkpoint: &Path, registry: &Registry) -> Resul
     } else if !cli.quiet {
         println!("{} rows of {}", data.len(), data.origin());
         for r in &rows {
+            let mean = r["mean_in_region"]
+                .as_f64()
+                .map_or_else(|| format!("{:>8}", "—"), |m| format!("{m:.6}"));
             println!(
-                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {:.6}  value {:.6}{}",
+                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {mean}  value {:.6}{}",
                 r["term"].as_str().unwrap_or(""),
                 r["function"].as_str().unwrap_or(""),
                 r["region"].as_str().unwrap_or(""),
                 100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0),
-                r["mean_in_region"].as_f64().unwrap_or(0.0),
-                r["value"].as_f64().unwrap_or(0.0),
+                r["value"].as_f64().unwrap_or(f64::NAN),
                 r["epsilon"]
                     .as_f64()
                     .map_or(String::new(), |e| format!("  (ε = {e})")),

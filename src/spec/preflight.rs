@@ -1,0 +1,369 @@
+//! What can be known about a run before it starts: where its data are (and that a shared
+//! spec does not reach outside its folder for them), whether its columns and widths fit
+//! the data, whether model and data fit in memory, and the fingerprint its checkpoints
+//! carry.
+
+use super::Experiment;
+use super::schema::DataSpec;
+use crate::checkpoint::Fingerprint;
+use crate::data::{Block, Columns, Dataset};
+use crate::error::{Error, Result};
+use candle_core::Device;
+use std::path::{Component, Path, PathBuf};
+
+/// Rows of the data a dry run evaluates the problem on.
+const SAMPLE_ROWS: usize = 64;
+
+/// `p` with `.` and `..` resolved by the text alone (the path need not exist yet).
+pub(super) fn normalize(p: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if !out.pop() {
+                    out.push("..");
+                }
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+/// Whether `p` is relative and never climbs above where it starts.
+pub(super) fn stays_inside(p: &Path) -> bool {
+    let mut depth = 0i64;
+    for c in p.components() {
+        match c {
+            Component::Normal(_) => depth += 1,
+            Component::CurDir => {}
+            Component::ParentDir => {
+                depth -= 1;
+                if depth < 0 {
+                    return false;
+                }
+            }
+            Component::RootDir | Component::Prefix(_) => return false,
+        }
+    }
+    true
+}
+
+/// What a dry run found (see [`Experiment::preflight`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Preflight {
+    /// The data file, where the data come from a file.
+    pub data_path: Option<PathBuf>,
+    /// Whether that file exists (a missing one is made later, by an example, say).
+    pub data_found: bool,
+    /// Rows of data (for CSV: the lines after the header, counted without parsing).
+    pub rows: Option<u64>,
+    /// The model's trainable parameters.
+    pub parameters: f64,
+    /// Memory training needs, estimated (bytes).
+    pub bytes: f64,
+    /// Memory available on this machine (bytes), where the system says.
+    pub available: Option<f64>,
+}
+
+impl std::fmt::Display for Preflight {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:.3e} parameters", self.parameters)?;
+        match self.rows {
+            Some(r) => write!(f, ", {r} rows")?,
+            None => write!(f, ", data not found")?,
+        }
+        write!(f, ", about {} of tensors to train", bytes(self.bytes))?;
+        if let Some(a) = self.available {
+            write!(f, " ({} available)", bytes(a))?;
+        }
+        Ok(())
+    }
+}
+
+fn bytes(b: f64) -> String {
+    if b >= 1e9 {
+        format!("{:.1} GB", b / 1e9)
+    } else {
+        format!("{:.1} MB", b / 1e6)
+    }
+}
+
+/// Lines of a text file (a last line without a line break counts), read in blocks.
+fn data_lines(path: &Path) -> Result<u64> {
+    let mut file = crate::io::open_regular(path, u64::MAX)?;
+    let mut buf = vec![0u8; 1 << 20];
+    let (mut lines, mut last) = (0u64, b'\n');
+    loop {
+        let n = std::io::Read::read(&mut file, &mut buf).map_err(|e| Error::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        lines += buf[..n].iter().filter(|&&b| b == b'\n').count() as u64;
+        last = buf[n - 1];
+    }
+    Ok(lines + u64::from(last != b'\n'))
+}
+
+/// `MemAvailable` from `/proc/meminfo`, in bytes.
+fn available_memory() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+impl Experiment {
+    /// The data file the spec names, resolved against the spec's folder (or the path
+    /// given to [`Experiment::set_data_path`]).
+    pub fn data_path(&self) -> Option<PathBuf> {
+        if let Some(p) = &self.data_override {
+            return Some(p.clone());
+        }
+        match &self.spec.data {
+            DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } => Some(
+                self.file
+                    .parent()
+                    .map_or_else(|| path.clone(), |dir| dir.join(path)),
+            ),
+            DataSpec::Generated { .. } => None,
+        }
+    }
+
+    /// Reads the data from `path` instead of the spec's file: the user's explicit choice,
+    /// so the rule that a spec's data stay inside its folder does not apply.
+    pub fn set_data_path(&mut self, path: impl Into<PathBuf>) -> Result<()> {
+        if matches!(self.spec.data, DataSpec::Generated { .. }) {
+            return Err(Error::invalid(
+                "data",
+                "this spec generates its data; there is no file to replace",
+            ));
+        }
+        self.data_override = Some(path.into());
+        Ok(())
+    }
+
+    fn columns(&self) -> Option<Columns> {
+        match &self.spec.data {
+            DataSpec::Csv {
+                state,
+                action,
+                target,
+                ..
+            } => Some(Columns {
+                state: state.clone(),
+                action: action.clone(),
+                target: target.clone(),
+            }),
+            _ => None,
+        }
+    }
+
+    /// Loads the data (all of it, or the first rows of a CSV file when `head`).
+    pub(super) fn read_data(&self, head: bool) -> Result<Dataset> {
+        let path = self.data_path();
+        match (&self.spec.data, path) {
+            (DataSpec::Csv { .. }, Some(path)) => {
+                let columns = self.columns().unwrap_or_default();
+                if head {
+                    Dataset::from_csv_head(path, &columns, SAMPLE_ROWS)
+                } else {
+                    Dataset::from_csv(path, &columns)
+                }
+            }
+            (DataSpec::Safetensors { .. }, Some(path)) => Ok(Dataset::from_safetensors(path)?.0),
+            (
+                DataSpec::Generated {
+                    generator,
+                    samples,
+                    seed,
+                    ..
+                },
+                _,
+            ) => {
+                let g = self
+                    .registry
+                    .generator(generator)
+                    .map_err(|m| Error::invalid("data.generator", m))?;
+                g(
+                    if head {
+                        (*samples).min(SAMPLE_ROWS)
+                    } else {
+                        *samples
+                    },
+                    *seed,
+                )
+            }
+            _ => Err(Error::invalid("data", "the spec names no data file")),
+        }
+    }
+
+    /// The parameters of the model for data of these widths.
+    fn parameters(&self, input: usize, output: usize) -> f64 {
+        let widths: Vec<f64> = std::iter::once(input)
+            .chain(self.spec.model.hidden.iter().copied())
+            .chain(std::iter::once(output))
+            .map(|w| w as f64)
+            .collect();
+        let layers: f64 = widths.windows(2).map(|w| (w[0] + 1.0) * w[1]).sum();
+        let slopes: f64 = self.spec.model.hidden.iter().map(|&w| w as f64).sum();
+        layers + slopes
+    }
+
+    /// Memory to train on `rows` rows of `data`'s widths: weights, gradients and Adam's
+    /// two moments, a batch's activations and their gradients, the data and the sampler.
+    fn training_bytes(&self, data: &Dataset, rows: f64) -> (f64, f64) {
+        let (input, output) = (data.dim(Block::Input), data.dim(Block::Target));
+        let params = self.parameters(input, output);
+        let hidden: f64 = self.spec.model.hidden.iter().map(|&w| w as f64).sum();
+        let batch_size = self.spec.solver.batch_size as f64;
+        let batch = if rows > 0.0 {
+            batch_size.min(rows)
+        } else {
+            batch_size
+        };
+        let width = (data.dim(Block::State) + data.dim(Block::Action) + output) as f64;
+        let bytes = 16.0 * params
+            + 4.0 * 4.0 * batch * (hidden + (input + output) as f64)
+            + rows * (4.0 * width + 8.0);
+        (params, bytes)
+    }
+
+    /// Refuses a model (with `rows` rows of data like `data`) that cannot fit in memory,
+    /// before anything is allocated: a located error instead of an abort.
+    pub(super) fn check_memory(
+        &self,
+        data: &Dataset,
+        rows: f64,
+    ) -> Result<(f64, f64, Option<f64>)> {
+        let (params, need) = self.training_bytes(data, rows);
+        let available = available_memory();
+        // Beyond isize::MAX no allocation can succeed, whatever the system says.
+        let limit = available.unwrap_or(f64::INFINITY).min(isize::MAX as f64);
+        if need > limit {
+            let width = (data.dim(Block::State) + data.dim(Block::Action)) as f64
+                + data.dim(Block::Target) as f64;
+            let data_bytes = rows * (4.0 * width + 8.0);
+            let field = if data_bytes > need / 2.0 {
+                "data"
+            } else {
+                "model.hidden"
+            };
+            return Err(self.located(
+                field,
+                format!(
+                    "training needs about {} ({params:.3e} parameters, {rows:.3e} rows), more than the {} this machine has available",
+                    bytes(need),
+                    bytes(limit)
+                ),
+            ));
+        }
+        Ok((params, need, available))
+    }
+
+    /// A dry run: reads the data's header and first rows (without loading a whole CSV
+    /// file), checks the spec's columns against them, evaluates every term of the problem
+    /// on them with the untrained model (a region's bounds of the wrong width, a column
+    /// past a block's end are errors located in the spec), and estimates memory.
+    ///
+    /// A data file that does not exist yet is reported as not found, not as an error.
+    pub fn preflight(&self) -> Result<Preflight> {
+        let path = self.data_path();
+        if let Some(p) = &path
+            && !p.exists()
+        {
+            return Ok(Preflight {
+                data_path: path.clone(),
+                data_found: false,
+                rows: None,
+                parameters: f64::NAN,
+                bytes: f64::NAN,
+                available: available_memory(),
+            });
+        }
+        let sample = self.read_data(true)?;
+        let rows = match (&self.spec.data, &path) {
+            (DataSpec::Csv { .. }, Some(p)) if sample.len() == SAMPLE_ROWS => {
+                data_lines(p)?.saturating_sub(1) as f64
+            }
+            (DataSpec::Generated { samples, .. }, _) => *samples as f64,
+            _ => sample.len() as f64,
+        };
+        let (parameters, need, available) = self.check_memory(&sample, rows)?;
+        self.dry_run(&sample)?;
+        Ok(Preflight {
+            data_path: path,
+            data_found: true,
+            rows: Some(rows as u64),
+            parameters,
+            bytes: need,
+            available,
+        })
+    }
+
+    /// Evaluates every term on `sample` with the untrained model; an error names the term.
+    fn dry_run(&self, sample: &Dataset) -> Result<()> {
+        let varmap = candle_nn::VarMap::new();
+        let dev = Device::Cpu;
+        let model = self.build_model(sample, &varmap, &dev)?;
+        let Some(batch) = sample.chunks(SAMPLE_ROWS, &dev).next() else {
+            return Err(self.located("data", "the data set has no rows".into()));
+        };
+        let batch = batch?;
+        let pred = candle_nn::Module::forward(&model, batch.input())
+            .map_err(|e| self.located("model", format!("the model does not fit the data: {e}")))?;
+        let p = self.problem();
+        let terms = std::iter::once(("problem.objective".to_string(), p.objective()))
+            .chain(
+                p.constraints()
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| (format!("problem.constraints[{i}]"), &c.term)),
+            )
+            .chain(
+                p.pointwise()
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| (format!("problem.pointwise[{i}]"), &c.term)),
+            );
+        for (field, term) in terms {
+            term.sums(&pred, &batch).map_err(|e| {
+                self.located(&field, format!("does not fit the data's widths: {e}"))
+            })?;
+        }
+        Ok(())
+    }
+
+    /// What checkpoints of this run belong to: the model (architecture, activation,
+    /// residual base, widths), the data columns, the problem, and the batch sampling.
+    pub fn fingerprint(&self, data: &Dataset) -> Result<Fingerprint> {
+        let problem = toml::to_string(&self.spec.problem)
+            .map_err(|e| Error::invalid("problem", e.to_string()))?;
+        Ok(self.model_fingerprint(data)?.with("problem", problem).with(
+            "sampling",
+            format!(
+                "batch_size {} seed {}",
+                self.spec.solver.batch_size, self.spec.solver.seed
+            ),
+        ))
+    }
+
+    /// The part of [`Experiment::fingerprint`] that evaluating a checkpoint depends on: the
+    /// model and the data columns.
+    pub fn model_fingerprint(&self, data: &Dataset) -> Result<Fingerprint> {
+        let config = toml::to_string(&self.mlp_config(data))
+            .map_err(|e| Error::invalid("model", e.to_string()))?;
+        let residual = self.spec.model.residual.as_deref().unwrap_or("none");
+        let c = data.columns();
+        Ok(Fingerprint::new()
+            .with("model", format!("{config}residual = {residual:?}"))
+            .with(
+                "columns",
+                format!(
+                    "state {:?} action {:?} target {:?}",
+                    c.state, c.action, c.target
+                ),
+            ))
+    }
+}
