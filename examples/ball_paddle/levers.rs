@@ -117,6 +117,7 @@ fn levers(s: &Settings) -> Result<Vec<Lever>> {
 
 /// Runs every lever on the full model and writes `levers.md` to `out`.
 pub fn run(s: &Settings, out: &Path) -> Result<String> {
+    let _folder = suffice::io::RunFolder::lock(out)?;
     let physics = Physics::default();
     let (data, _) = Dataset::from_safetensors(out.join("dataset.safetensors"))?;
     let (train_set, _) = data.split(0.1, s.seed)?;

@@ -142,7 +142,8 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let started = Instant::now();
     let physics = Physics::default();
     let solver = s.solver()?;
-    std::fs::create_dir_all(out).map_err(|e| suffice::Error::io(out, e))?;
+    // Created, checked writable and locked before hours of work: two runs never share it.
+    let _folder = suffice::io::RunFolder::lock(out)?;
 
     stage(
         verbose,
