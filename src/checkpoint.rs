@@ -86,7 +86,7 @@ struct Header {
     version: u32,
     step: u64,
     lambda: Vec<f64>,
-    rule: Vec<f64>,
+    rule: Vec<Vec<f64>>,
     optimizer_steps: u64,
     sampler: Option<SamplerState>,
     pointwise: usize,
@@ -195,7 +195,7 @@ pub fn save(
         version: VERSION,
         step: solver.steps(),
         lambda: solver.lambda().to_vec(),
-        rule: solver.rule().state(),
+        rule: solver.rule_states(),
         optimizer_steps,
         sampler: sampler_state.map(|(s, _)| s),
         pointwise: pointwise.len(),
@@ -350,18 +350,28 @@ pub fn load(
             h.lambda.len()
         )));
     }
+    let senses = solver.senses();
     if let Some((i, l)) = h
         .lambda
         .iter()
         .enumerate()
-        .find(|(_, l)| !(l.is_finite() && **l >= 0.0))
+        .find(|(i, l)| !senses.get(*i).copied().unwrap_or_default().admits(**l))
     {
-        return Err(bad(format!("lambda[{i}] = {l}, not finite and ≥ 0")));
-    }
-    if !(h.rule.is_empty() || h.rule.len() == m) || h.rule.iter().any(|v| !v.is_finite()) {
         return Err(bad(format!(
-            "the dual rule's state {:?} is not {m} finite values",
-            h.rule
+            "lambda[{i}] = {l} is not a multiplier of a `{:?}` constraint",
+            senses.get(i).copied().unwrap_or_default()
+        )));
+    }
+    let groups = solver.rules();
+    let fits = h.rule.len() == groups.len()
+        && h.rule.iter().zip(&groups).all(|(s, (_, idx))| {
+            (s.is_empty() || s.len() == idx.len()) && s.iter().all(|v| v.is_finite())
+        });
+    if !fits {
+        return Err(bad(format!(
+            "the dual rule's state {:?} is not one set of finite values per rule ({} rules for {m} constraints)",
+            h.rule,
+            groups.len()
         )));
     }
     if h.optimizer_steps > h.step {
@@ -453,7 +463,7 @@ pub fn load(
     }
     solver.set_lambda(h.lambda.clone())?;
     solver.set_pointwise_multipliers(mu)?;
-    solver.rule_mut().set_state(&h.rule)?;
+    solver.set_rule_states(&h.rule)?;
     solver.set_steps(h.step);
     Ok(sampler)
 }

@@ -264,9 +264,9 @@ fn attack_3_batch_size_zero_and_a_nan_rule_state_are_refused() {
     let err = resume_after(
         "rule-nan",
         |h| {
-            let start = h.find("rule = [").unwrap();
-            let end = start + h[start..].find(']').unwrap();
-            format!("{}rule = [nan, nan{}", &h[..start], &h[end..])
+            let start = h.find("rule = [[").unwrap();
+            let end = start + h[start..].find("]]").unwrap();
+            format!("{}rule = [[nan, nan{}", &h[..start], &h[end..])
         },
         |_, t| t,
     );

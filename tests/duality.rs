@@ -75,7 +75,7 @@ proptest! {
             prop_assert!((pd.lambda()[i] * g).abs() < 1e-4, "λ·g = {}", pd.lambda()[i] * g);
             prop_assert!(g < 1e-4);
         }
-        prop_assert!(report.duality_gap.abs() < 1e-4);
+        prop_assert!(report.complementary_slackness.abs() < 1e-4);
     }
 
     /// λ stays non-negative after every step, whatever the step sizes and rule.
@@ -155,6 +155,100 @@ proptest! {
             prop_assert!((x - c).abs() < 1e-8);
         }
         prop_assert!(report.feasible());
-        prop_assert_eq!(report.duality_gap, 0.0);
+        prop_assert_eq!(report.complementary_slackness, 0.0);
+    }
+}
+
+// Equality constraints: rows of the same random QPs, one of them `= b`.
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+    /// With one row an equality the solver reaches the mixed KKT point: the equality
+    /// met, its multiplier of whatever sign the KKT point has, the rest as before.
+    #[test]
+    fn reaches_the_kkt_point_with_an_equality(
+        (c, a, b) in qp_data(),
+        row in 0usize..4,
+        augmented in any::<bool>(),
+    ) {
+        let m = b.len();
+        let eq = row % m;
+        let equal: Vec<bool> = (0..m).map(|i| i == eq).collect();
+        let kkt = common::kkt_mixed(&c, &a, &b, &equal);
+        prop_assume!(kkt.is_some());
+        let (x_star, l_star) = kkt.expect("checked");
+        prop_assume!(active_conditioning(&a, &l_star) > 0.05);
+        let dual = if augmented {
+            DualConfig::AugmentedLagrangian { rho: 0.5 }
+        } else {
+            DualConfig::GradientAscent { lr: 0.2 }
+        };
+        let mut qp = Qp::new(c.clone(), a.clone(), b.clone(), &vec![0.0; c.len()]).with_equalities(&[eq]);
+        let mut pd = solver(0.1, dual, 0.0, UpdateOrder::Simultaneous);
+        let report = Trainer::new(&mut qp, &mut pd).max_steps(6000).run().unwrap();
+        let x = qp.x();
+        for j in 0..x.len() {
+            prop_assert!((x[j] - x_star[j]).abs() < 1e-4, "x {:?} vs x* {:?}", x, x_star);
+        }
+        for i in 0..m {
+            prop_assert!((pd.lambda()[i] - l_star[i]).abs() < 1e-3, "λ {:?} vs λ* {:?}", pd.lambda(), l_star);
+        }
+        prop_assert!((report.constraints[eq].value - b[eq]).abs() < 1e-4);
+        prop_assert!(report.feasible(), "{report}");
+        prop_assert!(report.infeasible.is_empty());
+    }
+
+    /// Inequality multipliers stay ≥ 0 after every step; an equality's is left free (and
+    /// goes negative when the equality pushes `A x` up).
+    #[test]
+    fn only_inequality_multipliers_are_projected(
+        (c, a, b) in qp_data(),
+        dual_lr in 1e-3f64..5.0,
+        rule in 0usize..3,
+    ) {
+        let dual = match rule {
+            0 => DualConfig::GradientAscent { lr: dual_lr },
+            1 => DualConfig::AugmentedLagrangian { rho: dual_lr },
+            _ => DualConfig::NuPi { lr: dual_lr, ki: 1.0, kp: 2.0, nu: 0.5 },
+        };
+        // x starts at 0 with b > 0: the equality row 0 is below its target, so its λ
+        // must go negative to pull A x up.
+        let mut qp = Qp::new(c.clone(), a, b, &vec![0.0; c.len()]).with_equalities(&[0]);
+        let mut pd = solver(0.05, dual, 0.0, UpdateOrder::Simultaneous);
+        let mut negative = false;
+        let mut check = |r: &StepRecord| {
+            assert!(r.lambda[1..].iter().all(|&l| l >= 0.0), "λ = {:?} at step {}", r.lambda, r.step);
+            negative |= r.lambda[0] < 0.0;
+            Ok(())
+        };
+        match Trainer::new(&mut qp, &mut pd).max_steps(50).observe(&mut check).run() {
+            Ok(_) | Err(Error::NonFinite { .. }) => {}
+            Err(e) => return Err(TestCaseError::fail(e.to_string())),
+        }
+        prop_assert!(negative, "the equality's λ never went negative");
+    }
+
+    /// Weak duality with an equality: d(λ) ≤ P* for any sign of its multiplier.
+    #[test]
+    fn dual_function_is_below_the_primal_optimum_with_an_equality(
+        (c, a, b) in qp_data(),
+        lambda_raw in prop::collection::vec(0.0f64..4.0, 4),
+        lambda_eq in -4.0f64..4.0,
+    ) {
+        let m = b.len();
+        let equal: Vec<bool> = (0..m).map(|i| i == 0).collect();
+        let kkt = common::kkt_mixed(&c, &a, &b, &equal);
+        prop_assume!(kkt.is_some());
+        let (x_star, _) = kkt.expect("checked");
+        let p_star: f64 = x_star.iter().zip(&c).map(|(x, c)| (x - c).powi(2)).sum();
+        let mut lambda: Vec<f64> = lambda_raw[..m].to_vec();
+        lambda[0] = lambda_eq;
+        let mut qp = Qp::new(c.clone(), a.clone(), b.clone(), &vec![0.0; c.len()]).with_equalities(&[0]);
+        let mut pd = solver(0.1, DualConfig::GradientAscent { lr: 0.0 }, 0.0, UpdateOrder::Simultaneous);
+        pd.init(&qp).unwrap();
+        pd.set_lambda(lambda.clone()).unwrap();
+        let report = Trainer::new(&mut qp, &mut pd).max_steps(400).run().unwrap();
+        prop_assert_eq!(pd.lambda(), &lambda[..]);
+        prop_assert!(report.lagrangian <= p_star + 1e-9, "d(λ) = {} > P* = {}", report.lagrangian, p_star);
     }
 }

@@ -79,7 +79,7 @@ fn an_infinite_price_gives_the_plain_solution() {
         b.x()[0]
     );
     assert!((pd.lambda()[0] - plain.lambda()[0]).abs() < 1e-4);
-    assert!(pd.rule().relaxation().unwrap()[0] < 1e-5);
+    assert!(pd.relaxations()[0].unwrap() < 1e-5);
 }
 
 #[test]

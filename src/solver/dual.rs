@@ -1,9 +1,11 @@
 //! Dual update rules: how the multipliers `λ` follow the constraint slacks.
 //!
 //! Every rule sees the slacks `g_i = E[h_i · I_Ki] − ε_i` of one step and moves `λ`;
-//! the solver projects `λ` onto `λ ≥ 0` after every update whatever the rule does. A rule
-//! may also change the term it adds to the primal loss ([`DualRule::penalty`]).
+//! the solver then projects each inequality's `λ` onto `λ ≥ 0` (an equality's stays
+//! free), whatever the rule did. A rule may also change the term it adds to the primal
+//! loss ([`DualRule::penalty`]).
 
+use super::feasibility::Sense;
 use crate::error::{Error, Result};
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
@@ -13,13 +15,23 @@ pub trait DualRule: Send {
     /// Name for reports.
     fn name(&self) -> &'static str;
 
-    /// The term this constraint adds to the primal loss, given its multiplier and its slack
-    /// `g` (a scalar tensor). The plain Lagrangian's `λ · g` by default.
-    fn penalty(&self, lambda: f64, slack: &Tensor) -> Result<Tensor> {
-        Ok(slack.affine(lambda, 0.0)?)
+    /// The term the constraints add to the primal loss (a scalar tensor), given their
+    /// multipliers, their slacks `g` (a `(k,)` tensor) and their senses. The plain
+    /// Lagrangian's `Σ λ_i g_i` by default: one product, however many constraints.
+    fn penalty(&self, lambda: &[f64], slack: &Tensor, senses: &[Sense]) -> Result<Tensor> {
+        let _ = senses;
+        Ok(slack.mul(&multipliers(lambda, slack)?)?.sum_all()?)
     }
 
-    /// Moves the multipliers given this step's slacks (`lambda.len() == slack.len()`).
+    /// Whether the rule can move the multiplier of a constraint of this sense (all rules
+    /// take inequalities).
+    fn supports(&self, sense: Sense) -> bool {
+        let _ = sense;
+        true
+    }
+
+    /// Moves the multipliers given this step's slacks (`lambda.len() == slack.len()`);
+    /// the solver projects them afterwards.
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]);
 
     /// The rule's internal state (for checkpoints); empty when it has none.
@@ -38,7 +50,13 @@ pub trait DualRule: Send {
     }
 }
 
-/// Projected gradient ascent, the paper's Algorithm 1: `λ ← [λ + η g]_+`.
+/// `λ` as a tensor beside `slack` (its dtype and device).
+pub fn multipliers(lambda: &[f64], slack: &Tensor) -> Result<Tensor> {
+    Ok(Tensor::from_slice(lambda, lambda.len(), slack.device())?.to_dtype(slack.dtype())?)
+}
+
+/// Projected gradient ascent, the paper's Algorithm 1: `λ ← [λ + η g]_+` (no
+/// projection for an equality).
 #[derive(Clone, Debug)]
 pub struct GradientAscent {
     /// Step size `η`.
@@ -51,15 +69,16 @@ impl DualRule for GradientAscent {
     }
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
         for (l, g) in lambda.iter_mut().zip(slack) {
-            *l = (*l + self.lr * g).max(0.0);
+            *l += self.lr * g;
         }
     }
 }
 
-/// The augmented Lagrangian for inequalities with penalty `ρ`.
+/// The augmented Lagrangian with penalty `ρ`.
 ///
-/// The primal loss gets `ψ(λ, g) = ([λ + ρ g]_+² − λ²) / (2ρ)` instead of `λ g` (equal to
-/// `λ g + ρ g²/2` where `λ + ρ g ≥ 0`), and `λ ← [λ + ρ g]_+`.
+/// For an inequality the primal loss gets `ψ(λ, g) = ([λ + ρ g]_+² − λ²) / (2ρ)` instead
+/// of `λ g` (equal to `λ g + ρ g²/2` where `λ + ρ g ≥ 0`); for an equality
+/// `λ g + ρ g²/2`. Then `λ ← λ + ρ g`, projected for inequalities.
 #[derive(Clone, Debug)]
 pub struct AugmentedLagrangian {
     /// Penalty and dual step `ρ`.
@@ -70,14 +89,23 @@ impl DualRule for AugmentedLagrangian {
     fn name(&self) -> &'static str {
         "augmented_lagrangian"
     }
-    fn penalty(&self, lambda: f64, slack: &Tensor) -> Result<Tensor> {
+    fn penalty(&self, lambda: &[f64], slack: &Tensor, senses: &[Sense]) -> Result<Tensor> {
         let r = self.rho;
-        let shifted = slack.affine(r, lambda)?.relu()?;
-        Ok(shifted.sqr()?.affine(0.5 / r, -0.5 * lambda * lambda / r)?)
+        let l = multipliers(lambda, slack)?;
+        let shifted = (slack.affine(r, 0.0)? + &l)?;
+        // Inequalities clip λ + ρg at 0; equalities keep it whole.
+        let equal: Vec<f64> = senses
+            .iter()
+            .map(|s| f64::from(u8::from(*s == Sense::Equal)))
+            .collect();
+        let keep = multipliers(&equal, slack)?;
+        let shifted = (shifted.relu()? + shifted.minimum(0.0)?.mul(&keep)?)?;
+        let constant: f64 = lambda.iter().map(|l| 0.5 * l * l / r).sum();
+        Ok(shifted.sqr()?.sum_all()?.affine(0.5 / r, -constant)?)
     }
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
         for (l, g) in lambda.iter_mut().zip(slack) {
-            *l = (*l + self.rho * g).max(0.0);
+            *l += self.rho * g;
         }
     }
 }
@@ -121,7 +149,7 @@ impl DualRule for NuPi {
         for ((l, e), xi) in lambda.iter_mut().zip(slack).zip(self.xi.iter_mut()) {
             let prev = *xi;
             *xi = self.nu * prev + (1.0 - self.nu) * e;
-            *l = (*l + self.lr * (self.ki * e + self.kp * (*xi - prev))).max(0.0);
+            *l += self.lr * (self.ki * e + self.kp * (*xi - prev));
         }
     }
     fn state(&self) -> Vec<f64> {
@@ -198,11 +226,15 @@ impl DualRule for Resilient {
     fn name(&self) -> &'static str {
         "resilient"
     }
+    /// A relaxed equality has no meaning here: the slack `u ≥ 0` loosens `≤ ε` only.
+    fn supports(&self, sense: Sense) -> bool {
+        sense == Sense::AtMost
+    }
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
         self.u.resize(slack.len(), 0.0);
         for ((l, g), u) in lambda.iter_mut().zip(slack).zip(self.u.iter_mut()) {
             let (l0, u0) = (*l, *u);
-            *l = (l0 + self.lr * (g - u0)).max(0.0);
+            *l = l0 + self.lr * (g - u0);
             *u = (u0 - self.lr_u * (self.cost.derivative(u0) - l0)).max(0.0);
         }
     }
@@ -232,7 +264,7 @@ impl DualRule for Resilient {
 /// let mut lambda = vec![0.5, 0.0];
 /// let mut rule = rule;
 /// rule.update(&mut lambda, &[1.0, -1.0]); // with K_p = 0 it is gradient ascent
-/// assert_eq!(lambda, [0.6, 0.0]);
+/// assert_eq!(lambda, [0.6, -0.1]); // the solver projects the inequalities afterwards
 /// assert!(DualConfig::AugmentedLagrangian { rho: -1.0 }.build().is_err());
 /// # Ok::<(), suffice::Error>(())
 /// ```

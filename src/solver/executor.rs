@@ -1,5 +1,6 @@
 //! Running a solver on a problem: step limits, convergence, observers, the report.
 
+use super::feasibility::{Feasibility, Sense};
 use super::observer::{Observer, RunInfo};
 use super::primal_dual::PrimalDual;
 use super::problem::StochasticProblem;
@@ -55,6 +56,8 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     convergence: Option<Convergence>,
     checkpoint: Option<(u64, std::path::PathBuf, &'a candle_nn::VarMap)>,
     fingerprint: crate::checkpoint::Fingerprint,
+    feasibility: Feasibility,
+    gap_steps: u64,
 }
 
 #[derive(Default)]
@@ -77,7 +80,24 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             convergence: None,
             checkpoint: None,
             fingerprint: Default::default(),
+            feasibility: Feasibility::default(),
+            gap_steps: 0,
         }
+    }
+
+    /// When a constraint counts as met, for the report, the infeasibility diagnosis and
+    /// convergence (default [`Feasibility::default`]).
+    pub fn feasibility(mut self, feasibility: Feasibility) -> Self {
+        self.feasibility = feasibility;
+        self
+    }
+
+    /// After the run, estimates the duality gap with `steps` steps of primal descent at
+    /// the final `λ` (on a copy: the trained model is left as it is); see
+    /// [`super::report::GapEstimate`].
+    pub fn duality_gap(mut self, steps: u64) -> Self {
+        self.gap_steps = steps;
+        self
     }
 
     /// What the checkpoints belong to (see [`crate::checkpoint::Fingerprint`]).
@@ -155,9 +175,11 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 format!("must be finite and ≥ 0, got {}", c.tol),
             ));
         }
+        self.feasibility.check()?;
         self.solver.init(&*self.problem)?;
         let names = self.problem.constraint_names();
         let tolerances = self.problem.tolerances();
+        let senses = self.problem.senses();
         let info = RunInfo {
             constraints: names.clone(),
             tolerances: tolerances.clone(),
@@ -173,8 +195,14 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let mut lambda_mid = self.solver.lambda().to_vec();
         while self.solver.steps() < max_steps {
             let record = self.solver.step(&mut *self.problem)?;
-            for (b, v) in best.iter_mut().zip(&record.constraints) {
-                *b = b.min(*v);
+            if record.step > halfway {
+                for ((b, v), (s, e)) in best
+                    .iter_mut()
+                    .zip(&record.constraints)
+                    .zip(senses.iter().zip(&tolerances))
+                {
+                    *b = b.min(s.violation(*v, *e));
+                }
             }
             if record.step == halfway {
                 lambda_mid = record.lambda.clone();
@@ -193,8 +221,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                     &self.fingerprint,
                 )?;
             }
+            let judge = Judge {
+                eps: &tolerances,
+                senses: &senses,
+                feasibility: self.feasibility,
+            };
             if let Some(c) = self.convergence
-                && window.push(&record.objective, &record.constraints, c, &tolerances)
+                && window.push(&record.objective, &record.constraints, c, &judge)
             {
                 stop = StopReason::Converged;
                 break;
@@ -246,14 +279,24 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             &values,
             &names,
             &tolerances,
+            &senses,
             self.solver.lambda(),
+            self.feasibility,
         );
-        if let Some(u) = self.solver.rule().relaxation() {
-            for (c, u) in report.constraints.iter_mut().zip(u) {
-                c.relaxation = Some(u);
-            }
+        for (c, u) in report.constraints.iter_mut().zip(self.solver.relaxations()) {
+            c.relaxation = u;
         }
         report.diagnose(&best, &lambda_mid);
+        if self.gap_steps > 0 {
+            let feasible = report.feasible().then_some(report.objective);
+            report.duality_gap = Some(super::gap::estimate(
+                &mut *self.problem,
+                self.solver,
+                self.gap_steps,
+                feasible,
+                self.feasibility,
+            )?);
+        }
         let summaries = self.problem.pointwise_full()?;
         for ((name, epsilon, _), (sum, mu)) in self
             .problem
@@ -278,9 +321,22 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     }
 }
 
+/// How convergence judges the windowed constraint means.
+struct Judge<'a> {
+    eps: &'a [f64],
+    senses: &'a [Sense],
+    feasibility: Feasibility,
+}
+
 impl Window {
     /// Adds a step; true when a full window has converged.
-    fn push(&mut self, objective: &f64, constraints: &[f64], c: Convergence, eps: &[f64]) -> bool {
+    fn push(
+        &mut self,
+        objective: &f64,
+        constraints: &[f64],
+        c: Convergence,
+        judge: &Judge,
+    ) -> bool {
         self.steps += 1;
         self.objective += objective;
         self.constraints.resize(constraints.len(), 0.0);
@@ -292,7 +348,11 @@ impl Window {
         }
         let n = self.steps as f64;
         let mean = self.objective / n;
-        let feasible = self.constraints.iter().zip(eps).all(|(s, e)| s / n <= *e);
+        let feasible = self
+            .constraints
+            .iter()
+            .zip(judge.eps.iter().zip(judge.senses))
+            .all(|(s, (e, sense))| judge.feasibility.met(*sense, s / n, *e));
         let done = match self.previous {
             Some(p) => feasible && (mean - p).abs() <= c.tol * p.abs().max(1e-12),
             None => false,

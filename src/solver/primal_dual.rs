@@ -2,14 +2,17 @@
 //!
 //! Each step draws a batch, estimates the Lagrangian
 //! `L(θ, λ) = E[l · I_K0] + Σ λ_i (E[h_i · I_Ki] − ε_i)`, takes a primal step on `θ`
-//! (Adam or SGD) and a dual step on `λ` (by a [`DualRule`]), then projects `λ ≥ 0`.
+//! (Adam or SGD) and a dual step on `λ` (by a [`DualRule`], one per group of
+//! constraints), then projects `λ ≥ 0` for inequalities; an equality's multiplier is free.
+//! The step itself is in `step.rs`.
 
 use super::dual::{DualConfig, DualRule};
+use super::feasibility::Sense;
 use super::optim::{PrimalConfig, PrimalOptimizer};
 use super::problem::StochasticProblem;
 use crate::error::{Error, Result};
-use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// When the dual step sees the primal step.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -21,6 +24,11 @@ pub enum UpdateOrder {
     /// Primal step first; the dual step uses the slacks at `θ_{t+1}` on the same batch
     /// (one more forward pass per step).
     Alternating,
+    /// Extragradient (Korpelevich, 1976): a trial step of both players from `(θ_t, λ_t)`
+    /// to `(θ', λ')`, then the real step from `(θ_t, λ_t)` with the gradients at
+    /// `(θ', λ')`, on the same batch (two forward and backward passes per step). It damps
+    /// the oscillation of simultaneous updates around a saddle point.
+    Extragradient,
 }
 
 /// Solver settings, unchecked; [`PrimalDualConfig::build`] validates them.
@@ -42,6 +50,10 @@ pub struct PrimalDualConfig {
     /// `μ_j ← [μ_j + η (h_j − ε)]_+` for each sample `j` of the batch in the region.
     #[serde(default = "default_pointwise_lr")]
     pub pointwise_lr: f64,
+    /// Dual rules for single constraints, by name, instead of `dual` (a step size of its
+    /// own, say, for a constraint on another scale).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub per_constraint: BTreeMap<String, DualConfig>,
 }
 
 fn default_pointwise_lr() -> f64 {
@@ -57,6 +69,7 @@ impl Default for PrimalDualConfig {
             lambda0: 0.0,
             order: UpdateOrder::Simultaneous,
             pointwise_lr: default_pointwise_lr(),
+            per_constraint: BTreeMap::new(),
         }
     }
 }
@@ -77,11 +90,24 @@ impl PrimalDualConfig {
                 format!("must be finite and ≥ 0, got {}", self.pointwise_lr),
             ));
         }
+        let mut overrides = Vec::with_capacity(self.per_constraint.len());
+        for (name, config) in &self.per_constraint {
+            let rule = config.build().map_err(|e| match e {
+                Error::InvalidParameter { name: n, reason } => {
+                    Error::invalid(format!("per_constraint.{name}.{n}"), reason)
+                }
+                other => other,
+            })?;
+            overrides.push((name.clone(), rule));
+        }
         Ok(PrimalDual {
             pointwise_lr: self.pointwise_lr,
             mu: Vec::new(),
             primal: self.primal.clone(),
-            rule: self.dual.build()?,
+            main: Some(self.dual.build()?),
+            overrides,
+            groups: Vec::new(),
+            senses: Vec::new(),
             lambda0: self.lambda0,
             order: self.order,
             optimizer: None,
@@ -106,44 +132,124 @@ pub struct StepRecord {
     pub lambda: Vec<f64>,
 }
 
-/// The primal–dual solver and its running state (`λ`, the optimiser, the step count).
-pub struct PrimalDual {
-    pointwise_lr: f64,
-    mu: Vec<Vec<f64>>,
-    primal: PrimalConfig,
-    rule: Box<dyn DualRule>,
-    lambda0: f64,
-    order: UpdateOrder,
-    optimizer: Option<PrimalOptimizer>,
-    lambda: Vec<f64>,
-    step: u64,
+/// Constraints that share a dual rule.
+pub(super) struct Group {
+    /// Their indices among the problem's constraints.
+    pub indices: Vec<usize>,
+    /// The rule.
+    pub rule: Box<dyn DualRule>,
 }
 
-fn scalar(t: &Tensor) -> Result<f64> {
-    Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+/// The primal–dual solver and its running state (`λ`, the optimiser, the step count).
+pub struct PrimalDual {
+    pub(super) pointwise_lr: f64,
+    pub(super) mu: Vec<Vec<f64>>,
+    primal: PrimalConfig,
+    /// The rule for constraints without one of their own, until `init` groups them.
+    main: Option<Box<dyn DualRule>>,
+    overrides: Vec<(String, Box<dyn DualRule>)>,
+    pub(super) groups: Vec<Group>,
+    pub(super) senses: Vec<Sense>,
+    lambda0: f64,
+    pub(super) order: UpdateOrder,
+    pub(super) optimizer: Option<PrimalOptimizer>,
+    pub(super) lambda: Vec<f64>,
+    pub(super) step: u64,
 }
 
 impl PrimalDual {
-    /// Replaces the dual rule with one of the user's.
+    /// Replaces the dual rule (of every constraint without one of its own) with one of
+    /// the user's. Before the first step only.
     pub fn with_rule(mut self, rule: Box<dyn DualRule>) -> Self {
-        self.rule = rule;
+        self.main = Some(rule);
         self
     }
 
-    /// Prepares for `problem`: the optimiser over its variables and `λ = λ_0`. Called by
-    /// the first [`PrimalDual::step`]; does nothing once initialised.
+    /// Prepares for `problem`: the optimiser over its variables, `λ = λ_0`, the groups of
+    /// constraints by dual rule. Called by the first [`PrimalDual::step`]; does nothing
+    /// once initialised.
     pub fn init<P: StochasticProblem + ?Sized>(&mut self, problem: &P) -> Result<()> {
-        if self.optimizer.is_none() {
-            self.optimizer = Some(PrimalOptimizer::new(self.primal.clone(), problem.params())?);
-            let m = problem.tolerances().len();
-            if self.lambda.len() != m {
-                self.lambda = vec![self.lambda0; m];
+        if self.optimizer.is_some() {
+            return Ok(());
+        }
+        let names = problem.constraint_names();
+        let m = problem.tolerances().len();
+        let senses = problem.senses();
+        // Names and values against tolerances: checked by the step, which sees all three.
+        if senses.len() != m {
+            return Err(Error::Shape {
+                context: "StochasticProblem".into(),
+                reason: format!(
+                    "{m} tolerances and {} senses: one of each per constraint",
+                    senses.len()
+                ),
+            });
+        }
+        let mut own = vec![false; m];
+        let mut groups = Vec::new();
+        for (name, rule) in std::mem::take(&mut self.overrides) {
+            let i = names.iter().position(|n| *n == name).ok_or_else(|| {
+                Error::invalid(
+                    format!("per_constraint.{name}"),
+                    format!("no constraint is named `{name}` (there are {names:?})"),
+                )
+            })?;
+            match own.get_mut(i) {
+                Some(o) => *o = true,
+                None => {
+                    return Err(Error::Shape {
+                        context: "StochasticProblem".into(),
+                        reason: format!("{} names for {m} tolerances", names.len()),
+                    });
+                }
             }
-            let sizes: Vec<usize> = problem.pointwise().iter().map(|p| p.2).collect();
-            if self.mu.iter().map(Vec::len).collect::<Vec<_>>() != sizes {
-                self.mu = sizes.iter().map(|&n| vec![0.0; n]).collect();
+            groups.push(Group {
+                indices: vec![i],
+                rule,
+            });
+        }
+        let main = self
+            .main
+            .take()
+            .ok_or_else(|| Error::invalid("solver", "initialised twice"))?;
+        groups.insert(
+            0,
+            Group {
+                indices: (0..m).filter(|&i| !own[i]).collect(),
+                rule: main,
+            },
+        );
+        for g in &groups {
+            if let Some(&i) = g.indices.iter().find(|&&i| !g.rule.supports(senses[i])) {
+                return Err(Error::invalid(
+                    format!("constraints[{i}]"),
+                    format!(
+                        "the `{}` rule cannot take the equality constraint `{}`",
+                        g.rule.name(),
+                        names[i]
+                    ),
+                ));
             }
         }
+        if self.order == UpdateOrder::Extragradient && !problem.pointwise().is_empty() {
+            return Err(Error::invalid(
+                "order",
+                "extragradient does not take pointwise constraints; use `simultaneous` or `alternating`",
+            ));
+        }
+        self.optimizer = Some(PrimalOptimizer::new(self.primal.clone(), problem.params())?);
+        if self.lambda.len() != m {
+            self.lambda = vec![self.lambda0; m];
+        }
+        for (l, s) in self.lambda.iter_mut().zip(&senses) {
+            *l = s.project(*l);
+        }
+        let sizes: Vec<usize> = problem.pointwise().iter().map(|p| p.2).collect();
+        if self.mu.iter().map(Vec::len).collect::<Vec<_>>() != sizes {
+            self.mu = sizes.iter().map(|&n| vec![0.0; n]).collect();
+        }
+        self.groups = groups;
+        self.senses = senses;
         Ok(())
     }
 
@@ -155,18 +261,35 @@ impl PrimalDual {
     /// Sets the multipliers (to resume, or to fix `λ` with a zero dual step). Negative
     /// or non-finite values are refused.
     pub fn set_lambda(&mut self, lambda: Vec<f64>) -> Result<()> {
-        if let Some((i, l)) = lambda
-            .iter()
-            .enumerate()
-            .find(|(_, l)| !(l.is_finite() && **l >= 0.0))
-        {
+        if !self.senses.is_empty() && lambda.len() != self.senses.len() {
             return Err(Error::invalid(
-                format!("lambda[{i}]"),
-                format!("must be finite and ≥ 0, got {l}"),
+                "lambda",
+                format!(
+                    "{} values for {} constraints",
+                    lambda.len(),
+                    self.senses.len()
+                ),
             ));
+        }
+        for (i, &l) in lambda.iter().enumerate() {
+            let sense = self.senses.get(i).copied().unwrap_or_default();
+            if !sense.admits(l) {
+                return Err(Error::invalid(
+                    format!("lambda[{i}]"),
+                    match sense {
+                        Sense::AtMost => format!("must be finite and ≥ 0, got {l}"),
+                        Sense::Equal => format!("must be finite, got {l}"),
+                    },
+                ));
+            }
         }
         self.lambda = lambda;
         Ok(())
+    }
+
+    /// The constraints' senses (known once initialised).
+    pub fn senses(&self) -> &[Sense] {
+        &self.senses
     }
 
     /// The per-sample multipliers of each pointwise constraint, indexed by sample.
@@ -191,14 +314,56 @@ impl PrimalDual {
         self.step
     }
 
-    /// The dual rule.
-    pub fn rule(&self) -> &dyn DualRule {
-        self.rule.as_ref()
+    /// The dual rules' names, one per group (the first holds the constraints without a
+    /// rule of their own), with the constraints each moves.
+    pub fn rules(&self) -> Vec<(&'static str, Vec<usize>)> {
+        self.groups
+            .iter()
+            .map(|g| (g.rule.name(), g.indices.clone()))
+            .collect()
     }
 
-    /// Mutable access to the dual rule (to restore its state).
-    pub fn rule_mut(&mut self) -> &mut dyn DualRule {
-        self.rule.as_mut()
+    /// Each group's rule state (for checkpoints).
+    pub fn rule_states(&self) -> Vec<Vec<f64>> {
+        self.groups.iter().map(|g| g.rule.state()).collect()
+    }
+
+    /// Restores what [`PrimalDual::rule_states`] returned: one state per group, each empty
+    /// or one finite value per constraint of the group.
+    pub fn set_rule_states(&mut self, states: &[Vec<f64>]) -> Result<()> {
+        if states.len() != self.groups.len() {
+            return Err(Error::invalid(
+                "rule",
+                format!("{} states for {} groups", states.len(), self.groups.len()),
+            ));
+        }
+        for (g, s) in self.groups.iter().zip(states) {
+            if !(s.is_empty() || s.len() == g.indices.len()) {
+                return Err(Error::invalid(
+                    "rule",
+                    format!("{} values for {} constraints", s.len(), g.indices.len()),
+                ));
+            }
+        }
+        for (g, s) in self.groups.iter_mut().zip(states) {
+            g.rule.set_state(s)?;
+        }
+        Ok(())
+    }
+
+    /// By how much each constraint's tolerance was relaxed, where its rule relaxes.
+    pub fn relaxations(&self) -> Vec<Option<f64>> {
+        let mut out = vec![None; self.lambda.len()];
+        for g in &self.groups {
+            if let Some(u) = g.rule.relaxation() {
+                for (&i, u) in g.indices.iter().zip(u) {
+                    if let Some(o) = out.get_mut(i) {
+                        *o = Some(u);
+                    }
+                }
+            }
+        }
+        out
     }
 
     /// The primal optimiser, once initialised.
@@ -214,144 +379,5 @@ impl PrimalDual {
     /// Sets the step counter (to resume).
     pub fn set_steps(&mut self, step: u64) {
         self.step = step;
-    }
-
-    /// One iteration of Algorithm 1.
-    pub fn step<P: StochasticProblem + ?Sized>(&mut self, problem: &mut P) -> Result<StepRecord> {
-        self.init(problem)?;
-        let step = self.step + 1;
-        let eps = problem.tolerances();
-        if eps.len() != self.lambda.len() {
-            return Err(Error::invalid(
-                "lambda",
-                format!(
-                    "{} multipliers for {} constraints",
-                    self.lambda.len(),
-                    eps.len()
-                ),
-            ));
-        }
-        problem.draw()?;
-        let eval = problem.evaluate()?;
-        let names = problem.constraint_names();
-        if eval.constraints.len() != eps.len() || names.len() != eps.len() {
-            return Err(Error::Shape {
-                context: "StochasticProblem".into(),
-                reason: format!(
-                    "{} tolerances, {} constraint names and {} constraint values: one of each per constraint",
-                    eps.len(),
-                    names.len(),
-                    eval.constraints.len()
-                ),
-            });
-        }
-        let objective = scalar(&eval.objective)?;
-        if !objective.is_finite() {
-            return Err(Error::NonFinite {
-                step,
-                quantity: "objective".into(),
-            });
-        }
-        let mut loss = eval.objective.clone();
-        let mut values = Vec::with_capacity(eps.len());
-        let mut lagrangian = objective;
-        for (i, c) in eval.constraints.iter().enumerate() {
-            let v = scalar(c)?;
-            if !v.is_finite() {
-                return Err(Error::NonFinite {
-                    step,
-                    quantity: format!("constraint '{}'", names[i]),
-                });
-            }
-            let slack = c.affine(1.0, -eps[i])?;
-            loss = (loss + self.rule.penalty(self.lambda[i], &slack)?)?;
-            lagrangian += self.lambda[i] * (v - eps[i]);
-            values.push(v);
-        }
-        let pw = problem.pointwise();
-        if pw.len() != eval.pointwise.len() || pw.len() != self.mu.len() {
-            return Err(Error::invalid(
-                "pointwise",
-                "the problem's pointwise constraints changed",
-            ));
-        }
-        let mut pointwise_slacks = Vec::with_capacity(pw.len());
-        for (k, (p, (_, eps_k, _))) in eval.pointwise.iter().zip(&pw).enumerate() {
-            if p.indices.is_empty() {
-                pointwise_slacks.push(Vec::new());
-                continue;
-            }
-            let mu = self.mu[k].as_slice();
-            let weights: Vec<f64> = p
-                .indices
-                .iter()
-                .map(|&j| mu.get(j).copied().unwrap_or(0.0))
-                .collect();
-            let w = Tensor::from_vec(weights, p.indices.len(), p.values.device())?
-                .to_dtype(p.values.dtype())?;
-            let slack = p.values.affine(1.0, -eps_k)?;
-            loss = (loss
-                + slack
-                    .mul(&w)?
-                    .sum_all()?
-                    .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
-            let s = slack.to_dtype(DType::F64)?.to_vec1::<f64>()?;
-            if s.iter().any(|v| !v.is_finite()) {
-                return Err(Error::NonFinite {
-                    step,
-                    quantity: format!("pointwise constraint '{}'", pw[k].0),
-                });
-            }
-            pointwise_slacks.push(s);
-        }
-        let grads = loss.backward()?;
-        let optimizer = self
-            .optimizer
-            .as_mut()
-            .ok_or_else(|| Error::invalid("solver", "not initialised"))?;
-        optimizer.step(&grads)?;
-
-        let slacks: Vec<f64> = match self.order {
-            UpdateOrder::Simultaneous => values.iter().zip(&eps).map(|(v, e)| v - e).collect(),
-            UpdateOrder::Alternating => {
-                let after = problem.evaluate()?;
-                after
-                    .constraints
-                    .iter()
-                    .zip(&eps)
-                    .map(|(c, e)| Ok(scalar(c)? - e))
-                    .collect::<Result<_>>()?
-            }
-        };
-        self.rule.update(&mut self.lambda, &slacks);
-        for (i, l) in self.lambda.iter_mut().enumerate() {
-            if !l.is_finite() {
-                return Err(Error::NonFinite {
-                    step,
-                    quantity: format!("lambda '{}'", names[i]),
-                });
-            }
-            *l = l.max(0.0);
-        }
-        for ((mu, p), slacks) in self
-            .mu
-            .iter_mut()
-            .zip(&eval.pointwise)
-            .zip(&pointwise_slacks)
-        {
-            for (&j, g) in p.indices.iter().zip(slacks) {
-                if let Some(m) = mu.get_mut(j) {
-                    *m = (*m + self.pointwise_lr * g).max(0.0);
-                }
-            }
-        }
-        self.step = step;
-        Ok(StepRecord {
-            step,
-            objective,
-            lagrangian,
-            constraints: values,
-            lambda: self.lambda.clone(),
-        })
     }
 }

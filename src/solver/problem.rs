@@ -19,6 +19,11 @@ pub trait StochasticProblem {
     /// Their tolerances `ε_i`.
     fn tolerances(&self) -> Vec<f64>;
 
+    /// Their senses: `≤ ε` (the default, for every constraint) or `= ε`.
+    fn senses(&self) -> Vec<super::Sense> {
+        vec![super::Sense::AtMost; self.tolerances().len()]
+    }
+
     /// The primal variables `θ`.
     fn params(&self) -> Vec<Var>;
 
@@ -172,6 +177,10 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
             .iter()
             .map(|c| c.epsilon)
             .collect()
+    }
+
+    fn senses(&self) -> Vec<super::Sense> {
+        self.problem.constraints().iter().map(|c| c.sense).collect()
     }
 
     fn params(&self) -> Vec<Var> {

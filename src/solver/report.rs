@@ -1,5 +1,6 @@
 //! The final report of a run.
 
+use super::feasibility::{Feasibility, Sense, sig};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -22,13 +23,43 @@ pub struct ConstraintReport {
     pub value: f64,
     /// Tolerance `ε`.
     pub epsilon: f64,
+    /// `≤ ε` or `= ε`.
+    #[serde(default)]
+    pub sense: Sense,
     /// Final multiplier `λ`.
     pub lambda: f64,
-    /// `value ≤ ε`.
+    /// Met: the violation is at most `allowance`.
     pub satisfied: bool,
+    /// The violation the feasibility tolerance allows at this `ε`.
+    #[serde(default)]
+    pub allowance: f64,
     /// How much the resilient rule relaxed ε (`None` for other rules).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub relaxation: Option<f64>,
+}
+
+/// The duality gap, estimated: `P̂ − D̂`.
+///
+/// `P̂` is the objective (on all the data) of the best iterate found feasible among the
+/// whole-data evaluations of the run (the final one and those of the gap estimate);
+/// `D̂ = min_θ L(θ, λ)` at the final `λ`, approximated by continuing the primal descent
+/// at that fixed `λ`. The approximation stops above the true minimum, so `D̂` may exceed
+/// the dual function's value: `descent_still_moving` (how much `L` fell over the last
+/// tenth of the descent) says how far from settled it was. Weak duality gives
+/// `D(λ) ≤ P*` for the true minimum; the paper's Theorem 2 bounds the gap by
+/// `‖λ*‖₁ K δ` for a rich enough parametrisation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GapEstimate {
+    /// `P̂`, or `None` when no evaluated iterate was feasible.
+    pub primal: Option<f64>,
+    /// `D̂`: `L(θ̂, λ)` after the descent at fixed `λ`.
+    pub dual: f64,
+    /// `P̂ − D̂`.
+    pub gap: Option<f64>,
+    /// Steps of descent at fixed `λ`.
+    pub steps: u64,
+    /// How much `L` fell over the last tenth of those steps (an error bar for `D̂`).
+    pub descent_still_moving: f64,
 }
 
 /// A constraint that stayed violated while its multiplier kept growing: the tolerance
@@ -79,9 +110,13 @@ pub struct Report {
     pub objective: f64,
     /// `L(θ, λ)` on all the data, at the final `θ` and `λ`.
     pub lagrangian: f64,
-    /// Estimated duality gap: objective minus Lagrangian, `−Σ λ_i g_i`. Near zero at a
-    /// solution (complementary slackness); negative while a constraint is violated.
-    pub duality_gap: f64,
+    /// The complementary-slackness term `Σ λ_i g_i = L − objective` at the final `(θ, λ)`:
+    /// zero at a KKT point, but also whenever `λ = 0`, so it is *not* a duality gap.
+    pub complementary_slackness: f64,
+    /// An estimate of the duality gap itself, when the run was asked for one
+    /// ([`crate::solver::Trainer::duality_gap`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duality_gap: Option<GapEstimate>,
     /// Per constraint.
     pub constraints: Vec<ConstraintReport>,
     /// Constraints diagnosed as infeasible.
@@ -98,7 +133,8 @@ impl Report {
         self.constraints.iter().all(|c| c.satisfied)
     }
 
-    /// Builds the report from whole-data estimates.
+    /// Builds the report from whole-data estimates; "met" is judged by `feasibility`.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         steps: u64,
         stop: StopReason,
@@ -106,20 +142,27 @@ impl Report {
         values: &[f64],
         names: &[String],
         tolerances: &[f64],
+        senses: &[Sense],
         lambda: &[f64],
+        feasibility: Feasibility,
     ) -> Self {
         let constraints: Vec<ConstraintReport> = names
             .iter()
             .zip(values)
             .zip(tolerances.iter().zip(lambda))
-            .map(|((name, &value), (&epsilon, &lambda))| ConstraintReport {
-                name: name.clone(),
-                value,
-                epsilon,
-                lambda,
-                satisfied: value <= epsilon,
-                relaxation: None,
-            })
+            .zip(senses)
+            .map(
+                |(((name, &value), (&epsilon, &lambda)), &sense)| ConstraintReport {
+                    name: name.clone(),
+                    value,
+                    epsilon,
+                    sense,
+                    lambda,
+                    satisfied: feasibility.met(sense, value, epsilon),
+                    allowance: feasibility.allowance(epsilon),
+                    relaxation: None,
+                },
+            )
             .collect();
         let penalty: f64 = constraints
             .iter()
@@ -130,34 +173,49 @@ impl Report {
             stop,
             objective,
             lagrangian: objective + penalty,
-            duality_gap: -penalty,
+            complementary_slackness: penalty,
+            duality_gap: None,
             constraints,
             infeasible: Vec::new(),
             pointwise: Vec::new(),
         }
     }
 
-    /// Flags each constraint unmet at the end whose `λ` grew over the second half of the
-    /// run; `best` is the smallest batch value seen, `lambda_mid` the multipliers halfway.
+    /// Flags each constraint unmet at the end whose violation persisted (its best batch
+    /// value over the second half of the run still misses ε by more than the tolerance
+    /// allows) while `|λ|` grew over that half by more than rounding; `best` holds, per
+    /// constraint, the smallest batch violation of the second half, `lambda_mid` the
+    /// multipliers halfway.
     pub fn diagnose(&mut self, best: &[f64], lambda_mid: &[f64]) {
         self.infeasible = self
             .constraints
             .iter()
             .zip(best.iter().zip(lambda_mid))
-            .filter(|(c, (_, mid))| !c.satisfied && c.lambda > **mid)
+            .filter(|(c, (best, mid))| {
+                let grew = c.lambda.abs() > mid.abs() * (1.0 + 1e-6) + 1e-12;
+                !c.satisfied && **best > c.allowance && grew
+            })
             .map(|(c, (&best, &mid))| {
-                let looser = best.max(c.value);
+                let reached = c.epsilon + best;
+                let looser = reached.max(c.value);
                 Infeasible {
                     name: c.name.clone(),
                     epsilon: c.epsilon,
-                    best,
+                    best: reached,
                     value: c.value,
                     lambda: (mid, c.lambda),
                     suggestion: format!(
-                        "`{}` stayed above ε = {} (best batch value {:.4e}, final {:.4e}) while λ grew from {:.4e} to {:.4e}; \
-                         loosen ε to at least {:.4e}, let the resilient dual rule (`kind = \"resilient\"`) find \
+                        "`{}` stayed {} ε = {} (closest batch value in the second half {}, final {}) while |λ| grew from {} to {}; \
+                         loosen ε to at least {}, let the resilient dual rule (`kind = \"resilient\"`) find \
                          the relaxation, or train longer if λ was still settling",
-                        c.name, c.epsilon, best, c.value, mid, c.lambda, looser
+                        c.name,
+                        if c.sense == Sense::Equal { "away from" } else { "above" },
+                        sig(c.epsilon),
+                        sig(reached),
+                        sig(c.value),
+                        sig(mid),
+                        sig(c.lambda),
+                        sig(looser)
                     ),
                 }
             })
@@ -170,19 +228,45 @@ impl fmt::Display for Report {
         writeln!(f, "steps {} ({:?})", self.steps, self.stop)?;
         writeln!(f, "objective   {:.6}", self.objective)?;
         writeln!(f, "lagrangian  {:.6}", self.lagrangian)?;
-        writeln!(f, "duality gap {:.3e}", self.duality_gap)?;
-        for c in &self.constraints {
+        writeln!(f, "Σ λ·g       {}", sig(self.complementary_slackness))?;
+        if let Some(g) = &self.duality_gap {
+            let opt = |v: Option<f64>| v.map_or_else(|| "— (no feasible iterate)".into(), sig);
             writeln!(
                 f,
-                "constraint {:<16} {:.6} {} ε = {}  λ = {:.4}",
+                "duality gap {} (primal {}, dual {} after {} steps at fixed λ, still moving {})",
+                opt(g.gap),
+                opt(g.primal),
+                sig(g.dual),
+                g.steps,
+                sig(g.descent_still_moving)
+            )?;
+        }
+        for c in &self.constraints {
+            let sign = if c.satisfied {
+                c.sense.symbol()
+            } else {
+                c.sense.negated()
+            };
+            writeln!(
+                f,
+                "constraint {:<16} {} {sign} ε = {}  λ = {}{}",
                 c.name,
-                c.value,
-                if c.satisfied { "≤" } else { ">" },
-                c.epsilon,
-                c.lambda
+                sig(c.value),
+                sig(c.epsilon),
+                sig(c.lambda),
+                if c.satisfied && c.sense.violation(c.value, c.epsilon) > 0.0 {
+                    format!("  (within the tolerance {})", sig(c.allowance))
+                } else {
+                    String::new()
+                }
             )?;
             if let Some(u) = c.relaxation {
-                writeln!(f, "  relaxed by u = {u:.6} (ε + u = {:.6})", c.epsilon + u)?;
+                writeln!(
+                    f,
+                    "  relaxed by u = {} (ε + u = {})",
+                    sig(u),
+                    sig(c.epsilon + u)
+                )?;
             }
         }
         for p in &self.pointwise {

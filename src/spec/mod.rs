@@ -200,20 +200,57 @@ fn constraints_of(
                 format!("`{}` names two constraints", c.name),
             ));
         }
-        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
+        let equal = c.sense == crate::solver::Sense::Equal;
+        if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || equal)) {
             return Err(bad(
                 format!("{at}.epsilon"),
                 format!("expected a finite ε ≥ 0, got {}", c.epsilon),
             ));
         }
-        out.push(Constraint {
-            name: c.name.clone(),
-            term: Term {
-                function: function(&c.function, &format!("{at}.function"), reg)?,
-                region: region(&c.region, &format!("{at}.region"), reg)?,
+        let function = function(&c.function, &format!("{at}.function"), reg)?;
+        let region = region(&c.region, &format!("{at}.region"), reg)?;
+        let built = match &c.rate {
+            None => Constraint {
+                name: c.name.clone(),
+                term: Term { function, region },
+                epsilon: c.epsilon,
+                sense: c.sense,
+                exact: None,
+                estimator: None,
             },
-            epsilon: c.epsilon,
-        });
+            Some(rate) => {
+                if c.sense != crate::solver::Sense::AtMost {
+                    return Err(bad(format!("{at}.sense"), "a rate constraint is `≤` only"));
+                }
+                if !(rate.threshold.is_finite()) {
+                    return Err(bad(
+                        format!("{at}.rate.threshold"),
+                        "expected a finite number",
+                    ));
+                }
+                positive(&format!("{at}.rate.width"), rate.width)?;
+                if c.epsilon > 1.0 {
+                    return Err(bad(format!("{at}.epsilon"), "a rate is a share in [0, 1]"));
+                }
+                let p = ConstrainedProblem::builder()
+                    .objective(crate::function::ErrorNorm, region::everywhere())
+                    .rate(
+                        &c.name,
+                        function,
+                        region,
+                        rate.threshold,
+                        rate.width,
+                        c.epsilon,
+                    )
+                    .build()
+                    .map_err(|e| lib(&format!("{at}.rate"), e))?;
+                p.constraints()
+                    .first()
+                    .cloned()
+                    .ok_or_else(|| bad(format!("{at}.rate"), "the rate was not built"))?
+            }
+        };
+        out.push(built);
     }
     Ok(out)
 }
@@ -298,8 +335,26 @@ fn check(
         lambda0: s.lambda0,
         order: s.order,
         pointwise_lr: s.pointwise_lr,
+        per_constraint: p
+            .constraints
+            .iter()
+            .filter_map(|c| c.dual.clone().map(|d| (c.name.clone(), d)))
+            .collect(),
     };
+    s.feasibility
+        .check()
+        .map_err(|e| lib("solver.feasibility", e))?;
     solver.build().map_err(|e| match e {
+        Error::InvalidParameter { name, reason } if name.starts_with("per_constraint.") => {
+            let (_, rest) = name.split_once('.').unwrap_or(("", &name));
+            let (cname, field) = rest.split_once('.').unwrap_or((rest, ""));
+            let i = p
+                .constraints
+                .iter()
+                .position(|c| c.name == cname)
+                .unwrap_or(0);
+            bad(format!("problem.constraints[{i}].{field}"), reason)
+        }
         Error::InvalidParameter { name, reason } => bad(format!("solver.{name}"), reason),
         other => bad("solver", other.to_string()),
     })?;

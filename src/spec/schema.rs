@@ -6,7 +6,7 @@
 use crate::data::Block;
 use crate::model::Activation;
 use crate::problem::Estimator;
-use crate::solver::{DualConfig, PrimalConfig, UpdateOrder};
+use crate::solver::{DualConfig, Feasibility, PrimalConfig, Sense, UpdateOrder};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -238,8 +238,31 @@ pub struct ConstraintSpec {
     /// Its region `K` (everywhere when omitted).
     #[serde(default = "everywhere")]
     pub region: RegionSpec,
-    /// Tolerance `ε ≥ 0`.
+    /// Tolerance `ε ≥ 0` (for a rate: the share `q ∈ [0, 1]`).
     pub epsilon: f64,
+    /// `"at_most"` (default): `E[h · I_K] ≤ ε`; `"equal"`: `= ε`.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub sense: Sense,
+    /// Makes it the rate constraint `P(h > threshold | K) ≤ ε`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate: Option<RateSpec>,
+    /// A dual rule for this constraint alone (instead of `solver.dual`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dual: Option<DualConfig>,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
+}
+
+/// The threshold of a rate constraint and its surrogate's ramp.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RateSpec {
+    /// `τ`: a sample counts when `h > τ`.
+    pub threshold: f64,
+    /// The hinge's ramp: the primal step sees `[1 + (h − τ)/width]_+`.
+    pub width: f64,
 }
 
 /// Objective and constraints.
@@ -288,6 +311,12 @@ pub struct SolverSpec {
     /// Seed of initialisation and batches.
     #[serde(default)]
     pub seed: u64,
+    /// When a constraint counts as met: `violation ≤ atol + rtol · |ε|`.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub feasibility: Feasibility,
+    /// Steps of primal descent at the final λ for the duality-gap estimate (0: none).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub gap_steps: u64,
 }
 
 /// What a run writes.

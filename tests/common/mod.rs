@@ -5,37 +5,66 @@ use candle_core::{DType, Device, Tensor, Var};
 use nalgebra::{DMatrix, DVector};
 use suffice::prelude::*;
 
-/// `min ‖x − c‖²  s.t.  A x ≤ b`, deterministic (every draw is the same), in f64.
+/// `min ‖x − c‖²  s.t.  A x ≤ b` (rows marked in `senses` as equalities: `= b`),
+/// deterministic (every draw is the same), in f64 unless built `in_dtype`.
 pub struct Qp {
     pub x: Var,
     pub c: Vec<f64>,
     pub a: Vec<Vec<f64>>,
     pub b: Vec<f64>,
+    pub senses: Vec<suffice::solver::Sense>,
+    /// All constraints in one tensor ([`Evaluation::stacked`]) instead of one each.
+    pub stacked: bool,
     c_t: Tensor,
     a_t: Tensor,
 }
 
 impl Qp {
     pub fn new(c: Vec<f64>, a: Vec<Vec<f64>>, b: Vec<f64>, x0: &[f64]) -> Self {
+        Self::in_dtype(c, a, b, x0, DType::F64)
+    }
+
+    pub fn in_dtype(c: Vec<f64>, a: Vec<Vec<f64>>, b: Vec<f64>, x0: &[f64], dtype: DType) -> Self {
         let n = c.len();
         let m = a.len();
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::from_vec(x0.to_vec(), n, &dev).unwrap()).unwrap();
-        let c_t = Tensor::from_vec(c.clone(), n, &dev).unwrap();
+        let t = |v: Vec<f64>, shape: (usize, usize)| {
+            Tensor::from_vec(v, shape, &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap()
+        };
+        let x = Var::from_tensor(&t(x0.to_vec(), (1, n)).squeeze(0).unwrap()).unwrap();
+        let c_t = t(c.clone(), (1, n)).squeeze(0).unwrap();
         let flat: Vec<f64> = a.iter().flatten().copied().collect();
-        let a_t = Tensor::from_vec(flat, (m, n), &dev).unwrap();
+        let a_t = t(flat, (m, n));
         Qp {
             x,
             c,
             a,
+            senses: vec![Default::default(); b.len()],
             b,
+            stacked: false,
             c_t,
             a_t,
         }
     }
 
+    /// The same problem with the rows `rows` as equalities.
+    pub fn with_equalities(mut self, rows: &[usize]) -> Self {
+        for &i in rows {
+            self.senses[i] = suffice::solver::Sense::Equal;
+        }
+        self
+    }
+
     pub fn x(&self) -> Vec<f64> {
-        self.x.as_tensor().to_vec1::<f64>().unwrap()
+        self.x
+            .as_tensor()
+            .to_dtype(DType::F64)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap()
     }
 
     pub fn objective_at(&self, x: &[f64]) -> f64 {
@@ -50,6 +79,9 @@ impl StochasticProblem for Qp {
     fn tolerances(&self) -> Vec<f64> {
         self.b.clone()
     }
+    fn senses(&self) -> Vec<suffice::solver::Sense> {
+        self.senses.clone()
+    }
     fn params(&self) -> Vec<Var> {
         vec![self.x.clone()]
     }
@@ -60,6 +92,9 @@ impl StochasticProblem for Qp {
         let x = self.x.as_tensor();
         let objective = x.sub(&self.c_t)?.sqr()?.sum_all()?;
         let ax = self.a_t.matmul(&x.unsqueeze(1)?)?.squeeze(1)?;
+        if self.stacked {
+            return Ok(Evaluation::stacked(objective, ax));
+        }
         let constraints = (0..self.a.len())
             .map(|i| Ok(ax.get(i)?))
             .collect::<Result<Vec<_>>>()?;
@@ -70,10 +105,23 @@ impl StochasticProblem for Qp {
 /// The KKT point of `min ‖x − c‖² s.t. A x ≤ b`, by enumerating active sets.
 /// Returns `(x*, λ*)`, or `None` if no active set is non-degenerate and optimal.
 pub fn kkt_by_active_sets(c: &[f64], a: &[Vec<f64>], b: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
+    kkt_mixed(c, a, b, &vec![false; b.len()])
+}
+
+/// The same with the rows where `equal[i]` as equalities (always active, λ of any sign).
+pub fn kkt_mixed(
+    c: &[f64],
+    a: &[Vec<f64>],
+    b: &[f64],
+    equal: &[bool],
+) -> Option<(Vec<f64>, Vec<f64>)> {
     let n = c.len();
     let m = a.len();
     let cv = DVector::from_column_slice(c);
     for mask in 0u32..(1 << m) {
+        if (0..m).any(|i| equal[i] && mask & (1 << i) == 0) {
+            continue;
+        }
         let s: Vec<usize> = (0..m).filter(|i| mask & (1 << i) != 0).collect();
         let mut lambda = vec![0.0; m];
         let x = if s.is_empty() {
@@ -90,8 +138,11 @@ pub fn kkt_by_active_sets(c: &[f64], a: &[Vec<f64>], b: &[f64]) -> Option<(Vec<f
             }
             &cv - a_s.transpose() * l_s / 2.0
         };
-        let feasible = (0..m).all(|i| (0..n).map(|j| a[i][j] * x[j]).sum::<f64>() <= b[i] + 1e-9);
-        if feasible && lambda.iter().all(|&l| l >= -1e-9) {
+        let feasible = (0..m).all(|i| {
+            let ax = (0..n).map(|j| a[i][j] * x[j]).sum::<f64>();
+            ax <= b[i] + 1e-9 && (!equal[i] || ax >= b[i] - 1e-9)
+        });
+        if feasible && (0..m).all(|i| equal[i] || lambda[i] >= -1e-9) {
             return Some((x.iter().copied().collect(), lambda));
         }
     }
@@ -101,7 +152,7 @@ pub fn kkt_by_active_sets(c: &[f64], a: &[Vec<f64>], b: &[f64]) -> Option<(Vec<f
 /// The smallest eigenvalue of `A_S A_Sᵀ` over the active set of the solution: a measure
 /// of how well the multipliers are determined.
 pub fn active_conditioning(a: &[Vec<f64>], lambda: &[f64]) -> f64 {
-    let s: Vec<usize> = (0..a.len()).filter(|&i| lambda[i] > 1e-9).collect();
+    let s: Vec<usize> = (0..a.len()).filter(|&i| lambda[i].abs() > 1e-9).collect();
     if s.is_empty() {
         return 1.0;
     }

@@ -276,6 +276,8 @@ fn train(
     let mut bar = Bar(bar);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
         .fingerprint(fingerprint)
+        .feasibility(s.solver.feasibility)
+        .duality_gap(s.solver.gap_steps)
         .observe(&mut history)
         .observe(&mut bar);
     if s.outputs.metrics {
@@ -346,8 +348,9 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
         problem
             .constraints()
             .iter()
-            .map(|c| (c.name.clone(), &c.term, Some(c.epsilon))),
+            .map(|c| (c.name.clone(), &c.term, Some((c.epsilon, c.sense)))),
     );
+    let feasibility = exp.spec().solver.feasibility;
     for ((name, term, eps), (i, &(sum, count))) in terms.zip(totals.sums().iter().enumerate()) {
         let value = if i == 0 { objective } else { values[i - 1] };
         let mean = (count > 0.0).then(|| sum / count);
@@ -369,8 +372,9 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
             "fraction_in_region": fractions.get(i).copied().unwrap_or(0.0),
             "mean_in_region": mean,
             "value": value,
-            "epsilon": eps,
-            "satisfied": eps.map(|e| value <= e),
+            "epsilon": eps.map(|e| e.0),
+            "sense": eps.map(|e| e.1),
+            "satisfied": eps.map(|(e, sense)| feasibility.met(sense, value, e)),
         }));
     }
     let doc = serde_json::json!({ "spec": spec, "checkpoint": checkpoint, "rows": data.len(), "terms": rows });

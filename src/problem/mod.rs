@@ -12,6 +12,12 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
+mod builder;
+mod rate;
+
+pub use builder::ProblemBuilder;
+pub use rate::{Exceeds, HingeAbove};
+
 /// How `E[h · I_K]` is estimated from a batch.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -150,10 +156,18 @@ impl Term {
 pub struct Constraint {
     /// Name, unique within the problem.
     pub name: String,
-    /// `h_i` and `K_i`.
+    /// `h_i` and `K_i`: the differentiable term the primal step sees.
     pub term: Term,
     /// The tolerance `ε_i ≥ 0`.
     pub epsilon: f64,
+    /// `≤ ε` or `= ε`.
+    pub sense: crate::solver::Sense,
+    /// The term the dual step and the report see, where `term` is a surrogate of it (a
+    /// rate constraint's indicator: the proxy-Lagrangian of Cotter et al., 2019).
+    pub exact: Option<Term>,
+    /// How this constraint's expectation is estimated, if not as the problem's are
+    /// (a rate `P(h > τ | K)` is conditional by definition).
+    pub estimator: Option<Estimator>,
 }
 
 impl Constraint {
@@ -179,18 +193,38 @@ impl Constraint {
 pub struct Evaluation {
     /// `E[l · I_K0]`.
     pub objective: Tensor,
-    /// `E[h_i · I_Ki]` for each constraint, in order.
+    /// `E[h_i · I_Ki]` for each constraint, in order (empty when `stacked` holds them).
     pub constraints: Vec<Tensor>,
+    /// All the constraint estimates as one `(m,)` tensor: the solver then forms the
+    /// penalty in one product, so a step costs the same for 5 or 500 constraints.
+    pub stacked: Option<Tensor>,
+    /// Per constraint, the value the dual step and the report use where the
+    /// differentiable estimate is a surrogate (a rate constraint's true rate); empty, or
+    /// one entry per constraint.
+    pub exact: Vec<Option<f64>>,
     /// Per pointwise constraint, its values on the batch rows in its region.
     pub pointwise: Vec<PointwiseValues>,
 }
 
 impl Evaluation {
-    /// Estimates with no pointwise constraints.
+    /// Estimates with no pointwise constraints, one scalar tensor per constraint.
     pub fn new(objective: Tensor, constraints: Vec<Tensor>) -> Self {
         Evaluation {
             objective,
             constraints,
+            stacked: None,
+            exact: Vec::new(),
+            pointwise: Vec::new(),
+        }
+    }
+
+    /// Estimates with all constraints in one `(m,)` tensor (the fast form for many).
+    pub fn stacked(objective: Tensor, constraints: Tensor) -> Self {
+        Evaluation {
+            objective,
+            constraints: Vec::new(),
+            stacked: Some(constraints),
+            exact: Vec::new(),
             pointwise: Vec::new(),
         }
     }
@@ -291,7 +325,11 @@ impl ConstrainedProblem {
     }
 
     fn estimate(&self, sum: Tensor, count: Tensor, n: usize) -> Result<Tensor> {
-        Ok(match self.estimator {
+        Self::estimate_as(self.estimator, sum, count, n)
+    }
+
+    fn estimate_as(estimator: Estimator, sum: Tensor, count: Tensor, n: usize) -> Result<Tensor> {
+        Ok(match estimator {
             Estimator::Joint => sum.affine(1.0 / n.max(1) as f64, 0.0)?,
             // An empty region gives 0, not 0/0.
             Estimator::Conditional => sum.div(&count.clamp(1.0, f64::MAX)?)?,
@@ -303,14 +341,29 @@ impl ConstrainedProblem {
         let n = batch.len();
         let (s, c) = self.objective.sums(prediction, batch)?;
         let objective = self.estimate(s, c, n)?;
+        let mut exact = Vec::new();
         let constraints = self
             .constraints
             .iter()
             .map(|k| {
+                let how = k.estimator.unwrap_or(self.estimator);
                 let (s, c) = k.term.sums(prediction, batch)?;
-                self.estimate(s, c, n)
+                Self::estimate_as(how, s, c, n)
             })
             .collect::<Result<Vec<_>>>()?;
+        if self.constraints.iter().any(|k| k.exact.is_some()) {
+            for k in &self.constraints {
+                exact.push(match &k.exact {
+                    Some(term) => {
+                        let how = k.estimator.unwrap_or(self.estimator);
+                        let (s, c) = term.sums(&prediction.detach(), batch)?;
+                        let v = Self::estimate_as(how, s, c, n)?;
+                        Some(v.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+                    }
+                    None => None,
+                });
+            }
+        }
         let pointwise = self
             .pointwise
             .iter()
@@ -337,6 +390,8 @@ impl ConstrainedProblem {
         Ok(Evaluation {
             objective,
             constraints,
+            stacked: None,
+            exact,
             pointwise,
         })
     }
@@ -348,8 +403,12 @@ impl ConstrainedProblem {
         batch: &Batch,
         totals: &mut Totals,
     ) -> Result<()> {
-        let terms =
-            std::iter::once(&self.objective).chain(self.constraints.iter().map(|c| &c.term));
+        // The exact term where there is one: whole-data values are what the report judges.
+        let terms = std::iter::once(&self.objective).chain(
+            self.constraints
+                .iter()
+                .map(|c| c.exact.as_ref().unwrap_or(&c.term)),
+        );
         if totals.sums.is_empty() {
             totals.sums = vec![(0.0, 0.0); 1 + self.constraints.len()];
             totals.widths = vec![1; 1 + self.constraints.len()];
@@ -387,11 +446,16 @@ impl ConstrainedProblem {
 
     /// Estimates from totals: `(objective, constraint values)`.
     pub fn finish(&self, totals: &Totals) -> (f64, Vec<f64>) {
-        let value = |(s, c): (f64, f64)| match self.estimator {
+        let value = |how: Estimator, (s, c): (f64, f64)| match how {
             Estimator::Joint => s / totals.rows.max(1) as f64,
             Estimator::Conditional => s / c.max(1.0),
         };
-        let mut vals = totals.sums.iter().map(|&p| value(p));
+        let hows = std::iter::once(self.estimator).chain(
+            self.constraints
+                .iter()
+                .map(|c| c.estimator.unwrap_or(self.estimator)),
+        );
+        let mut vals = totals.sums.iter().zip(hows).map(|(&p, how)| value(how, p));
         let objective = vals.next().unwrap_or(0.0);
         (objective, vals.collect())
     }
@@ -453,140 +517,5 @@ impl Totals {
             .zip(&self.widths)
             .map(|(&(_, c), &w)| c / (self.rows.max(1) * w.max(1)) as f64)
             .collect()
-    }
-}
-
-/// Builder for [`ConstrainedProblem`]; [`ProblemBuilder::build`] validates it.
-#[derive(Default)]
-pub struct ProblemBuilder {
-    objective: Option<Term>,
-    constraints: Vec<Constraint>,
-    pointwise: Vec<Pointwise>,
-    estimator: Estimator,
-}
-
-impl ProblemBuilder {
-    /// The objective `E[l · I_K0]`.
-    pub fn objective(
-        mut self,
-        function: impl SampleFn + 'static,
-        region: impl Region + 'static,
-    ) -> Self {
-        self.objective = Some(Term::new(function, region));
-        self
-    }
-
-    /// Adds the constraint `E[h · I_K] ≤ epsilon` under `name`.
-    pub fn constraint(
-        mut self,
-        name: impl Into<String>,
-        function: impl SampleFn + 'static,
-        region: impl Region + 'static,
-        epsilon: f64,
-    ) -> Self {
-        self.constraints.push(Constraint {
-            name: name.into(),
-            term: Term::new(function, region),
-            epsilon,
-        });
-        self
-    }
-
-    /// Adds the pointwise constraint `h ≤ epsilon` for every sample in `region`, under `name`.
-    pub fn pointwise(
-        mut self,
-        name: impl Into<String>,
-        function: impl SampleFn + 'static,
-        region: impl Region + 'static,
-        epsilon: f64,
-    ) -> Self {
-        self.pointwise.push(Pointwise {
-            name: name.into(),
-            term: Term::new(function, region),
-            epsilon,
-        });
-        self
-    }
-
-    /// How expectations are estimated (default: [`Estimator::Joint`], as in the paper).
-    pub fn estimator(mut self, estimator: Estimator) -> Self {
-        self.estimator = estimator;
-        self
-    }
-
-    /// Checks the problem: an objective is given, names are non-empty and unique, every
-    /// `ε` is finite and non-negative.
-    pub fn build(self) -> Result<ConstrainedProblem> {
-        let objective = self
-            .objective
-            .ok_or_else(|| Error::invalid("objective", "a problem needs an objective"))?;
-        check_named("constraints", &self.constraints)?;
-        check_named("pointwise", &self.pointwise)?;
-        Ok(ConstrainedProblem {
-            objective,
-            constraints: self.constraints,
-            pointwise: self.pointwise,
-            estimator: self.estimator,
-        })
-    }
-}
-
-/// Names non-empty and unique, every ε finite and ≥ 0; errors name `{list}[i].field`.
-fn check_named(list: &str, items: &[Constraint]) -> Result<()> {
-    for (i, c) in items.iter().enumerate() {
-        if c.name.trim().is_empty() {
-            return Err(Error::invalid(
-                format!("{list}[{i}].name"),
-                "must not be empty",
-            ));
-        }
-        if items[..i].iter().any(|d| d.name == c.name) {
-            return Err(Error::invalid(
-                format!("{list}[{i}].name"),
-                format!("`{}` is used twice", c.name),
-            ));
-        }
-        if !(c.epsilon.is_finite() && c.epsilon >= 0.0) {
-            return Err(Error::invalid(
-                format!("{list}[{i}].epsilon"),
-                format!("`{}`: ε must be finite and ≥ 0, got {}", c.name, c.epsilon),
-            ));
-        }
-    }
-    Ok(())
-}
-
-impl std::fmt::Debug for Term {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} on {}",
-            self.function.describe(),
-            self.region.describe()
-        )
-    }
-}
-
-impl std::fmt::Debug for Constraint {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: E[{:?}] ≤ {}", self.name, self.term, self.epsilon)
-    }
-}
-
-impl std::fmt::Debug for ConstrainedProblem {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ConstrainedProblem")
-            .field("objective", &self.objective)
-            .field("constraints", &self.constraints)
-            .field(
-                "pointwise",
-                &self
-                    .pointwise
-                    .iter()
-                    .map(|p| (&p.name, &p.term, p.epsilon))
-                    .collect::<Vec<_>>(),
-            )
-            .field("estimator", &self.estimator)
-            .finish()
     }
 }

@@ -1,0 +1,233 @@
+//! [`ProblemBuilder`]: objective, constraints (`≤`, `=`, rates) and pointwise constraints,
+//! validated together.
+
+use super::rate::{Exceeds, HingeAbove};
+use super::{ConstrainedProblem, Constraint, Estimator, Pointwise, Term};
+use crate::error::{Error, Result};
+use crate::function::SampleFn;
+use crate::region::Region;
+use crate::solver::Sense;
+use std::sync::Arc;
+
+/// Builder for [`ConstrainedProblem`]; [`ProblemBuilder::build`] validates it.
+#[derive(Default)]
+pub struct ProblemBuilder {
+    objective: Option<Term>,
+    constraints: Vec<Constraint>,
+    pointwise: Vec<Pointwise>,
+    estimator: Estimator,
+    invalid: Option<Error>,
+}
+
+impl ProblemBuilder {
+    /// The objective `E[l · I_K0]`.
+    pub fn objective(
+        mut self,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+    ) -> Self {
+        self.objective = Some(Term::new(function, region));
+        self
+    }
+
+    /// Adds the constraint `E[h · I_K] ≤ epsilon` under `name`.
+    pub fn constraint(
+        mut self,
+        name: impl Into<String>,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+        epsilon: f64,
+    ) -> Self {
+        self.constraints.push(Constraint {
+            name: name.into(),
+            term: Term::new(function, region),
+            epsilon,
+            sense: Sense::AtMost,
+            exact: None,
+            estimator: None,
+        });
+        self
+    }
+
+    /// Adds the equality constraint `E[h · I_K] = epsilon` under `name` (a multiplier of
+    /// either sign).
+    pub fn equality(
+        mut self,
+        name: impl Into<String>,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+        epsilon: f64,
+    ) -> Self {
+        self.constraints.push(Constraint {
+            name: name.into(),
+            term: Term::new(function, region),
+            epsilon,
+            sense: Sense::Equal,
+            exact: None,
+            estimator: None,
+        });
+        self
+    }
+
+    /// Adds the rate constraint `P(h > threshold | K) ≤ rate` under `name`: at most a
+    /// share `rate` of the samples in `K` may have `h` above `threshold`.
+    ///
+    /// The dual step and the report use the true share (an indicator, no gradient); the
+    /// primal step the hinge `[1 + (h − threshold)/width]_+`, an upper bound of the
+    /// indicator (the proxy-Lagrangian of Cotter, Jiang and Sridharan, 2019).
+    pub fn rate(
+        mut self,
+        name: impl Into<String>,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+        threshold: f64,
+        width: f64,
+        rate: f64,
+    ) -> Self {
+        if !(width.is_finite() && width > 0.0 && threshold.is_finite()) && self.invalid.is_none() {
+            self.invalid = Some(Error::invalid(
+                format!("constraints[{}]", self.constraints.len()),
+                format!(
+                    "a rate needs a finite threshold and a width > 0, got {threshold} and {width}"
+                ),
+            ));
+        }
+        let h: crate::function::SharedFn = Arc::new(function);
+        let region: crate::region::SharedRegion = Arc::new(region);
+        self.constraints.push(Constraint {
+            name: name.into(),
+            term: Term {
+                function: Arc::new(HingeAbove::new(h.clone(), threshold, width)),
+                region: region.clone(),
+            },
+            epsilon: rate,
+            sense: Sense::AtMost,
+            exact: Some(Term {
+                function: Arc::new(Exceeds::new(h, threshold)),
+                region,
+            }),
+            estimator: Some(Estimator::Conditional),
+        });
+        self
+    }
+
+    /// Adds the pointwise constraint `h ≤ epsilon` for every sample in `region`, under `name`.
+    pub fn pointwise(
+        mut self,
+        name: impl Into<String>,
+        function: impl SampleFn + 'static,
+        region: impl Region + 'static,
+        epsilon: f64,
+    ) -> Self {
+        self.pointwise.push(Pointwise {
+            name: name.into(),
+            term: Term::new(function, region),
+            epsilon,
+            sense: Sense::AtMost,
+            exact: None,
+            estimator: None,
+        });
+        self
+    }
+
+    /// How expectations are estimated (default: [`Estimator::Joint`], as in the paper).
+    pub fn estimator(mut self, estimator: Estimator) -> Self {
+        self.estimator = estimator;
+        self
+    }
+
+    /// Checks the problem: an objective is given, names are non-empty and unique, every
+    /// `ε` is finite and non-negative.
+    pub fn build(self) -> Result<ConstrainedProblem> {
+        if let Some(e) = self.invalid {
+            return Err(e);
+        }
+        let objective = self
+            .objective
+            .ok_or_else(|| Error::invalid("objective", "a problem needs an objective"))?;
+        check_named("constraints", &self.constraints)?;
+        check_named("pointwise", &self.pointwise)?;
+        for (i, c) in self.constraints.iter().enumerate() {
+            if c.exact.is_some() && c.epsilon > 1.0 {
+                return Err(Error::invalid(
+                    format!("constraints[{i}].epsilon"),
+                    format!("`{}`: a rate is at most 1, got {}", c.name, c.epsilon),
+                ));
+            }
+        }
+        Ok(ConstrainedProblem {
+            objective,
+            constraints: self.constraints,
+            pointwise: self.pointwise,
+            estimator: self.estimator,
+        })
+    }
+}
+
+/// Names non-empty and unique, every ε finite and ≥ 0 (any finite target for an equality); errors name `{list}[i].field`.
+fn check_named(list: &str, items: &[Constraint]) -> Result<()> {
+    for (i, c) in items.iter().enumerate() {
+        if c.name.trim().is_empty() {
+            return Err(Error::invalid(
+                format!("{list}[{i}].name"),
+                "must not be empty",
+            ));
+        }
+        if items[..i].iter().any(|d| d.name == c.name) {
+            return Err(Error::invalid(
+                format!("{list}[{i}].name"),
+                format!("`{}` is used twice", c.name),
+            ));
+        }
+        // An equality's target may be any finite value (a signed h may average to −0.5).
+        if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || c.sense == Sense::Equal)) {
+            return Err(Error::invalid(
+                format!("{list}[{i}].epsilon"),
+                format!("`{}`: ε must be finite and ≥ 0, got {}", c.name, c.epsilon),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl std::fmt::Debug for Term {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} on {}",
+            self.function.describe(),
+            self.region.describe()
+        )
+    }
+}
+
+impl std::fmt::Debug for Constraint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: E[{:?}] {} {}",
+            self.name,
+            self.term,
+            self.sense.symbol(),
+            self.epsilon
+        )
+    }
+}
+
+impl std::fmt::Debug for ConstrainedProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ConstrainedProblem")
+            .field("objective", &self.objective)
+            .field("constraints", &self.constraints)
+            .field(
+                "pointwise",
+                &self
+                    .pointwise
+                    .iter()
+                    .map(|p| (&p.name, &p.term, p.epsilon))
+                    .collect::<Vec<_>>(),
+            )
+            .field("estimator", &self.estimator)
+            .finish()
+    }
+}

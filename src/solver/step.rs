@@ -1,0 +1,302 @@
+//! One iteration of Algorithm 1, in each update order.
+
+use super::primal_dual::{PrimalDual, StepRecord, UpdateOrder};
+use super::problem::StochasticProblem;
+use crate::error::{Error, Result};
+use crate::problem::Evaluation;
+use candle_core::{DType, Tensor};
+
+fn scalar(t: &Tensor) -> Result<f64> {
+    Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+}
+
+/// The constraint estimates of `eval` as one `(m,)` tensor (`None` when there are none).
+pub(super) fn stacked(eval: &Evaluation, m: usize) -> Result<Option<Tensor>> {
+    let t = match &eval.stacked {
+        Some(t) => t.flatten_all()?,
+        None if eval.constraints.is_empty() => return Ok(None),
+        None => Tensor::stack(&eval.constraints, 0)?.flatten_all()?,
+    };
+    if t.elem_count() != m {
+        return Err(Error::Shape {
+            context: "StochasticProblem".into(),
+            reason: format!(
+                "{m} tolerances, {} constraint values: one of each per constraint",
+                t.elem_count()
+            ),
+        });
+    }
+    Ok(Some(t))
+}
+
+/// What one evaluation gives the step: the differentiable penalty input and the numbers.
+struct Estimates {
+    /// `E[h_i · I_Ki]` as one tensor, differentiable.
+    values: Option<Tensor>,
+    /// What the dual step and the record see: the numbers, or the exact value where
+    /// `values` is a surrogate.
+    exact: Vec<f64>,
+}
+
+impl PrimalDual {
+    fn estimates(
+        &self,
+        eval: &Evaluation,
+        m: usize,
+        names: &[String],
+        step: u64,
+    ) -> Result<Estimates> {
+        let values = stacked(eval, m)?;
+        let numbers = match &values {
+            Some(t) => t.to_dtype(DType::F64)?.to_vec1::<f64>()?,
+            None => Vec::new(),
+        };
+        if numbers.len() != m {
+            return Err(Error::Shape {
+                context: "StochasticProblem".into(),
+                reason: format!("{m} tolerances, {} constraint values", numbers.len()),
+            });
+        }
+        let mut exact = numbers.clone();
+        if !eval.exact.is_empty() {
+            if eval.exact.len() != m {
+                return Err(Error::Shape {
+                    context: "StochasticProblem".into(),
+                    reason: format!("{} exact values for {m} constraints", eval.exact.len()),
+                });
+            }
+            for (e, x) in exact.iter_mut().zip(&eval.exact) {
+                if let Some(x) = x {
+                    *e = *x;
+                }
+            }
+        }
+        for (i, (v, e)) in numbers.iter().zip(&exact).enumerate() {
+            if !(v.is_finite() && e.is_finite()) {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("constraint '{}'", names[i]),
+                });
+            }
+        }
+        Ok(Estimates { values, exact })
+    }
+
+    /// The objective plus every group's penalty at multipliers `lambda`.
+    fn loss(
+        &self,
+        eval: &Evaluation,
+        est: &Estimates,
+        eps: &[f64],
+        lambda: &[f64],
+    ) -> Result<Tensor> {
+        let mut loss = eval.objective.clone();
+        let Some(values) = &est.values else {
+            return Ok(loss);
+        };
+        let eps_t = super::dual::multipliers(eps, values)?;
+        let slack = values.sub(&eps_t)?;
+        for g in &self.groups {
+            if g.indices.is_empty() {
+                continue;
+            }
+            let (l, s): (Vec<f64>, Vec<_>) = g
+                .indices
+                .iter()
+                .map(|&i| (lambda[i], self.senses[i]))
+                .unzip();
+            let sl = if g.indices.len() == lambda.len() {
+                slack.clone()
+            } else {
+                let idx: Vec<u32> = g.indices.iter().map(|&i| i as u32).collect();
+                slack.index_select(&Tensor::new(idx.as_slice(), slack.device())?, 0)?
+            };
+            let p = g.rule.penalty(&l, &sl, &s)?;
+            loss = (loss + p.to_dtype(eval.objective.dtype())?)?;
+        }
+        Ok(loss)
+    }
+
+    /// The dual step of every group from `lambda` with `slacks`, then the projection.
+    fn dual_step(&mut self, lambda: &mut [f64], slacks: &[f64]) {
+        for g in &mut self.groups {
+            let mut l: Vec<f64> = g.indices.iter().map(|&i| lambda[i]).collect();
+            let s: Vec<f64> = g.indices.iter().map(|&i| slacks[i]).collect();
+            g.rule.update(&mut l, &s);
+            for (&i, l) in g.indices.iter().zip(l) {
+                lambda[i] = self.senses[i].project(l);
+            }
+        }
+    }
+
+    /// One iteration of Algorithm 1.
+    pub fn step<P: StochasticProblem + ?Sized>(&mut self, problem: &mut P) -> Result<StepRecord> {
+        self.init(problem)?;
+        let step = self.step + 1;
+        let eps = problem.tolerances();
+        let m = eps.len();
+        if m != self.lambda.len() {
+            return Err(Error::invalid(
+                "lambda",
+                format!("{} multipliers for {m} constraints", self.lambda.len()),
+            ));
+        }
+        problem.draw()?;
+        let eval = problem.evaluate()?;
+        let names = problem.constraint_names();
+        if names.len() != m {
+            return Err(Error::Shape {
+                context: "StochasticProblem".into(),
+                reason: format!(
+                    "{m} tolerances, {} constraint names and {} constraint values: one of each per constraint",
+                    names.len(),
+                    eval.stacked
+                        .as_ref()
+                        .map_or(eval.constraints.len(), Tensor::elem_count)
+                ),
+            });
+        }
+        let objective = scalar(&eval.objective)?;
+        if !objective.is_finite() {
+            return Err(Error::NonFinite {
+                step,
+                quantity: "objective".into(),
+            });
+        }
+        let est = self.estimates(&eval, m, &names, step)?;
+        let lagrangian = objective
+            + self
+                .lambda
+                .iter()
+                .zip(&est.exact)
+                .zip(&eps)
+                .map(|((l, v), e)| l * (v - e))
+                .sum::<f64>();
+        let mut loss = self.loss(&eval, &est, &eps, &self.lambda)?;
+        let pointwise_slacks = self.pointwise_terms(problem, &eval, &mut loss, step)?;
+        let slack_at = |est: &Estimates| -> Vec<f64> {
+            est.exact.iter().zip(&eps).map(|(v, e)| v - e).collect()
+        };
+        let slacks = match self.order {
+            UpdateOrder::Simultaneous => {
+                self.primal_step(&loss)?;
+                slack_at(&est)
+            }
+            UpdateOrder::Alternating => {
+                self.primal_step(&loss)?;
+                let after = problem.evaluate()?;
+                slack_at(&self.estimates(&after, m, &names, step)?)
+            }
+            UpdateOrder::Extragradient => {
+                // Trial step of both players from (θ_t, λ_t)...
+                let params = problem.params();
+                let saved = params
+                    .iter()
+                    .map(|v| Ok(v.as_tensor().copy()?))
+                    .collect::<Result<Vec<_>>>()?;
+                self.primal_step(&loss)?;
+                let state = self.rule_states();
+                let mut trial = self.lambda.clone();
+                self.dual_step(&mut trial, &slack_at(&est));
+                self.set_rule_states(&state)?;
+                // ... then the real step from (θ_t, λ_t) with the gradients at (θ', λ').
+                let eval2 = problem.evaluate()?;
+                let est2 = self.estimates(&eval2, m, &names, step)?;
+                let loss2 = self.loss(&eval2, &est2, &eps, &trial)?;
+                let grads = loss2.backward()?;
+                for (v, t) in params.iter().zip(&saved) {
+                    v.set(t)?;
+                }
+                self.optimizer
+                    .as_mut()
+                    .ok_or_else(|| Error::invalid("solver", "not initialised"))?
+                    .step(&grads)?;
+                slack_at(&est2)
+            }
+        };
+        let mut lambda = std::mem::take(&mut self.lambda);
+        self.dual_step(&mut lambda, &slacks);
+        self.lambda = lambda;
+        if let Some(i) = self.lambda.iter().position(|l| !l.is_finite()) {
+            return Err(Error::NonFinite {
+                step,
+                quantity: format!("lambda '{}'", names[i]),
+            });
+        }
+        for ((mu, p), slacks) in self
+            .mu
+            .iter_mut()
+            .zip(&eval.pointwise)
+            .zip(&pointwise_slacks)
+        {
+            for (&j, g) in p.indices.iter().zip(slacks) {
+                if let Some(m) = mu.get_mut(j) {
+                    *m = (*m + self.pointwise_lr * g).max(0.0);
+                }
+            }
+        }
+        self.step = step;
+        Ok(StepRecord {
+            step,
+            objective,
+            lagrangian,
+            constraints: est.exact,
+            lambda: self.lambda.clone(),
+        })
+    }
+
+    fn primal_step(&mut self, loss: &Tensor) -> Result<()> {
+        let grads = loss.backward()?;
+        self.optimizer
+            .as_mut()
+            .ok_or_else(|| Error::invalid("solver", "not initialised"))?
+            .step(&grads)
+    }
+
+    /// Adds the pointwise constraints' terms to `loss`; returns their slacks per sample.
+    fn pointwise_terms<P: StochasticProblem + ?Sized>(
+        &self,
+        problem: &P,
+        eval: &Evaluation,
+        loss: &mut Tensor,
+        step: u64,
+    ) -> Result<Vec<Vec<f64>>> {
+        let pw = problem.pointwise();
+        if pw.len() != eval.pointwise.len() || pw.len() != self.mu.len() {
+            return Err(Error::invalid(
+                "pointwise",
+                "the problem's pointwise constraints changed",
+            ));
+        }
+        let mut out = Vec::with_capacity(pw.len());
+        for (k, (p, (_, eps_k, _))) in eval.pointwise.iter().zip(&pw).enumerate() {
+            if p.indices.is_empty() {
+                out.push(Vec::new());
+                continue;
+            }
+            let mu = self.mu[k].as_slice();
+            let weights: Vec<f64> = p
+                .indices
+                .iter()
+                .map(|&j| mu.get(j).copied().unwrap_or(0.0))
+                .collect();
+            let w = Tensor::from_vec(weights, p.indices.len(), p.values.device())?
+                .to_dtype(p.values.dtype())?;
+            let slack = p.values.affine(1.0, -eps_k)?;
+            *loss = (&*loss
+                + slack
+                    .mul(&w)?
+                    .sum_all()?
+                    .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
+            let s = slack.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            if s.iter().any(|v| !v.is_finite()) {
+                return Err(Error::NonFinite {
+                    step,
+                    quantity: format!("pointwise constraint '{}'", pw[k].0),
+                });
+            }
+            out.push(s);
+        }
+        Ok(out)
+    }
+}
