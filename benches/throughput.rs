@@ -238,11 +238,13 @@ struct SmallQp {
     x: Var,
     a: Tensor,
     b: Vec<f64>,
+    /// All constraints as one tensor ([`Evaluation::stacked`]), or one scalar each.
+    stacked: bool,
 }
 
 impl StochasticProblem for SmallQp {
     fn constraint_names(&self) -> Vec<String> {
-        (0..5).map(|i| format!("c{i}")).collect()
+        (0..self.b.len()).map(|i| format!("c{i}")).collect()
     }
     fn tolerances(&self) -> Vec<f64> {
         self.b.clone()
@@ -256,9 +258,14 @@ impl StochasticProblem for SmallQp {
     fn evaluate(&self) -> Result<Evaluation> {
         let x = self.x.as_tensor();
         let ax = self.a.matmul(&x.unsqueeze(1)?)?.squeeze(1)?;
+        if self.stacked {
+            return Ok(Evaluation::stacked(x.sqr()?.sum_all()?, ax));
+        }
         Ok(Evaluation::new(
             x.sqr()?.sum_all()?,
-            (0..5).map(|i| Ok(ax.get(i)?)).collect::<Result<_>>()?,
+            (0..self.b.len())
+                .map(|i| Ok(ax.get(i)?))
+                .collect::<Result<_>>()?,
         ))
     }
 }
@@ -273,17 +280,44 @@ fn small_problem_data() -> (Vec<f32>, Vec<f32>) {
     (a, b)
 }
 
+/// `m` random constraints `a_i · x ≤ a_i · x₀ + s_i` over 10 variables: feasible (at
+/// `x₀`), and some violated at `x = 0`, so they bind. Row-major `A (m × 10)` and `b`.
+fn many_constraints_data(m: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = Rng::seed_from(50 + m as u64);
+    let x0: Vec<f32> = (0..10).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
+    let a: Vec<f32> = (0..m * 10).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let b = (0..m)
+        .map(|i| {
+            let ax: f32 = (0..10).map(|j| a[i * 10 + j] * x0[j]).sum();
+            ax + rng.uniform(0.05, 0.3) as f32
+        })
+        .collect();
+    (a, b)
+}
+
 fn small_problem() -> Result<(SmallQp, PrimalDual)> {
-    let dev = Device::Cpu;
     let (a, b) = small_problem_data();
+    qp_with(a, b, false, 0.05)
+}
+
+/// The dual step for `m` constraints: 0.05 at 5, shrinking as `1/m` (with all of them
+/// pulling on `x` a fixed step diverges; both sides use the same).
+fn dual_lr(m: usize) -> f64 {
+    0.25 / m as f64
+}
+
+fn qp_with(a: Vec<f32>, b: Vec<f32>, stacked: bool, dual_lr: f64) -> Result<(SmallQp, PrimalDual)> {
+    let dev = Device::Cpu;
+    let m = b.len();
     let qp = SmallQp {
         x: Var::from_tensor(&Tensor::zeros(10, DType::F32, &dev)?)?,
-        a: Tensor::from_vec(a, (5, 10), &dev)?,
+        a: Tensor::from_vec(a, (m, 10), &dev)?,
         b: b.iter().map(|&v| f64::from(v)).collect(),
+        stacked,
     };
     let solver = PrimalDualConfig {
         primal: PrimalConfig::sgd(0.05),
-        dual: DualConfig::GradientAscent { lr: 0.05 },
+        dual: DualConfig::GradientAscent { lr: dual_lr },
         ..Default::default()
     }
     .build()?;
@@ -291,7 +325,11 @@ fn small_problem() -> Result<(SmallQp, PrimalDual)> {
 }
 
 fn small_step_micros(steps: usize) -> Result<f64> {
-    let (mut qp, mut solver) = small_problem()?;
+    let (qp, solver) = small_problem()?;
+    step_micros(qp, solver, steps)
+}
+
+fn step_micros(mut qp: SmallQp, mut solver: PrimalDual, steps: usize) -> Result<f64> {
     for _ in 0..50 {
         solver.step(&mut qp)?;
     }
@@ -310,6 +348,42 @@ fn small_problem_x() -> Result<Vec<f32>> {
         solver.step(&mut qp)?;
     }
     Ok(qp.x.as_tensor().to_vec1()?)
+}
+
+/// Per constraint count: µs per step with the constraints stacked and one tensor each,
+/// and `x` after 2 050 stacked steps; each instance written for the Cooper side.
+fn constraint_rows(k: usize) -> Result<String> {
+    let mut fields = Vec::new();
+    for m in [5usize, 50, 500] {
+        let (a, b) = many_constraints_data(m);
+        let lr = dual_lr(m);
+        let (qp, solver) = qp_with(a.clone(), b.clone(), true, lr)?;
+        let stacked = step_micros(qp, solver, 4000 / k)?;
+        let (qp, solver) = qp_with(a.clone(), b.clone(), false, lr)?;
+        let list = step_micros(qp, solver, (4000 / k).min(40_000 / m))?;
+        let (mut qp, mut solver) = qp_with(a.clone(), b.clone(), true, lr)?;
+        for _ in 0..2050 {
+            solver.step(&mut qp)?;
+        }
+        let x: Vec<f32> = qp.x.as_tensor().to_vec1()?;
+        suffice::io::write_atomic(
+            std::path::Path::new(&format!("target/suffice/constraints_{m}.json")),
+            format!(
+                "{{\"a\":{},\"b\":{},\"dual_lr\":{lr}}}\n",
+                json_list(&a),
+                json_list(&b)
+            )
+            .as_bytes(),
+        )?;
+        println!(
+            "small problem, {m:>3} constraints {stacked:>8.1} µs/step stacked, {list:>8.1} one tensor each"
+        );
+        fields.push(format!(
+            "\"m{m}_step_us\":{stacked},\"m{m}_list_step_us\":{list},\"m{m}_x\":{}",
+            json_list(&x)
+        ));
+    }
+    Ok(fields.join(","))
 }
 
 fn json_list(v: &[f32]) -> String {
@@ -434,8 +508,9 @@ fn main() -> Result<()> {
         "decision, host fast path     {host_ms:>12.3} ms median ({host_decisions:.0} decisions/s)"
     );
     println!("small problem step           {small:>12.1} µs/step");
+    let rows = constraint_rows(k as usize)?;
     let json = format!(
-        "{{\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_x\":{}}}\n",
+        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_x\":{}}}\n",
         json_list(&small_x)
     );
     suffice::io::write_atomic(

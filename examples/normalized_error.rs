@@ -34,6 +34,8 @@ pub struct Settings {
     pub tight: PathBuf,
     /// Eq. 5 with its constraint on every sample (beyond the paper).
     pub pointwise: PathBuf,
+    /// Eq. 5 with a rate constraint: at most a share of small labels above τ.
+    pub rate: PathBuf,
     /// Override of the number of generated samples.
     pub samples: Option<usize>,
     /// Override of the step count.
@@ -61,6 +63,7 @@ impl Settings {
             constrained: dir.join("normalized_error.toml"),
             tight: dir.join("normalized_error_tight.toml"),
             pointwise: dir.join("normalized_error_pointwise.toml"),
+            rate: dir.join("normalized_error_rate.toml"),
             samples: None,
             steps: None,
             hidden: None,
@@ -120,6 +123,8 @@ pub struct Outcome {
     pub tight: Trained,
     /// Trained with the constraint of Eq. 5 on every sample of `K^C`.
     pub pointwise: Trained,
+    /// Trained with `P(‖φ − f‖ > 0.1 | K^C) ≤ 0.05`.
+    pub rate: Trained,
 }
 
 fn train(
@@ -232,18 +237,26 @@ pub fn run(s: &Settings) -> Result<Outcome> {
     let tight = train("tight", &tight, score, data, s)?;
     let pw = Experiment::load(&s.pointwise, &registry)?;
     let pointwise = train("pointwise", &pw, score, data, s)?;
+    let rate = train(
+        "rate",
+        &Experiment::load(&s.rate, &registry)?,
+        score,
+        data,
+        s,
+    )?;
     if let Some(out) = &s.out {
         let mut csv = String::from(
-            "label_norm,error_unconstrained,error_constrained,error_tight,error_pointwise\n",
+            "label_norm,error_unconstrained,error_constrained,error_tight,error_pointwise,error_rate\n",
         );
         for i in 0..unconstrained.errors.len() {
             let (n, eu) = unconstrained.errors[i];
-            let (ec, et, ep) = (
+            let (ec, et, ep, er) = (
                 constrained.errors[i].1,
                 tight.errors[i].1,
                 pointwise.errors[i].1,
+                rate.errors[i].1,
             );
-            csv.push_str(&format!("{n},{eu},{ec},{et},{ep}\n"));
+            csv.push_str(&format!("{n},{eu},{ec},{et},{ep},{er}\n"));
         }
         suffice::io::write_atomic(&out.join("held_out_errors.csv"), csv.as_bytes())?;
     }
@@ -252,6 +265,7 @@ pub fn run(s: &Settings) -> Result<Outcome> {
         constrained,
         tight,
         pointwise,
+        rate,
     })
 }
 
@@ -306,6 +320,11 @@ fn print(o: &Outcome) {
             &o.pointwise,
             o.pointwise.epsilon,
         ),
+        (
+            format!("rate, ≤ {} above 0.1", o.rate.epsilon.unwrap_or(0.0)),
+            &o.rate,
+            None,
+        ),
     ];
     println!("held-out error per label-magnitude bin; err = ‖φ − f‖, rel = err/‖f‖");
     let mut head = format!("{:>14} {:>5}", "", "");
@@ -350,6 +369,7 @@ fn print_violations(o: &Outcome) {
         ("Eq. 5", &o.constrained),
         ("Eq. 5 tight", &o.tight),
         ("pointwise", &o.pointwise),
+        ("rate", &o.rate),
     ] {
         let (n, v) = small_label_violations(&t.errors, 0.1, 0.1);
         println!("{name:>22}: {v} of {n} held-out labels with ‖f‖ < 0.1 have an error above 0.1");
@@ -393,11 +413,12 @@ fn spread(s: &Settings, first: &Outcome) -> Result<()> {
         all.len(),
         base + s.repeats
     );
-    let pick: [(&str, Pick); 4] = [
+    let pick: [(&str, Pick); 5] = [
         ("unconstrained (Eq. 1)", |o| &o.unconstrained),
         ("Eq. 5, ε = 0.1", |o| &o.constrained),
         ("Eq. 5, ε = 0.01", |o| &o.tight),
         ("pointwise, ε = 0.1", |o| &o.pointwise),
+        ("rate, ≤ 5 % above 0.1", |o| &o.rate),
     ];
     for (name, get) in pick {
         let obj = stats(all.iter().map(|o| get(o).held_out_objective).collect());
@@ -410,12 +431,38 @@ fn spread(s: &Settings, first: &Outcome) -> Result<()> {
                     .to_string()
             })
             .collect();
+        let share = stats(all.iter().map(|o| share_above(get(o))).collect());
         println!(
-            "{name:>22}: objective {obj}, constraint {con}, small labels above 0.1: {}",
+            "{name:>22}: objective {obj}, constraint {con}, share of small labels above 0.1 {share} (counts {})",
             viol.join(" / ")
         );
     }
+    // Paired over the seeds (same data, same initial weights): the rate form against
+    // the expectation and the pointwise forms.
+    for (name, get) in [("Eq. 5, ε = 0.1", pick[1].1), ("pointwise", pick[3].1)] {
+        let d_share: Vec<f64> = all
+            .iter()
+            .map(|o| share_above(&o.rate) - share_above(get(o)))
+            .collect();
+        let d_obj: Vec<f64> = all
+            .iter()
+            .map(|o| o.rate.held_out_objective - get(o).held_out_objective)
+            .collect();
+        let below = d_share.iter().filter(|d| **d < 0.0).count();
+        println!(
+            "rate − {name}: share {} (lower on {below} of {} seeds), objective {}",
+            stats(d_share.clone()),
+            d_share.len(),
+            stats(d_obj)
+        );
+    }
     Ok(())
+}
+
+/// The share of held-out small labels (`‖f‖ < 0.1`) whose error exceeds 0.1.
+pub fn share_above(t: &Trained) -> f64 {
+    let (n, v) = small_label_violations(&t.errors, 0.1, 0.1);
+    v as f64 / n.max(1) as f64
 }
 
 /// The value after `--name` on the command line, if any.

@@ -104,6 +104,19 @@ fn variables(varmap: &VarMap) -> Result<Vec<(String, candle_core::Var)>> {
     Ok(vars)
 }
 
+/// The `VarMap` name of a variable the solver trains.
+fn name_of<'a>(vars: &'a [(String, candle_core::Var)], var: &candle_core::Var) -> Result<&'a str> {
+    vars.iter()
+        .find(|(_, w)| w.as_tensor().id() == var.as_tensor().id())
+        .map(|(n, _)| n.as_str())
+        .ok_or_else(|| {
+            Error::invalid(
+                "varmap",
+                "the solver trains a variable that is not in this VarMap",
+            )
+        })
+}
+
 /// The first non-finite entry of a float tensor, as its flat index.
 pub(crate) fn first_non_finite(t: &Tensor) -> Result<Option<usize>> {
     Ok(match t.dtype() {
@@ -159,15 +172,7 @@ pub fn save(
     if let Some(opt) = solver.optimizer() {
         optimizer_steps = opt.steps();
         for (var, (m, v)) in opt.vars().iter().zip(opt.moments()) {
-            let (name, _) = vars
-                .iter()
-                .find(|(_, w)| w.as_tensor().id() == var.as_tensor().id())
-                .ok_or_else(|| {
-                    Error::invalid(
-                        "varmap",
-                        "the solver trains a variable that is not in this VarMap",
-                    )
-                })?;
+            let name = name_of(&vars, var)?;
             tensors.insert(format!("__adam.m.{name}"), m.clone());
             tensors.insert(format!("__adam.v.{name}"), v.clone());
         }
@@ -374,7 +379,8 @@ pub fn load(
             groups.len()
         )));
     }
-    if h.optimizer_steps > h.step {
+    // Extragradient takes two optimiser steps per solver step.
+    if h.optimizer_steps > h.step.saturating_mul(2) {
         return Err(bad(format!(
             "{} optimiser steps in {} solver steps",
             h.optimizer_steps, h.step
@@ -384,15 +390,7 @@ pub fn load(
     if !opt.moments().is_empty() {
         let vars = variables(varmap)?;
         for var in opt.vars() {
-            let (name, _) = vars
-                .iter()
-                .find(|(_, w)| w.as_tensor().id() == var.as_tensor().id())
-                .ok_or_else(|| {
-                    Error::invalid(
-                        "varmap",
-                        "the solver trains a variable that is not in this VarMap",
-                    )
-                })?;
+            let name = name_of(&vars, var)?;
             let get = |k: String| -> Result<Tensor> {
                 let t = loaded
                     .tensors

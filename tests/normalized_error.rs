@@ -46,6 +46,16 @@ fn constrained_models_meet_their_constraints_on_held_out_data() {
         "{pointwise} vs {expectation}"
     );
     assert_eq!(o.pointwise.report.pointwise.len(), 1);
+    // The rate form: its report judges the true share of small training labels above τ.
+    let r = &o.rate.report.constraints[0];
+    eprintln!(
+        "rate: share {:.4} (≤ 0.05?), λ = {:.4}, held-out share {:.4}",
+        r.value,
+        r.lambda,
+        example::share_above(&o.rate)
+    );
+    assert!(r.value <= 0.05 + r.allowance + 0.02, "{r:?}");
+    assert!(example::share_above(&o.rate) < example::share_above(&o.constrained));
     // The unconstrained run has no constraint and its history records every step.
     assert!(o.unconstrained.report.constraints.is_empty());
     assert_eq!(Some(o.unconstrained.history.records.len() as u64), s.steps);

@@ -36,6 +36,16 @@ for t in (1, 2):
             continue
         ratio = a / b if higher else b / a
         print(f"  {name:<32} suffice {a:>12.4g}  torch {b:>12.4g}  suffice/torch speed {ratio:.2f}x")
+    for m in (5, 50, 500):
+        a, b = s.get(f"m{m}_step_us"), p.get(f"m{m}_step_us")
+        lst = s.get(f"m{m}_list_step_us")
+        xs, xc = s.get(f"m{m}_x"), p.get(f"m{m}_x")
+        gap = max(abs(u - v) for u, v in zip(xs, xc)) if xs and xc else float("nan")
+        if a is None or b is None:
+            print(f"  {m} constraints: suffice {a}  cooper {b}")
+            continue
+        print(f"  {m:>3} constraints, µs/step       suffice {a:>8.1f} (one tensor each {lst:>8.1f})  "
+              f"cooper {b:>8.1f}  speed {b / a:.1f}x  max |x_s - x_c| after 2050 steps {gap:.1e}")
     xs, xc = s.get("small_x"), p.get("small_x")
     if xs and xc:
         gap = max(abs(u - v) for u, v in zip(xs, xc))

@@ -174,6 +174,54 @@ def cooper_small_step(steps):
     return micros, x.detach().tolist()
 
 
+def cooper_constraint_rows(steps):
+    """The same min ‖x‖² with 5, 50 and 500 linear inequalities (the instances suffice's
+    bench wrote), Cooper's Lagrangian formulation, simultaneous SGD updates."""
+    import cooper
+
+    rows = {}
+    for m in (5, 50, 500):
+        with open(f"target/suffice/constraints_{m}.json") as f:
+            data = json.load(f)
+        A = torch.tensor(data["a"], dtype=torch.float32).reshape(m, 10)
+        b = torch.tensor(data["b"], dtype=torch.float32)
+        dual_lr = data["dual_lr"]
+
+        class Problem(cooper.ConstrainedMinimizationProblem):
+            def __init__(self):
+                super().__init__()
+                self.c = cooper.Constraint(
+                    constraint_type=cooper.ConstraintType.INEQUALITY,
+                    formulation_type=cooper.formulations.Lagrangian,
+                    multiplier=cooper.multipliers.DenseMultiplier(num_constraints=m),
+                )
+
+            def compute_cmp_state(self, x):
+                state = cooper.ConstraintState(violation=A @ x - b)
+                return cooper.CMPState(loss=(x ** 2).sum(), observed_constraints={self.c: state})
+
+        def fresh():
+            cmp = Problem()
+            x = torch.zeros(10, requires_grad=True)
+            primal = torch.optim.SGD([x], lr=0.05)
+            dual = torch.optim.SGD(cmp.dual_parameters(), lr=dual_lr, maximize=True)
+            return x, cooper.optim.SimultaneousOptimizer(
+                cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
+
+        x, opt = fresh()
+        for _ in range(50):
+            opt.roll(compute_cmp_state_kwargs={"x": x})
+        t = time.perf_counter()
+        for _ in range(steps):
+            opt.roll(compute_cmp_state_kwargs={"x": x})
+        rows[f"m{m}_step_us"] = (time.perf_counter() - t) / steps * 1e6
+        x, opt = fresh()
+        for _ in range(2050):
+            opt.roll(compute_cmp_state_kwargs={"x": x})
+        rows[f"m{m}_x"] = x.detach().tolist()
+    return rows
+
+
 out = {
     "threads": str(threads),
     "train_256_samples_per_s": train_throughput(256, 400),
@@ -186,4 +234,8 @@ try:
 except Exception as e:  # Cooper's API moves between versions: say so rather than guess.
     out["small_step_us"] = None
     out["cooper_error"] = repr(e)
+try:
+    out.update(cooper_constraint_rows(2000))
+except Exception as e:
+    out["cooper_rows_error"] = repr(e)
 print(json.dumps(out))

@@ -32,37 +32,43 @@ impl ProblemBuilder {
 
     /// Adds the constraint `E[h · I_K] ≤ epsilon` under `name`.
     pub fn constraint(
-        mut self,
+        self,
         name: impl Into<String>,
         function: impl SampleFn + 'static,
         region: impl Region + 'static,
         epsilon: f64,
     ) -> Self {
-        self.constraints.push(Constraint {
-            name: name.into(),
-            term: Term::new(function, region),
+        self.plain(
+            name.into(),
+            Term::new(function, region),
             epsilon,
-            sense: Sense::AtMost,
-            exact: None,
-            estimator: None,
-        });
-        self
+            Sense::AtMost,
+        )
     }
 
     /// Adds the equality constraint `E[h · I_K] = epsilon` under `name` (a multiplier of
     /// either sign).
     pub fn equality(
-        mut self,
+        self,
         name: impl Into<String>,
         function: impl SampleFn + 'static,
         region: impl Region + 'static,
         epsilon: f64,
     ) -> Self {
-        self.constraints.push(Constraint {
-            name: name.into(),
-            term: Term::new(function, region),
+        self.plain(
+            name.into(),
+            Term::new(function, region),
             epsilon,
-            sense: Sense::Equal,
+            Sense::Equal,
+        )
+    }
+
+    fn plain(mut self, name: String, term: Term, epsilon: f64, sense: Sense) -> Self {
+        self.constraints.push(Constraint {
+            name,
+            term,
+            epsilon,
+            sense,
             exact: None,
             estimator: None,
         });

@@ -164,6 +164,20 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
     }
 
+    /// Writes the checkpoint, if the run keeps one.
+    fn save(&self) -> Result<()> {
+        match &self.checkpoint {
+            Some((_, path, varmap)) => crate::checkpoint::save(
+                path,
+                varmap,
+                self.solver,
+                self.problem.sampler(),
+                &self.fingerprint,
+            ),
+            None => Ok(()),
+        }
+    }
+
     /// Runs to the step limit or convergence and reports on all the data.
     pub fn run(mut self) -> Result<Report> {
         let max_steps = self.limit()?;
@@ -210,16 +224,10 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             for o in self.observers.iter_mut() {
                 o.observe(&record)?;
             }
-            if let Some((every, path, varmap)) = &self.checkpoint
-                && record.step % every == 0
+            if let Some((every, _, _)) = &self.checkpoint
+                && record.step.is_multiple_of(*every)
             {
-                crate::checkpoint::save(
-                    path,
-                    varmap,
-                    self.solver,
-                    self.problem.sampler(),
-                    &self.fingerprint,
-                )?;
+                self.save()?;
             }
             let judge = Judge {
                 eps: &tolerances,
@@ -263,15 +271,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 });
             }
         }
-        if let Some((_, path, varmap)) = &self.checkpoint {
-            crate::checkpoint::save(
-                path,
-                varmap,
-                self.solver,
-                self.problem.sampler(),
-                &self.fingerprint,
-            )?;
-        }
+        self.save()?;
         let mut report = Report::new(
             self.solver.steps(),
             stop,

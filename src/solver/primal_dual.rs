@@ -108,6 +108,7 @@ impl PrimalDualConfig {
             overrides,
             groups: Vec::new(),
             senses: Vec::new(),
+            names: Vec::new(),
             lambda0: self.lambda0,
             order: self.order,
             optimizer: None,
@@ -150,6 +151,8 @@ pub struct PrimalDual {
     overrides: Vec<(String, Box<dyn DualRule>)>,
     pub(super) groups: Vec<Group>,
     pub(super) senses: Vec<Sense>,
+    /// The constraints' names, read once by `init`.
+    pub(super) names: Vec<String>,
     lambda0: f64,
     pub(super) order: UpdateOrder,
     pub(super) optimizer: Option<PrimalOptimizer>,
@@ -250,6 +253,7 @@ impl PrimalDual {
         }
         self.groups = groups;
         self.senses = senses;
+        self.names = names;
         Ok(())
     }
 

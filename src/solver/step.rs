@@ -75,7 +75,7 @@ impl PrimalDual {
             if !(v.is_finite() && e.is_finite()) {
                 return Err(Error::NonFinite {
                     step,
-                    quantity: format!("constraint '{}'", names[i]),
+                    quantity: format!("constraint '{}'", names.get(i).map_or("?", String::as_str)),
                 });
             }
         }
@@ -143,19 +143,9 @@ impl PrimalDual {
         }
         problem.draw()?;
         let eval = problem.evaluate()?;
-        let names = problem.constraint_names();
-        if names.len() != m {
-            return Err(Error::Shape {
-                context: "StochasticProblem".into(),
-                reason: format!(
-                    "{m} tolerances, {} constraint names and {} constraint values: one of each per constraint",
-                    names.len(),
-                    eval.stacked
-                        .as_ref()
-                        .map_or(eval.constraints.len(), Tensor::elem_count)
-                ),
-            });
-        }
+        // The names are the ones `init` read: building them every step (a string per
+        // constraint) would cost more than the step itself at 500 constraints.
+        self.check_names(&self.names, m, &eval)?;
         let objective = scalar(&eval.objective)?;
         if !objective.is_finite() {
             return Err(Error::NonFinite {
@@ -163,7 +153,7 @@ impl PrimalDual {
                 quantity: "objective".into(),
             });
         }
-        let est = self.estimates(&eval, m, &names, step)?;
+        let est = self.estimates(&eval, m, &self.names, step)?;
         let lagrangian = objective
             + self
                 .lambda
@@ -185,7 +175,7 @@ impl PrimalDual {
             UpdateOrder::Alternating => {
                 self.primal_step(&loss)?;
                 let after = problem.evaluate()?;
-                slack_at(&self.estimates(&after, m, &names, step)?)
+                slack_at(&self.estimates(&after, m, &self.names, step)?)
             }
             UpdateOrder::Extragradient => {
                 // Trial step of both players from (θ_t, λ_t)...
@@ -201,7 +191,7 @@ impl PrimalDual {
                 self.set_rule_states(&state)?;
                 // ... then the real step from (θ_t, λ_t) with the gradients at (θ', λ').
                 let eval2 = problem.evaluate()?;
-                let est2 = self.estimates(&eval2, m, &names, step)?;
+                let est2 = self.estimates(&eval2, m, &self.names, step)?;
                 let loss2 = self.loss(&eval2, &est2, &eps, &trial)?;
                 let grads = loss2.backward()?;
                 for (v, t) in params.iter().zip(&saved) {
@@ -220,7 +210,7 @@ impl PrimalDual {
         if let Some(i) = self.lambda.iter().position(|l| !l.is_finite()) {
             return Err(Error::NonFinite {
                 step,
-                quantity: format!("lambda '{}'", names[i]),
+                quantity: format!("lambda '{}'", self.names.get(i).map_or("?", String::as_str)),
             });
         }
         for ((mu, p), slacks) in self
@@ -242,6 +232,22 @@ impl PrimalDual {
             lagrangian,
             constraints: est.exact,
             lambda: self.lambda.clone(),
+        })
+    }
+
+    fn check_names(&self, names: &[String], m: usize, eval: &Evaluation) -> Result<()> {
+        if names.len() == m {
+            return Ok(());
+        }
+        Err(Error::Shape {
+            context: "StochasticProblem".into(),
+            reason: format!(
+                "{m} tolerances, {} constraint names and {} constraint values: one of each per constraint",
+                names.len(),
+                eval.stacked
+                    .as_ref()
+                    .map_or(eval.constraints.len(), Tensor::elem_count)
+            ),
         })
     }
 

@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use suffice::prelude::*;
 use suffice::problem::Totals;
+use suffice::solver::feasibility::sig;
 use suffice::solver::{CsvLog, RunInfo};
 use suffice::spec::{Experiment, Registry};
 
@@ -385,17 +386,23 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
         for r in &rows {
             let mean = r["mean_in_region"]
                 .as_f64()
-                .map_or_else(|| format!("{:>8}", "—"), |m| format!("{m:.6}"));
+                .map_or_else(|| format!("{:>8}", "—"), sig);
+            // Value and ε with the same digits; met as the tolerance judges it.
+            let bound = match (r["epsilon"].as_f64(), r["satisfied"].as_bool()) {
+                (Some(e), Some(met)) => {
+                    let op = if r["sense"] == "equal" { "=" } else { "≤" };
+                    let verdict = if met { "met" } else { "NOT met" };
+                    format!("  ({op} ε = {}: {verdict})", sig(e))
+                }
+                _ => String::new(),
+            };
             println!(
-                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {mean}  value {:.6}{}",
+                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {mean}  value {}{bound}",
                 r["term"].as_str().unwrap_or(""),
                 r["function"].as_str().unwrap_or(""),
                 r["region"].as_str().unwrap_or(""),
                 100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0),
-                r["value"].as_f64().unwrap_or(f64::NAN),
-                r["epsilon"]
-                    .as_f64()
-                    .map_or(String::new(), |e| format!("  (ε = {e})")),
+                sig(r["value"].as_f64().unwrap_or(f64::NAN)),
             );
         }
     }

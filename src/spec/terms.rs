@@ -1,0 +1,181 @@
+//! Building the problem's terms from their TOML form: regions, functions, constraints.
+
+use super::registry::Registry;
+use super::schema::{self, FunctionSpec, RegionSpec};
+use super::{Check, bad, lib};
+use crate::function::{
+    AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SharedFn, SquaredError,
+};
+use crate::problem::{ConstrainedProblem, Constraint, Term};
+use crate::region::{self, And, Not, Or, SharedRegion};
+use std::sync::Arc;
+
+pub(super) fn positive(field: &str, v: f64) -> Check<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(bad(field, format!("expected a finite number > 0, got {v}")))
+    }
+}
+
+pub(super) fn region(spec: &RegionSpec, at: &str, reg: &Registry) -> Check<SharedRegion> {
+    Ok(match spec {
+        RegionSpec::Everywhere => Arc::new(region::everywhere()),
+        RegionSpec::NormAtLeast { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            Arc::new(
+                region::norm_at_least(*block, *delta)
+                    .map_err(|e| lib(&format!("{at}.delta"), e))?,
+            )
+        }
+        RegionSpec::NormBelow { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            Arc::new(
+                region::norm_below(*block, *delta).map_err(|e| lib(&format!("{at}.delta"), e))?,
+            )
+        }
+        RegionSpec::AbsAtLeast { block, delta } | RegionSpec::AbsBelow { block, delta } => {
+            positive(&format!("{at}.delta"), *delta)?;
+            let r = if matches!(spec, RegionSpec::AbsBelow { .. }) {
+                region::abs_below(*block, *delta)
+            } else {
+                region::abs_at_least(*block, *delta)
+            };
+            Arc::new(r.map_err(|e| lib(&format!("{at}.delta"), e))?)
+        }
+        RegionSpec::Components { block, columns } => Arc::new(
+            region::components(*block, columns.clone())
+                .map_err(|e| lib(&format!("{at}.columns"), e))?,
+        ),
+        RegionSpec::Box {
+            block,
+            lower,
+            upper,
+        } => Arc::new(
+            region::in_box(*block, lower.clone(), upper.clone())
+                .map_err(|e| lib(&format!("{at}.upper"), e))?,
+        ),
+        RegionSpec::HalfSpace {
+            block,
+            normal,
+            offset,
+        } => Arc::new(
+            region::half_space(*block, normal.clone(), *offset)
+                .map_err(|e| lib(&format!("{at}.normal"), e))?,
+        ),
+        RegionSpec::And { regions } | RegionSpec::Or { regions } => {
+            if regions.is_empty() {
+                return Err(bad(format!("{at}.regions"), "expected at least one region"));
+            }
+            let parts = regions
+                .iter()
+                .enumerate()
+                .map(|(i, r)| region(r, &format!("{at}.regions[{i}]"), reg))
+                .collect::<Check<Vec<_>>>()?;
+            if matches!(spec, RegionSpec::And { .. }) {
+                Arc::new(And(parts))
+            } else {
+                Arc::new(Or(parts))
+            }
+        }
+        RegionSpec::Not { region: inner } => {
+            Arc::new(Not(region(inner, &format!("{at}.region"), reg)?))
+        }
+        RegionSpec::Custom { name } => {
+            reg.region(name).map_err(|m| bad(format!("{at}.name"), m))?
+        }
+    })
+}
+
+pub(super) fn function(spec: &FunctionSpec, at: &str, reg: &Registry) -> Check<SharedFn> {
+    Ok(match spec {
+        FunctionSpec::ErrorNorm => Arc::new(ErrorNorm),
+        FunctionSpec::SquaredError => Arc::new(SquaredError),
+        FunctionSpec::NormalizedError { floor } => Arc::new(
+            NormalizedError::with_floor(*floor).map_err(|e| lib(&format!("{at}.floor"), e))?,
+        ),
+        FunctionSpec::AbsError => Arc::new(AbsError),
+        FunctionSpec::NormalizedAbsError { floor } => Arc::new(
+            NormalizedAbsError::with_floor(*floor).map_err(|e| lib(&format!("{at}.floor"), e))?,
+        ),
+        FunctionSpec::Huber { delta } => {
+            Arc::new(Huber::new(*delta).map_err(|e| lib(&format!("{at}.delta"), e))?)
+        }
+        FunctionSpec::Custom { name } => reg
+            .function(name)
+            .map_err(|m| bad(format!("{at}.name"), m))?,
+    })
+}
+
+/// Checks and builds a list of constraints (expected or pointwise); fields under `list[i]`.
+pub(super) fn constraints_of(
+    specs: &[schema::ConstraintSpec],
+    list: &str,
+    reg: &Registry,
+) -> Check<Vec<Constraint>> {
+    let mut out = Vec::with_capacity(specs.len());
+    for (i, c) in specs.iter().enumerate() {
+        let at = format!("{list}[{i}]");
+        if c.name.trim().is_empty() {
+            return Err(bad(format!("{at}.name"), "expected a non-empty name"));
+        }
+        if specs[..i].iter().any(|d| d.name == c.name) {
+            return Err(bad(
+                format!("{at}.name"),
+                format!("`{}` names two constraints", c.name),
+            ));
+        }
+        let equal = c.sense == crate::solver::Sense::Equal;
+        if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || equal)) {
+            return Err(bad(
+                format!("{at}.epsilon"),
+                format!("expected a finite ε ≥ 0, got {}", c.epsilon),
+            ));
+        }
+        let function = function(&c.function, &format!("{at}.function"), reg)?;
+        let region = region(&c.region, &format!("{at}.region"), reg)?;
+        let built = match &c.rate {
+            None => Constraint {
+                name: c.name.clone(),
+                term: Term { function, region },
+                epsilon: c.epsilon,
+                sense: c.sense,
+                exact: None,
+                estimator: None,
+            },
+            Some(rate) => {
+                if c.sense != crate::solver::Sense::AtMost {
+                    return Err(bad(format!("{at}.sense"), "a rate constraint is `≤` only"));
+                }
+                if !(rate.threshold.is_finite()) {
+                    return Err(bad(
+                        format!("{at}.rate.threshold"),
+                        "expected a finite number",
+                    ));
+                }
+                positive(&format!("{at}.rate.width"), rate.width)?;
+                if c.epsilon > 1.0 {
+                    return Err(bad(format!("{at}.epsilon"), "a rate is a share in [0, 1]"));
+                }
+                let p = ConstrainedProblem::builder()
+                    .objective(crate::function::ErrorNorm, region::everywhere())
+                    .rate(
+                        &c.name,
+                        function,
+                        region,
+                        rate.threshold,
+                        rate.width,
+                        c.epsilon,
+                    )
+                    .build()
+                    .map_err(|e| lib(&format!("{at}.rate"), e))?;
+                p.constraints()
+                    .first()
+                    .cloned()
+                    .ok_or_else(|| bad(format!("{at}.rate"), "the rate was not built"))?
+            }
+        };
+        out.push(built);
+    }
+    Ok(out)
+}
