@@ -64,10 +64,17 @@ proptest! {
         };
         let mut qp = Qp::new(c.clone(), a.clone(), b.clone(), &vec![0.0; c.len()]);
         let mut pd = solver(0.1, dual, 0.0, UpdateOrder::Simultaneous);
-        let report = Trainer::new(&mut qp, &mut pd).max_steps(6000).run().unwrap();
+        let report = Trainer::new(&mut qp, &mut pd).max_steps(6000).duality_gap(300).run().unwrap();
         let x = qp.x();
         for j in 0..x.len() {
             prop_assert!((x[j] - x_star[j]).abs() < 1e-4, "x {:?} vs x* {:?}", x, x_star);
+        }
+        // The gap estimate: P̂ and D̂ both at P*, the gap near 0.
+        let p_star = qp.objective_at(&x_star);
+        let g = report.duality_gap.clone().expect("asked for");
+        prop_assert!((g.dual - p_star).abs() < 1e-3, "D̂ {} vs P* {}", g.dual, p_star);
+        if let (Some(p), Some(gap)) = (g.primal, g.gap) {
+            prop_assert!((p - p_star).abs() < 1e-3 && gap.abs() < 1e-3, "{g:?} vs P* {p_star}");
         }
         for i in 0..b.len() {
             prop_assert!((pd.lambda()[i] - l_star[i]).abs() < 1e-3, "λ {:?} vs λ* {:?}", pd.lambda(), l_star);
