@@ -194,3 +194,72 @@ fn a_killed_run_resumes_to_the_same_result() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_gates_on_its_constraints_and_reads_the_specs_test_file() {
+    let dir = tmp("gate");
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = std::fs::canonicalize("constraints/data/small.csv").unwrap();
+    // The last hundred rows as a separate test file.
+    let text = std::fs::read_to_string(&data).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let test = dir.join("test.csv");
+    std::fs::write(
+        &test,
+        format!("{}\n{}\n", lines[0], lines[301..].join("\n")),
+    )
+    .unwrap();
+    let spec = |name: &str, epsilon: &str| {
+        let s = dir.join(format!("{name}.toml"));
+        let text = std::fs::read_to_string("constraints/small_csv.toml")
+            .unwrap()
+            .replace("data/small.csv", &data.display().to_string())
+            .replace("held_out = 0.25", "held_out = 0.25\ntest = \"test.csv\"")
+            .replace("epochs = 20", "steps = 20")
+            .replace("epsilon = 0.05", epsilon);
+        std::fs::write(&s, text).unwrap();
+        s
+    };
+    let loose = spec("loose", "epsilon = 0.05");
+    let out = dir.join("out");
+    let o = suffice()
+        .args(["--json", "train"])
+        .arg(&loose)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["report"]["seconds"].as_f64().unwrap() > 0.0);
+    assert!(v["report"]["samples_per_second"].as_f64().unwrap() > 0.0);
+    let ck = out.join("checkpoint.safetensors");
+    let eval = |s: &PathBuf| {
+        suffice()
+            .args(["--json", "eval"])
+            .arg(s)
+            .arg("--checkpoint")
+            .arg(&ck)
+            .output()
+            .unwrap()
+    };
+    let o = eval(&loose);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (v["data"].as_str(), v["rows"].as_u64()),
+        (Some("test"), Some(100))
+    );
+    let met = v["all_met"].as_bool().unwrap();
+    assert_eq!(o.status.code(), Some(if met { 0 } else { 3 }));
+    // A tolerance no 20-step model meets: eval says so and exits 3.
+    let o = eval(&spec("tight", "epsilon = 1e-9"));
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["terms"][1]["satisfied"], false);
+    assert_eq!(v["all_met"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}

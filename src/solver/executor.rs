@@ -207,8 +207,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let mut best = vec![f64::INFINITY; names.len()];
         let halfway = self.solver.steps() + (max_steps.saturating_sub(self.solver.steps())) / 2;
         let mut lambda_mid = self.solver.lambda().to_vec();
+        let started = std::time::Instant::now();
+        let mut samples: Option<u64> = None;
         while self.solver.steps() < max_steps {
             let record = self.solver.step(&mut *self.problem)?;
+            if let Some(n) = self.problem.batch_len() {
+                *samples.get_or_insert(0) += n as u64;
+            }
             if record.step > halfway {
                 for ((b, v), (s, e)) in best
                     .iter_mut()
@@ -241,6 +246,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 break;
             }
         }
+        let seconds = started.elapsed().as_secs_f64();
         // A step's record is taken before its update: the last update is checked here.
         let step = self.solver.steps();
         let params = self.problem.params();
@@ -283,6 +289,10 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             self.solver.lambda(),
             self.feasibility,
         );
+        report.seconds = seconds;
+        report.samples_per_second = samples
+            .filter(|_| seconds > 0.0)
+            .map(|n| n as f64 / seconds);
         for (c, u) in report.constraints.iter_mut().zip(self.solver.relaxations()) {
             c.relaxation = u;
         }

@@ -46,6 +46,12 @@ pub trait StochasticProblem {
         ))
     }
 
+    /// Rows (samples) in the current draw, if that means anything: the report's
+    /// samples per second counts them.
+    fn batch_len(&self) -> Option<usize> {
+        None
+    }
+
     /// Steps in one pass over the data, if that means anything.
     fn steps_per_epoch(&self) -> Option<usize> {
         None
@@ -212,6 +218,10 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn sampler(&self) -> Option<&Sampler> {
         Some(&self.sampler)
+    }
+
+    fn batch_len(&self) -> Option<usize> {
+        self.batch.as_ref().map(Batch::len)
     }
 
     fn pointwise(&self) -> Vec<(String, f64, usize)> {

@@ -70,7 +70,8 @@ pub struct Infeasible {
     pub name: String,
     /// The tolerance asked for.
     pub epsilon: f64,
-    /// The smallest batch estimate seen during the run.
+    /// The batch value closest to ε in the second half of the run (ε plus the smallest
+    /// violation seen there).
     pub best: f64,
     /// The value on all the data at the end.
     pub value: f64,
@@ -106,6 +107,12 @@ pub struct Report {
     pub steps: u64,
     /// Why it stopped.
     pub stop: StopReason,
+    /// Wall time of the training steps of this run (a resumed run counts its own), s.
+    #[serde(default)]
+    pub seconds: f64,
+    /// Samples the steps drew per second of `seconds`, where the problem counts samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples_per_second: Option<f64>,
     /// `E[l · I_K0]` on all the data.
     pub objective: f64,
     /// `L(θ, λ)` on all the data, at the final `θ` and `λ`.
@@ -171,6 +178,8 @@ impl Report {
         Report {
             steps,
             stop,
+            seconds: 0.0,
+            samples_per_second: None,
             objective,
             lagrangian: objective + penalty,
             complementary_slackness: penalty,
@@ -225,7 +234,15 @@ impl Report {
 
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "steps {} ({:?})", self.steps, self.stop)?;
+        write!(
+            f,
+            "steps {} ({:?}) in {:.2} s",
+            self.steps, self.stop, self.seconds
+        )?;
+        match self.samples_per_second {
+            Some(r) => writeln!(f, ", {r:.0} samples/s")?,
+            None => writeln!(f)?,
+        }
         writeln!(f, "objective   {:.6}", self.objective)?;
         writeln!(f, "lagrangian  {:.6}", self.lagrangian)?;
         writeln!(f, "Σ λ·g       {}", sig(self.complementary_slackness))?;

@@ -288,19 +288,25 @@ impl Experiment {
                 message,
             }
         };
-        if let DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } = &spec.data {
+        if let DataSpec::Csv { path, test, .. } | DataSpec::Safetensors { path, test, .. } =
+            &spec.data
+        {
             let cwd = std::env::current_dir().map_err(|e| Error::io(".", e))?;
             let dir = preflight::normalize(&cwd.join(file.parent().unwrap_or(Path::new(""))));
-            let target = preflight::normalize(&dir.join(path));
-            if !(target.starts_with(&dir) || target.starts_with(preflight::normalize(&cwd))) {
-                return Err(located(
-                    "data.path",
-                    format!(
-                        "`{}` is outside the spec's folder and the working folder; give \
-                         `--data PATH` on the command line to read a file elsewhere",
-                        crate::io::quote(&path.display().to_string())
-                    ),
-                ));
+            let named =
+                std::iter::once(("data.path", path)).chain(test.iter().map(|t| ("data.test", t)));
+            for (field, p) in named {
+                let target = preflight::normalize(&dir.join(p));
+                if !(target.starts_with(&dir) || target.starts_with(preflight::normalize(&cwd))) {
+                    return Err(located(
+                        field,
+                        format!(
+                            "`{}` is outside the spec's folder and the working folder; give \
+                             `--data PATH` on the command line to read a file elsewhere",
+                            crate::io::quote(&p.display().to_string())
+                        ),
+                    ));
+                }
             }
         }
         Ok(Experiment {

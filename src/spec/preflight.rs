@@ -144,6 +144,25 @@ impl Experiment {
         Ok(())
     }
 
+    /// The separate test set the spec names, if any (same columns as the data).
+    pub fn load_test(&self) -> Result<Option<Dataset>> {
+        let dir = |p: &Path| {
+            self.file
+                .parent()
+                .map_or_else(|| p.to_path_buf(), |d| d.join(p))
+        };
+        match &self.spec.data {
+            DataSpec::Csv { test: Some(t), .. } => Ok(Some(Dataset::from_csv(
+                dir(t),
+                &self.columns().unwrap_or_default(),
+            )?)),
+            DataSpec::Safetensors { test: Some(t), .. } => {
+                Ok(Some(Dataset::from_safetensors(dir(t))?.0))
+            }
+            _ => Ok(None),
+        }
+    }
+
     fn columns(&self) -> Option<Columns> {
         match &self.spec.data {
             DataSpec::Csv {

@@ -55,6 +55,10 @@ pub enum DataSpec {
         /// Fraction held out for evaluation.
         #[serde(default)]
         held_out: f64,
+        /// A separate test file with the same columns, relative to the spec file:
+        /// `suffice eval` uses it when present.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        test: Option<PathBuf>,
     },
     /// A safetensors file with `state`, `action` and `target` tensors.
     Safetensors {
@@ -63,6 +67,9 @@ pub enum DataSpec {
         /// Fraction held out for evaluation.
         #[serde(default)]
         held_out: f64,
+        /// A separate test file of the same layout, relative to the spec file.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        test: Option<PathBuf>,
     },
     /// Data made by a generator registered under `generator`.
     Generated {

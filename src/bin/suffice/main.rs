@@ -326,11 +326,17 @@ fn train(
 
 fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<ExitCode> {
     let dev = Device::Cpu;
-    let (train_set, held_out) = exp.load_data()?;
-    let data = if held_out.is_empty() {
-        train_set
-    } else {
-        held_out
+    // The spec's test file when it has one, else the held-out part, else all the data.
+    let (data, part) = match exp.load_test()? {
+        Some(test) => (test, "test"),
+        None => {
+            let (train_set, held_out) = exp.load_data()?;
+            if held_out.is_empty() {
+                (train_set, "training")
+            } else {
+                (held_out, "held-out")
+            }
+        }
     };
     let varmap = VarMap::new();
     let model = exp.build_model(&data, &varmap, &dev)?;
@@ -378,33 +384,95 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
             "satisfied": eps.map(|(e, sense)| feasibility.met(sense, value, e)),
         }));
     }
-    let doc = serde_json::json!({ "spec": spec, "checkpoint": checkpoint, "rows": data.len(), "terms": rows });
+    let met = rows.iter().all(|r| r["satisfied"].as_bool() != Some(false));
+    let doc = serde_json::json!({
+        "spec": spec,
+        "checkpoint": checkpoint,
+        "data": part,
+        "rows": data.len(),
+        "all_met": met,
+        "terms": rows,
+    });
     if cli.json {
         json(&doc);
     } else if !cli.quiet {
-        println!("{} rows of {}", data.len(), data.origin());
-        for r in &rows {
-            let mean = r["mean_in_region"]
-                .as_f64()
-                .map_or_else(|| format!("{:>8}", "—"), sig);
-            // Value and ε with the same digits; met as the tolerance judges it.
+        println!("{} {part} rows of {}", data.len(), data.origin());
+        print_terms(&rows);
+    }
+    // 0: every constraint met; 3: one is not (as `train`); 2: an error.
+    Ok(if met {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+/// The evaluation as a table, each column as wide as its widest cell.
+fn print_terms(rows: &[serde_json::Value]) {
+    let text = |r: &serde_json::Value, k: &str| r[k].as_str().unwrap_or("").to_string();
+    let cells: Vec<[String; 7]> = rows
+        .iter()
+        .map(|r| {
             let bound = match (r["epsilon"].as_f64(), r["satisfied"].as_bool()) {
-                (Some(e), Some(met)) => {
+                (Some(e), Some(ok)) => {
                     let op = if r["sense"] == "equal" { "=" } else { "≤" };
-                    let verdict = if met { "met" } else { "NOT met" };
-                    format!("  ({op} ε = {}: {verdict})", sig(e))
+                    let verdict = if ok { "met" } else { "NOT met" };
+                    format!("{op} {}  {verdict}", sig(e))
                 }
                 _ => String::new(),
             };
-            println!(
-                "{:<20} {:<22} on {:<28} in region {:>6.1}%  mean there {mean}  value {}{bound}",
-                r["term"].as_str().unwrap_or(""),
-                r["function"].as_str().unwrap_or(""),
-                r["region"].as_str().unwrap_or(""),
-                100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0),
+            [
+                text(r, "term"),
+                text(r, "function"),
+                text(r, "region"),
+                format!(
+                    "{:.1}%",
+                    100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0)
+                ),
+                r["mean_in_region"].as_f64().map_or_else(|| "—".into(), sig),
                 sig(r["value"].as_f64().unwrap_or(f64::NAN)),
-            );
-        }
+                bound,
+            ]
+        })
+        .collect();
+    let head = [
+        "term",
+        "function",
+        "region",
+        "in region",
+        "mean there",
+        "value",
+        "ε",
+    ];
+    let widths: Vec<usize> = (0..head.len())
+        .map(|j| {
+            cells
+                .iter()
+                .map(|c| c[j].chars().count())
+                .chain(std::iter::once(head[j].chars().count()))
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
+    let line = |c: &[String]| {
+        let parts: Vec<String> = c
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            .map(|(j, (v, w))| {
+                let pad = " ".repeat(w.saturating_sub(v.chars().count()));
+                // Numbers to the right, words to the left.
+                if (3..6).contains(&j) {
+                    format!("{pad}{v}")
+                } else {
+                    format!("{v}{pad}")
+                }
+            })
+            .collect();
+        println!("{}", parts.join("  ").trim_end());
+    };
+    line(&head.map(String::from));
+    for c in &cells {
+        line(c);
     }
-    Ok(ExitCode::SUCCESS)
 }
