@@ -30,7 +30,9 @@ fn spec(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
     let mut text = std::fs::read_to_string("constraints/small_csv.toml")
         .unwrap()
         .replace("data/small.csv", &data.display().to_string())
-        .replace("epochs = 20", "steps = 5");
+        .replace("epochs = 20", "steps = 5")
+        // A copied spec keeps its outputs beside it (its own `../target` would leave).
+        .replace("dir = \"../target/suffice/runs\"", "dir = \"runs\"");
     for (from, to) in edits {
         assert!(text.contains(from), "{from}");
         text = text.replace(from, to);
@@ -372,16 +374,12 @@ fn attack_5_a_shared_spec_cannot_write_or_read_outside_its_folders() {
             spec(
                 &dir,
                 "abs",
-                &[("dir = \"target/suffice/runs\"", "dir = \"/tmp/elsewhere\"")],
+                &[("dir = \"runs\"", "dir = \"/tmp/elsewhere\"")],
             ),
             "`outputs.dir`",
         ),
         (
-            spec(
-                &dir,
-                "up",
-                &[("dir = \"target/suffice/runs\"", "dir = \"a/../../b\"")],
-            ),
+            spec(&dir, "up", &[("dir = \"runs\"", "dir = \"a/../../b\"")]),
             "`outputs.dir`",
         ),
     ];

@@ -135,10 +135,20 @@ fn a_missing_data_file_is_an_error_not_a_panic() {
         .unwrap()
         .replace("data/small.csv", "data/none.csv");
     std::fs::write(&spec, text).unwrap();
-    let out = suffice().arg("train").arg(&spec).output().unwrap();
+    let out = suffice()
+        .arg("train")
+        .arg(&spec)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("none.csv"), "{err}");
+    // Without --out the copied spec's `../target/suffice/runs` would leave its folder.
+    let out = suffice().arg("train").arg(&spec).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("`outputs.dir`"));
 }
 
 #[test]

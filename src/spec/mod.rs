@@ -105,11 +105,11 @@ fn check(
              with `.`): the run writes to `outputs.dir/<name>`",
         ));
     }
-    if !preflight::stays_inside(&spec.outputs.dir) || spec.outputs.dir.as_os_str().is_empty() {
+    if spec.outputs.dir.as_os_str().is_empty() || !spec.outputs.dir.is_relative() {
         return Err(bad(
             "outputs.dir",
-            "a spec writes inside the working folder (a relative path without `..`); \
-             give `--out DIR` on the command line to write elsewhere",
+            "expected a path relative to the spec file; give `--out DIR` on the command \
+             line to write elsewhere",
         ));
     }
     let h = held_out(&spec.data);
@@ -291,22 +291,17 @@ impl Experiment {
         if let DataSpec::Csv { path, test, .. } | DataSpec::Safetensors { path, test, .. } =
             &spec.data
         {
-            let cwd = std::env::current_dir().map_err(|e| Error::io(".", e))?;
-            let dir = preflight::normalize(&cwd.join(file.parent().unwrap_or(Path::new(""))));
             let named =
                 std::iter::once(("data.path", path)).chain(test.iter().map(|t| ("data.test", t)));
             for (field, p) in named {
-                let target = preflight::normalize(&dir.join(p));
-                if !(target.starts_with(&dir) || target.starts_with(preflight::normalize(&cwd))) {
-                    return Err(located(
+                preflight::contained(file, p).map_err(|m| {
+                    located(
                         field,
                         format!(
-                            "`{}` is outside the spec's folder and the working folder; give \
-                             `--data PATH` on the command line to read a file elsewhere",
-                            crate::io::quote(&p.display().to_string())
+                            "{m}; give `--data PATH` on the command line to read a file elsewhere"
                         ),
-                    ));
-                }
+                    )
+                })?;
             }
         }
         Ok(Experiment {
@@ -344,6 +339,19 @@ impl Experiment {
     /// Where the spec came from.
     pub fn file(&self) -> &Path {
         &self.file
+    }
+
+    /// The run's output folder: `outputs.dir/<name>`, relative to the spec file, which
+    /// must lie inside the spec's folder or the working folder (`--out` goes elsewhere).
+    pub fn output_dir(&self) -> Result<PathBuf> {
+        let s = &self.spec;
+        let dir = preflight::contained(&self.file, &s.outputs.dir).map_err(|m| {
+            self.located(
+                "outputs.dir",
+                format!("{m}; give `--out DIR` on the command line to write elsewhere"),
+            )
+        })?;
+        Ok(dir.join(&s.name))
     }
 
     /// An error located at `field` of the spec text.

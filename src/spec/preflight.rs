@@ -31,23 +31,22 @@ pub(super) fn normalize(p: &Path) -> PathBuf {
     out
 }
 
-/// Whether `p` is relative and never climbs above where it starts.
-pub(super) fn stays_inside(p: &Path) -> bool {
-    let mut depth = 0i64;
-    for c in p.components() {
-        match c {
-            Component::Normal(_) => depth += 1,
-            Component::CurDir => {}
-            Component::ParentDir => {
-                depth -= 1;
-                if depth < 0 {
-                    return false;
-                }
-            }
-            Component::RootDir | Component::Prefix(_) => return false,
-        }
+/// `p` (relative to the spec `file`) resolved, if it lies inside the spec's folder or the
+/// working folder (by the text of the paths: what does not exist yet counts too); else
+/// what is wrong.
+pub(super) fn contained(file: &Path, p: &Path) -> std::result::Result<PathBuf, String> {
+    let cwd = std::env::current_dir().map_err(|e| format!("no working folder: {e}"))?;
+    let spec_dir = file.parent().unwrap_or(Path::new(""));
+    let dir = normalize(&cwd.join(spec_dir));
+    let target = normalize(&dir.join(p));
+    if target.starts_with(&dir) || target.starts_with(normalize(&cwd)) {
+        Ok(spec_dir.join(p))
+    } else {
+        Err(format!(
+            "`{}` resolves outside the spec's folder and the working folder",
+            crate::io::quote(&p.display().to_string())
+        ))
     }
-    true
 }
 
 /// What a dry run found (see [`Experiment::preflight`]).

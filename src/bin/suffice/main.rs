@@ -49,7 +49,7 @@ enum Command {
     Train {
         /// The spec.
         spec: PathBuf,
-        /// Output folder (default: the spec's `outputs.dir`).
+        /// Output folder (default: the spec's `outputs.dir/<name>`, relative to the spec).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Write the checkpoint every N steps (default: only at the end).
@@ -137,8 +137,10 @@ fn check(
     let mut results = Vec::new();
     let mut failed = 0;
     for path in specs {
-        let checked =
-            load(path, data, registry).and_then(|(_, exp)| exp.preflight().map(|pre| (exp, pre)));
+        let checked = load(path, data, registry).and_then(|(_, exp)| {
+            exp.output_dir()?;
+            exp.preflight().map(|pre| (exp, pre))
+        });
         match checked {
             Ok((exp, pre)) => {
                 let p = exp.problem();
@@ -223,9 +225,10 @@ fn train(
     resume: bool,
 ) -> Result<ExitCode> {
     let s = exp.spec();
-    let out = out
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| s.outputs.dir.join(&s.name));
+    let out = match out {
+        Some(o) => o.to_path_buf(),
+        None => exp.output_dir()?,
+    };
     // Before any training: the folder is writable and no other run holds it, the spec
     // fits its data and this machine's memory.
     let folder = suffice::io::RunFolder::lock(&out)?;
