@@ -120,22 +120,13 @@ def decision_latency(decisions):
     return times[len(times) // 2] * 1e3, 1 / (sum(times) / len(times))
 
 
-def cooper_small_step(steps):
-    """min ‖x‖² over 10 variables s.t. 5 linear inequalities, Cooper's Lagrangian
-    formulation with simultaneous updates (SGD on x, gradient ascent on λ)."""
+def cooper_solve(A, b, dual_lr, steps):
+    """min ‖x‖² s.t. A x ≤ b, Cooper's Lagrangian formulation with simultaneous updates
+    (SGD 0.05 on x, gradient ascent at `dual_lr` on λ): µs per step after 50 warm-up
+    steps, and x after 2 050 steps from x = 0, λ = 0, as suffice's bench reports it."""
     import cooper
 
-    # The instance suffice's bench solved (it writes it first), so that the final iterates
-    # can be compared; our own draw when run alone.
-    try:
-        with open("target/suffice/small_problem.json") as f:
-            data = json.load(f)
-        A = torch.tensor(data["a"], dtype=torch.float32).reshape(5, 10)
-        b = torch.tensor(data["b"], dtype=torch.float32)
-    except FileNotFoundError:
-        gen = torch.Generator().manual_seed(5)
-        A = torch.rand(5, 10, generator=gen) * 2 - 1
-        b = -(torch.rand(5, generator=gen) * 0.4 + 0.1)
+    m = A.shape[0]
 
     class Problem(cooper.ConstrainedMinimizationProblem):
         def __init__(self):
@@ -143,22 +134,20 @@ def cooper_small_step(steps):
             self.c = cooper.Constraint(
                 constraint_type=cooper.ConstraintType.INEQUALITY,
                 formulation_type=cooper.formulations.Lagrangian,
-                multiplier=cooper.multipliers.DenseMultiplier(num_constraints=5),
+                multiplier=cooper.multipliers.DenseMultiplier(num_constraints=m),
             )
 
         def compute_cmp_state(self, x):
-            loss = (x ** 2).sum()
             state = cooper.ConstraintState(violation=A @ x - b)
-            return cooper.CMPState(loss=loss, observed_constraints={self.c: state})
+            return cooper.CMPState(loss=(x ** 2).sum(), observed_constraints={self.c: state})
 
     def fresh():
         cmp = Problem()
         x = torch.zeros(10, requires_grad=True)
         primal = torch.optim.SGD([x], lr=0.05)
-        dual = torch.optim.SGD(cmp.dual_parameters(), lr=0.05, maximize=True)
-        opt = cooper.optim.SimultaneousOptimizer(
+        dual = torch.optim.SGD(cmp.dual_parameters(), lr=dual_lr, maximize=True)
+        return x, cooper.optim.SimultaneousOptimizer(
             cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
-        return x, opt
 
     x, opt = fresh()
     for _ in range(50):
@@ -167,58 +156,40 @@ def cooper_small_step(steps):
     for _ in range(steps):
         opt.roll(compute_cmp_state_kwargs={"x": x})
     micros = (time.perf_counter() - t) / steps * 1e6
-    # The iterate after 2 050 steps from x = 0, λ = 0, as suffice's bench reports it.
     x, opt = fresh()
     for _ in range(2050):
         opt.roll(compute_cmp_state_kwargs={"x": x})
     return micros, x.detach().tolist()
 
 
-def cooper_constraint_rows(steps):
-    """The same min ‖x‖² with 5, 50 and 500 linear inequalities (the instances suffice's
-    bench wrote), Cooper's Lagrangian formulation, simultaneous SGD updates."""
-    import cooper
+def load_instance(path, m):
+    with open(path) as f:
+        data = json.load(f)
+    A = torch.tensor(data["a"], dtype=torch.float32).reshape(m, 10)
+    return A, torch.tensor(data["b"], dtype=torch.float32), data.get("dual_lr", 0.05)
 
+
+def cooper_small_step(steps):
+    """The small problem: 10 variables, 5 linear inequalities."""
+    # The instance suffice's bench solved (it writes it first), so that the final iterates
+    # can be compared; our own draw when run alone.
+    try:
+        A, b, dual_lr = load_instance("target/suffice/small_problem.json", 5)
+    except FileNotFoundError:
+        gen = torch.Generator().manual_seed(5)
+        A = torch.rand(5, 10, generator=gen) * 2 - 1
+        b = -(torch.rand(5, generator=gen) * 0.4 + 0.1)
+        dual_lr = 0.05
+    return cooper_solve(A, b, dual_lr, steps)
+
+
+def cooper_constraint_rows(steps):
+    """The same with 5, 50 and 500 linear inequalities (the instances suffice's bench
+    wrote)."""
     rows = {}
     for m in (5, 50, 500):
-        with open(f"target/suffice/constraints_{m}.json") as f:
-            data = json.load(f)
-        A = torch.tensor(data["a"], dtype=torch.float32).reshape(m, 10)
-        b = torch.tensor(data["b"], dtype=torch.float32)
-        dual_lr = data["dual_lr"]
-
-        class Problem(cooper.ConstrainedMinimizationProblem):
-            def __init__(self):
-                super().__init__()
-                self.c = cooper.Constraint(
-                    constraint_type=cooper.ConstraintType.INEQUALITY,
-                    formulation_type=cooper.formulations.Lagrangian,
-                    multiplier=cooper.multipliers.DenseMultiplier(num_constraints=m),
-                )
-
-            def compute_cmp_state(self, x):
-                state = cooper.ConstraintState(violation=A @ x - b)
-                return cooper.CMPState(loss=(x ** 2).sum(), observed_constraints={self.c: state})
-
-        def fresh():
-            cmp = Problem()
-            x = torch.zeros(10, requires_grad=True)
-            primal = torch.optim.SGD([x], lr=0.05)
-            dual = torch.optim.SGD(cmp.dual_parameters(), lr=dual_lr, maximize=True)
-            return x, cooper.optim.SimultaneousOptimizer(
-                cmp=cmp, primal_optimizers=primal, dual_optimizers=dual)
-
-        x, opt = fresh()
-        for _ in range(50):
-            opt.roll(compute_cmp_state_kwargs={"x": x})
-        t = time.perf_counter()
-        for _ in range(steps):
-            opt.roll(compute_cmp_state_kwargs={"x": x})
-        rows[f"m{m}_step_us"] = (time.perf_counter() - t) / steps * 1e6
-        x, opt = fresh()
-        for _ in range(2050):
-            opt.roll(compute_cmp_state_kwargs={"x": x})
-        rows[f"m{m}_x"] = x.detach().tolist()
+        A, b, dual_lr = load_instance(f"target/suffice/constraints_{m}.json", m)
+        rows[f"m{m}_step_us"], rows[f"m{m}_x"] = cooper_solve(A, b, dual_lr, steps)
     return rows
 
 

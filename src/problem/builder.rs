@@ -64,14 +64,8 @@ impl ProblemBuilder {
     }
 
     fn plain(mut self, name: String, term: Term, epsilon: f64, sense: Sense) -> Self {
-        self.constraints.push(Constraint {
-            name,
-            term,
-            epsilon,
-            sense,
-            exact: None,
-            estimator: None,
-        });
+        self.constraints
+            .push(Constraint::plain(name, term, epsilon, sense));
         self
     }
 
@@ -125,14 +119,12 @@ impl ProblemBuilder {
         region: impl Region + 'static,
         epsilon: f64,
     ) -> Self {
-        self.pointwise.push(Pointwise {
-            name: name.into(),
-            term: Term::new(function, region),
+        self.pointwise.push(Pointwise::plain(
+            name.into(),
+            Term::new(function, region),
             epsilon,
-            sense: Sense::AtMost,
-            exact: None,
-            estimator: None,
-        });
+            Sense::AtMost,
+        ));
         self
     }
 
@@ -167,6 +159,20 @@ impl ProblemBuilder {
             pointwise: self.pointwise,
             estimator: self.estimator,
         })
+    }
+}
+
+impl Constraint {
+    /// A constraint on `term` itself: no separate exact term, the problem's estimator.
+    pub(crate) fn plain(name: String, term: Term, epsilon: f64, sense: Sense) -> Self {
+        Constraint {
+            name,
+            term,
+            epsilon,
+            sense,
+            exact: None,
+            estimator: None,
+        }
     }
 }
 

@@ -135,14 +135,12 @@ pub(super) fn constraints_of(
         let function = function(&c.function, &format!("{at}.function"), reg)?;
         let region = region(&c.region, &format!("{at}.region"), reg)?;
         let built = match &c.rate {
-            None => Constraint {
-                name: c.name.clone(),
-                term: Term { function, region },
-                epsilon: c.epsilon,
-                sense: c.sense,
-                exact: None,
-                estimator: None,
-            },
+            None => Constraint::plain(
+                c.name.clone(),
+                Term { function, region },
+                c.epsilon,
+                c.sense,
+            ),
             Some(rate) => {
                 if c.sense != crate::solver::Sense::AtMost {
                     return Err(bad(format!("{at}.sense"), "a rate constraint is `≤` only"));
