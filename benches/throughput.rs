@@ -51,6 +51,9 @@ mod tasks;
 
 use candle_core::{DType, Device, Module, Tensor, Var};
 
+// The binaries' allocator when they are built (feature `cli`, the default); with
+// `--no-default-features` the system's, as a library user gets.
+#[cfg(feature = "cli")]
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use candle_nn::{VarBuilder, VarMap};
@@ -240,6 +243,9 @@ struct SmallQp {
     b: Vec<f64>,
     /// All constraints as one tensor ([`Evaluation::stacked`]), or one scalar each.
     stacked: bool,
+    /// `a · x` by [`suffice::model::matmul`] (thread count cached) or, as a hand-written
+    /// model would call it, candle's `matmul` (the topology lookup at every call by default).
+    cached: bool,
 }
 
 impl StochasticProblem for SmallQp {
@@ -257,7 +263,13 @@ impl StochasticProblem for SmallQp {
     }
     fn evaluate(&self) -> Result<Evaluation> {
         let x = self.x.as_tensor();
-        let ax = self.a.matmul(&x.unsqueeze(1)?)?.squeeze(1)?;
+        let x1 = x.unsqueeze(1)?;
+        let ax = if self.cached {
+            suffice::model::matmul(&self.a, &x1)?
+        } else {
+            self.a.matmul(&x1)?
+        }
+        .squeeze(1)?;
         if self.stacked {
             return Ok(Evaluation::stacked(x.sqr()?.sum_all()?, ax));
         }
@@ -314,6 +326,7 @@ fn qp_with(a: Vec<f32>, b: Vec<f32>, stacked: bool, dual_lr: f64) -> Result<(Sma
         a: Tensor::from_vec(a, (m, 10), &dev)?,
         b: b.iter().map(|&v| f64::from(v)).collect(),
         stacked,
+        cached: true,
     };
     let solver = PrimalDualConfig {
         primal: PrimalConfig::sgd(0.05),
@@ -324,8 +337,9 @@ fn qp_with(a: Vec<f32>, b: Vec<f32>, stacked: bool, dual_lr: f64) -> Result<(Sma
     Ok((qp, solver))
 }
 
-fn small_step_micros(steps: usize) -> Result<f64> {
-    let (qp, solver) = small_problem()?;
+fn small_step_micros(steps: usize, cached: bool) -> Result<f64> {
+    let (mut qp, solver) = small_problem()?;
+    qp.cached = cached;
     step_micros(qp, solver, steps)
 }
 
@@ -489,7 +503,8 @@ fn main() -> Result<()> {
     let host_grad = host_input_gradient_rate(10_000 / k as usize)?;
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
     let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
-    let small = small_step_micros(5000 / k as usize)?;
+    let small = small_step_micros(5000 / k as usize, true)?;
+    let small_candle = small_step_micros(5000 / k as usize, false)?;
     let small_x = small_problem_x()?;
     let (a, b) = small_problem_data();
     suffice::io::write_atomic(
@@ -508,9 +523,10 @@ fn main() -> Result<()> {
         "decision, host fast path     {host_ms:>12.3} ms median ({host_decisions:.0} decisions/s)"
     );
     println!("small problem step           {small:>12.1} µs/step");
+    println!("the same, candle's matmul    {small_candle:>12.1} µs/step");
     let rows = constraint_rows(k as usize)?;
     let json = format!(
-        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_x\":{}}}\n",
+        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_step_candle_matmul_us\":{small_candle},\"small_x\":{}}}\n",
         json_list(&small_x)
     );
     suffice::io::write_atomic(

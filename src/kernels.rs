@@ -147,11 +147,29 @@ pub(crate) fn values<'a>(
     }
 }
 
+thread_local! {
+    static GENERIC: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with the fused CPU kernels off on this thread: candle's own ops throughout,
+/// the path every other device takes. For checking one path against the other.
+pub fn generic_ops<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            GENERIC.with(|g| g.set(self.0));
+        }
+    }
+    let _restore = Restore(GENERIC.with(|g| g.replace(true)));
+    f()
+}
+
 /// Whether the fused CPU kernels apply to these tensors (otherwise: plain candle ops).
 pub(crate) fn fusable(ts: &[&candle_core::Tensor]) -> bool {
-    ts.iter().all(|t| {
-        t.dtype() == candle_core::DType::F32 && matches!(t.device(), candle_core::Device::Cpu)
-    })
+    !GENERIC.with(std::cell::Cell::get)
+        && ts.iter().all(|t| {
+            t.dtype() == candle_core::DType::F32 && matches!(t.device(), candle_core::Device::Cpu)
+        })
 }
 
 /// A loop body to compile for the widest vector unit the CPU has. The crate builds for

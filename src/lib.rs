@@ -3,6 +3,7 @@
 pub mod checkpoint;
 pub mod control;
 pub mod data;
+pub mod device;
 pub mod error;
 pub mod function;
 pub mod io;
@@ -14,5 +15,6 @@ pub mod region;
 pub mod rng;
 pub mod solver;
 pub mod spec;
+mod transfer;
 
 pub use error::{Error, Result};

@@ -25,6 +25,12 @@ pub trait Region: Send + Sync {
     fn describe(&self) -> String {
         "custom region".into()
     }
+
+    /// Whether every row is inside, whatever the batch: terms then skip the mask and the
+    /// read-back of which rows are inside (a device-to-host transfer off the CPU).
+    fn is_everywhere(&self) -> bool {
+        false
+    }
 }
 
 impl<F> Region for F
@@ -42,6 +48,9 @@ impl<R: Region + ?Sized> Region for Arc<R> {
     }
     fn describe(&self) -> String {
         (**self).describe()
+    }
+    fn is_everywhere(&self) -> bool {
+        (**self).is_everywhere()
     }
 }
 
@@ -108,6 +117,9 @@ impl Region for Everywhere {
     }
     fn describe(&self) -> String {
         "everywhere".into()
+    }
+    fn is_everywhere(&self) -> bool {
+        true
     }
 }
 
@@ -216,7 +228,7 @@ fn row_tensor(values: &[f64], like: &Tensor, what: &str) -> Result<Tensor> {
             reason: format!("{} coefficients for a block of width {d}", values.len()),
         });
     }
-    Ok(Tensor::from_vec(values.to_vec(), (1, d), like.device())?.to_dtype(like.dtype())?)
+    crate::transfer::from_host(values, (1, d), like)
 }
 
 impl Region for InBox {

@@ -83,6 +83,34 @@ fn fused_linear_matches_candle_nn_linear_in_value_and_gradient() {
 }
 
 #[test]
+fn cached_thread_matmul_matches_candles_in_value_and_gradient() {
+    for (m, k, n) in [(5, 10, 1), (37, 13, 5), (1, 1, 1), (256, 128, 128)] {
+        let a = Var::from_tensor(&input(m, k, 31)).unwrap();
+        let b = Var::from_tensor(&input(k, n, 32)).unwrap();
+        let ours = suffice::model::matmul(a.as_tensor(), b.as_tensor()).unwrap();
+        let theirs = a.as_tensor().matmul(b.as_tensor()).unwrap();
+        assert_eq!(ours.dims(), [m, n]);
+        assert!(max_diff(&ours, &theirs) < 1e-4, "({m}, {k}, {n})");
+        let r = input(m, n, 33);
+        let ts = [a.as_tensor(), b.as_tensor()];
+        assert_same_grads(&grads(&ours, &r), &grads(&theirs, &r), ts, 1e-4);
+    }
+    // A transposed (strided) argument, a constant one (no gradient), f64, a mismatch.
+    let a = Var::from_tensor(&input(6, 4, 34)).unwrap();
+    let c = input(6, 3, 35);
+    let ours = suffice::model::matmul(&a.as_tensor().t().unwrap(), &c).unwrap();
+    let theirs = a.as_tensor().t().unwrap().matmul(&c).unwrap();
+    assert!(max_diff(&ours, &theirs) < 1e-5);
+    let g = ours.sum_all().unwrap().backward().unwrap();
+    assert!(g.get(&c).is_none() && g.get(a.as_tensor()).is_some());
+    let a64 = a.as_tensor().to_dtype(DType::F64).unwrap();
+    let c64 = c.to_dtype(DType::F64).unwrap();
+    let y64 = suffice::model::matmul(&a64.t().unwrap(), &c64).unwrap();
+    assert!(max_diff(&y64.to_dtype(DType::F32).unwrap(), &theirs) < 1e-5);
+    assert!(suffice::model::matmul(&c, &c).is_err());
+}
+
+#[test]
 fn fused_linear_skips_gradients_of_frozen_weights_and_falls_back_off_f32() {
     let x = Var::from_tensor(&input(16, 8, 21)).unwrap();
     let (w, b) = (input(4, 8, 22), input(1, 4, 23).squeeze(0).unwrap());

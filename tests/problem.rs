@@ -223,3 +223,53 @@ fn builder_validates_constraints() {
 }
 
 type ProblemResult = Result<ConstrainedProblem>;
+
+/// Declares itself everywhere but has no mask: a term must not ask for one.
+struct NoMask;
+
+impl Region for NoMask {
+    fn mask(&self, _: &Batch) -> Result<Tensor> {
+        Err(Error::invalid("mask", "read"))
+    }
+    fn is_everywhere(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn a_region_holding_every_row_skips_its_mask_and_counts_as_the_mask_would() {
+    let pred = Tensor::new(&[[1f32, 0.], [0., 1.], [2., 2.], [0., 0.]], &Device::Cpu).unwrap();
+    for estimator in [Estimator::Joint, Estimator::Conditional] {
+        let with = |region: &dyn Fn() -> suffice::region::SharedRegion| {
+            ConstrainedProblem::builder()
+                .objective(ErrorNorm, region())
+                .constraint("c", AbsError, region(), 0.1)
+                .estimator(estimator)
+                .build()
+                .unwrap()
+                .evaluate(&pred, &batch())
+                .unwrap()
+        };
+        let skipped = with(&|| NoMask.shared());
+        // Every row by its mask (a closure does not declare itself everywhere).
+        let ones = |b: &Batch| -> Result<Tensor> {
+            Ok(Tensor::ones(
+                b.len(),
+                candle_core::DType::F32,
+                &Device::Cpu,
+            )?)
+        };
+        let masked = with(&|| ones.shared());
+        let v = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+        assert_eq!(v(&skipped.objective), v(&masked.objective));
+        assert_eq!(v(&skipped.constraints[0]), v(&masked.constraints[0]));
+    }
+    // The mask path itself still runs for a region that is not everywhere.
+    let p = ConstrainedProblem::builder()
+        .objective(ErrorNorm, |_: &Batch| -> Result<Tensor> {
+            Err(Error::invalid("mask", "read"))
+        })
+        .build()
+        .unwrap();
+    assert!(p.evaluate(&pred, &batch()).is_err());
+}

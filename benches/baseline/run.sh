@@ -9,6 +9,12 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet torch cooper-optim
 fi
+# What a user gets with no settings: no RAYON_NUM_THREADS, the binaries' allocator
+# (default features) and a library user's (the system's, --no-default-features).
+cargo bench --bench throughput --quiet -- --bench > /dev/null
+cp target/suffice/bench.json target/suffice/bench_suffice_default.json
+cargo bench --bench throughput --quiet --no-default-features -- --bench > /dev/null
+cp target/suffice/bench.json target/suffice/bench_suffice_library.json
 for threads in 1 2; do
   RAYON_NUM_THREADS=$threads cargo bench --bench throughput --quiet -- --bench > /dev/null
   cp target/suffice/bench.json "target/suffice/bench_suffice_$threads.json"
@@ -51,4 +57,17 @@ for t in (1, 2):
         gap = max(abs(u - v) for u, v in zip(xs, xc))
         print(f"  small problem, same instance, x after 2050 steps: max |x_suffice - x_cooper| = {gap:.2e}"
               f" (|x| = {sum(v * v for v in xc) ** 0.5:.4f})")
+d = json.load(open("target/suffice/bench_suffice_default.json"))
+lib = json.load(open("target/suffice/bench_suffice_library.json"))
+best = [json.load(open(f"target/suffice/bench_suffice_{t}.json")) for t in (1, 2)]
+print("no settings (RAYON_NUM_THREADS unset) against the better of 1 and 2 threads, suffice")
+print(f"  {'':<32} {'binaries':>12} {'library':>12} {'best tuned':>12}  binaries/best  library/best")
+for key, name, higher in rows + [("small_step_candle_matmul_us", "small, candle's matmul, µs", False)]:
+    vals = [b.get(key) for b in best]
+    if d.get(key) is None or lib.get(key) is None or None in vals:
+        continue
+    top = max(vals) if higher else min(vals)
+    speed = (lambda v: v / top) if higher else (lambda v: top / v)
+    print(f"  {name:<32} {d[key]:>12.4g} {lib[key]:>12.4g} {top:>12.4g}  "
+          f"{speed(d[key]):>12.2f}x {speed(lib[key]):>12.2f}x")
 PY

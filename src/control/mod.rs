@@ -11,7 +11,7 @@ mod host;
 pub use host::{HostActionProblem, HostDecision};
 
 use crate::error::{Error, Result};
-use candle_core::{DType, Tensor, Var};
+use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 /// A batch of decisions: `B` rows, each an action of `d` numbers.
@@ -144,7 +144,7 @@ impl ActionSolver {
         }
         let row = |v: &[f64]| -> Result<Tensor> {
             let v: Vec<f64> = v.iter().map(|b| b.clamp(-1e30, 1e30)).collect();
-            Ok(Tensor::from_vec(v, (1, d), action.device())?.to_dtype(action.dtype())?)
+            crate::transfer::from_host(&v, (1, d), action)
         };
         Ok(action
             .broadcast_maximum(&row(&self.config.lower)?)?
@@ -206,12 +206,7 @@ impl ActionSolver {
             // Dual ascent on the slacks at the current action (Algorithm 2's order).
             lam = (lam + (g.detach() * self.config.dual_lr)?)?.relu()?;
             let next = self.project(&a.as_tensor().sub(&step)?)?;
-            let moved = next
-                .sub(a.as_tensor())?
-                .abs()?
-                .max_all()?
-                .to_dtype(DType::F64)?
-                .to_scalar::<f64>()?;
+            let moved = crate::transfer::scalar(&next.sub(a.as_tensor())?.abs()?.max_all()?)?;
             if !moved.is_finite() {
                 return Err(Error::NonFinite {
                     step: taken as u64,
@@ -224,9 +219,7 @@ impl ActionSolver {
             }
         }
         let (cost, g) = problem.evaluate(a.as_tensor())?;
-        let f64s = |t: &Tensor| -> Result<Vec<f64>> {
-            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
-        };
+        let f64s = crate::transfer::to_host;
         Ok(Decision {
             action: a.as_tensor().detach(),
             lambda: lam,

@@ -66,7 +66,12 @@ impl Batch {
 
     /// The rows at positions `rows` (a `u32` tensor) of this batch, as a new batch.
     pub fn select(&self, rows: &Tensor) -> Result<Self> {
-        let pos = rows.to_vec1::<u32>()?;
+        self.select_known(&rows.to_vec1::<u32>()?, rows)
+    }
+
+    /// [`select`](Self::select) when the positions are already on the host: `rows` holds
+    /// `pos` on the batch's device, and nothing is read back.
+    pub(crate) fn select_known(&self, pos: &[u32], rows: &Tensor) -> Result<Self> {
         let indices = pos
             .iter()
             .map(|&p| {

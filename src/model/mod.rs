@@ -3,12 +3,15 @@
 mod fused_mlp;
 mod host;
 mod linear;
+mod matmul;
 mod mlp;
 pub(crate) mod prelu;
 mod residual;
 
+pub use crate::kernels::generic_ops;
 pub use host::HostMlp;
 pub use linear::linear;
+pub use matmul::matmul;
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use prelu::prelu;
 pub use residual::Residual;

@@ -60,8 +60,11 @@ impl Term {
     /// function on a row region counts every component of the rows inside. The values are
     /// then `(k,)` for a row function on a row region and `(k, width)` otherwise.
     pub fn inside(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
-        let mask = self.region.mask(batch)?;
         let n = batch.len();
+        if self.region.is_everywhere() && n > 0 {
+            return self.everywhere(prediction, batch);
+        }
+        let mask = self.region.mask(batch)?;
         let component = match mask.dims() {
             [r] if *r == n => false,
             [r, _] if *r == n => true,
@@ -87,7 +90,7 @@ impl Term {
             (self.function.eval(prediction, batch)?, mask)
         } else {
             let idx = Tensor::from_vec(inside.clone(), inside.len(), prediction.device())?;
-            let sub = batch.select(&idx)?;
+            let sub = batch.select_known(&inside, &idx)?;
             let h = self
                 .function
                 .eval(&prediction.index_select(&idx, 0)?, &sub)?;
@@ -122,6 +125,19 @@ impl Term {
             }
         };
         Ok((Some((values, inside)), count))
+    }
+
+    /// [`inside`](Self::inside) for a region holding every row: no mask to read back.
+    fn everywhere(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
+        let n = batch.len();
+        let h = self.function.eval(prediction, batch)?;
+        let count = match h.dims() {
+            [r] if *r == n => n,
+            [r, w] if *r == n => n * w,
+            got => return Err(self.shape_error("function", n, got)),
+        };
+        let count = crate::transfer::from_host(&[count as f64], (), &h)?;
+        Ok((Some((h, (0..n as u32).collect())), count))
     }
 
     /// `(Σ h·I_K, number of values counted)` over the batch, as scalar tensors (the first
@@ -358,7 +374,7 @@ impl ConstrainedProblem {
                         let how = k.estimator.unwrap_or(self.estimator);
                         let (s, c) = term.sums(&prediction.detach(), batch)?;
                         let v = Self::estimate_as(how, s, c, n)?;
-                        Some(v.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+                        Some(crate::transfer::scalar(&v)?)
                     }
                     None => None,
                 });
@@ -413,9 +429,7 @@ impl ConstrainedProblem {
             totals.sums = vec![(0.0, 0.0); 1 + self.constraints.len()];
             totals.widths = vec![1; 1 + self.constraints.len()];
         }
-        let scalar = |t: Tensor| -> Result<f64> {
-            Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
-        };
+        let scalar = |t: Tensor| crate::transfer::scalar(&t);
         for ((term, acc), width) in terms
             .zip(totals.sums.iter_mut())
             .zip(totals.widths.iter_mut())
@@ -433,7 +447,7 @@ impl ConstrainedProblem {
         for (p, acc) in self.pointwise.iter().zip(totals.pointwise.iter_mut()) {
             if let (Some(inside), _) = p.term.inside(&prediction.detach(), batch)? {
                 let (h, _) = p.row_values(inside)?;
-                for v in h.to_dtype(candle_core::DType::F64)?.to_vec1::<f64>()? {
+                for v in crate::transfer::to_host(&h)? {
                     acc.in_region += 1;
                     acc.max = acc.max.max(v);
                     acc.violated += (v > p.epsilon) as usize;

@@ -52,7 +52,7 @@ pub trait DualRule: Send {
 
 /// `λ` as a tensor beside `slack` (its dtype and device).
 pub fn multipliers(lambda: &[f64], slack: &Tensor) -> Result<Tensor> {
-    Ok(Tensor::from_slice(lambda, lambda.len(), slack.device())?.to_dtype(slack.dtype())?)
+    crate::transfer::from_host(lambda, lambda.len(), slack)
 }
 
 /// Projected gradient ascent, the paper's Algorithm 1: `λ ← [λ + η g]_+` (no

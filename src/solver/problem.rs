@@ -4,7 +4,7 @@
 use crate::data::{Batch, Dataset, Sampler};
 use crate::error::{Error, Result};
 use crate::problem::{ConstrainedProblem, Evaluation, Totals};
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Var};
 use candle_nn::Module;
 
 /// A constrained problem the solver can take stochastic steps on.
@@ -37,12 +37,12 @@ pub trait StochasticProblem {
     /// By default, the current draw.
     fn evaluate_full(&self) -> Result<(f64, Vec<f64>)> {
         let e = self.evaluate()?;
-        let scalar = |t: &Tensor| -> Result<f64> {
-            Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
-        };
         Ok((
-            scalar(&e.objective)?,
-            e.constraints.iter().map(scalar).collect::<Result<_>>()?,
+            crate::transfer::scalar(&e.objective)?,
+            e.constraints
+                .iter()
+                .map(crate::transfer::scalar)
+                .collect::<Result<_>>()?,
         ))
     }
 

@@ -4,11 +4,9 @@ use super::primal_dual::{PrimalDual, StepRecord, UpdateOrder};
 use super::problem::StochasticProblem;
 use crate::error::{Error, Result};
 use crate::problem::Evaluation;
-use candle_core::{DType, Tensor};
+use candle_core::Tensor;
 
-fn scalar(t: &Tensor) -> Result<f64> {
-    Ok(t.to_dtype(DType::F64)?.to_scalar::<f64>()?)
-}
+use crate::transfer::{from_host, to_host};
 
 /// The constraint estimates of `eval` as one `(m,)` tensor (`None` when there are none).
 pub(super) fn stacked(eval: &Evaluation, m: usize) -> Result<Option<Tensor>> {
@@ -36,6 +34,8 @@ struct Estimates {
     /// What the dual step and the record see: the numbers, or the exact value where
     /// `values` is a surrogate.
     exact: Vec<f64>,
+    /// The objective's value.
+    objective: f64,
 }
 
 impl PrimalDual {
@@ -47,10 +47,28 @@ impl PrimalDual {
         step: u64,
     ) -> Result<Estimates> {
         let values = stacked(eval, m)?;
-        let numbers = match &values {
-            Some(t) => t.to_dtype(DType::F64)?.to_vec1::<f64>()?,
-            None => Vec::new(),
+        let obj = eval.objective.flatten_all()?;
+        if obj.elem_count() != 1 {
+            return Err(Error::Shape {
+                context: "StochasticProblem".into(),
+                reason: format!("the objective has {} values, not one", obj.elem_count()),
+            });
+        }
+        // One transfer from the device for the objective and every constraint.
+        let mut numbers = match &values {
+            Some(t) if t.dtype() == obj.dtype() && t.device().same_device(obj.device()) => {
+                to_host(&Tensor::cat(&[&obj, t], 0)?)?
+            }
+            Some(t) => [to_host(&obj)?, to_host(t)?].concat(),
+            None => to_host(&obj)?,
         };
+        let objective = numbers.remove(0);
+        if !objective.is_finite() {
+            return Err(Error::NonFinite {
+                step,
+                quantity: "objective".into(),
+            });
+        }
         if numbers.len() != m {
             return Err(Error::Shape {
                 context: "StochasticProblem".into(),
@@ -79,7 +97,11 @@ impl PrimalDual {
                 });
             }
         }
-        Ok(Estimates { values, exact })
+        Ok(Estimates {
+            values,
+            exact,
+            objective,
+        })
     }
 
     /// The objective plus every group's penalty at multipliers `lambda`.
@@ -146,14 +168,8 @@ impl PrimalDual {
         // The names are the ones `init` read: building them every step (a string per
         // constraint) would cost more than the step itself at 500 constraints.
         self.check_names(&self.names, m, &eval)?;
-        let objective = scalar(&eval.objective)?;
-        if !objective.is_finite() {
-            return Err(Error::NonFinite {
-                step,
-                quantity: "objective".into(),
-            });
-        }
         let est = self.estimates(&eval, m, &self.names, step)?;
+        let objective = est.objective;
         let lagrangian = objective
             + self
                 .lambda
@@ -286,15 +302,14 @@ impl PrimalDual {
                 .iter()
                 .map(|&j| mu.get(j).copied().unwrap_or(0.0))
                 .collect();
-            let w = Tensor::from_vec(weights, p.indices.len(), p.values.device())?
-                .to_dtype(p.values.dtype())?;
+            let w = from_host(&weights, p.indices.len(), &p.values)?;
             let slack = p.values.affine(1.0, -eps_k)?;
             *loss = (&*loss
                 + slack
                     .mul(&w)?
                     .sum_all()?
                     .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
-            let s = slack.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            let s = to_host(&slack)?;
             if s.iter().any(|v| !v.is_finite()) {
                 return Err(Error::NonFinite {
                     step,

@@ -60,6 +60,7 @@ pub struct Experiment {
     file: PathBuf,
     text: String,
     data_override: Option<PathBuf>,
+    device_override: Option<crate::device::DeviceSpec>,
     problem: ConstrainedProblem,
     solver: PrimalDualConfig,
     base: Option<Base>,
@@ -309,10 +310,41 @@ impl Experiment {
             file: file.to_path_buf(),
             text: text.to_string(),
             data_override: None,
+            device_override: None,
             problem,
             solver,
             base,
             registry: registry.clone(),
+        })
+    }
+
+    /// Trains and evaluates on `device` instead of the spec's (the command line's `--device`).
+    pub fn set_device(&mut self, device: crate::device::DeviceSpec) {
+        self.device_override = Some(device);
+    }
+
+    /// The device to train and evaluate on, opened: the one [`set_device`](Self::set_device)
+    /// gave, else the spec's `device` (default `"cpu"`). An error when this build or this
+    /// machine lacks it, located at the spec's `device` key when the spec named it.
+    pub fn device(&self) -> Result<candle_core::Device> {
+        let named = self.device_override.unwrap_or(self.spec.device);
+        named.open().map_err(|e| {
+            let message = match e {
+                Error::InvalidParameter { reason, .. } => reason,
+                other => other.to_string(),
+            };
+            if self.device_override.is_some() {
+                return Error::invalid("--device", message);
+            }
+            let (line, column) =
+                locate::line_col(&self.text, locate::offset_of(&self.text, "device"));
+            Error::Spec {
+                file: self.file.clone(),
+                line,
+                column,
+                field: "device".into(),
+                message,
+            }
         })
     }
 

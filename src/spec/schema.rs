@@ -30,6 +30,9 @@ pub struct Spec {
     /// What to write where.
     #[serde(default)]
     pub outputs: OutputSpec,
+    /// Where to train and evaluate: `"cpu"` (the default), `"cuda:N"` or `"metal"`.
+    #[serde(default)]
+    pub device: crate::device::DeviceSpec,
     /// Settings of the application that runs the spec (an example's task counts, say).
     /// The library keeps them as they are; the application checks them.
     #[serde(default, skip_serializing_if = "Option::is_none")]

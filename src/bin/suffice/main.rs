@@ -5,12 +5,12 @@ mod plot;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use candle_core::Device;
 use candle_nn::VarMap;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use suffice::device::DeviceSpec;
 use suffice::prelude::*;
 use suffice::problem::Totals;
 use suffice::solver::feasibility::sig;
@@ -61,6 +61,9 @@ enum Command {
         /// Read the data from this file instead of the spec's (outside its folder, too).
         #[arg(long, value_name = "PATH")]
         data: Option<PathBuf>,
+        /// Train here instead of on the spec's `device`: cpu, cuda:N or metal.
+        #[arg(long, value_name = "DEVICE")]
+        device: Option<DeviceSpec>,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -72,6 +75,9 @@ enum Command {
         /// Read the data from this file instead of the spec's (outside its folder, too).
         #[arg(long, value_name = "PATH")]
         data: Option<PathBuf>,
+        /// Evaluate here instead of on the spec's `device`: cpu, cuda:N or metal.
+        #[arg(long, value_name = "DEVICE")]
+        device: Option<DeviceSpec>,
     },
 }
 
@@ -86,7 +92,8 @@ fn main() -> ExitCode {
             checkpoint_every,
             resume,
             data,
-        } => load(spec, data.as_deref(), &registry).and_then(|(spec, exp)| {
+            device,
+        } => load(spec, data.as_deref(), *device, &registry).and_then(|(spec, exp)| {
             train(
                 &cli,
                 &spec,
@@ -100,7 +107,8 @@ fn main() -> ExitCode {
             spec,
             checkpoint,
             data,
-        } => load(spec, data.as_deref(), &registry)
+            device,
+        } => load(spec, data.as_deref(), *device, &registry)
             .and_then(|(spec, exp)| eval(&cli, &spec, &exp, checkpoint)),
     };
     match result {
@@ -113,10 +121,18 @@ fn main() -> ExitCode {
 }
 
 /// A spec, with the data file the command line names instead of its own.
-fn load(spec: &Path, data: Option<&Path>, registry: &Registry) -> Result<(PathBuf, Experiment)> {
+fn load(
+    spec: &Path,
+    data: Option<&Path>,
+    device: Option<DeviceSpec>,
+    registry: &Registry,
+) -> Result<(PathBuf, Experiment)> {
     let mut exp = Experiment::load(spec, registry)?;
     if let Some(d) = data {
         exp.set_data_path(d)?;
+    }
+    if let Some(d) = device {
+        exp.set_device(d);
     }
     Ok((spec.to_path_buf(), exp))
 }
@@ -137,8 +153,9 @@ fn check(
     let mut results = Vec::new();
     let mut failed = 0;
     for path in specs {
-        let checked = load(path, data, registry).and_then(|(_, exp)| {
+        let checked = load(path, data, None, registry).and_then(|(_, exp)| {
             exp.output_dir()?;
+            exp.device()?;
             exp.preflight().map(|pre| (exp, pre))
         });
         match checked {
@@ -233,7 +250,7 @@ fn train(
     // fits its data and this machine's memory.
     let folder = suffice::io::RunFolder::lock(&out)?;
     exp.preflight()?;
-    let dev = Device::Cpu;
+    let dev = exp.device()?;
     let (train_set, held_out) = exp.load_data()?;
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
@@ -328,7 +345,7 @@ fn train(
 }
 
 fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<ExitCode> {
-    let dev = Device::Cpu;
+    let dev = exp.device()?;
     // The spec's test file when it has one, else the held-out part, else all the data.
     let (data, part) = match exp.load_test()? {
         Some(test) => (test, "test"),
