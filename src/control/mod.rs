@@ -6,8 +6,14 @@
 //! iterations: a gradient (or Adam) step on `a` through autograd, projected onto the
 //! action bounds, and projected ascent on one multiplier per constraint and row.
 
+mod horizon;
+mod horizon_host;
 mod host;
 
+pub use horizon::{
+    HorizonDecision, HorizonPolicy, HorizonProblem, HostHorizonProblem, MlpDynamics,
+    host_lagrangian,
+};
 pub use host::{HostActionProblem, HostDecision};
 
 use crate::error::{Error, Result};

@@ -1,0 +1,299 @@
+//! Model-predictive control over a horizon (the paper's Section IV):
+//!
+//! `min_{a_0..a_{T-1}} c_f(s_T) + Σ_t c_s(t, s_t, a_t)` subject to `g_s(t, s_t, a_t) ≤ 0`,
+//! `g_f(s_T) ≤ 0`, `s_{t+1} = φ(s_t, a_t)` and the action bounds, solved by Algorithm 2 over
+//! the stacked actions with one multiplier per constraint and step, then applied one action
+//! at a time: [`HorizonPolicy`] keeps the last solution and starts the next decision from it
+//! shifted by one step.
+//!
+//! Two ways to give the problem: [`HorizonProblem`] with candle tensors (any model, the
+//! gradient by autograd through the rolled-out model), or [`HostHorizonProblem`] on the host
+//! with the model's vector–Jacobian products (the fast path, for example a
+//! [`HostMlp`](crate::model::HostMlp) through [`MlpDynamics`]).
+
+use super::host::HostActionProblem;
+use super::{ActionProblem, ActionSolver, ControlConfig};
+use crate::error::{Error, Result};
+use candle_core::Tensor;
+
+pub use super::horizon_host::{HostHorizonProblem, MlpDynamics};
+
+/// A horizon problem on tensors: states `(1, n)`, actions `(1, d)`.
+pub trait HorizonProblem {
+    /// Constraints per step (`g_s`).
+    fn stage_constraints(&self) -> usize;
+    /// Constraints on the final state (`g_f`).
+    fn final_constraints(&self) -> usize;
+    /// The model: `s_{t+1} = φ(s_t, a_t)`.
+    fn dynamics(&self, state: &Tensor, action: &Tensor) -> Result<Tensor>;
+    /// `(c_s, g_s)` at step `t`: a scalar and `(stage_constraints,)` values.
+    fn stage(&self, t: usize, state: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)>;
+    /// `(c_f, g_f)`: a scalar and `(final_constraints,)` values.
+    fn terminal(&self, state: &Tensor) -> Result<(Tensor, Tensor)>;
+}
+
+/// One receding-horizon decision.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HorizonDecision {
+    /// The action to apply now, `a_0`.
+    pub action: Vec<f64>,
+    /// The whole plan, `T × d` row-major.
+    pub plan: Vec<f64>,
+    /// Multipliers: `T × m_s` stage ones row-major, then the `m_f` final ones.
+    pub lambda: Vec<f64>,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// `c_f + Σ c_s` of the plan.
+    pub cost: f64,
+    /// Constraint values of the plan, laid out as `lambda`.
+    pub constraints: Vec<f64>,
+}
+
+impl HorizonDecision {
+    /// The largest constraint value (`≤ 0` when the plan meets them all; `-∞` if none).
+    pub fn max_violation(&self) -> f64 {
+        self.constraints
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
+/// Receding-horizon control with Algorithm 2: the solver, the horizon and the warm start.
+#[derive(Clone, Debug)]
+pub struct HorizonPolicy {
+    solver: ActionSolver,
+    horizon: usize,
+    width: usize,
+    warm: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+impl HorizonPolicy {
+    /// A policy over `horizon` steps; `config`'s bounds are per step (one per action
+    /// component) and hold at every step.
+    pub fn new(config: ControlConfig, horizon: usize) -> Result<Self> {
+        config.check()?;
+        if horizon == 0 {
+            return Err(Error::invalid("horizon", "must be at least 1"));
+        }
+        let width = config.lower.len();
+        let repeat = |b: &[f64]| b.repeat(horizon);
+        let stacked = ControlConfig {
+            lower: repeat(&config.lower),
+            upper: repeat(&config.upper),
+            ..config
+        };
+        Ok(HorizonPolicy {
+            solver: ActionSolver::new(stacked)?,
+            horizon,
+            width,
+            warm: None,
+        })
+    }
+
+    /// `T`.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// The solver over the stacked actions.
+    pub fn solver(&self) -> &ActionSolver {
+        &self.solver
+    }
+
+    /// Forgets the warm start (a new episode).
+    pub fn reset(&mut self) {
+        self.warm = None;
+    }
+
+    /// The next decision's starting plan and multipliers: the last solution moved one step
+    /// on, its last step repeated. `None` before the first decision.
+    pub fn warm_start(&self, stage_constraints: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+        let (plan, lambda) = self.warm.as_ref()?;
+        let (d, m) = (self.width, stage_constraints);
+        let shift = |v: &[f64], w: usize, tail: usize| -> Vec<f64> {
+            let steps = &v[..self.horizon * w];
+            let mut out = steps[w.min(steps.len())..].to_vec();
+            out.extend_from_slice(&steps[steps.len().saturating_sub(w)..]);
+            out.extend_from_slice(&v[self.horizon * w..self.horizon * w + tail]);
+            out
+        };
+        let finals = lambda.len().checked_sub(self.horizon * m)?;
+        Some((shift(plan, d, 0), shift(lambda, m, finals)))
+    }
+
+    fn start(
+        &self,
+        guess: Option<&[f64]>,
+        m_s: usize,
+        m_f: usize,
+    ) -> Result<(Vec<f64>, Option<Vec<f64>>)> {
+        let n = self.horizon * self.width;
+        let warm = self
+            .warm_start(m_s)
+            .filter(|(p, l)| p.len() == n && l.len() == self.horizon * m_s + m_f);
+        match (guess, warm) {
+            (Some(g), _) if g.len() != n => Err(Error::Shape {
+                context: "horizon plan".into(),
+                reason: format!(
+                    "{} values for {} steps of {} actions",
+                    g.len(),
+                    self.horizon,
+                    self.width
+                ),
+            }),
+            (Some(g), w) => Ok((g.to_vec(), w.map(|(_, l)| l))),
+            (None, Some((p, l))) => Ok((p, Some(l))),
+            (None, None) => {
+                let mid = |(l, u): (&f64, &f64)| match (l.is_finite(), u.is_finite()) {
+                    (true, true) => 0.5 * (l + u),
+                    _ => 0.0f64.clamp(*l, *u),
+                };
+                let c = self.solver.config();
+                Ok((c.lower.iter().zip(&c.upper).map(mid).collect(), None))
+            }
+        }
+    }
+
+    fn finish(
+        &mut self,
+        plan: Vec<f64>,
+        lambda: Vec<f64>,
+        iterations: usize,
+        cost: f64,
+        constraints: Vec<f64>,
+    ) -> HorizonDecision {
+        self.warm = Some((plan.clone(), lambda.clone()));
+        HorizonDecision {
+            action: plan[..self.width].to_vec(),
+            plan,
+            lambda,
+            iterations,
+            cost,
+            constraints,
+        }
+    }
+
+    /// One decision from `state` (`(1, n)`) through autograd. `guess` replaces the warm
+    /// start's plan (the first decision starts at the middle of the bounds, or 0).
+    pub fn decide(
+        &mut self,
+        problem: &dyn HorizonProblem,
+        state: &Tensor,
+        guess: Option<&[f64]>,
+    ) -> Result<HorizonDecision> {
+        let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
+        let (plan, lambda) = self.start(guess, m_s, m_f)?;
+        let like = state;
+        let a0 = crate::transfer::from_host(&plan, (1, plan.len()), like)?;
+        let l0 = lambda
+            .map(|l| crate::transfer::from_host(&l, (1, l.len()), like))
+            .transpose()?;
+        let rolled = Rollout {
+            problem,
+            state,
+            horizon: self.horizon,
+            width: self.width,
+        };
+        let d = self.solver.solve(&rolled, &a0, l0.as_ref())?;
+        let plan = crate::transfer::to_host(&d.action)?;
+        let lambda = crate::transfer::to_host(&d.lambda)?;
+        Ok(self.finish(plan, lambda, d.iterations, d.cost[0], d.constraints))
+    }
+
+    /// [`decide`](Self::decide) on the host: the problem gives its own gradients.
+    pub fn decide_host(
+        &mut self,
+        problem: &mut dyn HostHorizonProblem,
+        state: &[f64],
+        guess: Option<&[f64]>,
+    ) -> Result<HorizonDecision> {
+        let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
+        let (plan, lambda) = self.start(guess, m_s, m_f)?;
+        let mut rolled =
+            super::horizon_host::HostRollout::new(problem, state, self.horizon, self.width)?;
+        let d = self
+            .solver
+            .solve_host(&mut rolled, &plan, lambda.as_deref())?;
+        Ok(self.finish(d.action, d.lambda, d.iterations, d.cost, d.constraints))
+    }
+}
+
+/// The rolled-out Lagrangian `c_f + Σ c_s + λ·g` of `plan` (`T × d`) from `state` at
+/// multipliers `lambda` (laid out as [`HorizonDecision::lambda`]), on the host:
+/// `(cost, constraint values, ∇_plan)`.
+pub fn host_lagrangian(
+    problem: &mut dyn HostHorizonProblem,
+    state: &[f64],
+    horizon: usize,
+    plan: &[f64],
+    lambda: &[f64],
+) -> Result<(f64, Vec<f64>, Vec<f64>)> {
+    if horizon == 0 || !plan.len().is_multiple_of(horizon) {
+        return Err(Error::Shape {
+            context: "horizon plan".into(),
+            reason: format!("{} values for {horizon} steps", plan.len()),
+        });
+    }
+    let mut rolled =
+        super::horizon_host::HostRollout::new(problem, state, horizon, plan.len() / horizon)?;
+    let mut grad = vec![0.0; plan.len()];
+    let (cost, g) = rolled.evaluate(plan, lambda, &mut grad)?;
+    Ok((cost, g, grad))
+}
+
+/// The horizon problem as one decision over the stacked actions `(1, T·d)`.
+struct Rollout<'a> {
+    problem: &'a dyn HorizonProblem,
+    state: &'a Tensor,
+    horizon: usize,
+    width: usize,
+}
+
+impl ActionProblem for Rollout<'_> {
+    fn num_constraints(&self) -> usize {
+        self.horizon * self.problem.stage_constraints() + self.problem.final_constraints()
+    }
+
+    fn evaluate(&self, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        let mut s = self.state.clone();
+        let mut cost: Option<Tensor> = None;
+        let mut g = Vec::with_capacity(self.horizon + 1);
+        let add = |c: Option<Tensor>, x: Tensor| -> Result<Option<Tensor>> {
+            let x = x.flatten_all()?;
+            Ok(Some(match c {
+                Some(c) => (c + x)?,
+                None => x,
+            }))
+        };
+        for t in 0..self.horizon {
+            let a = action.narrow(1, t * self.width, self.width)?;
+            let (c, gs) = self.problem.stage(t, &s, &a)?;
+            cost = add(cost, c)?;
+            g.push(gs.flatten_all()?);
+            s = self.problem.dynamics(&s, &a)?;
+        }
+        let (c, gf) = self.problem.terminal(&s)?;
+        cost = add(cost, c)?;
+        g.push(gf.flatten_all()?);
+        let cost = cost.ok_or_else(|| Error::invalid("horizon", "no cost"))?;
+        if cost.elem_count() != 1 {
+            return Err(Error::Shape {
+                context: "horizon cost".into(),
+                reason: format!(
+                    "stage and final costs must be scalars, got {} values",
+                    cost.elem_count()
+                ),
+            });
+        }
+        let g = Tensor::cat(&g, 0)?;
+        let m = self.num_constraints();
+        if g.elem_count() != m {
+            return Err(Error::Shape {
+                context: "horizon constraints".into(),
+                reason: format!("{} values for {m} (T × stage + final)", g.elem_count()),
+            });
+        }
+        Ok((cost.reshape(1)?, g.reshape((1, m))?))
+    }
+}
