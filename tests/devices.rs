@@ -3,6 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 use suffice::device::DeviceSpec;
@@ -10,12 +12,7 @@ use suffice::prelude::*;
 use suffice::spec::{Experiment, Registry};
 
 fn problem() -> ConstrainedProblem {
-    let k = norm_at_least(Block::Target, 0.1).unwrap();
-    ConstrainedProblem::builder()
-        .objective(NormalizedError::new(), k)
-        .constraint("small", ErrorNorm, k.not(), 0.02)
-        .build()
-        .unwrap()
+    common::eq5_problem()
 }
 
 fn setup(seed: u64) -> (VarMap, ModelLearning<Mlp>, PrimalDual) {

@@ -20,12 +20,7 @@ fn tmp(name: &str) -> std::path::PathBuf {
 }
 
 fn problem() -> ConstrainedProblem {
-    let k = norm_at_least(Block::Target, 0.1).unwrap();
-    ConstrainedProblem::builder()
-        .objective(NormalizedError::new(), k)
-        .constraint("small", ErrorNorm, k.not(), 0.02)
-        .build()
-        .unwrap()
+    common::eq5_problem()
 }
 
 struct Run {

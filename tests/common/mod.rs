@@ -191,3 +191,14 @@ pub fn input(rows: usize, cols: usize, seed: u64) -> Tensor {
         .collect();
     Tensor::from_vec(v, (rows, cols), &Device::Cpu).unwrap()
 }
+
+/// Eq. 5 in small: the normalized error where `‖f‖ ≥ 0.1`, the error norm of the small
+/// labels within 0.02.
+pub fn eq5_problem() -> ConstrainedProblem {
+    let k = norm_at_least(Block::Target, 0.1).unwrap();
+    ConstrainedProblem::builder()
+        .objective(NormalizedError::new(), k)
+        .constraint("small", ErrorNorm, k.not(), 0.02)
+        .build()
+        .unwrap()
+}
