@@ -32,6 +32,13 @@ pub enum Estimator {
 /// `h` on the rows of a batch inside a region, and those rows' positions in the batch.
 pub type Inside = (Tensor, Vec<u32>);
 
+/// A term's region on one batch: its mask (`None` when it holds every row) and the
+/// positions of the rows inside.
+pub(crate) struct Membership {
+    mask: Option<Tensor>,
+    rows: Vec<u32>,
+}
+
 /// A per-sample function restricted to a region: `l · I_K0` or `h_i · I_Ki`.
 #[derive(Clone)]
 pub struct Term {
@@ -60,29 +67,70 @@ impl Term {
     /// function on a row region counts every component of the rows inside. The values are
     /// then `(k,)` for a row function on a row region and `(k, width)` otherwise.
     pub fn inside(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
+        let member = Self::memberships(&[self], batch)?.pop();
+        self.inside_with(prediction, batch, member)
+    }
+
+    /// Which rows of `batch` lie in each term's region, the masks of all of them read
+    /// back in one transfer (`None` for a region holding every row: nothing to read).
+    pub(crate) fn memberships(terms: &[&Term], batch: &Batch) -> Result<Vec<Membership>> {
         let n = batch.len();
-        if self.region.is_everywhere() && n > 0 {
-            return self.everywhere(prediction, batch);
+        let mut masks = Vec::with_capacity(terms.len());
+        let mut flags = Vec::new();
+        for term in terms {
+            if term.region.is_everywhere() && n > 0 {
+                masks.push(None);
+                continue;
+            }
+            let mask = term.region.mask(batch)?;
+            let rows = match mask.dims() {
+                [r] if *r == n => mask.clone(),
+                [r, _] if *r == n => mask.max(1)?,
+                got => return Err(term.shape_error("region mask", n, got)),
+            };
+            flags.push(rows.ne(0.0)?);
+            masks.push(Some(mask));
         }
-        let mask = self.region.mask(batch)?;
-        let component = match mask.dims() {
-            [r] if *r == n => false,
-            [r, _] if *r == n => true,
-            got => return Err(self.shape_error("region mask", n, got)),
+        let read = match flags.len() {
+            0 => Vec::new(),
+            _ => Tensor::cat(&flags, 0)?.to_vec1::<u8>()?,
         };
-        let rows = if component {
-            mask.max(1)?
-        } else {
-            mask.clone()
+        let mut chunks = read.chunks(n.max(1));
+        Ok(masks
+            .into_iter()
+            .map(|mask| {
+                let rows = match &mask {
+                    None => (0..n as u32).collect(),
+                    Some(_) if n == 0 => Vec::new(),
+                    Some(_) => chunks
+                        .next()
+                        .unwrap_or(&[])
+                        .iter()
+                        .enumerate()
+                        .filter(|&(_, &m)| m != 0)
+                        .map(|(i, _)| i as u32)
+                        .collect(),
+                };
+                Membership { mask, rows }
+            })
+            .collect())
+    }
+
+    /// [`inside`](Self::inside) with the membership already read.
+    pub(crate) fn inside_with(
+        &self,
+        prediction: &Tensor,
+        batch: &Batch,
+        member: Option<Membership>,
+    ) -> Result<(Option<Inside>, Tensor)> {
+        let n = batch.len();
+        let Some(Membership { mask, rows: inside }) = member else {
+            return Err(Error::invalid("region", "no membership for this term"));
         };
-        let inside: Vec<u32> = rows
-            .ne(0.0)?
-            .to_vec1::<u8>()?
-            .iter()
-            .enumerate()
-            .filter(|&(_, &m)| m != 0)
-            .map(|(i, _)| i as u32)
-            .collect();
+        let Some(mask) = mask else {
+            return self.everywhere(prediction, batch);
+        };
+        let component = mask.rank() == 2;
         if inside.is_empty() {
             return Ok((None, mask.sum_all()?));
         }
@@ -144,7 +192,18 @@ impl Term {
     /// differentiable). For row terms the count is `Σ I_K`; for component terms it counts
     /// (row, component) pairs.
     pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
-        match self.inside(prediction, batch)? {
+        let member = Self::memberships(&[self], batch)?.pop();
+        self.sums_with(prediction, batch, member)
+    }
+
+    /// [`sums`](Self::sums) with the membership already read.
+    fn sums_with(
+        &self,
+        prediction: &Tensor,
+        batch: &Batch,
+        member: Option<Membership>,
+    ) -> Result<(Tensor, Tensor)> {
+        match self.inside_with(prediction, batch, member)? {
             (Some((h, _)), count) => Ok((h.sum_all()?, count)),
             (None, count) => Ok((
                 Tensor::zeros((), prediction.dtype(), prediction.device())?,
@@ -353,38 +412,54 @@ impl ConstrainedProblem {
     }
 
     /// The estimates on one batch.
+    ///
+    /// Every term's region is read back in one transfer, and the exact values of rate
+    /// constraints in one more: off the CPU, what a step costs in waiting for the device
+    /// does not grow with the number of terms.
     pub fn evaluate(&self, prediction: &Tensor, batch: &Batch) -> Result<Evaluation> {
         let n = batch.len();
-        let (s, c) = self.objective.sums(prediction, batch)?;
+        // In this order: objective, constraints, exact terms, pointwise terms.
+        let terms: Vec<&Term> = std::iter::once(&self.objective)
+            .chain(self.constraints.iter().map(|k| &k.term))
+            .chain(self.constraints.iter().filter_map(|k| k.exact.as_ref()))
+            .chain(self.pointwise.iter().map(|p| &p.term))
+            .collect();
+        let mut members = Term::memberships(&terms, batch)?.into_iter();
+        let (s, c) = self
+            .objective
+            .sums_with(prediction, batch, members.next())?;
         let objective = self.estimate(s, c, n)?;
-        let mut exact = Vec::new();
         let constraints = self
             .constraints
             .iter()
             .map(|k| {
                 let how = k.estimator.unwrap_or(self.estimator);
-                let (s, c) = k.term.sums(prediction, batch)?;
+                let (s, c) = k.term.sums_with(prediction, batch, members.next())?;
                 Self::estimate_as(how, s, c, n)
             })
             .collect::<Result<Vec<_>>>()?;
-        if self.constraints.iter().any(|k| k.exact.is_some()) {
-            for k in &self.constraints {
-                exact.push(match &k.exact {
-                    Some(term) => {
-                        let how = k.estimator.unwrap_or(self.estimator);
-                        let (s, c) = term.sums(&prediction.detach(), batch)?;
-                        let v = Self::estimate_as(how, s, c, n)?;
-                        Some(crate::transfer::scalar(&v)?)
-                    }
-                    None => None,
-                });
+        let mut exact_values = Vec::new();
+        for k in &self.constraints {
+            if let Some(term) = &k.exact {
+                let how = k.estimator.unwrap_or(self.estimator);
+                let (s, c) = term.sums_with(&prediction.detach(), batch, members.next())?;
+                exact_values.push(Self::estimate_as(how, s, c, n)?.flatten_all()?);
             }
         }
+        let exact = if exact_values.is_empty() {
+            Vec::new()
+        } else {
+            let mut read = crate::transfer::to_host(&Tensor::cat(&exact_values, 0)?)?.into_iter();
+            self.constraints
+                .iter()
+                .map(|k| k.exact.as_ref().and_then(|_| read.next()))
+                .collect()
+        };
         let pointwise = self
             .pointwise
             .iter()
             .map(|p| {
-                let (inside, _) = p.term.inside(prediction, batch)?;
+                let (inside, _) = p.term.inside_with(prediction, batch, members.next())?;
                 let (values, positions) = match inside.map(|v| p.row_values(v)).transpose()? {
                     Some(v) => v,
                     None => (
