@@ -6,11 +6,16 @@
 //! - the input gradient of the frozen MLP at batch 64: calls/s;
 //! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
 //!   model): median latency, through candle autograd and through the host fast path;
+//! - one receding-horizon decision (`T = 20`, 30 iterations, host path) on a
+//!   pendulum-sized model (`support/horizon_problem.rs`): median latency;
 //! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step;
 //! - with `-- --pipeline`, the whole ball-paddle reproduction: wall time.
 //!
 //! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
 //! the ratios.
+
+#[path = "support/horizon_problem.rs"]
+mod horizon_problem;
 
 #[path = "../examples/ball_paddle/analytic.rs"]
 #[allow(dead_code)]
@@ -229,6 +234,47 @@ fn host_decision_latency(decisions: usize) -> Result<(f64, f64)> {
         let d = solver.solve_host(&mut p, &[0.0, 0.0, 0.5, 0.0, 0.0], None)?;
         times.push(t.elapsed().as_secs_f64());
         assert_eq!(d.iterations, 50);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((
+        times[times.len() / 2] * 1e3,
+        1.0 / (times.iter().sum::<f64>() / times.len() as f64),
+    ))
+}
+
+/// One receding-horizon decision (`T = 20`, 30 Adam iterations, one stage constraint per
+/// step and one final, the host path) on `horizon_problem`'s pendulum-sized model: median
+/// ms and decisions/s. Each decision starts from a new state with the last plan shifted.
+fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64)> {
+    use suffice::control::{ActionStep, ControlConfig, HorizonPolicy, MlpDynamics};
+    let vm = VarMap::new();
+    let cfg = MlpConfig {
+        input: 3,
+        hidden: vec![64, 64],
+        output: 2,
+        activation: Activation::Prelu,
+    };
+    let net = Mlp::seeded(&cfg, &vm, "net", 1, &Device::Cpu)?;
+    let mut problem = horizon_problem::PendulumMpc {
+        model: MlpDynamics::increment(suffice::model::HostMlp::from_mlp(&net)?),
+    };
+    let config = ControlConfig {
+        step: ActionStep::Adam { lr: 0.05 },
+        dual_lr: 0.5,
+        iterations: 30,
+        tol: 0.0,
+        lower: vec![-2.0],
+        upper: vec![2.0],
+    };
+    let mut policy = HorizonPolicy::new(config, 20)?;
+    let mut rng = Rng::seed_from(9);
+    let mut times = Vec::with_capacity(decisions);
+    for _ in 0..decisions {
+        let s0 = [rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5)];
+        let t = Instant::now();
+        let d = policy.decide_host(&mut problem, &s0, None)?;
+        times.push(t.elapsed().as_secs_f64());
+        assert_eq!(d.iterations, 30);
     }
     times.sort_by(f64::total_cmp);
     Ok((
@@ -475,7 +521,7 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
-    // `-- --profile train256|train4096|grad|hostgrad|hostdecision`: one workload alone, long enough for `perf`.
+    // `-- --profile train256|train4096|grad|hostgrad|hostdecision|horizon`: one workload alone, long enough for `perf`.
     if let Some(i) = std::env::args().position(|a| a == "--profile") {
         let what = std::env::args().nth(i + 1).unwrap_or_default();
         let rate = match what.as_str() {
@@ -484,10 +530,11 @@ fn main() -> Result<()> {
             "grad" => input_gradient_rate(30_000)?,
             "hostgrad" => host_input_gradient_rate(100_000)?,
             "hostdecision" => host_decision_latency(5000)?.1,
+            "horizon" => horizon_decision_latency(3000)?.1,
             _ => {
                 return Err(Error::invalid(
                     "--profile",
-                    "train256, train4096, grad, hostgrad or hostdecision",
+                    "train256, train4096, grad, hostgrad, hostdecision or horizon",
                 ));
             }
         };
@@ -503,6 +550,7 @@ fn main() -> Result<()> {
     let host_grad = host_input_gradient_rate(10_000 / k as usize)?;
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
     let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
+    let (horizon_ms, horizon_decisions) = horizon_decision_latency(500 / k as usize)?;
     let small = small_step_micros(5000 / k as usize, true)?;
     let small_candle = small_step_micros(5000 / k as usize, false)?;
     let small_x = small_problem_x()?;
@@ -522,11 +570,14 @@ fn main() -> Result<()> {
     println!(
         "decision, host fast path     {host_ms:>12.3} ms median ({host_decisions:.0} decisions/s)"
     );
+    println!(
+        "horizon T = 20, 30 it., host {horizon_ms:>12.3} ms median ({horizon_decisions:.0} decisions/s)"
+    );
     println!("small problem step           {small:>12.1} µs/step");
     println!("the same, candle's matmul    {small_candle:>12.1} µs/step");
     let rows = constraint_rows(k as usize)?;
     let json = format!(
-        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"small_step_us\":{small},\"small_step_candle_matmul_us\":{small_candle},\"small_x\":{}}}\n",
+        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"horizon_decision_median_ms\":{horizon_ms},\"horizon_decisions_per_s\":{horizon_decisions},\"small_step_us\":{small},\"small_step_candle_matmul_us\":{small_candle},\"small_x\":{}}}\n",
         json_list(&small_x)
     );
     suffice::io::write_atomic(

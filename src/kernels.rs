@@ -210,6 +210,30 @@ unsafe fn run_avx2<K: Kernel>(k: K) {
     k.run()
 }
 
+/// `out += Σ_r coeffs[r] · rows[r]` for `rows` row-major `(coeffs.len(), out.len())`,
+/// in row order: a matrix–vector product, vectorised across `out` so that each entry
+/// adds its terms in the same order as a scalar loop over the rows would.
+pub(crate) struct Axpys<'a> {
+    pub rows: &'a [f32],
+    pub coeffs: &'a [f32],
+    pub out: &'a mut [f32],
+}
+
+impl Kernel for Axpys<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let w = self.out.len();
+        if w == 0 {
+            return;
+        }
+        for (row, &c) in self.rows.chunks_exact(w).zip(self.coeffs) {
+            for (o, &v) in self.out.iter_mut().zip(row) {
+                *o += c * v;
+            }
+        }
+    }
+}
+
 /// `out += Σ_rows m` for a row-major matrix `m` of width `out.len()`; each column summed
 /// in row order.
 pub(crate) struct ColumnSums<'a> {

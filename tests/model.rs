@@ -286,3 +286,115 @@ fn batched_host_mlp_matches_candle_autograd_in_value_and_input_gradient() {
     assert!(host.vjp_rows(&[0.0; 3]).is_err());
     assert_eq!(host.vjp_rows(&[0.0; 6]).unwrap().len(), 16);
 }
+
+/// The single-sample pass as plain scalar loops, in the order the vectorised one keeps.
+fn plain_loops(net: &Mlp, x: &[f32], v: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let layers: Vec<(Vec<Vec<f32>>, Vec<f32>)> = net
+        .layers()
+        .iter()
+        .map(|l| {
+            let w = l.weight().to_vec2::<f32>().unwrap();
+            let b = l.bias().unwrap().to_vec1::<f32>().unwrap();
+            (w, b)
+        })
+        .collect();
+    let slopes: Vec<Vec<f32>> = net
+        .slopes()
+        .iter()
+        .map(|s| s.to_vec1::<f32>().unwrap())
+        .collect();
+    let last = layers.len() - 1;
+    let (mut zs, mut input) = (Vec::new(), x.to_vec());
+    for (k, (w, b)) in layers.iter().enumerate() {
+        let z: Vec<f32> = w
+            .iter()
+            .zip(b)
+            .map(|(row, b)| b + row.iter().zip(&input).map(|(w, x)| w * x).sum::<f32>())
+            .collect();
+        input = match (k < last, net.activation()) {
+            (false, _) => z.clone(),
+            (true, Activation::Prelu) => z
+                .iter()
+                .zip(&slopes[k])
+                .map(|(&z, &a)| if z > 0.0 { z } else { a * z })
+                .collect(),
+            (true, Activation::Relu) => z.iter().map(|z| z.max(0.0)).collect(),
+            (true, Activation::Tanh) => z.iter().map(|z| z.tanh()).collect(),
+        };
+        zs.push(z);
+    }
+    let mut g = v.to_vec();
+    for k in (0..layers.len()).rev() {
+        if k < last {
+            for (j, gj) in g.iter_mut().enumerate() {
+                let z = zs[k][j];
+                *gj *= match net.activation() {
+                    Activation::Prelu if z > 0.0 => 1.0,
+                    Activation::Prelu => slopes[k][j],
+                    Activation::Relu => f32::from(z > 0.0),
+                    Activation::Tanh => 1.0 - z.tanh().powi(2),
+                };
+            }
+        }
+        let w = &layers[k].0;
+        let mut back = vec![0.0f32; w[0].len()];
+        for (row, gi) in w.iter().zip(&g) {
+            for (b, w) in back.iter_mut().zip(row) {
+                *b += w * gi;
+            }
+        }
+        g = back;
+    }
+    (input, g)
+}
+
+#[test]
+fn the_vectorised_single_sample_pass_gives_the_bits_of_plain_loops() {
+    for activation in [Activation::Prelu, Activation::Relu, Activation::Tanh] {
+        // Widths that do and do not fill a vector register.
+        let cfg = MlpConfig {
+            input: 5,
+            hidden: vec![64, 37],
+            output: 3,
+            activation,
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 13, &Device::Cpu).unwrap();
+        let mut host = suffice::model::HostMlp::from_mlp(&net).unwrap();
+        let mut r = Rng::seed_from(4);
+        let mut tapes = Vec::new();
+        let mut expected = Vec::new();
+        for _ in 0..4 {
+            let x: Vec<f32> = (0..5).map(|_| r.uniform(-3.0, 3.0) as f32).collect();
+            let v: Vec<f32> = (0..3).map(|_| r.uniform(-1.0, 1.0) as f32).collect();
+            let (y_ref, g_ref) = plain_loops(&net, &x, &v);
+            let y = host.forward(&x).unwrap();
+            let bits = |a: &[f32]| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&y), bits(&y_ref), "{activation:?} value");
+            assert_eq!(
+                bits(&host.vjp(&v).unwrap()),
+                bits(&g_ref),
+                "{activation:?} gradient"
+            );
+            // Kept on a tape, the pass gives the same product later, after other passes.
+            let mut tape = host.tape();
+            host.swap_tape(&mut tape).unwrap();
+            tapes.push((tape, v));
+            expected.push(g_ref);
+        }
+        for ((mut tape, v), g_ref) in tapes.into_iter().zip(expected) {
+            host.swap_tape(&mut tape).unwrap();
+            assert_eq!(host.vjp(&v).unwrap(), g_ref);
+        }
+        let other = Mlp::seeded(
+            &MlpConfig::paper(8, 3),
+            &VarMap::new(),
+            "o",
+            1,
+            &Device::Cpu,
+        )
+        .unwrap();
+        let mut foreign = suffice::model::HostMlp::from_mlp(&other).unwrap().tape();
+        assert!(host.swap_tape(&mut foreign).is_err());
+    }
+}

@@ -28,6 +28,7 @@ rows = [("train_256_samples_per_s", "train b=256, samples/s", True),
         ("host_input_gradient_calls_per_s", "input gradient, host path", True),
         ("decision_median_ms", "decision (50 it.), median ms", False),
         ("host_decision_median_ms", "decision, host path, median ms", False),
+        ("horizon_decision_median_ms", "horizon T=20, 30 it., median ms", False),
         ("small_step_us", "small problem, µs/step", False)]
 for t in (1, 2):
     s = json.load(open(f"target/suffice/bench_suffice_{t}.json"))

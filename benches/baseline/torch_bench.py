@@ -183,6 +183,54 @@ def cooper_small_step(steps):
     return cooper_solve(A, b, dual_lr, steps)
 
 
+def horizon_decision_latency(decisions):
+    """One receding-horizon decision as benches/support/horizon_problem.rs: T = 20, 30 Adam
+    iterations (rate decayed to a tenth), dual ascent 0.5, |u| <= 2; the model
+    3 -> 64 -> 64 -> 2 (PReLU) predicting increments; one stage constraint per step
+    (omega^2 <= 4) and one final (theta^2 <= 0.0025); the last plan shifted as the start."""
+    net = torch.nn.Sequential(
+        torch.nn.Linear(3, 64), torch.nn.PReLU(64),
+        torch.nn.Linear(64, 64), torch.nn.PReLU(64),
+        torch.nn.Linear(64, 2),
+    )
+    for p in net.parameters():
+        p.requires_grad_(False)
+    T, iters = 20, 30
+    gen = torch.Generator().manual_seed(9)
+    plan, lam = torch.zeros(T, 1), torch.zeros(T + 1)
+    times = []
+    for _ in range(decisions):
+        s0 = (torch.rand(1, 2, generator=gen) * 2 - 1) * torch.tensor([[0.3, 0.5]])
+        t = time.perf_counter()
+        a = torch.cat([plan[1:], plan[-1:]]).clone().requires_grad_(True)
+        lam = torch.cat([lam[1:T], lam[T - 1:T], lam[T:]])
+        m1, m2 = torch.zeros(T, 1), torch.zeros(T, 1)
+        for it in range(iters):
+            s, cost, gs = s0, 0.0, []
+            for k in range(T):
+                th, om, u = s[:, 0], s[:, 1], a[k:k + 1]
+                cost = cost + th * th + 0.1 * om * om + 0.01 * (u * u).sum()
+                gs.append(om * om - 4.0)
+                s = s + net(torch.cat([s, u], 1))
+            th, om = s[:, 0], s[:, 1]
+            cost = cost + 10.0 * (th * th + om * om)
+            gs.append(th * th - 0.0025)
+            g = torch.cat(gs)
+            lag = cost.sum() + (g * lam).sum()
+            (grad,) = torch.autograd.grad(lag, a)
+            with torch.no_grad():
+                m1 = 0.9 * m1 + 0.1 * grad
+                m2 = 0.999 * m2 + 0.001 * grad * grad
+                rate = 0.05 * (1 - 0.9 * it / iters)
+                step = rate * (m1 / (1 - 0.9 ** (it + 1))) / ((m2 / (1 - 0.999 ** (it + 1))).sqrt() + 1e-8)
+                lam = (lam + 0.5 * g.detach()).clamp(min=0)
+                a.copy_((a - step).clamp(-2.0, 2.0))
+        plan = a.detach()
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return times[len(times) // 2] * 1e3, 1 / (sum(times) / len(times))
+
+
 def cooper_constraint_rows(steps):
     """The same with 5, 50 and 500 linear inequalities (the instances suffice's bench
     wrote)."""
@@ -200,6 +248,7 @@ out = {
     "input_gradient_calls_per_s": input_gradient_rate(3000),
 }
 out["decision_median_ms"], out["decisions_per_s"] = decision_latency(300)
+out["horizon_decision_median_ms"], out["horizon_decisions_per_s"] = horizon_decision_latency(50)
 try:
     out["small_step_us"], out["small_x"] = cooper_small_step(2000)
 except Exception as e:  # Cooper's API moves between versions: say so rather than guess.

@@ -3,7 +3,7 @@
 
 use super::host::HostActionProblem;
 use crate::error::{Error, Result};
-use crate::model::HostMlp;
+use crate::model::{HostMlp, SampleTape};
 
 /// A horizon problem whose model and costs give their own gradients, in `f64`.
 pub trait HostHorizonProblem {
@@ -42,7 +42,10 @@ pub trait HostHorizonProblem {
 pub struct MlpDynamics {
     net: HostMlp,
     increment: bool,
-    inputs: Vec<Vec<f32>>,
+    /// Each step's pass, kept for its product.
+    tapes: Vec<SampleTape>,
+    input: Vec<f32>,
+    grad: Vec<f32>,
 }
 
 impl MlpDynamics {
@@ -51,7 +54,9 @@ impl MlpDynamics {
         MlpDynamics {
             net,
             increment: false,
-            inputs: Vec::new(),
+            tapes: Vec::new(),
+            input: Vec::new(),
+            grad: Vec::new(),
         }
     }
 
@@ -68,7 +73,7 @@ impl MlpDynamics {
         self.net.output_dim()
     }
 
-    /// `φ` at step `t`, keeping its input for [`vjp`](Self::vjp).
+    /// `φ` at step `t`, keeping its pass for [`vjp`](Self::vjp).
     pub fn step(
         &mut self,
         t: usize,
@@ -76,13 +81,14 @@ impl MlpDynamics {
         action: &[f64],
         next: &mut [f64],
     ) -> Result<()> {
-        if self.inputs.len() <= t {
-            self.inputs.resize(t + 1, Vec::new());
+        while self.tapes.len() <= t {
+            self.tapes.push(self.net.tape());
         }
-        let x = &mut self.inputs[t];
-        x.clear();
-        x.extend(state.iter().chain(action).map(|&v| v as f32));
-        let y = self.net.forward(x)?;
+        self.input.clear();
+        self.input
+            .extend(state.iter().chain(action).map(|&v| v as f32));
+        let y = self.net.forward(&self.input)?;
+        self.net.swap_tape(&mut self.tapes[t])?;
         if y.len() != next.len() || y.len() != state.len() {
             return Err(Error::Shape {
                 context: "MlpDynamics".into(),
@@ -99,16 +105,19 @@ impl MlpDynamics {
         Ok(())
     }
 
-    /// The vector–Jacobian product at step `t`'s input (its forward pass run again: the
-    /// network keeps one sample's activations).
+    /// The vector–Jacobian product at step `t`'s input, from the pass kept by
+    /// [`step`](Self::step).
     pub fn vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
-        let x = self
-            .inputs
-            .get(t)
+        let tape = self
+            .tapes
+            .get_mut(t)
             .ok_or_else(|| Error::invalid("MlpDynamics", format!("no step {t} rolled out")))?;
-        self.net.forward(x)?;
-        let v: Vec<f32> = p.iter().map(|&v| v as f32).collect();
-        let back = self.net.vjp(&v)?;
+        self.net.swap_tape(tape)?;
+        self.grad.clear();
+        self.grad.extend(p.iter().map(|&v| v as f32));
+        let back = self.net.vjp(&self.grad);
+        self.net.swap_tape(tape)?;
+        let back = back?;
         let (bs, ba) = back.split_at(gs.len().min(back.len()));
         for (g, b) in gs.iter_mut().zip(bs) {
             *g += f64::from(*b);

@@ -7,10 +7,12 @@
 use super::prelu::{ForwardLoop, MaskLoop};
 use super::{Activation, Mlp};
 use crate::error::{Error, Result};
-use crate::kernels::{View, dispatch, matmul_serial};
+use crate::kernels::{Axpys, View, dispatch, matmul_serial};
 
 struct Layer {
     w: Vec<f32>,
+    /// `w` transposed, `(n_in, n_out)`: the single-sample forward runs along its rows.
+    wt: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
     n_out: usize,
@@ -32,7 +34,39 @@ pub struct HostMlp {
     rows: usize,
 }
 
+/// What [`HostMlp::forward`] keeps for [`HostMlp::vjp`]: swapped out with
+/// [`HostMlp::swap_tape`], several samples' passes can wait for their products (the steps
+/// of a rollout, say) without running again.
+#[derive(Clone, Debug, Default)]
+pub struct SampleTape {
+    z: Vec<Vec<f32>>,
+    h: Vec<Vec<f32>>,
+}
+
 impl HostMlp {
+    /// A tape of the right sizes for this network, to swap with [`HostMlp::swap_tape`].
+    pub fn tape(&self) -> SampleTape {
+        SampleTape {
+            z: self.z.clone(),
+            h: self.h.clone(),
+        }
+    }
+
+    /// Exchanges the kept pass with `tape`'s: after a `forward`, this stores that sample's
+    /// pass in `tape`; before a `vjp`, it brings a stored one back. Tapes of another
+    /// network are refused.
+    pub fn swap_tape(&mut self, tape: &mut SampleTape) -> Result<()> {
+        let fits = |a: &[Vec<f32>], b: &[Vec<f32>]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.len() == y.len())
+        };
+        if !fits(&tape.z, &self.z) || !fits(&tape.h, &self.h) {
+            return Err(Error::invalid("tape", "made for a network of other widths"));
+        }
+        std::mem::swap(&mut self.z, &mut tape.z);
+        std::mem::swap(&mut self.h, &mut tape.h);
+        Ok(())
+    }
+
     /// Copies the weights of `mlp` (a snapshot: later training does not show).
     pub fn from_mlp(mlp: &Mlp) -> Result<Self> {
         let mut layers = Vec::new();
@@ -47,7 +81,16 @@ impl HostMlp {
                 Some(b) => b.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?,
                 None => vec![0.0; n_out],
             };
-            layers.push(Layer { w, b, n_in, n_out });
+            let wt = (0..n_in * n_out)
+                .map(|k| w[(k % n_out) * n_in + k / n_out])
+                .collect();
+            layers.push(Layer {
+                w,
+                wt,
+                b,
+                n_in,
+                n_out,
+            });
         }
         let slopes = mlp
             .slopes()
@@ -95,9 +138,16 @@ impl HostMlp {
         for k in 0..self.layers.len() {
             let l = &self.layers[k];
             let z = &mut self.z[k];
-            for (i, zi) in z.iter_mut().enumerate() {
-                let row = &l.w[i * l.n_in..(i + 1) * l.n_in];
-                *zi = l.b[i] + row.iter().zip(&input).map(|(w, x)| w * x).sum::<f32>();
+            // z_i = b_i + Σ_j w_ij x_j, the sum from −0 in j order (as `Iterator::sum`
+            // adds), vectorised across i.
+            z.fill(-0.0);
+            dispatch(Axpys {
+                rows: &l.wt,
+                coeffs: &input,
+                out: z,
+            });
+            for (zi, b) in z.iter_mut().zip(&l.b) {
+                *zi += b;
             }
             self.h[k].copy_from_slice(&input);
             input = if k < last {
@@ -145,17 +195,17 @@ impl HostMlp {
                             }
                         }
                         Activation::Relu => f32::from(z[j] > 0.0),
-                        Activation::Tanh => 1.0 - z[j].tanh().powi(2),
+                        // tanh(z) is the next layer's input, kept by the forward pass.
+                        Activation::Tanh => 1.0 - self.h[k + 1][j].powi(2),
                     };
                 }
             }
             let mut back = vec![0.0f32; l.n_in];
-            for (i, gi) in g.iter().enumerate() {
-                let row = &l.w[i * l.n_in..(i + 1) * l.n_in];
-                for (b, w) in back.iter_mut().zip(row) {
-                    *b += w * gi;
-                }
-            }
+            dispatch(Axpys {
+                rows: &l.w,
+                coeffs: &g,
+                out: &mut back,
+            });
             g = back;
         }
         Ok(g)
