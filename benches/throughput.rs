@@ -6,16 +6,20 @@
 //! - the input gradient of the frozen MLP at batch 64: calls/s;
 //! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
 //!   model): median latency, through candle autograd and through the host fast path;
-//! - one receding-horizon decision (`T = 20`, 30 iterations, host path) on a
-//!   pendulum-sized model (`support/horizon_problem.rs`): median latency;
+//! - one receding-horizon decision of `examples/pendulum`'s controller (`T = 20`, 30
+//!   iterations, host path) through a network of its size: median latency;
 //! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step;
 //! - with `-- --pipeline`, the whole ball-paddle reproduction: wall time.
 //!
 //! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
 //! the ratios.
 
-#[path = "support/horizon_problem.rs"]
-mod horizon_problem;
+#[path = "../examples/pendulum/mpc.rs"]
+#[allow(dead_code)]
+mod mpc;
+#[path = "../examples/pendulum/system.rs"]
+#[allow(dead_code)]
+mod system;
 
 #[path = "../examples/ball_paddle/analytic.rs"]
 #[allow(dead_code)]
@@ -242,11 +246,12 @@ fn host_decision_latency(decisions: usize) -> Result<(f64, f64)> {
     ))
 }
 
-/// One receding-horizon decision (`T = 20`, 30 Adam iterations, one stage constraint per
-/// step and one final, the host path) on `horizon_problem`'s pendulum-sized model: median
-/// ms and decisions/s. Each decision starts from a new state with the last plan shifted.
+/// One receding-horizon decision of the pendulum example's controller (`T = 20`, 30 Adam
+/// iterations, one stage constraint per step and one final, the host path) through a
+/// network of its size (3 → 64 → 64 → 2, PReLU, increments): median ms and decisions/s.
+/// Each decision starts from a new state with the last plan shifted.
 fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64)> {
-    use suffice::control::{ActionStep, ControlConfig, HorizonPolicy, MlpDynamics};
+    use suffice::control::MlpDynamics;
     let vm = VarMap::new();
     let cfg = MlpConfig {
         input: 3,
@@ -255,18 +260,12 @@ fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64)> {
         activation: Activation::Prelu,
     };
     let net = Mlp::seeded(&cfg, &vm, "net", 1, &Device::Cpu)?;
-    let mut problem = horizon_problem::PendulumMpc {
-        model: MlpDynamics::increment(suffice::model::HostMlp::from_mlp(&net)?),
+    let mut problem = mpc::Balance {
+        model: mpc::Model::Learned(MlpDynamics::increment(suffice::model::HostMlp::from_mlp(
+            &net,
+        )?)),
     };
-    let config = ControlConfig {
-        step: ActionStep::Adam { lr: 0.05 },
-        dual_lr: 0.5,
-        iterations: 30,
-        tol: 0.0,
-        lower: vec![-2.0],
-        upper: vec![2.0],
-    };
-    let mut policy = HorizonPolicy::new(config, 20)?;
+    let mut policy = mpc::policy()?;
     let mut rng = Rng::seed_from(9);
     let mut times = Vec::with_capacity(decisions);
     for _ in 0..decisions {

@@ -184,8 +184,8 @@ def cooper_small_step(steps):
 
 
 def horizon_decision_latency(decisions):
-    """One receding-horizon decision as benches/support/horizon_problem.rs: T = 20, 30 Adam
-    iterations (rate decayed to a tenth), dual ascent 0.5, |u| <= 2; the model
+    """One receding-horizon decision as examples/pendulum/mpc.rs: T = 20, 30 Adam
+    iterations (rate 0.3 decayed to a tenth), dual ascent 0.5, |u| <= 3; the model
     3 -> 64 -> 64 -> 2 (PReLU) predicting increments; one stage constraint per step
     (omega^2 <= 4) and one final (theta^2 <= 0.0025); the last plan shifted as the start."""
     net = torch.nn.Sequential(
@@ -221,10 +221,10 @@ def horizon_decision_latency(decisions):
             with torch.no_grad():
                 m1 = 0.9 * m1 + 0.1 * grad
                 m2 = 0.999 * m2 + 0.001 * grad * grad
-                rate = 0.05 * (1 - 0.9 * it / iters)
+                rate = 0.3 * (1 - 0.9 * it / iters)
                 step = rate * (m1 / (1 - 0.9 ** (it + 1))) / ((m2 / (1 - 0.999 ** (it + 1))).sqrt() + 1e-8)
                 lam = (lam + 0.5 * g.detach()).clamp(min=0)
-                a.copy_((a - step).clamp(-2.0, 2.0))
+                a.copy_((a - step).clamp(-3.0, 3.0))
         plan = a.detach()
         times.append(time.perf_counter() - t)
     times.sort()

@@ -9,6 +9,7 @@ use super::{Activation, Mlp};
 use crate::error::{Error, Result};
 use crate::kernels::{Axpys, View, dispatch, matmul_serial};
 
+#[derive(Clone)]
 struct Layer {
     w: Vec<f32>,
     /// `w` transposed, `(n_in, n_out)`: the single-sample forward runs along its rows.
@@ -20,6 +21,7 @@ struct Layer {
 
 /// An [`Mlp`]'s weights copied to the host, with a forward pass and a vector–Jacobian
 /// product for one sample at a time.
+#[derive(Clone)]
 pub struct HostMlp {
     layers: Vec<Layer>,
     slopes: Vec<Vec<f32>>,

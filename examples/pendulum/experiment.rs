@@ -1,0 +1,416 @@
+//! Data from the faulty controller, the two kinds of model over seeds, episodes on seeded
+//! tasks, and the paired comparison.
+
+use crate::mpc::{Balance, Model, policy};
+use crate::system::{Pendulum, U_MAX};
+use candle_core::Device;
+use candle_nn::VarMap;
+use suffice::control::MlpDynamics;
+use suffice::model::HostMlp;
+use suffice::prelude::*;
+
+/// What the spec's `[experiment]` table and solver say.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    pub episodes: usize,
+    pub episode_steps: usize,
+    pub explore: f64,
+    pub seeds: usize,
+    pub tasks: usize,
+    pub task_steps: usize,
+    pub hold_steps: usize,
+    pub hold_angle: f64,
+    pub train_steps: u64,
+    pub batch: usize,
+    pub hidden: Vec<usize>,
+    pub seed: u64,
+    pub solver: PrimalDualConfig,
+    pub problem: ConstrainedProblem,
+}
+
+/// Transitions `(θ, ω), u → (Δθ, Δω)` of the real pendulum under the analytic model's
+/// controller, a share `explore` of its actions replaced by random torques, from starts
+/// spread over ±1.2 rad and ±2 rad/s.
+pub fn collect(s: &Settings, seed: u64) -> Result<Dataset> {
+    let real = Pendulum::real();
+    let mut rng = Rng::seed_from(seed);
+    let mut controller = policy()?;
+    let mut problem = Balance {
+        model: Model::analytic(Pendulum::faulty()),
+    };
+    let (mut states, mut actions, mut targets) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..s.episodes {
+        controller.reset();
+        let mut x = [rng.uniform(-1.2, 1.2), rng.uniform(-2.0, 2.0)];
+        for _ in 0..s.episode_steps {
+            let planned = controller.decide_host(&mut problem, &x, None)?.action[0];
+            let u = if rng.uniform(0.0, 1.0) < s.explore {
+                rng.uniform(-U_MAX, U_MAX)
+            } else {
+                planned
+            };
+            let next = real.step(x, u);
+            states.push([x[0] as f32, x[1] as f32]);
+            actions.push([u as f32]);
+            targets.push([(next[0] - x[0]) as f32, (next[1] - x[1]) as f32]);
+            x = next;
+        }
+    }
+    Dataset::from_rows(&states, &actions, &targets)
+}
+
+/// One trained model, on the host.
+pub struct Trained {
+    pub net: HostMlp,
+    pub report: suffice::solver::Report,
+}
+
+/// Trains the MLP on `data` with `problem` from training seed `seed`.
+pub fn train(
+    s: &Settings,
+    problem: ConstrainedProblem,
+    data: &Dataset,
+    seed: u64,
+) -> Result<Trained> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let config = MlpConfig {
+        input: 3,
+        hidden: s.hidden.clone(),
+        output: 2,
+        activation: Activation::Prelu,
+    };
+    let net = Mlp::seeded(&config, &varmap, "net", seed, &dev)?;
+    let mut learning = ModelLearning::new(
+        problem,
+        net,
+        varmap.all_vars(),
+        data.clone(),
+        s.batch,
+        seed,
+        &dev,
+    )?;
+    let mut solver = s.solver.build()?;
+    let report = Trainer::new(&mut learning, &mut solver)
+        .max_steps(s.train_steps)
+        .run()?;
+    Ok(Trained {
+        net: HostMlp::from_mlp(learning.model())?,
+        report,
+    })
+}
+
+/// A task: where the pendulum starts.
+pub fn tasks(n: usize, seed: u64) -> Vec<[f64; 2]> {
+    let mut rng = Rng::seed_from(seed);
+    (0..n)
+        .map(|_| [rng.uniform(-0.25, 0.25), rng.uniform(-0.5, 0.5)])
+        .collect()
+}
+
+/// One episode on the real pendulum under the learned model's controller.
+#[derive(Clone, Debug)]
+pub struct Episode {
+    /// `θ` at each step, the start included.
+    pub angles: Vec<f64>,
+    /// Held within `hold_angle` over the last `hold_steps`.
+    pub success: bool,
+    /// `Σ θ² + 0.1 ω² + 0.01 u²` along the real trajectory.
+    pub cost: f64,
+}
+
+/// Runs the controller through `net` from `start` for `task_steps` steps.
+pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> {
+    let real = Pendulum::real();
+    let mut controller = policy()?;
+    let mut problem = Balance {
+        model: Model::Learned(MlpDynamics::increment(net.clone())),
+    };
+    let mut x = start;
+    let (mut angles, mut cost) = (vec![x[0]], 0.0);
+    for _ in 0..s.task_steps {
+        let u = controller.decide_host(&mut problem, &x, None)?.action[0];
+        cost += x[0] * x[0] + 0.1 * x[1] * x[1] + 0.01 * u * u;
+        x = real.step(x, u);
+        angles.push(x[0]);
+    }
+    let hold = &angles[angles.len().saturating_sub(s.hold_steps)..];
+    Ok(Episode {
+        success: hold.iter().all(|a| a.abs() < s.hold_angle),
+        angles,
+        cost,
+    })
+}
+
+impl Settings {
+    /// A small run for tests: fewer episodes, seeds, tasks and steps.
+    pub fn quick(&mut self) {
+        self.episodes = 16;
+        self.episode_steps = 20;
+        self.seeds = 2;
+        self.tasks = 4;
+        self.task_steps = 16;
+        self.hold_steps = 4;
+        self.train_steps = 200;
+    }
+
+    /// Eq. 1: the spec's objective alone.
+    pub fn unconstrained(&self) -> Result<ConstrainedProblem> {
+        let o = self.problem.objective();
+        ConstrainedProblem::builder()
+            .objective(o.function.clone(), o.region.clone())
+            .estimator(self.problem.estimator())
+            .build()
+    }
+}
+
+/// The two kinds of model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Kind {
+    Unconstrained,
+    Constrained,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Unconstrained => "unconstrained (Eq. 1)",
+            Kind::Constrained => "sufficiently accurate near upright",
+        }
+    }
+}
+
+/// One model's results.
+pub struct Outcome {
+    pub kind: Kind,
+    /// Mean error norm of the increments on held-out rows near upright, elsewhere.
+    pub near: f64,
+    pub far: f64,
+    /// Whether the trained model met its constraints on the training data.
+    pub met: bool,
+    pub episodes: Vec<Episode>,
+}
+
+/// Whether a state is in the constraint's region (the spec's box).
+fn near_upright(x: &[f32]) -> bool {
+    x[0].abs() < 0.3 && x[1].abs() < 1.0
+}
+
+/// The mean error norm of `net` on `data`'s rows near upright and elsewhere.
+pub fn errors(net: &HostMlp, data: &Dataset) -> Result<(f64, f64)> {
+    let mut net = net.clone();
+    let (states, actions) = (data.table(Block::State), data.table(Block::Action));
+    let target = data.table(Block::Target);
+    let (mut near, mut far) = ((0.0, 0usize), (0.0, 0usize));
+    for i in 0..data.len() {
+        let x = [states.row(i), actions.row(i)].concat();
+        let y = target.row(i);
+        let p = net.forward(&x)?;
+        let e = (((p[0] - y[0]) as f64).powi(2) + ((p[1] - y[1]) as f64).powi(2)).sqrt();
+        let acc = if near_upright(&x) {
+            &mut near
+        } else {
+            &mut far
+        };
+        acc.0 += e;
+        acc.1 += 1;
+    }
+    Ok((near.0 / near.1.max(1) as f64, far.0 / far.1.max(1) as f64))
+}
+
+/// Trains every model and runs it on every task, on rayon's threads.
+pub fn models(
+    s: &Settings,
+    problems: &[(Kind, ConstrainedProblem)],
+    data: &Dataset,
+    held: &Dataset,
+    tasks: &[[f64; 2]],
+) -> Result<Vec<Outcome>> {
+    use rayon::prelude::*;
+    let jobs: Vec<(Kind, &ConstrainedProblem, u64)> = problems
+        .iter()
+        .flat_map(|(k, p)| (0..s.seeds).map(move |r| (*k, p, s.seed + 1000 * r as u64)))
+        .collect();
+    jobs.par_iter()
+        .map(|(kind, problem, seed)| {
+            let t = train(s, (*problem).clone(), data, *seed)?;
+            let (near, far) = errors(&t.net, held)?;
+            let episodes = tasks
+                .iter()
+                .map(|&start| episode(s, &t.net, start))
+                .collect::<Result<Vec<_>>>()?;
+            eprintln!(
+                "  {} seed {seed}: error near upright {near:.5}",
+                kind.name()
+            );
+            Ok(Outcome {
+                kind: *kind,
+                near,
+                far,
+                met: t.report.feasible(),
+                episodes,
+            })
+        })
+        .collect()
+}
+
+/// The experiment: data, both kinds over the seeds, the tasks, the table and the figure.
+pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
+    let start = std::time::Instant::now();
+    eprintln!(
+        "collecting {} episodes with the analytic model's controller",
+        s.episodes
+    );
+    let data = collect(s, s.seed)?;
+    data.save_safetensors(out.join("dataset.safetensors"), &Default::default())?;
+    let held = collect(
+        &Settings {
+            episodes: (s.episodes / 4).max(1),
+            ..s.clone()
+        },
+        s.seed + 1,
+    )?;
+    let tasks = tasks(s.tasks, 1);
+    let problems = [
+        (Kind::Unconstrained, s.unconstrained()?),
+        (Kind::Constrained, s.problem.clone()),
+    ];
+    eprintln!(
+        "training {} models and running {} tasks each",
+        2 * s.seeds,
+        tasks.len()
+    );
+    let outcomes = models(s, &problems, &data, &held, &tasks)?;
+    crate::plot::trajectories(&out.join("trajectory"), &outcomes, s)?;
+    let table = summary(s, &outcomes, data.len(), start.elapsed().as_secs_f64());
+    suffice::io::write_atomic(&out.join("table.md"), table.as_bytes())?;
+    Ok(table)
+}
+
+/// ε on the validation tasks: the constrained model at each candidate against the
+/// unconstrained one (docs/pendulum.md says which was chosen).
+pub fn validation(s: &Settings, n: usize, out: &std::path::Path) -> Result<String> {
+    let data = collect(s, s.seed)?;
+    let held = collect(
+        &Settings {
+            episodes: (s.episodes / 4).max(1),
+            ..s.clone()
+        },
+        s.seed + 1,
+    )?;
+    let tasks = tasks(n, 2);
+    let mut text = String::from(
+        "| ε | model | error near upright | success | cost |\n|---|---|---|---|---|\n",
+    );
+    let mut problems = vec![(Kind::Unconstrained, s.unconstrained()?)];
+    let candidates = [0.001, 0.002, 0.004];
+    for eps in candidates {
+        problems.push((Kind::Constrained, with_epsilon(&s.problem, eps)?));
+    }
+    let outcomes = models(s, &problems, &data, &held, &tasks)?;
+    for (i, chunk) in outcomes.chunks(s.seeds).enumerate() {
+        let eps = if i == 0 {
+            "—".to_string()
+        } else {
+            candidates[i - 1].to_string()
+        };
+        let near = crate::stats::mean(&chunk.iter().map(|o| o.near).collect::<Vec<_>>())
+            .unwrap_or(f64::NAN);
+        let succ: Vec<f64> = chunk.iter().map(|o| rate(&o.episodes)).collect();
+        let cost: Vec<f64> = chunk.iter().map(|o| mean_cost(&o.episodes)).collect();
+        text += &format!(
+            "| {eps} | {} | {near:.5} | {:.3} | {:.4} |\n",
+            chunk[0].kind.name(),
+            crate::stats::mean(&succ).unwrap_or(f64::NAN),
+            crate::stats::mean(&cost).unwrap_or(f64::NAN)
+        );
+    }
+    suffice::io::write_atomic(&out.join("validation.md"), text.as_bytes())?;
+    Ok(text)
+}
+
+fn with_epsilon(p: &ConstrainedProblem, eps: f64) -> Result<ConstrainedProblem> {
+    let o = p.objective();
+    let mut b = ConstrainedProblem::builder()
+        .objective(o.function.clone(), o.region.clone())
+        .estimator(p.estimator());
+    for c in p.constraints() {
+        b = b.constraint(&c.name, c.term.function.clone(), c.term.region.clone(), eps);
+    }
+    b.build()
+}
+
+fn rate(e: &[Episode]) -> f64 {
+    e.iter().filter(|e| e.success).count() as f64 / e.len().max(1) as f64
+}
+
+fn mean_cost(e: &[Episode]) -> f64 {
+    e.iter().map(|e| e.cost).sum::<f64>() / e.len().max(1) as f64
+}
+
+/// The table: per kind, held-out errors, success and cost over seeds (95 % t-intervals),
+/// then the paired differences over tasks (each task's mean over seeds).
+pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) -> String {
+    use crate::stats::{mean, paired, t_interval};
+    let fmt = |v: &[f64], digits: usize| match t_interval(v) {
+        Some((m, h)) => format!("{m:.digits$} ± {h:.digits$}"),
+        None => mean(v).map_or("—".into(), |m| format!("{m:.digits$}")),
+    };
+    let mut t = format!(
+        "{} training rows; {} seeds per kind; {} tasks; {seconds:.0} s\n\n\
+         | model | error near upright, held-out | error elsewhere | success rate | cost per task |\n\
+         |---|---|---|---|---|\n",
+        rows, s.seeds, s.tasks
+    );
+    let of = |k: Kind| outcomes.iter().filter(move |o| o.kind == k);
+    for kind in [Kind::Unconstrained, Kind::Constrained] {
+        let near: Vec<f64> = of(kind).map(|o| o.near).collect();
+        let far: Vec<f64> = of(kind).map(|o| o.far).collect();
+        let succ: Vec<f64> = of(kind).map(|o| rate(&o.episodes)).collect();
+        let cost: Vec<f64> = of(kind).map(|o| mean_cost(&o.episodes)).collect();
+        let met = match kind {
+            Kind::Unconstrained => String::new(),
+            Kind::Constrained => format!(
+                " ({}/{} met ε on the training data)",
+                of(kind).filter(|o| o.met).count(),
+                near.len()
+            ),
+        };
+        t += &format!(
+            "| {}{met} | {} | {} | {} | {} |\n",
+            kind.name(),
+            fmt(&near, 5),
+            fmt(&far, 5),
+            fmt(&succ, 3),
+            fmt(&cost, 4)
+        );
+    }
+    let per_task = |k: Kind, f: &dyn Fn(&Episode) -> f64| -> Vec<f64> {
+        (0..s.tasks)
+            .map(|i| mean(&of(k).map(|o| f(&o.episodes[i])).collect::<Vec<_>>()).unwrap_or(0.0))
+            .collect()
+    };
+    t += "\nPaired over tasks (constrained − unconstrained, each task's mean over seeds; \
+          95 % bootstrap interval, sign-flip p):\n\n";
+    for (what, f) in [
+        (
+            "success",
+            &(|e: &Episode| f64::from(u8::from(e.success))) as &dyn Fn(&Episode) -> f64,
+        ),
+        ("cost", &|e: &Episode| e.cost),
+    ] {
+        let (u, c) = (
+            per_task(Kind::Unconstrained, f),
+            per_task(Kind::Constrained, f),
+        );
+        let d: Vec<f64> = c.iter().zip(&u).map(|(c, u)| c - u).collect();
+        t += &match paired(&d, 11) {
+            Some(p) => format!(
+                "- {what}: {:+.4} [{:+.4}, {:+.4}], p = {:.3} ({} tasks)\n",
+                p.mean, p.ci.0, p.ci.1, p.p, p.n
+            ),
+            None => format!("- {what}: no tasks\n"),
+        };
+    }
+    t
+}

@@ -1,0 +1,105 @@
+//! The controller's problem over a horizon: bring the pendulum upright and hold it,
+//! `c_s = θ² + 0.1 ω² + 0.01 u²`, `c_f = 10 (θ² + ω²)`, the speed bounded on the way
+//! (`ω² ≤ 4`) and the final angle within 0.05 rad (`θ² ≤ 0.0025`), through either model.
+
+use crate::system::Pendulum;
+use suffice::Result;
+use suffice::control::{ActionStep, ControlConfig, HorizonPolicy, HostHorizonProblem, MlpDynamics};
+
+/// The model a controller plans with.
+pub enum Model {
+    /// The faulty analytic model.
+    Analytic(Pendulum, Vec<[[f64; 2]; 3]>),
+    /// A learned network predicting the change of state.
+    Learned(MlpDynamics),
+}
+
+impl Model {
+    /// The analytic model `p`.
+    pub fn analytic(p: Pendulum) -> Self {
+        Model::Analytic(p, Vec::new())
+    }
+}
+
+/// The horizon problem through `model`.
+pub struct Balance {
+    pub model: Model,
+}
+
+impl HostHorizonProblem for Balance {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn stage_constraints(&self) -> usize {
+        1
+    }
+    fn final_constraints(&self) -> usize {
+        1
+    }
+    fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(m) => m.step(t, s, a, next),
+            Model::Analytic(p, jac) => {
+                let (n, js, ju) = p.euler([s[0], s[1]], a[0]);
+                if jac.len() <= t {
+                    jac.resize(t + 1, [[0.0; 2]; 3]);
+                }
+                // Columns: ∂(θ', ω')/∂θ, ∂(θ', ω')/∂ω, ∂(θ', ω')/∂u.
+                jac[t] = [[js[0][0], js[1][0]], [js[0][1], js[1][1]], ju];
+                next.copy_from_slice(&n);
+                Ok(())
+            }
+        }
+    }
+    fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(m) => m.vjp(t, p, gs, ga),
+            Model::Analytic(_, jac) => {
+                let [dth, dom, du] = jac[t];
+                gs[0] += dth[0] * p[0] + dth[1] * p[1];
+                gs[1] += dom[0] * p[0] + dom[1] * p[1];
+                ga[0] += du[0] * p[0] + du[1] * p[1];
+                Ok(())
+            }
+        }
+    }
+    fn stage(
+        &mut self,
+        _: usize,
+        s: &[f64],
+        a: &[f64],
+        lambda: &[f64],
+        g: &mut [f64],
+        gs: &mut [f64],
+        ga: &mut [f64],
+    ) -> Result<f64> {
+        let (th, om, u) = (s[0], s[1], a[0]);
+        g[0] = om * om - 4.0;
+        gs[0] += 2.0 * th;
+        gs[1] += 0.2 * om + lambda[0] * 2.0 * om;
+        ga[0] += 0.02 * u;
+        Ok(th * th + 0.1 * om * om + 0.01 * u * u)
+    }
+    fn terminal(&mut self, s: &[f64], mu: &[f64], g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
+        let (th, om) = (s[0], s[1]);
+        g[0] = th * th - 0.0025;
+        gs[0] += 20.0 * th + mu[0] * 2.0 * th;
+        gs[1] += 20.0 * om;
+        Ok(10.0 * (th * th + om * om))
+    }
+}
+
+/// The controller: `T = 20` (1 s), 30 Adam iterations per decision, the torque limit.
+pub fn policy() -> Result<HorizonPolicy> {
+    HorizonPolicy::new(
+        ControlConfig {
+            step: ActionStep::Adam { lr: 0.3 },
+            dual_lr: 0.5,
+            iterations: 30,
+            tol: 0.0,
+            lower: vec![-crate::system::U_MAX],
+            upper: vec![crate::system::U_MAX],
+        },
+        20,
+    )
+}

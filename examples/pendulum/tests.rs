@@ -1,0 +1,78 @@
+//! The pendulum's physics, the analytic model's gradients and the quick pipeline.
+
+use crate::mpc::{Balance, Model};
+use crate::system::{DT, Pendulum};
+use suffice::control::{HostHorizonProblem, host_lagrangian};
+
+#[test]
+fn the_real_pendulum_falls_from_upright_and_friction_slows_it() {
+    let p = Pendulum::real();
+    let x = p.step([0.1, 0.0], 0.0);
+    // Falls away from upright (θ grows), by about g sin θ t²/2 minus friction.
+    assert!(x[0] > 0.1 && x[0] < 0.1 + 0.5 * 9.81 * 0.1f64.sin() * DT * DT + 1e-9);
+    let frictionless = Pendulum {
+        viscous: 0.0,
+        coulomb: 0.0,
+        ..p
+    }
+    .step([0.1, 0.0], 0.0);
+    assert!(frictionless[0] > x[0]);
+    // The torque limit: more than U_MAX acts as U_MAX.
+    assert_eq!(
+        p.step([0.0, 0.0], 100.0),
+        p.step([0.0, 0.0], crate::system::U_MAX)
+    );
+}
+
+#[test]
+fn the_analytic_models_horizon_gradient_matches_finite_differences() {
+    let mut b = Balance {
+        model: Model::analytic(Pendulum::faulty()),
+    };
+    let (t, s0) = (8, [0.2, -0.3]);
+    let plan: Vec<f64> = (0..t).map(|i| 0.3 * (i as f64).sin()).collect();
+    let lambda: Vec<f64> = (0..=t).map(|i| 0.1 * i as f64).collect();
+    let (_, _, grad) = host_lagrangian(&mut b, &s0, t, &plan, &lambda).unwrap();
+    let l = |b: &mut Balance, p: &[f64]| {
+        let (c, g, _) = host_lagrangian(b, &s0, t, p, &lambda).unwrap();
+        c + g.iter().zip(&lambda).map(|(g, l)| g * l).sum::<f64>()
+    };
+    for k in 0..t {
+        let (mut up, mut down) = (plan.clone(), plan.clone());
+        up[k] += 1e-6;
+        down[k] -= 1e-6;
+        let fd = (l(&mut b, &up) - l(&mut b, &down)) / 2e-6;
+        assert!(
+            (fd - grad[k]).abs() < 1e-5 * (1.0 + fd.abs()),
+            "{k}: {fd} vs {}",
+            grad[k]
+        );
+    }
+    assert_eq!(b.state_dim(), 2);
+}
+
+#[test]
+fn quick_pipeline_runs_and_writes_its_table_and_figure() {
+    let spec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints/pendulum.toml");
+    let (mut s, _) = crate::settings(&spec).unwrap();
+    s.quick();
+    let out = std::env::temp_dir().join(format!("suffice-pendulum-{}", std::process::id()));
+    let folder = suffice::io::RunFolder::lock(&out).unwrap();
+    let table = crate::experiment::run(&s, folder.path()).unwrap();
+    assert!(
+        table.contains("sufficiently accurate near upright"),
+        "{table}"
+    );
+    assert!(table.contains("- success:") && table.contains("- cost:"));
+    assert!(!table.contains("NaN"));
+    for f in [
+        "table.md",
+        "trajectory.png",
+        "trajectory.svg",
+        "dataset.safetensors",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    drop(folder);
+    std::fs::remove_dir_all(&out).unwrap();
+}
