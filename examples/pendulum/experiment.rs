@@ -117,6 +117,8 @@ pub struct Episode {
     pub success: bool,
     /// `Σ θ² + 0.1 ω² + 0.01 u²` along the real trajectory.
     pub cost: f64,
+    /// Whether the real trajectory left the constraint's box at some step.
+    pub left_box: bool,
 }
 
 /// Runs the controller through `net` from `start` for `task_steps` steps.
@@ -127,18 +129,20 @@ pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> 
         model: Model::Learned(MlpDynamics::increment(net.clone())),
     };
     let mut x = start;
-    let (mut angles, mut cost) = (vec![x[0]], 0.0);
+    let (mut angles, mut cost, mut left_box) = (vec![x[0]], 0.0, false);
     for _ in 0..s.task_steps {
         let u = controller.decide_host(&mut problem, &x, None)?.action[0];
         cost += x[0] * x[0] + 0.1 * x[1] * x[1] + 0.01 * u * u;
         x = real.step(x, u);
         angles.push(x[0]);
+        left_box |= !near_upright(&[x[0] as f32, x[1] as f32]);
     }
     let hold = &angles[angles.len().saturating_sub(s.hold_steps)..];
     Ok(Episode {
         success: hold.iter().all(|a| a.abs() < s.hold_angle),
         angles,
         cost,
+        left_box,
     })
 }
 
@@ -254,6 +258,15 @@ pub fn models(
         .collect()
 }
 
+/// The training data (seed `s.seed`) and a held-out set a quarter its size (the next seed).
+fn data_sets(s: &Settings) -> Result<(Dataset, Dataset)> {
+    let held = Settings {
+        episodes: (s.episodes / 4).max(1),
+        ..s.clone()
+    };
+    Ok((collect(s, s.seed)?, collect(&held, s.seed + 1)?))
+}
+
 /// The experiment: data, both kinds over the seeds, the tasks, the table and the figure.
 pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
     let start = std::time::Instant::now();
@@ -261,15 +274,8 @@ pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
         "collecting {} episodes with the analytic model's controller",
         s.episodes
     );
-    let data = collect(s, s.seed)?;
+    let (data, held) = data_sets(s)?;
     data.save_safetensors(out.join("dataset.safetensors"), &Default::default())?;
-    let held = collect(
-        &Settings {
-            episodes: (s.episodes / 4).max(1),
-            ..s.clone()
-        },
-        s.seed + 1,
-    )?;
     let tasks = tasks(s.tasks, 1);
     let problems = [
         (Kind::Unconstrained, s.unconstrained()?),
@@ -290,14 +296,7 @@ pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
 /// ε on the validation tasks: the constrained model at each candidate against the
 /// unconstrained one (docs/pendulum.md says which was chosen).
 pub fn validation(s: &Settings, n: usize, out: &std::path::Path) -> Result<String> {
-    let data = collect(s, s.seed)?;
-    let held = collect(
-        &Settings {
-            episodes: (s.episodes / 4).max(1),
-            ..s.clone()
-        },
-        s.seed + 1,
-    )?;
+    let (data, held) = data_sets(s)?;
     let tasks = tasks(n, 2);
     let mut text = String::from(
         "| ε | model | error near upright | success | cost |\n|---|---|---|---|---|\n",
@@ -390,6 +389,22 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
             .map(|i| mean(&of(k).map(|o| f(&o.episodes[i])).collect::<Vec<_>>()).unwrap_or(0.0))
             .collect()
     };
+    t += "\nWhere the tasks go (all seeds): the share whose real trajectory leaves the box \
+          (|θ| < 0.3, |ω| < 1), and the success rate of those that leave and of those that stay:\n\n";
+    for kind in [Kind::Unconstrained, Kind::Constrained] {
+        let all: Vec<&Episode> = of(kind).flat_map(|o| &o.episodes).collect();
+        let share = |left: bool| {
+            let part: Vec<&&Episode> = all.iter().filter(|e| e.left_box == left).collect();
+            let ok = part.iter().filter(|e| e.success).count();
+            (part.len(), ok as f64 / part.len().max(1) as f64)
+        };
+        let ((n_left, ok_left), (n_in, ok_in)) = (share(true), share(false));
+        t += &format!(
+            "- {}: {:.3} leave; success {ok_left:.3} of those ({n_left}), {ok_in:.3} of the rest ({n_in})\n",
+            kind.name(),
+            n_left as f64 / all.len().max(1) as f64
+        );
+    }
     t += "\nPaired over tasks (constrained − unconstrained, each task's mean over seeds; \
           95 % bootstrap interval, sign-flip p):\n\n";
     for (what, f) in [
