@@ -273,3 +273,55 @@ fn eval_gates_on_its_constraints_and_reads_the_specs_test_file() {
     assert_eq!(v["all_met"], false);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn device_flags_are_checked_before_any_work() {
+    // A name that is no device: clap's usage error (exit 2), naming the forms.
+    let out = suffice()
+        .args(["train", "constraints/small_csv.toml", "--device", "tpu"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cuda:N"));
+    if cfg!(feature = "cuda") {
+        return;
+    }
+    // A device this build lacks: an error that names the feature, and nothing written.
+    let dir = tmp("device");
+    let out = suffice()
+        .args([
+            "train",
+            "constraints/small_csv.toml",
+            "--device",
+            "cuda:0",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--device") && err.contains("`cuda` feature"),
+        "{err}"
+    );
+    assert!(
+        !dir.exists(),
+        "the output folder was made before the device was opened"
+    );
+    let out = suffice()
+        .args([
+            "--quiet",
+            "train",
+            "constraints/small_csv.toml",
+            "--device",
+            "cpu",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(matches!(out.status.code(), Some(0) | Some(3)));
+    assert!(dir.join("checkpoint.safetensors").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

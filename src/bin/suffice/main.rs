@@ -246,11 +246,11 @@ fn train(
         Some(o) => o.to_path_buf(),
         None => exp.output_dir()?,
     };
-    // Before any training: the folder is writable and no other run holds it, the spec
-    // fits its data and this machine's memory.
+    // Before any training: the device opens (before anything is written), the folder is
+    // writable and no other run holds it, the spec fits its data and this machine's memory.
+    let dev = exp.device()?;
     let folder = suffice::io::RunFolder::lock(&out)?;
     exp.preflight()?;
-    let dev = exp.device()?;
     let (train_set, held_out) = exp.load_data()?;
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
