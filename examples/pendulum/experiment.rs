@@ -158,6 +158,29 @@ impl Settings {
         self.train_steps = 200;
     }
 
+    /// The first reading: the mean error norm in the spec's box (the region of its
+    /// pointwise constraint) at most 0.004, the best of three tolerances on the
+    /// validation tasks.
+    pub fn mean_in_box(&self) -> Result<ConstrainedProblem> {
+        let p = self.problem.pointwise().first().ok_or_else(|| {
+            Error::invalid(
+                "problem.pointwise",
+                "the pendulum spec names its region there",
+            )
+        })?;
+        let o = self.problem.objective();
+        ConstrainedProblem::builder()
+            .objective(o.function.clone(), o.region.clone())
+            .constraint(
+                "near_upright_error",
+                p.term.function.clone(),
+                p.term.region.clone(),
+                0.004,
+            )
+            .estimator(Estimator::Conditional)
+            .build()
+    }
+
     /// Eq. 1: the spec's objective alone.
     pub fn unconstrained(&self) -> Result<ConstrainedProblem> {
         let o = self.problem.objective();
@@ -168,18 +191,24 @@ impl Settings {
     }
 }
 
-/// The two kinds of model.
+/// The kinds of model: Eq. 1, the first reading of "accurate near upright" (the mean
+/// error in the box), and the one chosen on validation tasks (every sample in the box,
+/// the spec's problem).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Kind {
     Unconstrained,
-    Constrained,
+    MeanInBox,
+    Pointwise,
 }
 
 impl Kind {
+    pub const ALL: [Kind; 3] = [Kind::Unconstrained, Kind::MeanInBox, Kind::Pointwise];
+
     pub fn name(self) -> &'static str {
         match self {
             Kind::Unconstrained => "unconstrained (Eq. 1)",
-            Kind::Constrained => "sufficiently accurate near upright",
+            Kind::MeanInBox => "mean error near upright ≤ 0.004",
+            Kind::Pointwise => "every sample near upright ≤ 0.01",
         }
     }
 }
@@ -190,6 +219,8 @@ pub struct Outcome {
     /// Mean error norm of the increments on held-out rows near upright, elsewhere.
     pub near: f64,
     pub far: f64,
+    /// The same at rest (|θ| < 0.1, |ω| < 0.2).
+    pub rest: f64,
     /// Whether the trained model met its constraints on the training data.
     pub met: bool,
     pub episodes: Vec<Episode>,
@@ -200,12 +231,12 @@ fn near_upright(x: &[f32]) -> bool {
     x[0].abs() < 0.3 && x[1].abs() < 1.0
 }
 
-/// The mean error norm of `net` on `data`'s rows near upright and elsewhere.
-pub fn errors(net: &HostMlp, data: &Dataset) -> Result<(f64, f64)> {
+/// The mean error norm of `net` on `data`'s rows near upright, elsewhere, and at rest.
+pub fn errors(net: &HostMlp, data: &Dataset) -> Result<(f64, f64, f64)> {
     let mut net = net.clone();
     let (states, actions) = (data.table(Block::State), data.table(Block::Action));
     let target = data.table(Block::Target);
-    let (mut near, mut far) = ((0.0, 0usize), (0.0, 0usize));
+    let (mut near, mut far, mut rest) = ((0.0, 0usize), (0.0, 0usize), (0.0, 0usize));
     for i in 0..data.len() {
         let x = [states.row(i), actions.row(i)].concat();
         let y = target.row(i);
@@ -218,8 +249,13 @@ pub fn errors(net: &HostMlp, data: &Dataset) -> Result<(f64, f64)> {
         };
         acc.0 += e;
         acc.1 += 1;
+        if x[0].abs() < 0.1 && x[1].abs() < 0.2 {
+            rest.0 += e;
+            rest.1 += 1;
+        }
     }
-    Ok((near.0 / near.1.max(1) as f64, far.0 / far.1.max(1) as f64))
+    let mean = |(sum, n): (f64, usize)| sum / n.max(1) as f64;
+    Ok((mean(near), mean(far), mean(rest)))
 }
 
 /// Trains every model and runs it on every task, on rayon's threads.
@@ -238,7 +274,7 @@ pub fn models(
     jobs.par_iter()
         .map(|(kind, problem, seed)| {
             let t = train(s, (*problem).clone(), data, *seed)?;
-            let (near, far) = errors(&t.net, held)?;
+            let (near, far, rest) = errors(&t.net, held)?;
             let episodes = tasks
                 .iter()
                 .map(|&start| episode(s, &t.net, start))
@@ -251,6 +287,7 @@ pub fn models(
                 kind: *kind,
                 near,
                 far,
+                rest,
                 met: t.report.feasible(),
                 episodes,
             })
@@ -279,11 +316,12 @@ pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
     let tasks = tasks(s.tasks, 1);
     let problems = [
         (Kind::Unconstrained, s.unconstrained()?),
-        (Kind::Constrained, s.problem.clone()),
+        (Kind::MeanInBox, s.mean_in_box()?),
+        (Kind::Pointwise, s.problem.clone()),
     ];
     eprintln!(
         "training {} models and running {} tasks each",
-        2 * s.seeds,
+        problems.len() * s.seeds,
         tasks.len()
     );
     let outcomes = models(s, &problems, &data, &held, &tasks)?;
@@ -293,35 +331,63 @@ pub fn run(s: &Settings, out: &std::path::Path) -> Result<String> {
     Ok(table)
 }
 
-/// ε on the validation tasks: the constrained model at each candidate against the
-/// unconstrained one (docs/pendulum.md says which was chosen).
+/// The candidates on the validation tasks, against the unconstrained model: the spec's
+/// constraint at three tolerances, then two other readings of "accurate where it
+/// matters" — the mean error at rest only, and every sample near upright within a bound
+/// (docs/pendulum.md says what was chosen).
 pub fn validation(s: &Settings, n: usize, out: &std::path::Path) -> Result<String> {
     let (data, held) = data_sets(s)?;
     let tasks = tasks(n, 2);
-    let mut text = String::from(
-        "| ε | model | error near upright | success | cost |\n|---|---|---|---|---|\n",
-    );
-    let mut problems = vec![(Kind::Unconstrained, s.unconstrained()?)];
-    let candidates = [0.001, 0.002, 0.004];
-    for eps in candidates {
-        problems.push((Kind::Constrained, with_epsilon(&s.problem, eps)?));
+    let mean = s.mean_in_box()?;
+    let mut named = vec![(
+        "unconstrained (Eq. 1)".to_string(),
+        Kind::Unconstrained,
+        s.unconstrained()?,
+    )];
+    for eps in [0.001, 0.002, 0.004] {
+        named.push((
+            format!("mean error in the box ≤ {eps}"),
+            Kind::MeanInBox,
+            with_epsilon(&mean, eps)?,
+        ));
     }
+    let o = s.problem.objective();
+    let objective = || {
+        ConstrainedProblem::builder()
+            .objective(o.function.clone(), o.region.clone())
+            .estimator(s.problem.estimator())
+    };
+    let rest = in_box(Block::State, vec![-0.1, -0.2], vec![0.1, 0.2])?;
+    named.push((
+        "mean error at rest (θ within ±0.1, ω within ±0.2) ≤ 0.002".into(),
+        Kind::MeanInBox,
+        objective()
+            .constraint("at_rest", ErrorNorm, rest, 0.002)
+            .build()?,
+    ));
+    named.push((
+        "every sample in the box ≤ 0.01 (pointwise)".into(),
+        Kind::Pointwise,
+        s.problem.clone(),
+    ));
+    let problems: Vec<(Kind, ConstrainedProblem)> =
+        named.iter().map(|(_, k, p)| (*k, p.clone())).collect();
     let outcomes = models(s, &problems, &data, &held, &tasks)?;
-    for (i, chunk) in outcomes.chunks(s.seeds).enumerate() {
-        let eps = if i == 0 {
-            "—".to_string()
-        } else {
-            candidates[i - 1].to_string()
-        };
-        let near = crate::stats::mean(&chunk.iter().map(|o| o.near).collect::<Vec<_>>())
-            .unwrap_or(f64::NAN);
-        let succ: Vec<f64> = chunk.iter().map(|o| rate(&o.episodes)).collect();
-        let cost: Vec<f64> = chunk.iter().map(|o| mean_cost(&o.episodes)).collect();
+    let mut text = format!(
+        "{n} validation tasks (seed 2), {} seeds each; means over the seeds\n\n\
+         | model | error near upright | error at rest | success | cost |\n|---|---|---|---|---|\n",
+        s.seeds
+    );
+    let show = |v: Vec<f64>, digits: usize| {
+        crate::stats::mean(&v).map_or("—".to_string(), |m| format!("{m:.digits$}"))
+    };
+    for ((label, _, _), chunk) in named.iter().zip(outcomes.chunks(s.seeds)) {
         text += &format!(
-            "| {eps} | {} | {near:.5} | {:.3} | {:.4} |\n",
-            chunk[0].kind.name(),
-            crate::stats::mean(&succ).unwrap_or(f64::NAN),
-            crate::stats::mean(&cost).unwrap_or(f64::NAN)
+            "| {label} | {} | {} | {} | {} |\n",
+            show(chunk.iter().map(|o| o.near).collect(), 5),
+            show(chunk.iter().map(|o| o.rest).collect(), 5),
+            show(chunk.iter().map(|o| rate(&o.episodes)).collect(), 3),
+            show(chunk.iter().map(|o| mean_cost(&o.episodes)).collect(), 2),
         );
     }
     suffice::io::write_atomic(&out.join("validation.md"), text.as_bytes())?;
@@ -347,6 +413,9 @@ fn mean_cost(e: &[Episode]) -> f64 {
     e.iter().map(|e| e.cost).sum::<f64>() / e.len().max(1) as f64
 }
 
+/// A named per-episode number.
+type Measure<'a> = (&'a str, &'a dyn Fn(&Episode) -> f64);
+
 /// The table: per kind, held-out errors, success and cost over seeds (95 % t-intervals),
 /// then the paired differences over tasks (each task's mean over seeds).
 pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) -> String {
@@ -362,14 +431,18 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
         rows, s.seeds, s.tasks
     );
     let of = |k: Kind| outcomes.iter().filter(move |o| o.kind == k);
-    for kind in [Kind::Unconstrained, Kind::Constrained] {
+    let kinds: Vec<Kind> = Kind::ALL
+        .into_iter()
+        .filter(|&k| of(k).next().is_some())
+        .collect();
+    for &kind in &kinds {
         let near: Vec<f64> = of(kind).map(|o| o.near).collect();
         let far: Vec<f64> = of(kind).map(|o| o.far).collect();
         let succ: Vec<f64> = of(kind).map(|o| rate(&o.episodes)).collect();
         let cost: Vec<f64> = of(kind).map(|o| mean_cost(&o.episodes)).collect();
         let met = match kind {
             Kind::Unconstrained => String::new(),
-            Kind::Constrained => format!(
+            _ => format!(
                 " ({}/{} met ε on the training data)",
                 of(kind).filter(|o| o.met).count(),
                 near.len()
@@ -391,7 +464,7 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
     };
     t += "\nWhere the tasks go (all seeds): the share whose real trajectory leaves the box \
           (|θ| < 0.3, |ω| < 1), and the success rate of those that leave and of those that stay:\n\n";
-    for kind in [Kind::Unconstrained, Kind::Constrained] {
+    for &kind in &kinds {
         let all: Vec<&Episode> = of(kind).flat_map(|o| &o.episodes).collect();
         let share = |left: bool| {
             let part: Vec<&&Episode> = all.iter().filter(|e| e.left_box == left).collect();
@@ -405,26 +478,34 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
             n_left as f64 / all.len().max(1) as f64
         );
     }
-    t += "\nPaired over tasks (constrained − unconstrained, each task's mean over seeds; \
-          95 % bootstrap interval, sign-flip p):\n\n";
-    for (what, f) in [
-        (
-            "success",
-            &(|e: &Episode| f64::from(u8::from(e.success))) as &dyn Fn(&Episode) -> f64,
-        ),
-        ("cost", &|e: &Episode| e.cost),
-    ] {
-        let (u, c) = (
-            per_task(Kind::Unconstrained, f),
-            per_task(Kind::Constrained, f),
-        );
+    t += "\nPaired over tasks (each constrained kind − unconstrained, each task's mean over \
+          seeds; 95 % bootstrap interval, sign-flip p):\n\n";
+    let success = |e: &Episode| f64::from(u8::from(e.success));
+    let cost = |e: &Episode| e.cost;
+    let measures: [Measure; 2] = [("success", &success), ("cost", &cost)];
+    for (kind, (what, f)) in kinds
+        .iter()
+        .skip(1)
+        .flat_map(|&k| measures.iter().map(move |m| (k, *m)))
+    {
+        let (u, c) = (per_task(Kind::Unconstrained, f), per_task(kind, f));
         let d: Vec<f64> = c.iter().zip(&u).map(|(c, u)| c - u).collect();
         t += &match paired(&d, 11) {
+            // The permutation test's smallest p is 1 / 10 001: below 0.001 says so.
             Some(p) => format!(
-                "- {what}: {:+.4} [{:+.4}, {:+.4}], p = {:.3} ({} tasks)\n",
-                p.mean, p.ci.0, p.ci.1, p.p, p.n
+                "- {}, {what}: {:+.4} [{:+.4}, {:+.4}], {} ({} tasks)\n",
+                kind.name(),
+                p.mean,
+                p.ci.0,
+                p.ci.1,
+                if p.p < 0.001 {
+                    "p < 0.001".to_string()
+                } else {
+                    format!("p = {:.3}", p.p)
+                },
+                p.n
             ),
-            None => format!("- {what}: no tasks\n"),
+            None => format!("- {}, {what}: no tasks\n", kind.name()),
         };
     }
     t

@@ -13,7 +13,7 @@ pub fn trajectories(stem: &Path, outcomes: &[Outcome], s: &Settings) -> Result<(
         FontStyle::Normal,
         include_bytes!("../../src/assets/DejaVuSans.ttf"),
     );
-    let lines: Vec<(Kind, &[f64])> = [Kind::Unconstrained, Kind::Constrained]
+    let lines: Vec<(Kind, &[f64])> = Kind::ALL
         .into_iter()
         .filter_map(|k| {
             let o = outcomes.iter().find(|o| o.kind == k)?;
@@ -74,7 +74,7 @@ fn draw<DB: DrawingBackend>(
             ))
             .map_err(|x| e(&x))?;
     }
-    for ((kind, angles), colour) in lines.iter().zip([RED, BLUE]) {
+    for ((kind, angles), colour) in lines.iter().zip([RED, BLUE, GREEN]) {
         chart
             .draw_series(LineSeries::new(
                 angles.iter().enumerate().map(|(i, a)| (i as f64 * DT, *a)),

@@ -59,11 +59,17 @@ fn quick_pipeline_runs_and_writes_its_table_and_figure() {
     let out = std::env::temp_dir().join(format!("suffice-pendulum-{}", std::process::id()));
     let folder = suffice::io::RunFolder::lock(&out).unwrap();
     let table = crate::experiment::run(&s, folder.path()).unwrap();
+    for kind in crate::experiment::Kind::ALL {
+        assert!(table.contains(kind.name()), "{table}");
+    }
     assert!(
-        table.contains("sufficiently accurate near upright"),
+        table.contains("every sample near upright ≤ 0.01, success:"),
         "{table}"
     );
-    assert!(table.contains("- success:") && table.contains("- cost:"));
+    assert!(
+        table.contains("mean error near upright ≤ 0.004, cost:"),
+        "{table}"
+    );
     assert!(!table.contains("NaN"));
     for f in [
         "table.md",
