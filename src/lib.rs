@@ -1,6 +1,5 @@
 #![doc = include_str!("../README.md")]
 
-pub mod checkpoint;
 pub mod control;
 pub mod data;
 pub mod device;

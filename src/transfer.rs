@@ -42,3 +42,21 @@ pub(crate) fn from_host(values: &[f64], shape: impl Into<Shape>, like: &Tensor) 
         }
     })
 }
+
+/// The first non-finite entry of a float tensor, as its flat index.
+pub(crate) fn first_non_finite(t: &Tensor) -> Result<Option<usize>> {
+    Ok(match t.dtype() {
+        DType::F64 => t
+            .flatten_all()?
+            .to_vec1::<f64>()?
+            .iter()
+            .position(|v| !v.is_finite()),
+        DType::F32 | DType::F16 | DType::BF16 => t
+            .flatten_all()?
+            .to_dtype(DType::F32)?
+            .to_vec1::<f32>()?
+            .iter()
+            .position(|v| !v.is_finite()),
+        _ => None,
+    })
+}

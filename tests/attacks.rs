@@ -204,8 +204,8 @@ fn attack_2_a_twelve_million_row_sampler_checkpoints_and_resumes() {
     let mut solver = PrimalDualConfig::default().build().unwrap();
     solver.init(&problem).unwrap();
     let path = dir.join("big.st");
-    let fp = suffice::checkpoint::Fingerprint::new().with("data", "12M rows");
-    suffice::checkpoint::save(&path, &varmap, &solver, problem.sampler(), &fp).unwrap();
+    let fp = suffice::solver::checkpoint::Fingerprint::new().with("data", "12M rows");
+    suffice::solver::checkpoint::save(&path, &varmap, &solver, problem.sampler(), &fp).unwrap();
     let fresh = candle_core::Var::from_tensor(
         &Tensor::ones(2, candle_core::DType::F32, &Device::Cpu).unwrap(),
     )
@@ -218,7 +218,7 @@ fn attack_2_a_twelve_million_row_sampler_checkpoints_and_resumes() {
         .insert("w".into(), fresh.clone());
     let mut back = Big(fresh, Sampler::new(1, 1, 0).unwrap());
     let mut solver2 = PrimalDualConfig::default().build().unwrap();
-    suffice::checkpoint::resume(&path, &varmap2, &mut solver2, &mut back, &fp).unwrap();
+    suffice::solver::checkpoint::resume(&path, &varmap2, &mut solver2, &mut back, &fp).unwrap();
     assert!(back.1 == sampler, "the sampler came back different");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -346,10 +346,10 @@ fn attack_3_a_shape_mismatch_names_the_variable() {
     Mlp::seeded(&cfg(32), &vm, "net", 1, &Device::Cpu).unwrap();
     let path = out.join("lib.st");
     let solver = PrimalDualConfig::default().build().unwrap();
-    suffice::checkpoint::save(&path, &vm, &solver, None, &Default::default()).unwrap();
+    suffice::solver::checkpoint::save(&path, &vm, &solver, None, &Default::default()).unwrap();
     let vm2 = candle_nn::VarMap::new();
     Mlp::seeded(&cfg(64), &vm2, "net", 1, &Device::Cpu).unwrap();
-    let err = suffice::checkpoint::load_weights(&path, &vm2, &Default::default())
+    let err = suffice::solver::checkpoint::load_weights(&path, &vm2, &Default::default())
         .unwrap_err()
         .to_string();
     assert!(

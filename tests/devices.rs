@@ -187,7 +187,7 @@ fn a_resume_puts_every_state_tensor_on_the_models_device_and_dtype() {
         .run()
         .unwrap();
     let (varmap2, mut learning2, mut solver2) = setup(6);
-    suffice::checkpoint::resume(
+    suffice::solver::checkpoint::resume(
         &path,
         &varmap2,
         &mut solver2,
@@ -197,13 +197,14 @@ fn a_resume_puts_every_state_tensor_on_the_models_device_and_dtype() {
     .unwrap();
     let opt = solver2.optimizer().unwrap();
     assert_eq!(opt.steps(), 7);
-    assert_eq!(opt.moments().len(), opt.vars().len());
+    let moments = solver2.state().moments;
+    assert_eq!(moments.len(), opt.vars().len());
     let on_model = |t: &Tensor, like: &Tensor| {
         t.device().same_device(like.device())
             && t.dtype() == like.dtype()
             && t.dims() == like.dims()
     };
-    for (v, (m, s)) in opt.vars().iter().zip(opt.moments()) {
+    for (v, (m, s)) in opt.vars().iter().zip(&moments) {
         assert!(on_model(m, v.as_tensor()) && on_model(s, v.as_tensor()));
         assert_eq!(v.dtype(), DType::F32);
         // Copies, not views of the loaded file: Adam updates them in place.

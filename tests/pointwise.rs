@@ -111,7 +111,7 @@ fn pointwise_multipliers_stay_non_negative_and_survive_a_checkpoint() {
     assert!(report.pointwise[0].in_region > 0);
     let dir = std::env::temp_dir().join(format!("suffice-pw-{}", std::process::id()));
     let path = dir.join("ck.st");
-    suffice::checkpoint::save(&path, &vm, &pd, l.sampler(), &Default::default()).unwrap();
+    suffice::solver::checkpoint::save(&path, &vm, &pd, l.sampler(), &Default::default()).unwrap();
     let vm2 = candle_nn::VarMap::new();
     let net2 = Mlp::seeded(&cfg, &vm2, "", 9, &Device::Cpu).unwrap();
     let mut l2 =
@@ -122,7 +122,8 @@ fn pointwise_multipliers_stay_non_negative_and_survive_a_checkpoint() {
     }
     .build()
     .unwrap();
-    suffice::checkpoint::resume(&path, &vm2, &mut pd2, &mut l2, &Default::default()).unwrap();
+    suffice::solver::checkpoint::resume(&path, &vm2, &mut pd2, &mut l2, &Default::default())
+        .unwrap();
     assert_eq!(pd2.pointwise_multipliers(), pd.pointwise_multipliers());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -76,7 +76,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         .observe(&mut hist_a)
         .run()
         .unwrap();
-    suffice::checkpoint::save(
+    suffice::solver::checkpoint::save(
         &dir.join("a.st"),
         &a.varmap,
         &a.solver,
@@ -95,7 +95,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         .run()
         .unwrap();
     let mut c = setup(problem(), data());
-    suffice::checkpoint::resume(
+    suffice::solver::checkpoint::resume(
         &dir.join("mid.st"),
         &c.varmap,
         &mut c.solver,
@@ -109,7 +109,7 @@ fn resume_equals_uninterrupted_bit_for_bit() {
         .observe(&mut hist_b)
         .run()
         .unwrap();
-    suffice::checkpoint::save(
+    suffice::solver::checkpoint::save(
         &dir.join("c.st"),
         &c.varmap,
         &c.solver,
@@ -217,7 +217,7 @@ fn non_finite_training_stops_with_its_step_and_keeps_the_last_checkpoint() {
         data(),
     );
     let mut solver = PrimalDualConfig::default().build().unwrap();
-    suffice::checkpoint::resume(
+    suffice::solver::checkpoint::resume(
         &dir.join("ck.st"),
         &fresh.varmap,
         &mut solver,

@@ -102,8 +102,8 @@ fn nu_pi_two_steps() {
     // ξ_2 = 0.3 · 1.4 + 0.7 · 1.75 = 1.645; λ_2 = 1.04 + 0.2 (1.75 + 0.5 · 0.245) = 1.4145.
     assert!(close(qp.x()[0], 1.496), "{:?}", qp.x());
     assert!(close(pd.lambda()[0], 1.4145), "{:?}", pd.lambda());
-    assert_eq!(pd.rule_states()[0].len(), 1);
-    assert!(close(pd.rule_states()[0][0], 1.645));
+    assert_eq!(pd.state().rule[0].len(), 1);
+    assert!(close(pd.state().rule[0][0], 1.645));
     // Alternating: the dual step sees g(x_1) = 1.75: ξ_1 = 1.225, λ_1 = 0.5 + 0.2 (1.75 + 0.6125).
     let (_, pd, _) = run(dual, UpdateOrder::Alternating, 1);
     assert!(close(pd.lambda()[0], 0.9725), "{:?}", pd.lambda());

@@ -10,7 +10,8 @@ use candle_core::{DType, Device, Tensor, Var};
 use common::Qp;
 use std::collections::BTreeMap;
 use suffice::prelude::*;
-use suffice::solver::{Feasibility, Sense, UpdateOrder};
+use suffice::problem::Sense;
+use suffice::solver::{Feasibility, UpdateOrder};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-12
@@ -525,7 +526,8 @@ fn an_equality_multiplier_below_zero_survives_a_checkpoint() {
     );
     let (mut l2, varmap2) = build(2);
     let mut pd2 = PrimalDualConfig::default().build().unwrap();
-    suffice::checkpoint::resume(&path, &varmap2, &mut pd2, &mut l2, &Default::default()).unwrap();
+    suffice::solver::checkpoint::resume(&path, &varmap2, &mut pd2, &mut l2, &Default::default())
+        .unwrap();
     assert_eq!(pd2.lambda(), pd.lambda());
     let _ = std::fs::remove_file(&path);
 }

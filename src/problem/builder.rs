@@ -1,12 +1,12 @@
 //! [`ProblemBuilder`]: objective, constraints (`≤`, `=`, rates) and pointwise constraints,
 //! validated together.
 
+use super::Sense;
 use super::rate::{Exceeds, HingeAbove};
 use super::{ConstrainedProblem, Constraint, Estimator, Pointwise, Term};
 use crate::error::{Error, Result};
 use crate::function::SampleFn;
 use crate::region::Region;
-use crate::solver::Sense;
 use std::sync::Arc;
 
 /// Builder for [`ConstrainedProblem`]; [`ProblemBuilder::build`] validates it.

@@ -5,8 +5,8 @@
 //! free), whatever the rule did. A rule may also change the term it adds to the primal
 //! loss ([`DualRule::penalty`]).
 
-use super::feasibility::Sense;
 use crate::error::{Error, Result};
+use crate::problem::Sense;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 

@@ -1,11 +1,12 @@
 //! Running a solver on a problem: step limits, convergence, observers, the report.
 
-use super::feasibility::{Feasibility, Sense};
+use super::feasibility::Feasibility;
 use super::observer::{Observer, RunInfo};
 use super::primal_dual::PrimalDual;
 use super::problem::StochasticProblem;
 use super::report::{Report, StopReason};
 use crate::error::{Error, Result};
+use crate::problem::Sense;
 
 /// The convergence rule: compare the mean objective over consecutive windows of steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -55,7 +56,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     max_epochs: Option<u64>,
     convergence: Option<Convergence>,
     checkpoint: Option<(u64, std::path::PathBuf, &'a candle_nn::VarMap)>,
-    fingerprint: crate::checkpoint::Fingerprint,
+    fingerprint: super::checkpoint::Fingerprint,
     feasibility: Feasibility,
     gap_steps: u64,
 }
@@ -100,8 +101,8 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         self
     }
 
-    /// What the checkpoints belong to (see [`crate::checkpoint::Fingerprint`]).
-    pub fn fingerprint(mut self, fingerprint: crate::checkpoint::Fingerprint) -> Self {
+    /// What the checkpoints belong to (see [`super::checkpoint::Fingerprint`]).
+    pub fn fingerprint(mut self, fingerprint: super::checkpoint::Fingerprint) -> Self {
         self.fingerprint = fingerprint;
         self
     }
@@ -167,7 +168,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     /// Writes the checkpoint, if the run keeps one.
     fn save(&self) -> Result<()> {
         match &self.checkpoint {
-            Some((_, path, varmap)) => crate::checkpoint::save(
+            Some((_, path, varmap)) => super::checkpoint::save(
                 path,
                 varmap,
                 self.solver,
@@ -251,7 +252,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let step = self.solver.steps();
         let params = self.problem.params();
         for (i, p) in params.iter().enumerate() {
-            if let Some(k) = crate::checkpoint::first_non_finite(p.as_tensor())? {
+            if let Some(k) = crate::transfer::first_non_finite(p.as_tensor())? {
                 return Err(Error::NonFinite {
                     step,
                     quantity: format!(

@@ -1,32 +1,34 @@
 //! The stochastic primal–dual solver (Algorithm 1) and everything around it.
 //!
-//! - [`problem`]: the [`StochasticProblem`] capability trait and [`ModelLearning`].
-//! - [`primal_dual`]: the solver and its step.
-//! - [`dual`]: dual update rules (gradient ascent, augmented Lagrangian, nuPI, resilient).
-//! - [`feasibility`]: constraint senses (`≤`, `=`) and the tolerance of "met".
-//! - [`optim`]: primal optimisers (Adam, SGD).
-//! - [`executor`]: the [`Trainer`] that runs a solver with observers and stopping rules.
-//! - [`observer`], [`report`]: what a run tells you.
+//! Every type has one path, `suffice::solver::X`; the files hold one concept each:
+//! `problem.rs` (the [`StochasticProblem`] capability trait and [`ModelLearning`]),
+//! `primal_dual.rs` (the solver and its settings), `step.rs` (one step), `state.rs`
+//! ([`SolverState`]), `dual.rs` (dual rules), `feasibility.rs` (the tolerance of "met"),
+//! `optim.rs` (Adam, SGD), `executor.rs` (the [`Trainer`]), `observer.rs`, `report.rs`
+//! (what a run tells you) and [`checkpoint`] (the state on disk).
 
 mod adam;
-pub mod dual;
-pub mod executor;
-pub mod feasibility;
+pub mod checkpoint;
+mod dual;
+mod executor;
+mod feasibility;
 mod gap;
-pub mod observer;
-pub mod optim;
-pub mod primal_dual;
-pub mod problem;
-pub mod report;
+mod observer;
+mod optim;
+mod primal_dual;
+mod problem;
+mod report;
+mod state;
 mod step;
 
 pub use dual::{
     AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelaxationCost, Resilient,
 };
 pub use executor::Trainer;
-pub use feasibility::{Feasibility, Sense};
+pub use feasibility::{Feasibility, sig};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
 pub use problem::{ModelLearning, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
+pub use state::SolverState;

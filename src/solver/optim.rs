@@ -175,13 +175,14 @@ impl PrimalOptimizer {
         &self.config
     }
 
-    /// Adam's `(m, v)` per variable (empty for SGD), for checkpoints.
-    pub fn moments(&self) -> &[(Tensor, Tensor)] {
+    /// Adam's `(m, v)` per variable (empty for SGD): part of [`super::SolverState`].
+    pub(crate) fn moments(&self) -> &[(Tensor, Tensor)] {
         &self.moments
     }
 
-    /// Restores moments and step count saved from an optimiser of the same shape.
-    pub fn restore(&mut self, moments: Vec<(Tensor, Tensor)>, t: u64) -> Result<()> {
+    /// Checks that `moments` could be this optimiser's: one pair per variable of its
+    /// shape (none for SGD), all finite.
+    pub(crate) fn check_moments(&self, moments: &[(Tensor, Tensor)]) -> Result<()> {
         if moments.len() != self.moments.len() {
             return Err(Error::invalid(
                 "optimizer",
@@ -192,10 +193,30 @@ impl PrimalOptimizer {
                 ),
             ));
         }
-        // Copies: the moments are updated in place from now on.
+        for (k, (var, (m, v))) in self.vars.iter().zip(moments).enumerate() {
+            for (part, t) in [("m", m), ("v", v)] {
+                if t.dims() != var.dims() || crate::transfer::first_non_finite(t)?.is_some() {
+                    return Err(Error::invalid(
+                        format!("optimizer.{part}[{k}]"),
+                        format!("is not {:?} finite values", var.dims()),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Restores moments and step count saved from an optimiser of the same shape.
+    pub(crate) fn restore(&mut self, moments: Vec<(Tensor, Tensor)>, t: u64) -> Result<()> {
+        self.check_moments(&moments)?;
+        // Copies on the variables' device and dtype: the moments are updated in place.
+        let like = |x: Tensor, var: &Var| -> Result<Tensor> {
+            Ok(x.to_dtype(var.dtype())?.to_device(var.device())?.copy()?)
+        };
         self.moments = moments
             .into_iter()
-            .map(|(m, v)| Ok((m.copy()?, v.copy()?)))
+            .zip(&self.vars)
+            .map(|((m, v), var)| Ok((like(m, var)?, like(v, var)?)))
             .collect::<Result<_>>()?;
         self.t = t;
         Ok(())

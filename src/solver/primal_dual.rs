@@ -7,10 +7,10 @@
 //! The step itself is in `step.rs`.
 
 use super::dual::{DualConfig, DualRule};
-use super::feasibility::Sense;
 use super::optim::{PrimalConfig, PrimalOptimizer};
 use super::problem::StochasticProblem;
 use crate::error::{Error, Result};
+use crate::problem::Sense;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -301,18 +301,6 @@ impl PrimalDual {
         &self.mu
     }
 
-    /// Sets them (to resume); the sizes must match the problem's.
-    pub fn set_pointwise_multipliers(&mut self, mu: Vec<Vec<f64>>) -> Result<()> {
-        if mu.iter().flatten().any(|m| !(m.is_finite() && *m >= 0.0)) {
-            return Err(Error::invalid(
-                "pointwise multipliers",
-                "must be finite and ≥ 0",
-            ));
-        }
-        self.mu = mu;
-        Ok(())
-    }
-
     /// Steps taken so far.
     pub fn steps(&self) -> u64 {
         self.step
@@ -325,34 +313,6 @@ impl PrimalDual {
             .iter()
             .map(|g| (g.rule.name(), g.indices.clone()))
             .collect()
-    }
-
-    /// Each group's rule state (for checkpoints).
-    pub fn rule_states(&self) -> Vec<Vec<f64>> {
-        self.groups.iter().map(|g| g.rule.state()).collect()
-    }
-
-    /// Restores what [`PrimalDual::rule_states`] returned: one state per group, each empty
-    /// or one finite value per constraint of the group.
-    pub fn set_rule_states(&mut self, states: &[Vec<f64>]) -> Result<()> {
-        if states.len() != self.groups.len() {
-            return Err(Error::invalid(
-                "rule",
-                format!("{} states for {} groups", states.len(), self.groups.len()),
-            ));
-        }
-        for (g, s) in self.groups.iter().zip(states) {
-            if !(s.is_empty() || s.len() == g.indices.len()) {
-                return Err(Error::invalid(
-                    "rule",
-                    format!("{} values for {} constraints", s.len(), g.indices.len()),
-                ));
-            }
-        }
-        for (g, s) in self.groups.iter_mut().zip(states) {
-            g.rule.set_state(s)?;
-        }
-        Ok(())
     }
 
     /// By how much each constraint's tolerance was relaxed, where its rule relaxes.
@@ -373,15 +333,5 @@ impl PrimalDual {
     /// The primal optimiser, once initialised.
     pub fn optimizer(&self) -> Option<&PrimalOptimizer> {
         self.optimizer.as_ref()
-    }
-
-    /// Mutable access to the primal optimiser (to restore its state).
-    pub fn optimizer_mut(&mut self) -> Option<&mut PrimalOptimizer> {
-        self.optimizer.as_mut()
-    }
-
-    /// Sets the step counter (to resume).
-    pub fn set_steps(&mut self, step: u64) {
-        self.step = step;
     }
 }

@@ -20,8 +20,8 @@ pub trait StochasticProblem {
     fn tolerances(&self) -> Vec<f64>;
 
     /// Their senses: `≤ ε` (the default, for every constraint) or `= ε`.
-    fn senses(&self) -> Vec<super::Sense> {
-        vec![super::Sense::AtMost; self.tolerances().len()]
+    fn senses(&self) -> Vec<crate::problem::Sense> {
+        vec![crate::problem::Sense::AtMost; self.tolerances().len()]
     }
 
     /// The primal variables `θ`.
@@ -185,7 +185,7 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
             .collect()
     }
 
-    fn senses(&self) -> Vec<super::Sense> {
+    fn senses(&self) -> Vec<crate::problem::Sense> {
         self.problem.constraints().iter().map(|c| c.sense).collect()
     }
 

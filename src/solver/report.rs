@@ -1,6 +1,7 @@
 //! The final report of a run.
 
-use super::feasibility::{Feasibility, Sense, sig};
+use super::feasibility::{Feasibility, sig};
+use crate::problem::Sense;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 

@@ -201,10 +201,12 @@ impl PrimalDual {
                     .map(|v| Ok(v.as_tensor().copy()?))
                     .collect::<Result<Vec<_>>>()?;
                 self.primal_step(&loss)?;
-                let state = self.rule_states();
+                let rules: Vec<Vec<f64>> = self.groups.iter().map(|g| g.rule.state()).collect();
                 let mut trial = self.lambda.clone();
                 self.dual_step(&mut trial, &slack_at(&est));
-                self.set_rule_states(&state)?;
+                for (g, r) in self.groups.iter_mut().zip(&rules) {
+                    g.rule.set_state(r)?;
+                }
                 // ... then the real step from (θ_t, λ_t) with the gradients at (θ', λ').
                 let eval2 = problem.evaluate()?;
                 let est2 = self.estimates(&eval2, m, &self.names, step)?;

@@ -5,9 +5,9 @@
 
 use super::Experiment;
 use super::schema::DataSpec;
-use crate::checkpoint::Fingerprint;
 use crate::data::{Block, Columns, Dataset};
 use crate::error::{Error, Result};
+use crate::solver::checkpoint::Fingerprint;
 use candle_core::Device;
 use std::path::{Component, Path, PathBuf};
 

@@ -6,7 +6,8 @@
 use crate::data::Block;
 use crate::model::Activation;
 use crate::problem::Estimator;
-use crate::solver::{DualConfig, Feasibility, PrimalConfig, Sense, UpdateOrder};
+use crate::problem::Sense;
+use crate::solver::{DualConfig, Feasibility, PrimalConfig, UpdateOrder};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 

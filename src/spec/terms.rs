@@ -125,7 +125,7 @@ pub(super) fn constraints_of(
                 format!("`{}` names two constraints", c.name),
             ));
         }
-        let equal = c.sense == crate::solver::Sense::Equal;
+        let equal = c.sense == crate::problem::Sense::Equal;
         if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || equal)) {
             return Err(bad(
                 format!("{at}.epsilon"),
@@ -142,7 +142,7 @@ pub(super) fn constraints_of(
                 c.sense,
             ),
             Some(rate) => {
-                if c.sense != crate::solver::Sense::AtMost {
+                if c.sense != crate::problem::Sense::AtMost {
                     return Err(bad(format!("{at}.sense"), "a rate constraint is `≤` only"));
                 }
                 if !(rate.threshold.is_finite()) {

@@ -12,7 +12,7 @@ pub struct Qp {
     pub c: Vec<f64>,
     pub a: Vec<Vec<f64>>,
     pub b: Vec<f64>,
-    pub senses: Vec<suffice::solver::Sense>,
+    pub senses: Vec<suffice::problem::Sense>,
     /// All constraints in one tensor ([`Evaluation::stacked`]) instead of one each.
     pub stacked: bool,
     c_t: Tensor,
@@ -53,7 +53,7 @@ impl Qp {
     /// The same problem with the rows `rows` as equalities.
     pub fn with_equalities(mut self, rows: &[usize]) -> Self {
         for &i in rows {
-            self.senses[i] = suffice::solver::Sense::Equal;
+            self.senses[i] = suffice::problem::Sense::Equal;
         }
         self
     }
@@ -79,7 +79,7 @@ impl StochasticProblem for Qp {
     fn tolerances(&self) -> Vec<f64> {
         self.b.clone()
     }
-    fn senses(&self) -> Vec<suffice::solver::Sense> {
+    fn senses(&self) -> Vec<suffice::problem::Sense> {
         self.senses.clone()
     }
     fn params(&self) -> Vec<Var> {

@@ -13,7 +13,7 @@ use std::process::ExitCode;
 use suffice::device::DeviceSpec;
 use suffice::prelude::*;
 use suffice::problem::Totals;
-use suffice::solver::feasibility::sig;
+use suffice::solver::sig;
 use suffice::solver::{CsvLog, RunInfo};
 use suffice::spec::{Experiment, Registry};
 
@@ -268,7 +268,7 @@ fn train(
     let checkpoint = folder.join("checkpoint.safetensors");
     let resumed = resume && checkpoint.exists();
     if resumed {
-        suffice::checkpoint::resume(
+        suffice::solver::checkpoint::resume(
             &checkpoint,
             &varmap,
             &mut solver,
@@ -360,7 +360,7 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
     };
     let varmap = VarMap::new();
     let model = exp.build_model(&data, &varmap, &dev)?;
-    suffice::checkpoint::load_weights(checkpoint, &varmap, &exp.model_fingerprint(&data)?)?;
+    suffice::solver::checkpoint::load_weights(checkpoint, &varmap, &exp.model_fingerprint(&data)?)?;
     let problem = exp.problem();
     let mut totals = Totals::default();
     for batch in data.chunks(8192, &dev) {

@@ -15,9 +15,10 @@
 //! and every solver field. A damaged or foreign file is an [`Error::Checkpoint`] that
 //! says what is wrong.
 
+use super::{PrimalDual, SolverState, StochasticProblem};
 use crate::data::{Sampler, SamplerState};
 use crate::error::{Error, Result};
-use crate::solver::{PrimalDual, StochasticProblem};
+use crate::transfer::first_non_finite;
 use candle_core::safetensors::Load;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
@@ -117,24 +118,6 @@ fn name_of<'a>(vars: &'a [(String, candle_core::Var)], var: &candle_core::Var) -
         })
 }
 
-/// The first non-finite entry of a float tensor, as its flat index.
-pub(crate) fn first_non_finite(t: &Tensor) -> Result<Option<usize>> {
-    Ok(match t.dtype() {
-        DType::F64 => t
-            .flatten_all()?
-            .to_vec1::<f64>()?
-            .iter()
-            .position(|v| !v.is_finite()),
-        DType::F32 | DType::F16 | DType::BF16 => t
-            .flatten_all()?
-            .to_dtype(DType::F32)?
-            .to_vec1::<f32>()?
-            .iter()
-            .position(|v| !v.is_finite()),
-        _ => None,
-    })
-}
-
 /// The checksum of a header text and tensors (sorted by name): names, dtypes, shapes and
 /// bytes all count.
 fn checksum<'a, V: View + 'a>(text: &str, tensors: impl Iterator<Item = (&'a str, V)>) -> u32 {
@@ -168,10 +151,9 @@ pub fn save(
         }
         tensors.insert(name.clone(), var.as_tensor().clone());
     }
-    let mut optimizer_steps = 0;
+    let state = solver.state();
     if let Some(opt) = solver.optimizer() {
-        optimizer_steps = opt.steps();
-        for (var, (m, v)) in opt.vars().iter().zip(opt.moments()) {
+        for (var, (m, v)) in opt.vars().iter().zip(&state.moments) {
             let name = name_of(&vars, var)?;
             tensors.insert(format!("__adam.m.{name}"), m.clone());
             tensors.insert(format!("__adam.v.{name}"), v.clone());
@@ -188,8 +170,7 @@ pub fn save(
             Tensor::from_slice(order, order.len(), &Device::Cpu)?,
         );
     }
-    let pointwise = solver.pointwise_multipliers();
-    for (k, mu) in pointwise.iter().enumerate() {
+    for (k, mu) in state.pointwise.iter().enumerate() {
         tensors.insert(
             format!("__pointwise.{k}"),
             Tensor::from_slice(mu, mu.len(), &Device::Cpu)?,
@@ -198,12 +179,12 @@ pub fn save(
     let header = Header {
         format: FORMAT.into(),
         version: VERSION,
-        step: solver.steps(),
-        lambda: solver.lambda().to_vec(),
-        rule: solver.rule_states(),
-        optimizer_steps,
+        step: state.step,
+        lambda: state.lambda,
+        rule: state.rule,
+        optimizer_steps: state.optimizer_steps,
         sampler: sampler_state.map(|(s, _)| s),
-        pointwise: pointwise.len(),
+        pointwise: state.pointwise.len(),
         fingerprint: fingerprint.clone(),
     };
     let text = toml::to_string(&header).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
@@ -278,9 +259,13 @@ fn read(path: &Path, expected: &Fingerprint) -> Result<Loaded> {
     Ok(Loaded { header, tensors })
 }
 
-/// Sets every variable of `varmap` from the checkpoint, after checking that the file
-/// holds exactly these variables, with these shapes and finite values.
-fn set_weights(loaded: &Loaded, varmap: &VarMap, path: &Path) -> Result<()> {
+/// Every variable of `varmap` with its value from the checkpoint, after checking that the
+/// file holds exactly these variables, with these shapes and finite values.
+fn checked_weights(
+    loaded: &Loaded,
+    varmap: &VarMap,
+    path: &Path,
+) -> Result<Vec<(candle_core::Var, Tensor)>> {
     let bad = |reason: String| Error::Checkpoint {
         path: path.to_path_buf(),
         reason,
@@ -304,7 +289,10 @@ fn set_weights(loaded: &Loaded, varmap: &VarMap, path: &Path) -> Result<()> {
                 "variable `{name}` holds a non-finite value (entry {i})"
             )));
         }
-        checked.push((var, t.to_dtype(var.dtype())?.to_device(var.device())?));
+        checked.push((
+            var.clone(),
+            t.to_dtype(var.dtype())?.to_device(var.device())?,
+        ));
     }
     if let Some(extra) = loaded
         .tensors
@@ -315,6 +303,10 @@ fn set_weights(loaded: &Loaded, varmap: &VarMap, path: &Path) -> Result<()> {
             "it holds weights `{extra}` that this model lacks (another architecture?)"
         )));
     }
+    Ok(checked)
+}
+
+fn set_weights(checked: Vec<(candle_core::Var, Tensor)>) -> Result<()> {
     for (var, t) in checked {
         var.set(&t)?;
     }
@@ -324,7 +316,7 @@ fn set_weights(loaded: &Loaded, varmap: &VarMap, path: &Path) -> Result<()> {
 /// Reads only the model weights of a checkpoint into `varmap` (build the model first),
 /// checking the entries of `expected` against the checkpoint's fingerprint.
 pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Result<()> {
-    set_weights(&read(path, expected)?, varmap, path)
+    set_weights(checked_weights(&read(path, expected)?, varmap, path)?)
 }
 
 /// Reads a checkpoint: sets every variable of `varmap` (build the model first), restores
@@ -341,129 +333,92 @@ pub fn load(
         reason,
     };
     let loaded = read(path, expected)?;
-    let h = &loaded.header;
-    let Some(opt) = solver.optimizer() else {
+    if solver.optimizer().is_none() {
         return Err(Error::invalid(
             "solver",
             "initialise the solver on its problem before loading a checkpoint",
         ));
+    }
+    let state = stored_state(&loaded, varmap, solver).map_err(|e| match e {
+        Error::InvalidParameter { name, reason } => bad(format!("`{name}` {reason}")),
+        other => other,
+    })?;
+    let sampler = stored_sampler(&loaded).map_err(|e| match e {
+        Error::Checkpoint { .. } => e,
+        other => bad(other.to_string()),
+    })?;
+    let weights = checked_weights(&loaded, varmap, path)?;
+    // Everything checked: now change the solver and the model.
+    solver.restore(state).map_err(|e| match e {
+        Error::InvalidParameter { name, reason } => bad(format!("`{name}` {reason}")),
+        other => other,
+    })?;
+    set_weights(weights)?;
+    Ok(sampler)
+}
+
+/// The solver state the checkpoint holds, its moments matched to the optimiser's
+/// variables by name (checked by [`PrimalDual::restore`]).
+fn stored_state(loaded: &Loaded, varmap: &VarMap, solver: &PrimalDual) -> Result<SolverState> {
+    let h = &loaded.header;
+    let tensor = |k: &str| {
+        loaded
+            .tensors
+            .get(k)
+            .ok_or_else(|| Error::invalid(k, "is missing"))
     };
-    let m = solver.lambda().len();
-    if h.lambda.len() != m {
-        return Err(bad(format!(
-            "{} multipliers for a problem with {m} constraints",
-            h.lambda.len()
-        )));
-    }
-    let senses = solver.senses();
-    if let Some((i, l)) = h
-        .lambda
-        .iter()
-        .enumerate()
-        .find(|(i, l)| !senses.get(*i).copied().unwrap_or_default().admits(**l))
+    let mut moments = Vec::new();
+    if let Some(opt) = solver.optimizer()
+        && !opt.moments().is_empty()
     {
-        return Err(bad(format!(
-            "lambda[{i}] = {l} is not a multiplier of a `{:?}` constraint",
-            senses.get(i).copied().unwrap_or_default()
-        )));
-    }
-    let groups = solver.rules();
-    let fits = h.rule.len() == groups.len()
-        && h.rule.iter().zip(&groups).all(|(s, (_, idx))| {
-            (s.is_empty() || s.len() == idx.len()) && s.iter().all(|v| v.is_finite())
-        });
-    if !fits {
-        return Err(bad(format!(
-            "the dual rule's state {:?} is not one set of finite values per rule ({} rules for {m} constraints)",
-            h.rule,
-            groups.len()
-        )));
-    }
-    // Extragradient takes two optimiser steps per solver step.
-    if h.optimizer_steps > h.step.saturating_mul(2) {
-        return Err(bad(format!(
-            "{} optimiser steps in {} solver steps",
-            h.optimizer_steps, h.step
-        )));
-    }
-    let mut moments = Vec::with_capacity(opt.vars().len());
-    if !opt.moments().is_empty() {
         let vars = variables(varmap)?;
         for var in opt.vars() {
             let name = name_of(&vars, var)?;
-            let get = |k: String| -> Result<Tensor> {
-                let t = loaded
-                    .tensors
-                    .get(&k)
-                    .ok_or_else(|| bad(format!("no optimiser state `{k}`")))?;
-                if t.dims() != var.dims() || first_non_finite(t)?.is_some() {
-                    return Err(bad(format!(
-                        "optimiser state `{k}` is not {:?} finite values",
-                        var.dims()
-                    )));
-                }
-                Ok(t.to_dtype(var.dtype())?.to_device(var.device())?)
-            };
-            moments.push((
-                get(format!("__adam.m.{name}"))?,
-                get(format!("__adam.v.{name}"))?,
-            ));
+            let m = tensor(&format!("__adam.m.{name}"))?.clone();
+            let v = tensor(&format!("__adam.v.{name}"))?.clone();
+            moments.push((m, v));
         }
     }
-    let sizes: Vec<usize> = solver
-        .pointwise_multipliers()
-        .iter()
-        .map(Vec::len)
-        .collect();
-    if h.pointwise != sizes.len() {
-        return Err(bad(format!(
-            "{} pointwise constraints for a problem with {}",
-            h.pointwise,
-            sizes.len()
-        )));
+    if h.pointwise != solver.pointwise_multipliers().len() {
+        return Err(Error::invalid(
+            "pointwise",
+            format!(
+                "{} pointwise constraints for a problem with {}",
+                h.pointwise,
+                solver.pointwise_multipliers().len()
+            ),
+        ));
     }
-    let mut mu = Vec::with_capacity(sizes.len());
-    for (k, &n) in sizes.iter().enumerate() {
-        let name = format!("__pointwise.{k}");
-        let values = loaded
-            .tensors
-            .get(&name)
-            .ok_or_else(|| bad(format!("no tensor `{name}`")))?
-            .to_dtype(DType::F64)?
-            .flatten_all()?
-            .to_vec1::<f64>()?;
-        if values.len() != n || values.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(bad(format!("`{name}` is not {n} finite values ≥ 0")));
-        }
-        mu.push(values);
-    }
-    let sampler = match &h.sampler {
-        None => None,
-        Some(state) => {
-            let order = loaded
-                .tensors
-                .get(ORDER)
-                .ok_or_else(|| bad(format!("no tensor `{ORDER}`")))?
-                .to_dtype(DType::I64)?
-                .to_vec1::<i64>()?
-                .into_iter()
-                .map(|i| usize::try_from(i).unwrap_or(usize::MAX))
-                .collect();
-            Some(Sampler::from_parts(state.clone(), order).map_err(|e| bad(e.to_string()))?)
-        }
+    let pointwise = (0..h.pointwise)
+        .map(|k| {
+            let t = tensor(&format!("__pointwise.{k}"))?;
+            Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(SolverState {
+        step: h.step,
+        lambda: h.lambda.clone(),
+        rule: h.rule.clone(),
+        pointwise,
+        optimizer_steps: h.optimizer_steps,
+        moments,
+    })
+}
+
+fn stored_sampler(loaded: &Loaded) -> Result<Option<Sampler>> {
+    let Some(state) = &loaded.header.sampler else {
+        return Ok(None);
     };
-    // Everything checked: now change the model and the solver.
-    set_weights(&loaded, varmap, path)?;
-    if let Some(opt) = solver.optimizer_mut()
-        && !moments.is_empty()
-    {
-        opt.restore(moments, h.optimizer_steps)?;
-    }
-    solver.set_lambda(h.lambda.clone())?;
-    solver.set_pointwise_multipliers(mu)?;
-    solver.set_rule_states(&h.rule)?;
-    solver.set_steps(h.step);
-    Ok(sampler)
+    let order = loaded
+        .tensors
+        .get(ORDER)
+        .ok_or_else(|| Error::invalid(ORDER, "is missing"))?
+        .to_dtype(DType::I64)?
+        .to_vec1::<i64>()?
+        .into_iter()
+        .map(|i| usize::try_from(i).unwrap_or(usize::MAX))
+        .collect();
+    Ok(Some(Sampler::from_parts(state.clone(), order)?))
 }
 
 /// Resumes a run: initialises `solver` on `problem`, loads the checkpoint into `varmap`
