@@ -333,3 +333,11 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn an_empty_solver_section_has_the_solvers_own_defaults() {
+    let s: suffice::spec::schema::SolverSpec =
+        toml::from_str("primal = { kind = \"adam\", lr = 1e-3 }\nbatch_size = 8\nsteps = 1\n")
+            .unwrap();
+    assert_eq!(s.config(&[]), PrimalDualConfig::default());
+}

@@ -86,16 +86,8 @@ impl ActionSolver {
                     }
                 }
                 ActionStep::Adam { lr } => {
-                    let (b1, b2) = (0.9f64, 0.999f64);
-                    let t = (it + 1) as i32;
-                    let rate = lr * (1.0 - 0.9 * it as f64 / c.iterations as f64);
-                    for k in 0..d {
-                        m1[k] = b1 * m1[k] + (1.0 - b1) * grad[k];
-                        m2[k] = b2 * m2[k] + (1.0 - b2) * grad[k] * grad[k];
-                        let m_hat = m1[k] / (1.0 - b1.powi(t));
-                        let v_hat = m2[k] / (1.0 - b2.powi(t));
-                        next[k] -= rate * m_hat / (v_hat.sqrt() + 1e-8);
-                    }
+                    let state = (m1.as_mut_slice(), m2.as_mut_slice());
+                    super::adam::step_host(state, &grad, &mut next, (lr, it, c.iterations));
                 }
             }
             for (l, gk) in lam.iter_mut().zip(&g) {

@@ -6,6 +6,7 @@
 //! iterations: a gradient (or Adam) step on `a` through autograd, projected onto the
 //! action bounds, and projected ascent on one multiplier per constraint and row.
 
+mod adam;
 mod horizon;
 mod horizon_host;
 mod host;
@@ -191,23 +192,7 @@ impl ActionSolver {
             })?;
             let step = match self.config.step {
                 ActionStep::Gradient { lr } => (grad * lr)?,
-                ActionStep::Adam { lr } => {
-                    let (b1, b2) = (0.9, 0.999);
-                    let (m1, m2) = match moments.take() {
-                        None => ((grad * (1.0 - b1))?, (grad.sqr()? * (1.0 - b2))?),
-                        Some((m1, m2)) => (
-                            ((m1 * b1)? + (grad * (1.0 - b1))?)?,
-                            ((m2 * b2)? + (grad.sqr()? * (1.0 - b2))?)?,
-                        ),
-                    };
-                    let t = (it + 1) as i32;
-                    let rate = lr * (1.0 - 0.9 * it as f64 / iters as f64);
-                    let m_hat = (&m1 / (1.0 - b1.powi(t)))?;
-                    let v_hat = (&m2 / (1.0 - b2.powi(t)))?;
-                    let s = (m_hat.div(&(v_hat.sqrt()? + 1e-8)?)? * rate)?;
-                    moments = Some((m1, m2));
-                    s
-                }
+                ActionStep::Adam { lr } => adam::step_tensor(&mut moments, grad, (lr, it, iters))?,
             };
             // Dual ascent on the slacks at the current action (Algorithm 2's order).
             lam = (lam + (g.detach() * self.config.dual_lr)?)?.relu()?;

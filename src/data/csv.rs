@@ -193,30 +193,93 @@ impl Dataset {
     }
 }
 
+/// Where rows come from, for errors that name the file, row and column.
+struct Origin<'a>(&'a str);
+
+impl Origin<'_> {
+    fn err(&self, row: usize, column: &str, reason: String) -> Error {
+        Error::Data {
+            origin: self.0.to_string(),
+            row,
+            column: column.to_string(),
+            reason,
+        }
+    }
+
+    fn from_csv(&self, e: ::csv::Error) -> Error {
+        let row = e.position().map_or(0, |p| p.line() as usize);
+        match e.into_kind() {
+            ::csv::ErrorKind::Io(io) => {
+                match io.get_ref().and_then(|r| r.downcast_ref::<Refused>()) {
+                    Some(r) => self.err(r.line, "<file>", r.reason.to_string()),
+                    None => Error::io(self.0, io),
+                }
+            }
+            kind => self.err(row, "<file>", format!("{kind:?}")),
+        }
+    }
+
+    /// The positions in `header` of each block's columns: each named exactly once.
+    fn picks(&self, header: &[String], columns: &Columns) -> Result<Vec<Vec<usize>>> {
+        let shown = || {
+            let mut names: Vec<String> =
+                header.iter().take(8).map(|h| crate::io::quote(h)).collect();
+            if header.len() > 8 {
+                names.push(format!("… {} more", header.len() - 8));
+            }
+            names.join(", ")
+        };
+        let mut picks: Vec<Vec<usize>> = Vec::new();
+        for (_, names) in columns.blocks() {
+            let mut idx = Vec::with_capacity(names.len());
+            for name in names {
+                let found: Vec<usize> = (0..header.len()).filter(|&j| header[j] == *name).collect();
+                match found.as_slice() {
+                    [j] => idx.push(*j),
+                    [] => {
+                        return Err(self.err(
+                            1,
+                            name,
+                            format!("no such column in the header ({})", shown()),
+                        ));
+                    }
+                    _ => {
+                        return Err(self.err(1, name, "the header names this column twice".into()));
+                    }
+                }
+            }
+            picks.push(idx);
+        }
+        Ok(picks)
+    }
+
+    /// A field as a finite `f32`.
+    fn number(&self, field: &[u8], row: usize, column: &str) -> Result<f32> {
+        let v: f32 = std::str::from_utf8(field)
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .ok_or_else(|| {
+                let text = String::from_utf8_lossy(field);
+                self.err(
+                    row,
+                    column,
+                    format!("`{}` is not a number", crate::io::quote(&text)),
+                )
+            })?;
+        if !v.is_finite() {
+            return Err(self.err(row, column, format!("value {v} is not finite")));
+        }
+        Ok(v)
+    }
+}
+
 fn read_csv<R: Read>(
     reader: R,
     columns: &Columns,
     origin: &str,
     limit: Option<usize>,
 ) -> Result<Dataset> {
-    let data_err = |row: usize, column: &str, reason: String| Error::Data {
-        origin: origin.to_string(),
-        row,
-        column: column.to_string(),
-        reason,
-    };
-    let from_csv = |e: ::csv::Error| {
-        let row = e.position().map_or(0, |p| p.line() as usize);
-        match e.into_kind() {
-            ::csv::ErrorKind::Io(io) => {
-                match io.get_ref().and_then(|r| r.downcast_ref::<Refused>()) {
-                    Some(r) => data_err(r.line, "<file>", r.reason.to_string()),
-                    None => Error::io(origin, io),
-                }
-            }
-            kind => data_err(row, "<file>", format!("{kind:?}")),
-        }
-    };
+    let at = Origin(origin);
     let guard = Guard {
         inner: reader,
         line: 1,
@@ -233,7 +296,7 @@ fn read_csv<R: Read>(
         .from_reader(guard);
     let header: Vec<String> = rdr
         .byte_headers()
-        .map_err(from_csv)?
+        .map_err(|e| at.from_csv(e))?
         .iter()
         .map(|f| {
             String::from_utf8_lossy(f)
@@ -242,44 +305,17 @@ fn read_csv<R: Read>(
         })
         .collect();
     if header.iter().all(String::is_empty) {
-        return Err(data_err(1, "<header>", "the file is empty".into()));
+        return Err(at.err(1, "<header>", "the file is empty".into()));
     }
-    let shown = || {
-        let mut names: Vec<String> = header.iter().take(8).map(|h| crate::io::quote(h)).collect();
-        if header.len() > 8 {
-            names.push(format!("… {} more", header.len() - 8));
-        }
-        names.join(", ")
-    };
-    let mut picks: Vec<Vec<usize>> = Vec::new();
-    for (_, names) in columns.blocks() {
-        let mut idx = Vec::with_capacity(names.len());
-        for name in names {
-            let found: Vec<usize> = (0..header.len()).filter(|&j| header[j] == *name).collect();
-            match found.as_slice() {
-                [j] => idx.push(*j),
-                [] => {
-                    return Err(data_err(
-                        1,
-                        name,
-                        format!("no such column in the header ({})", shown()),
-                    ));
-                }
-                _ => {
-                    return Err(data_err(
-                        1,
-                        name,
-                        "the header names this column twice".into(),
-                    ));
-                }
-            }
-        }
-        picks.push(idx);
-    }
+    let picks = at.picks(&header, columns)?;
     let mut values: Vec<Vec<f32>> = vec![Vec::new(); 3];
     let mut record = ::csv::ByteRecord::new();
     let mut rows = 0;
-    while limit.is_none_or(|l| rows < l) && rdr.read_byte_record(&mut record).map_err(from_csv)? {
+    while limit.is_none_or(|l| rows < l)
+        && rdr
+            .read_byte_record(&mut record)
+            .map_err(|e| at.from_csv(e))?
+    {
         // The line of the record's last byte: its start may lie before skipped blank lines.
         let end = rdr.position().byte().saturating_sub(1);
         let row = rdr.get_mut().line_at(end);
@@ -287,7 +323,7 @@ fn read_csv<R: Read>(
             continue;
         }
         if record.len() != header.len() {
-            return Err(data_err(
+            return Err(at.err(
                 row,
                 "<row>",
                 format!("expected {} fields, found {}", header.len(), record.len()),
@@ -295,26 +331,7 @@ fn read_csv<R: Read>(
         }
         for (k, idx) in picks.iter().enumerate() {
             for &j in idx {
-                let field = &record[j];
-                let v: f32 = std::str::from_utf8(field)
-                    .ok()
-                    .and_then(|t| t.parse().ok())
-                    .ok_or_else(|| {
-                        let text = String::from_utf8_lossy(field);
-                        data_err(
-                            row,
-                            &header[j],
-                            format!("`{}` is not a number", crate::io::quote(&text)),
-                        )
-                    })?;
-                if !v.is_finite() {
-                    return Err(data_err(
-                        row,
-                        &header[j],
-                        format!("value {v} is not finite"),
-                    ));
-                }
-                values[k].push(v);
+                values[k].push(at.number(&record[j], row, &header[j])?);
             }
         }
         rows += 1;

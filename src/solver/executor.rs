@@ -2,7 +2,7 @@
 
 use super::feasibility::Feasibility;
 use super::observer::{Observer, RunInfo};
-use super::primal_dual::PrimalDual;
+use super::primal_dual::{PrimalDual, StepRecord};
 use super::problem::StochasticProblem;
 use super::report::{Report, StopReason};
 use crate::error::{Error, Result};
@@ -203,30 +203,24 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         for o in self.observers.iter_mut() {
             o.start(&info)?;
         }
+        let judge = Judge {
+            eps: &tolerances,
+            senses: &senses,
+            feasibility: self.feasibility,
+        };
+        let halfway = self.solver.steps() + (max_steps.saturating_sub(self.solver.steps())) / 2;
+        let mut track = Track {
+            best: vec![f64::INFINITY; names.len()],
+            lambda_mid: self.solver.lambda().to_vec(),
+            samples: None,
+            halfway,
+        };
         let mut window = Window::default();
         let mut stop = StopReason::MaxSteps;
-        let mut best = vec![f64::INFINITY; names.len()];
-        let halfway = self.solver.steps() + (max_steps.saturating_sub(self.solver.steps())) / 2;
-        let mut lambda_mid = self.solver.lambda().to_vec();
         let started = std::time::Instant::now();
-        let mut samples: Option<u64> = None;
         while self.solver.steps() < max_steps {
             let record = self.solver.step(&mut *self.problem)?;
-            if let Some(n) = self.problem.batch_len() {
-                *samples.get_or_insert(0) += n as u64;
-            }
-            if record.step > halfway {
-                for ((b, v), (s, e)) in best
-                    .iter_mut()
-                    .zip(&record.constraints)
-                    .zip(senses.iter().zip(&tolerances))
-                {
-                    *b = b.min(s.violation(*v, *e));
-                }
-            }
-            if record.step == halfway {
-                lambda_mid = record.lambda.clone();
-            }
+            track.push(&record, self.problem.batch_len(), &judge);
             for o in self.observers.iter_mut() {
                 o.observe(&record)?;
             }
@@ -235,11 +229,6 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             {
                 self.save()?;
             }
-            let judge = Judge {
-                eps: &tolerances,
-                senses: &senses,
-                feasibility: self.feasibility,
-            };
             if let Some(c) = self.convergence
                 && window.push(&record.objective, &record.constraints, c, &judge)
             {
@@ -248,7 +237,35 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
         }
         let seconds = started.elapsed().as_secs_f64();
-        // A step's record is taken before its update: the last update is checked here.
+        let (objective, values) = self.final_values(&names)?;
+        self.save()?;
+        let mut report = Report::new(
+            self.solver.steps(),
+            stop,
+            objective,
+            &values,
+            &names,
+            &tolerances,
+            &senses,
+            self.solver.lambda(),
+            self.feasibility,
+        );
+        report.seconds = seconds;
+        report.samples_per_second = track
+            .samples
+            .filter(|_| seconds > 0.0)
+            .map(|n| n as f64 / seconds);
+        report.diagnose(&track.best, &track.lambda_mid);
+        self.complete(&mut report)?;
+        for o in self.observers.iter_mut() {
+            o.finish(&report)?;
+        }
+        Ok(report)
+    }
+
+    /// The objective and constraint values on all the data, after checking that the last
+    /// update left every parameter finite (a step's record is taken before its update).
+    fn final_values(&mut self, names: &[String]) -> Result<(f64, Vec<f64>)> {
         let step = self.solver.steps();
         let params = self.problem.params();
         for (i, p) in params.iter().enumerate() {
@@ -268,7 +285,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         for (v, what) in std::iter::once((objective, "objective".to_string())).chain(
             values
                 .iter()
-                .zip(&names)
+                .zip(names)
                 .map(|(v, n)| (*v, format!("constraint '{n}'"))),
         ) {
             if !v.is_finite() {
@@ -278,26 +295,15 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 });
             }
         }
-        self.save()?;
-        let mut report = Report::new(
-            self.solver.steps(),
-            stop,
-            objective,
-            &values,
-            &names,
-            &tolerances,
-            &senses,
-            self.solver.lambda(),
-            self.feasibility,
-        );
-        report.seconds = seconds;
-        report.samples_per_second = samples
-            .filter(|_| seconds > 0.0)
-            .map(|n| n as f64 / seconds);
+        Ok((objective, values))
+    }
+
+    /// The report's parts beyond the values: relaxations, the duality-gap estimate and
+    /// the pointwise constraints.
+    fn complete(&mut self, report: &mut Report) -> Result<()> {
         for (c, u) in report.constraints.iter_mut().zip(self.solver.relaxations()) {
             c.relaxation = u;
         }
-        report.diagnose(&best, &lambda_mid);
         if self.gap_steps > 0 {
             let feasible = report.feasible().then_some(report.objective);
             report.duality_gap = Some(super::gap::estimate(
@@ -325,10 +331,37 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 max_multiplier: mu.iter().copied().fold(0.0, f64::max),
             });
         }
-        for o in self.observers.iter_mut() {
-            o.finish(&report)?;
+        Ok(())
+    }
+}
+
+/// What the run keeps for the report as it goes: the smallest violation of each
+/// constraint in the second half, `λ` at the halfway step, the samples drawn.
+struct Track {
+    best: Vec<f64>,
+    lambda_mid: Vec<f64>,
+    samples: Option<u64>,
+    halfway: u64,
+}
+
+impl Track {
+    fn push(&mut self, record: &StepRecord, batch: Option<usize>, judge: &Judge) {
+        if let Some(n) = batch {
+            *self.samples.get_or_insert(0) += n as u64;
         }
-        Ok(report)
+        if record.step > self.halfway {
+            for ((b, v), (s, e)) in self
+                .best
+                .iter_mut()
+                .zip(&record.constraints)
+                .zip(judge.senses.iter().zip(judge.eps))
+            {
+                *b = b.min(s.violation(*v, *e));
+            }
+        }
+        if record.step == self.halfway {
+            self.lambda_mid = record.lambda.clone();
+        }
     }
 }
 

@@ -28,6 +28,7 @@ pub use executor::Trainer;
 pub use feasibility::{Feasibility, sig};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};
+pub(crate) use primal_dual::default_pointwise_lr;
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
 pub use problem::{ModelLearning, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};

@@ -56,7 +56,8 @@ pub struct PrimalDualConfig {
     pub per_constraint: BTreeMap<String, DualConfig>,
 }
 
-fn default_pointwise_lr() -> f64 {
+/// The default step of the per-sample multipliers (also the spec's).
+pub(crate) fn default_pointwise_lr() -> f64 {
     1.0
 }
 

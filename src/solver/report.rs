@@ -143,7 +143,7 @@ impl Report {
 
     /// Builds the report from whole-data estimates; "met" is judged by `feasibility`.
     #[allow(clippy::too_many_arguments)]
-    pub fn new(
+    pub(crate) fn new(
         steps: u64,
         stop: StopReason,
         objective: f64,

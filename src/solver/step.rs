@@ -194,31 +194,7 @@ impl PrimalDual {
                 slack_at(&self.estimates(&after, m, &self.names, step)?)
             }
             UpdateOrder::Extragradient => {
-                // Trial step of both players from (θ_t, λ_t)...
-                let params = problem.params();
-                let saved = params
-                    .iter()
-                    .map(|v| Ok(v.as_tensor().copy()?))
-                    .collect::<Result<Vec<_>>>()?;
-                self.primal_step(&loss)?;
-                let rules: Vec<Vec<f64>> = self.groups.iter().map(|g| g.rule.state()).collect();
-                let mut trial = self.lambda.clone();
-                self.dual_step(&mut trial, &slack_at(&est));
-                for (g, r) in self.groups.iter_mut().zip(&rules) {
-                    g.rule.set_state(r)?;
-                }
-                // ... then the real step from (θ_t, λ_t) with the gradients at (θ', λ').
-                let eval2 = problem.evaluate()?;
-                let est2 = self.estimates(&eval2, m, &self.names, step)?;
-                let loss2 = self.loss(&eval2, &est2, &eps, &trial)?;
-                let grads = loss2.backward()?;
-                for (v, t) in params.iter().zip(&saved) {
-                    v.set(t)?;
-                }
-                self.optimizer
-                    .as_mut()
-                    .ok_or_else(|| Error::invalid("solver", "not initialised"))?
-                    .step(&grads)?;
+                let est2 = self.extragradient(problem, &loss, &est, &eps, step)?;
                 slack_at(&est2)
             }
         };
@@ -251,6 +227,45 @@ impl PrimalDual {
             constraints: est.exact,
             lambda: self.lambda.clone(),
         })
+    }
+
+    /// Extragradient's two half steps on one batch: a trial step of both players from
+    /// `(θ_t, λ_t)` to `(θ', λ')`, then the real primal step from `θ_t` with the gradients
+    /// at `(θ', λ')`. Returns the estimates at `θ'` (the dual step's slacks).
+    fn extragradient<P: StochasticProblem + ?Sized>(
+        &mut self,
+        problem: &mut P,
+        loss: &Tensor,
+        est: &Estimates,
+        eps: &[f64],
+        step: u64,
+    ) -> Result<Estimates> {
+        let m = eps.len();
+        let params = problem.params();
+        let saved = params
+            .iter()
+            .map(|v| Ok(v.as_tensor().copy()?))
+            .collect::<Result<Vec<_>>>()?;
+        self.primal_step(loss)?;
+        let rules: Vec<Vec<f64>> = self.groups.iter().map(|g| g.rule.state()).collect();
+        let mut trial = self.lambda.clone();
+        let slacks: Vec<f64> = est.exact.iter().zip(eps).map(|(v, e)| v - e).collect();
+        self.dual_step(&mut trial, &slacks);
+        for (g, r) in self.groups.iter_mut().zip(&rules) {
+            g.rule.set_state(r)?;
+        }
+        let eval2 = problem.evaluate()?;
+        let est2 = self.estimates(&eval2, m, &self.names, step)?;
+        let loss2 = self.loss(&eval2, &est2, eps, &trial)?;
+        let grads = loss2.backward()?;
+        for (v, t) in params.iter().zip(&saved) {
+            v.set(t)?;
+        }
+        self.optimizer
+            .as_mut()
+            .ok_or_else(|| Error::invalid("solver", "not initialised"))?
+            .step(&grads)?;
+        Ok(est2)
     }
 
     fn check_names(&self, names: &[String], m: usize, eval: &Evaluation) -> Result<()> {

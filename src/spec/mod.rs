@@ -29,6 +29,7 @@
 //! # Ok::<(), suffice::Error>(())
 //! ```
 
+mod data;
 mod locate;
 mod preflight;
 mod registry;
@@ -83,14 +84,6 @@ fn lib(field: &str, e: Error) -> Bad {
     }
 }
 
-fn held_out(spec: &DataSpec) -> f64 {
-    match spec {
-        DataSpec::Csv { held_out, .. }
-        | DataSpec::Safetensors { held_out, .. }
-        | DataSpec::Generated { held_out, .. } => *held_out,
-    }
-}
-
 fn check(
     spec: &Spec,
     reg: &Registry,
@@ -113,7 +106,7 @@ fn check(
              line to write elsewhere",
         ));
     }
-    let h = held_out(&spec.data);
+    let h = data::held_out(&spec.data);
     if !(0.0..1.0).contains(&h) {
         return Err(bad(
             "data.held_out",
@@ -157,18 +150,7 @@ fn check(
     let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
 
     let s = &spec.solver;
-    let solver = PrimalDualConfig {
-        primal: s.primal.clone(),
-        dual: s.dual.clone(),
-        lambda0: s.lambda0,
-        order: s.order,
-        pointwise_lr: s.pointwise_lr,
-        per_constraint: p
-            .constraints
-            .iter()
-            .filter_map(|c| c.dual.clone().map(|d| (c.name.clone(), d)))
-            .collect(),
-    };
+    let solver = s.config(&p.constraints);
     s.feasibility
         .check()
         .map_err(|e| lib("solver.feasibility", e))?;
@@ -396,12 +378,6 @@ impl Experiment {
             field: field.to_string(),
             message,
         }
-    }
-
-    /// Loads the data and splits off the held-out part: `(train, held_out)`.
-    pub fn load_data(&self) -> Result<(Dataset, Dataset)> {
-        let data = self.read_data(false)?;
-        data.split(held_out(&self.spec.data), self.spec.solver.seed)
     }
 
     /// The MLP's shape for `data`.

@@ -1,18 +1,15 @@
-//! What can be known about a run before it starts: where its data are (and that a shared
-//! spec does not reach outside its folder for them), whether its columns and widths fit
-//! the data, whether model and data fit in memory, and the fingerprint its checkpoints
-//! carry.
+//! What can be known about a run before it starts: that a shared spec does not reach
+//! outside its folder, whether its columns and widths fit the data, whether model and
+//! data fit in memory, and the fingerprint its checkpoints carry.
 
 use super::Experiment;
+use super::data::{SAMPLE_ROWS, data_lines};
 use super::schema::DataSpec;
-use crate::data::{Block, Columns, Dataset};
+use crate::data::{Block, Dataset};
 use crate::error::{Error, Result};
 use crate::solver::checkpoint::Fingerprint;
 use candle_core::Device;
 use std::path::{Component, Path, PathBuf};
-
-/// Rows of the data a dry run evaluates the problem on.
-const SAMPLE_ROWS: usize = 64;
 
 /// `p` with `.` and `..` resolved by the text alone (the path need not exist yet).
 pub(super) fn normalize(p: &Path) -> PathBuf {
@@ -89,22 +86,6 @@ fn bytes(b: f64) -> String {
     }
 }
 
-/// Lines of a text file (a last line without a line break counts), read in blocks.
-fn data_lines(path: &Path) -> Result<u64> {
-    let mut file = crate::io::open_regular(path, u64::MAX)?;
-    let mut buf = vec![0u8; 1 << 20];
-    let (mut lines, mut last) = (0u64, b'\n');
-    loop {
-        let n = std::io::Read::read(&mut file, &mut buf).map_err(|e| Error::io(path, e))?;
-        if n == 0 {
-            break;
-        }
-        lines += buf[..n].iter().filter(|&&b| b == b'\n').count() as u64;
-        last = buf[n - 1];
-    }
-    Ok(lines + u64::from(last != b'\n'))
-}
-
 /// `MemAvailable` from `/proc/meminfo`, in bytes.
 fn available_memory() -> Option<f64> {
     let text = std::fs::read_to_string("/proc/meminfo").ok()?;
@@ -114,109 +95,6 @@ fn available_memory() -> Option<f64> {
 }
 
 impl Experiment {
-    /// The data file the spec names, resolved against the spec's folder (or the path
-    /// given to [`Experiment::set_data_path`]).
-    pub fn data_path(&self) -> Option<PathBuf> {
-        if let Some(p) = &self.data_override {
-            return Some(p.clone());
-        }
-        match &self.spec.data {
-            DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } => Some(
-                self.file
-                    .parent()
-                    .map_or_else(|| path.clone(), |dir| dir.join(path)),
-            ),
-            DataSpec::Generated { .. } => None,
-        }
-    }
-
-    /// Reads the data from `path` instead of the spec's file: the user's explicit choice,
-    /// so the rule that a spec's data stay inside its folder does not apply.
-    pub fn set_data_path(&mut self, path: impl Into<PathBuf>) -> Result<()> {
-        if matches!(self.spec.data, DataSpec::Generated { .. }) {
-            return Err(Error::invalid(
-                "data",
-                "this spec generates its data; there is no file to replace",
-            ));
-        }
-        self.data_override = Some(path.into());
-        Ok(())
-    }
-
-    /// The separate test set the spec names, if any (same columns as the data).
-    pub fn load_test(&self) -> Result<Option<Dataset>> {
-        let dir = |p: &Path| {
-            self.file
-                .parent()
-                .map_or_else(|| p.to_path_buf(), |d| d.join(p))
-        };
-        match &self.spec.data {
-            DataSpec::Csv { test: Some(t), .. } => Ok(Some(Dataset::from_csv(
-                dir(t),
-                &self.columns().unwrap_or_default(),
-            )?)),
-            DataSpec::Safetensors { test: Some(t), .. } => {
-                Ok(Some(Dataset::from_safetensors(dir(t))?.0))
-            }
-            _ => Ok(None),
-        }
-    }
-
-    fn columns(&self) -> Option<Columns> {
-        match &self.spec.data {
-            DataSpec::Csv {
-                state,
-                action,
-                target,
-                ..
-            } => Some(Columns {
-                state: state.clone(),
-                action: action.clone(),
-                target: target.clone(),
-            }),
-            _ => None,
-        }
-    }
-
-    /// Loads the data (all of it, or the first rows of a CSV file when `head`).
-    pub(super) fn read_data(&self, head: bool) -> Result<Dataset> {
-        let path = self.data_path();
-        match (&self.spec.data, path) {
-            (DataSpec::Csv { .. }, Some(path)) => {
-                let columns = self.columns().unwrap_or_default();
-                if head {
-                    Dataset::from_csv_head(path, &columns, SAMPLE_ROWS)
-                } else {
-                    Dataset::from_csv(path, &columns)
-                }
-            }
-            (DataSpec::Safetensors { .. }, Some(path)) => Ok(Dataset::from_safetensors(path)?.0),
-            (
-                DataSpec::Generated {
-                    generator,
-                    samples,
-                    seed,
-                    ..
-                },
-                _,
-            ) => {
-                let g = self
-                    .registry
-                    .generator(generator)
-                    .map_err(|m| Error::invalid("data.generator", m))?;
-                g(
-                    if head {
-                        (*samples).min(SAMPLE_ROWS)
-                    } else {
-                        *samples
-                    },
-                    *seed,
-                )
-            }
-            _ => Err(Error::invalid("data", "the spec names no data file")),
-        }
-    }
-
     /// The parameters of the model for data of these widths.
     fn parameters(&self, input: usize, output: usize) -> f64 {
         let widths: Vec<f64> = std::iter::once(input)

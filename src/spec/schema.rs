@@ -7,7 +7,7 @@ use crate::data::Block;
 use crate::model::Activation;
 use crate::problem::Estimator;
 use crate::problem::Sense;
-use crate::solver::{DualConfig, Feasibility, PrimalConfig, UpdateOrder};
+use crate::solver::{DualConfig, Feasibility, PrimalConfig, PrimalDualConfig, UpdateOrder};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -293,7 +293,12 @@ pub struct ProblemSpec {
     pub pointwise: Vec<ConstraintSpec>,
 }
 
-/// The solver.
+/// The solver: [`PrimalDualConfig`]'s settings (with its defaults) and the run's.
+///
+/// Not `PrimalDualConfig` flattened in: serde cannot refuse unknown keys through a
+/// flattened struct, and the per-constraint rules are given on the constraints
+/// (`problem.constraints[i].dual`), not here. [`SolverSpec::config`] builds the solver's
+/// settings; a test checks that an empty `[solver]` gives `PrimalDualConfig::default()`'s.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSpec {
@@ -309,7 +314,7 @@ pub struct SolverSpec {
     #[serde(default)]
     pub order: UpdateOrder,
     /// Step size of the per-sample multipliers of pointwise constraints.
-    #[serde(default = "one")]
+    #[serde(default = "crate::solver::default_pointwise_lr")]
     pub pointwise_lr: f64,
     /// Mini-batch size.
     pub batch_size: usize,
@@ -328,6 +333,23 @@ pub struct SolverSpec {
     /// Steps of primal descent at the final λ for the duality-gap estimate (0: none).
     #[serde(default, skip_serializing_if = "is_default")]
     pub gap_steps: u64,
+}
+
+impl SolverSpec {
+    /// The solver's settings, with the constraints' own dual rules (`per_constraint`).
+    pub fn config(&self, constraints: &[ConstraintSpec]) -> PrimalDualConfig {
+        PrimalDualConfig {
+            primal: self.primal.clone(),
+            dual: self.dual.clone(),
+            lambda0: self.lambda0,
+            order: self.order,
+            pointwise_lr: self.pointwise_lr,
+            per_constraint: constraints
+                .iter()
+                .filter_map(|c| c.dual.clone().map(|d| (c.name.clone(), d)))
+                .collect(),
+        }
+    }
 }
 
 /// What a run writes.
@@ -354,10 +376,6 @@ fn default_dir() -> PathBuf {
 
 fn yes() -> bool {
     true
-}
-
-fn one() -> f64 {
-    1.0
 }
 
 impl Default for OutputSpec {
