@@ -88,6 +88,27 @@ fn check(
     spec: &Spec,
     reg: &Registry,
 ) -> Check<(ConstrainedProblem, PrimalDualConfig, Option<Base>)> {
+    check_names_and_shapes(spec, reg)?;
+    let base = match &spec.model.residual {
+        Some(name) => Some(reg.base(name).map_err(|m| bad("model.residual", m))?),
+        None => None,
+    };
+
+    let p = &spec.problem;
+    let objective = Term {
+        function: function(&p.objective.function, "problem.objective.function", reg)?,
+        region: region(&p.objective.region, "problem.objective.region", reg)?,
+    };
+    let constraints = constraints_of(&p.constraints, "problem.constraints", reg)?;
+    let pointwise = constraints_of(&p.pointwise, "problem.pointwise", reg)?;
+    let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
+
+    let solver = check_solver(spec)?;
+    Ok((problem, solver, base))
+}
+
+/// The name, output folder, data and model sections on their own.
+fn check_names_and_shapes(spec: &Spec, reg: &Registry) -> Check<()> {
     if spec.name.trim().is_empty() {
         return Err(bad("name", "expected a non-empty name"));
     }
@@ -135,20 +156,12 @@ fn check(
             "expected a width of at least 1",
         ));
     }
-    let base = match &spec.model.residual {
-        Some(name) => Some(reg.base(name).map_err(|m| bad("model.residual", m))?),
-        None => None,
-    };
+    Ok(())
+}
 
+/// The solver section, with the constraints' own dual rules.
+fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
     let p = &spec.problem;
-    let objective = Term {
-        function: function(&p.objective.function, "problem.objective.function", reg)?,
-        region: region(&p.objective.region, "problem.objective.region", reg)?,
-    };
-    let constraints = constraints_of(&p.constraints, "problem.constraints", reg)?;
-    let pointwise = constraints_of(&p.pointwise, "problem.pointwise", reg)?;
-    let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
-
     let s = &spec.solver;
     let solver = s.config(&p.constraints);
     s.feasibility
@@ -180,7 +193,51 @@ fn check(
         (_, Some(0)) => return Err(bad("solver.epochs", "expected at least 1")),
         _ => {}
     }
-    Ok((problem, solver, base))
+    Ok(solver)
+}
+
+/// A TOML or schema error, located at the key or token it names.
+fn toml_error(text: &str, file: &Path, e: &toml::de::Error) -> Error {
+    let mut offset = e.span().map_or(0, |s| s.start);
+    // Errors inside tagged enums come with the span of the whole table: point at the
+    // token the message names (`-3`, `label`, `regions`) within it instead.
+    if let (Some(span), Some(token)) = (e.span(), e.message().split('`').nth(1)) {
+        // The span may be just the table's header: look on to the next header.
+        let rest = text.get(span.start..).unwrap_or("");
+        let end = rest
+            .get(1..)
+            .and_then(|r| r.find("\n["))
+            .map_or(rest.len(), |i| i + 1)
+            .max(span.len());
+        if let Some(inner) = rest.get(..end.min(rest.len())).and_then(|t| t.find(token)) {
+            offset = span.start + inner;
+        }
+    }
+    let (line, column) = locate::line_col(text, offset);
+    let is_key = |k: &str| {
+        !k.is_empty()
+            && k.len() < 60
+            && k.chars()
+                .all(|c| c.is_alphanumeric() || c == '_' || c == '-' || c == '.')
+    };
+    let word: String = text[locate::floor_char(text, offset)..]
+        .chars()
+        .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == '-' || *c == '.')
+        .collect();
+    let unknown_key =
+        e.message().starts_with("unknown field") || e.message().contains("missing field");
+    let field = if unknown_key && is_key(&word) {
+        Some(word)
+    } else {
+        key_before(text, offset)
+    };
+    Error::Spec {
+        file: file.to_path_buf(),
+        line,
+        column,
+        field: field.unwrap_or_else(|| "<document>".into()),
+        message: e.message().trim().to_string(),
+    }
 }
 
 /// The key that the value at `offset` belongs to: the last `key =` before it on its line.
@@ -209,48 +266,7 @@ impl Experiment {
 
     /// Parses and checks spec text; `file` names it in errors and anchors relative paths.
     pub fn parse(text: &str, file: &Path, registry: &Registry) -> Result<Self> {
-        let spec: Spec = toml::from_str(text).map_err(|e| {
-            let mut offset = e.span().map_or(0, |s| s.start);
-            // Errors inside tagged enums come with the span of the whole table: point at the
-            // token the message names (`-3`, `label`, `regions`) within it instead.
-            if let (Some(span), Some(token)) = (e.span(), e.message().split('`').nth(1)) {
-                // The span may be just the table's header: look on to the next header.
-                let rest = text.get(span.start..).unwrap_or("");
-                let end = rest
-                    .get(1..)
-                    .and_then(|r| r.find("\n["))
-                    .map_or(rest.len(), |i| i + 1)
-                    .max(span.len());
-                if let Some(inner) = rest.get(..end.min(rest.len())).and_then(|t| t.find(token)) {
-                    offset = span.start + inner;
-                }
-            }
-            let (line, column) = locate::line_col(text, offset);
-            let is_key = |k: &str| {
-                !k.is_empty()
-                    && k.len() < 60
-                    && k.chars()
-                        .all(|c| c.is_alphanumeric() || c == '_' || c == '-' || c == '.')
-            };
-            let word: String = text[locate::floor_char(text, offset)..]
-                .chars()
-                .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == '-' || *c == '.')
-                .collect();
-            let unknown_key =
-                e.message().starts_with("unknown field") || e.message().contains("missing field");
-            let field = if unknown_key && is_key(&word) {
-                Some(word)
-            } else {
-                key_before(text, offset)
-            };
-            Error::Spec {
-                file: file.to_path_buf(),
-                line,
-                column,
-                field: field.unwrap_or_else(|| "<document>".into()),
-                message: e.message().trim().to_string(),
-            }
-        })?;
+        let spec: Spec = toml::from_str(text).map_err(|e| toml_error(text, file, &e))?;
         let (problem, solver, base) = check(&spec, registry).map_err(|Bad(field, message)| {
             let (line, column) = locate::line_col(text, locate::offset_of(text, &field));
             Error::Spec {

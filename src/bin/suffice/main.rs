@@ -284,17 +284,7 @@ fn train(
     if resumed {
         metrics = metrics.resume_from(solver.steps())?;
     }
-    let bar = (!cli.quiet && !cli.json).then(|| {
-        let b = ProgressBar::new(0);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} steps  {elapsed_precise} eta {eta}  {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b
-    });
-    let mut bar = Bar(bar);
+    let mut bar = progress_bar(cli);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
         .fingerprint(fingerprint)
         .feasibility(s.solver.feasibility)
@@ -321,13 +311,7 @@ fn train(
     if let Some((objective, constraints)) = &held {
         doc["held_out"] = serde_json::json!({ "objective": objective, "constraints": constraints });
     }
-    let text =
-        serde_json::to_string_pretty(&doc).map_err(|e| Error::invalid("report", e.to_string()))?;
-    suffice::io::write_atomic(&folder.join("report.json"), text.as_bytes())?;
-    suffice::io::write_atomic(&folder.join("report.txt"), report.to_string().as_bytes())?;
-    if s.outputs.plot {
-        plot::training_curve(&folder.join("training.png"), &history)?;
-    }
+    write_record(&folder, &doc, &report, s.outputs.plot.then_some(&history))?;
     if cli.json {
         json(&doc);
     } else if !cli.quiet {
@@ -342,6 +326,37 @@ fn train(
     } else {
         ExitCode::from(3)
     })
+}
+
+/// The progress bar of a run, unless the output is quiet or JSON.
+fn progress_bar(cli: &Cli) -> Bar {
+    Bar((!cli.quiet && !cli.json).then(|| {
+        let b = ProgressBar::new(0);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} steps  {elapsed_precise} eta {eta}  {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    }))
+}
+
+/// The run's record in its folder: `report.json`, `report.txt` and the training plot.
+fn write_record(
+    folder: &suffice::io::RunFolder,
+    doc: &serde_json::Value,
+    report: &suffice::solver::Report,
+    history: Option<&History>,
+) -> Result<()> {
+    let text =
+        serde_json::to_string_pretty(doc).map_err(|e| Error::invalid("report", e.to_string()))?;
+    suffice::io::write_atomic(&folder.join("report.json"), text.as_bytes())?;
+    suffice::io::write_atomic(&folder.join("report.txt"), report.to_string().as_bytes())?;
+    if let Some(history) = history {
+        plot::training_curve(&folder.join("training.png"), history)?;
+    }
+    Ok(())
 }
 
 fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<ExitCode> {
