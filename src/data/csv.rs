@@ -206,7 +206,7 @@ impl Origin<'_> {
         }
     }
 
-    fn from_csv(&self, e: ::csv::Error) -> Error {
+    fn csv_error(&self, e: ::csv::Error) -> Error {
         let row = e.position().map_or(0, |p| p.line() as usize);
         match e.into_kind() {
             ::csv::ErrorKind::Io(io) => {
@@ -296,7 +296,7 @@ fn read_csv<R: Read>(
         .from_reader(guard);
     let header: Vec<String> = rdr
         .byte_headers()
-        .map_err(|e| at.from_csv(e))?
+        .map_err(|e| at.csv_error(e))?
         .iter()
         .map(|f| {
             String::from_utf8_lossy(f)
@@ -314,7 +314,7 @@ fn read_csv<R: Read>(
     while limit.is_none_or(|l| rows < l)
         && rdr
             .read_byte_record(&mut record)
-            .map_err(|e| at.from_csv(e))?
+            .map_err(|e| at.csv_error(e))?
     {
         // The line of the record's last byte: its start may lie before skipped blank lines.
         let end = rdr.position().byte().saturating_sub(1);

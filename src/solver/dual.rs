@@ -51,7 +51,7 @@ pub trait DualRule: Send {
 }
 
 /// `λ` as a tensor beside `slack` (its dtype and device).
-pub fn multipliers(lambda: &[f64], slack: &Tensor) -> Result<Tensor> {
+pub(crate) fn multipliers(lambda: &[f64], slack: &Tensor) -> Result<Tensor> {
     crate::transfer::from_host(lambda, lambda.len(), slack)
 }
 

@@ -108,7 +108,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     }
 
     /// Writes a checkpoint of `varmap` and the solver to `path` every `every` steps and at
-    /// the end (see [`crate::checkpoint`]); a run stopped by an error keeps the last one,
+    /// the end (see [`super::checkpoint`]); a run stopped by an error keeps the last one,
     /// and a model whose weights or whole-data values are not finite is never saved.
     pub fn checkpoint_every(
         mut self,

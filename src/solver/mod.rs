@@ -24,7 +24,7 @@ mod step;
 pub use dual::{
     AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelaxationCost, Resilient,
 };
-pub use executor::Trainer;
+pub use executor::{Convergence, Trainer};
 pub use feasibility::{Feasibility, sig};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};
