@@ -6,57 +6,15 @@
 //! - the input gradient of the frozen MLP at batch 64: calls/s;
 //! - one constrained ball-paddle decision (50 primal–dual iterations, batch 1, residual
 //!   model): median latency, through candle autograd and through the host fast path;
-//! - one receding-horizon decision of `examples/pendulum`'s controller (`T = 20`, 30
+//! - one receding-horizon decision of the pendulum example's controller (`lab::pendulum::mpc`, `T = 20`, 30
 //!   iterations, host path) through a network of its size: median latency;
 //! - one solver step of `min ‖x‖²` over 10 variables with 5 linear inequalities: µs/step;
-//! - with `-- --pipeline`, the whole ball-paddle reproduction: wall time.
 //!
 //! `benches/baseline/run.sh` runs the PyTorch (and Cooper) side in the same go and prints
 //! the ratios.
 
-#[path = "../examples/pendulum/mpc.rs"]
-#[allow(dead_code)]
-mod mpc;
-#[path = "../examples/pendulum/system.rs"]
-#[allow(dead_code)]
-mod system;
-
-#[path = "../examples/ball_paddle/analytic.rs"]
-#[allow(dead_code)]
-mod analytic;
-#[path = "../examples/ball_paddle/controller.rs"]
-#[allow(dead_code)]
-mod controller;
-#[path = "../examples/ball_paddle/diagnostics.rs"]
-#[allow(dead_code)]
-mod diagnostics;
-#[path = "../examples/ball_paddle/dual.rs"]
-#[allow(dead_code)]
-mod dual;
-#[path = "../examples/ball_paddle/episodes.rs"]
-#[allow(dead_code)]
-mod episodes;
-#[path = "../examples/ball_paddle/experiments.rs"]
-#[allow(dead_code)]
-mod experiments;
-#[path = "../examples/ball_paddle/pipeline.rs"]
-#[allow(dead_code)]
-mod pipeline;
-#[path = "../examples/ball_paddle/plots.rs"]
-#[allow(dead_code)]
-mod plots;
-#[path = "../examples/ball_paddle/sim.rs"]
-#[allow(dead_code)]
-mod sim;
-#[path = "../examples/ball_paddle/stats.rs"]
-#[allow(dead_code, unused_imports)]
-mod stats;
-#[path = "../examples/ball_paddle/table.rs"]
-#[allow(dead_code)]
-mod table;
-#[path = "../examples/ball_paddle/tasks.rs"]
-#[allow(dead_code)]
-mod tasks;
+use lab::ball_paddle::{analytic, controller, tasks};
+use lab::pendulum::mpc;
 
 use candle_core::{DType, Device, Module, Tensor, Var};
 
@@ -505,18 +463,6 @@ fn main() -> Result<()> {
         println!(
             "PReLU forward + backward, (4096, 128): fused {fused:.0} µs, elementwise {elementwise:.0} µs ({:.2}x)",
             elementwise / fused
-        );
-        return Ok(());
-    }
-    // `-- --pipeline`: the whole reproduction (`cargo run --release --example ball_paddle`),
-    // its wall time; outputs in target/suffice/bench_pipeline.
-    if std::env::args().any(|a| a == "--pipeline") {
-        let settings = experiments::Settings::full()?;
-        let out = std::path::Path::new("target/suffice/bench_pipeline");
-        let summary = pipeline::run(&settings, out, false)?;
-        println!(
-            "reproduction pipeline        {:>12.1} s wall",
-            summary.seconds
         );
         return Ok(());
     }

@@ -9,6 +9,8 @@ pub mod function;
 pub mod io;
 mod kernels;
 pub mod model;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod prelude;
 pub mod problem;
 pub mod region;

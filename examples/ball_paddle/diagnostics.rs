@@ -2,10 +2,10 @@
 //! along lines in action space against the simulator's, and how much of the model error
 //! the ball's spin (absent from the state) explains.
 
-use crate::analytic::Analytic;
+use lab::ball_paddle::analytic::Analytic;
 use crate::experiments::{self, Collected, Kind, Settings, Trained};
-use crate::sim::{self, Physics};
-use crate::table::Spread;
+use lab::ball_paddle::sim::{self, Physics};
+use lab::table::Spread;
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use std::fmt::Write as _;
@@ -263,7 +263,7 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
         ("analytic, exact roll (Eq. 15)", 0.0),
     ] {
         let a = Analytic {
-            alpha: crate::sim::Physics::default().restitution,
+            alpha: lab::ball_paddle::sim::Physics::default().restitution,
             roll_error,
         };
         let (total, components, small) = summarise_errors(&module_errors(&a, &held)?);
@@ -275,7 +275,7 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
         });
     }
     let base = Analytic {
-        alpha: crate::sim::Physics::default().restitution,
+        alpha: lab::ball_paddle::sim::Physics::default().restitution,
         roll_error: s.roll_error,
     };
     let variants = [
@@ -288,7 +288,7 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
     ];
     let k = s.seeds.clamp(1, 3);
     let jobs: Vec<(usize, usize)> = (0..2).flat_map(|v| (0..k).map(move |r| (v, r))).collect();
-    let runs = experiments::parallel(&jobs, false, |&(v, r)| {
+    let runs = lab::jobs::parallel(&jobs, false, |&(v, r)| {
         let (name, tr, ho) = variants[v];
         let t = experiments::train(
             name,

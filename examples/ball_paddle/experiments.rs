@@ -2,13 +2,14 @@
 //! models, evaluate every controller on the same tasks (Table 1), and sweep the roll error
 //! (Fig. 5).
 
-use crate::analytic::Analytic;
-use crate::controller::{ACTION_DIM, control_config};
-use crate::episodes::Runner;
-use crate::sim::Physics;
-use crate::tasks::Task;
+use lab::ball_paddle::analytic::Analytic;
+use lab::ball_paddle::controller::{ACTION_DIM, control_config};
+use lab::ball_paddle::episodes::Runner;
+use lab::ball_paddle::sim::Physics;
+use lab::ball_paddle::tasks::Task;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use lab::train::Recipe;
 use std::collections::HashMap;
 use suffice::control::ActionSolver;
 use suffice::model::BoxModel;
@@ -341,38 +342,7 @@ pub fn training_seed(s: &Settings, r: usize) -> u64 {
     s.seed + 1000 * r as u64
 }
 
-/// `job(j)` for every `j` in `jobs`, on rayon's threads, results in the order of `jobs`.
-///
-/// Each job owns its model and data order, and the kernels split work by batch size only,
-/// so the results do not depend on how many run at once.
-/// With `progress`, a line on stderr counts the jobs done.
-pub fn parallel<J: Sync, T: Send>(
-    jobs: &[J],
-    progress: bool,
-    job: impl Fn(&J) -> Result<T> + Sync,
-) -> Result<Vec<T>> {
-    use rayon::prelude::*;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let done = AtomicUsize::new(0);
-    let out = jobs
-        .par_iter()
-        .map(|j| {
-            let r = job(j);
-            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if progress {
-                eprint!("\r  {k}/{} done", jobs.len());
-            }
-            r
-        })
-        .collect();
-    if progress {
-        eprintln!();
-    }
-    out
-}
-
 /// Trains one model (2 hidden layers, PReLU, Adam lr 1e-3) from training seed `seed`.
-#[allow(clippy::too_many_arguments)]
 pub fn train(
     name: &str,
     kind: Kind,
@@ -382,49 +352,33 @@ pub fn train(
     s: &Settings,
     seed: u64,
 ) -> Result<Trained> {
-    let dev = Device::Cpu;
-    let varmap = VarMap::new();
-    let config = MlpConfig {
-        input: data.dim(Block::Input),
-        hidden: s.hidden.clone(),
-        output: 3,
-        activation: Activation::Prelu,
+    let recipe = Recipe {
+        config: MlpConfig {
+            input: data.dim(Block::Input),
+            hidden: s.hidden.clone(),
+            output: 3,
+            activation: Activation::Prelu,
+        },
+        solver: &s.solver,
+        batch: s.batch,
+        steps: s.train_steps,
+        progress: s
+            .progress
+            .then(|| (5, format!("  [{name}, seed {seed}]"))),
+        log: None,
     };
-    let net = Mlp::seeded(&config, &varmap, "net", seed, &dev)?;
-    let mut solver = s.solver.build()?;
-    let mut history = History::default();
-    let model = match kind {
+    let fit = recipe.fit(problem, data, seed, |net| match kind {
         Kind::Full => BoxModel(Box::new(net)),
         Kind::Residual => BoxModel(Box::new(Residual::new(base, net))),
-    };
-    let mut l = ModelLearning::new(
-        problem,
-        model,
-        varmap.all_vars(),
-        data.clone(),
-        s.batch,
-        seed,
-        &dev,
-    )?;
-    let mut progress = suffice::solver::Progress::every(
-        s.train_steps.div_ceil(5).max(1),
-        format!("  [{name}, seed {seed}]"),
-    );
-    let mut trainer = Trainer::new(&mut l, &mut solver)
-        .max_steps(s.train_steps)
-        .observe(&mut history);
-    if s.progress {
-        trainer = trainer.observe(&mut progress);
-    }
-    let report = trainer.run()?;
+    })?;
     Ok(Trained {
         name: name.to_string(),
         kind,
         base,
-        varmap,
-        config,
-        report,
-        history,
+        varmap: fit.varmap,
+        config: recipe.config,
+        report: fit.report,
+        history: fit.history,
     })
 }
 

@@ -8,12 +8,13 @@
 //! `--out` and `--iterations`, whose data set it reads; 84 minutes of data are collected
 //! anew).
 
-use crate::analytic::Analytic;
-use crate::episodes::{Failure, Runner};
+use lab::ball_paddle::analytic::Analytic;
+use lab::ball_paddle::episodes::{Failure, Runner};
 use crate::experiments::{self, Kind, Reading, Settings};
-use crate::sim::Physics;
-use crate::table::{self, Spread};
-use crate::tasks::Task;
+use lab::ball_paddle::sim::Physics;
+use crate::table;
+use lab::table::{Spread, spread_cell};
+use lab::ball_paddle::tasks::Task;
 use std::fmt::Write as _;
 use std::path::Path;
 use suffice::io::write_atomic;
@@ -151,9 +152,9 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
         .flat_map(|l| (0..SEEDS).map(move |r| (l, r)))
         .collect();
     eprintln!("{} levers × {SEEDS} seeds", all.len());
-    let runs = experiments::parallel(&jobs, true, |&(l, r)| {
+    let runs = lab::jobs::parallel(&jobs, true, |&(l, r)| {
         let lever = &all[l];
-        let solver = suffice::control::ActionSolver::new(crate::controller::control_config(
+        let solver = suffice::control::ActionSolver::new(lab::ball_paddle::controller::control_config(
             lever.iterations,
         ))?;
         let runner = Runner::evaluation(&physics, &solver, s.hits);
@@ -202,7 +203,7 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
                 }
             }
         }
-        let cell = |v: &[f64], p: usize| Spread::of(v).map_or("—".into(), |x| format!("{x:.p$}"));
+        let cell = |v: &[f64], p: usize| spread_cell(Spread::of(v), p);
         let constrained = lever.reading != Reading::Unconstrained;
         let _ = writeln!(
             md,

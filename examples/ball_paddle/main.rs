@@ -1,6 +1,6 @@
 //! The paper's ball-paddle experiment (Section V), end to end.
 //!
-//! `cargo run --release --example ball_paddle [-- --quick] [--out DIR]`; then
+//! `cargo run --release --example ball_paddle [-- --quick] [--out DIR] [--seeds N]`; then
 //! `-- --levers` tries the levers on validation tasks (`levers.rs`); `--iterations N`
 //! overrides the spec's controller iterations (collection and evaluation alike).
 //!
@@ -18,76 +18,52 @@
 //!    the simulator, and measures what the ball's spin explains of the model error;
 //! 6. writes CSV and Markdown tables and the figures (PNG and SVG) to one folder.
 
-pub mod analytic;
-pub mod controller;
 pub mod diagnostics;
-pub mod dual;
-pub mod episodes;
 pub mod experiments;
 pub mod levers;
 pub mod pipeline;
 pub mod plots;
-pub mod sim;
-pub mod stats;
 pub mod table;
-pub mod tasks;
 #[cfg(test)]
 mod tests;
 
-use std::path::PathBuf;
+use clap::Parser;
 
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// The paper's ball-paddle experiment (Section V), end to end.
+#[derive(Parser)]
+struct Args {
+    #[command(flatten)]
+    common: lab::args::Common,
+    /// Try the levers on validation tasks instead (`levers.rs`).
+    #[arg(long)]
+    levers: bool,
+    /// Controller iterations per decision, instead of the spec's (collection and
+    /// evaluation alike).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    iterations: Option<u64>,
+}
+
 fn main() -> suffice::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let quick = args.iter().any(|a| a == "--quick");
-    let study = args.iter().any(|a| a == "--levers");
-    let out = args
-        .iter()
-        .position(|a| a == "--out")
-        .and_then(|i| args.get(i + 1))
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(if quick {
-                "target/suffice/ball_paddle_quick"
-            } else {
-                "target/suffice/ball_paddle"
-            })
-        });
-    let known = ["--quick", "--out", "--levers", "--iterations"];
-    if let Some(bad) = args
-        .iter()
-        .find(|a| a.starts_with("--") && !known.contains(&a.as_str()))
-    {
-        return Err(suffice::Error::invalid(
-            bad.clone(),
-            "unknown option; use --quick, --levers, --iterations N and --out DIR",
-        ));
-    }
-    let iterations = match args.iter().position(|a| a == "--iterations") {
-        None => None,
-        Some(i) => Some(
-            args.get(i + 1)
-                .and_then(|v| v.parse::<usize>().ok())
-                .filter(|&n| n > 0)
-                .ok_or_else(|| {
-                    suffice::Error::invalid("--iterations", "needs a whole number ≥ 1")
-                })?,
-        ),
-    };
-    let settings = if quick {
+    let args = Args::parse();
+    let out = args.common.out_or("ball_paddle");
+    let settings = if args.common.quick {
         experiments::Settings::quick()
     } else {
         experiments::Settings::full()
     }?;
     // Jobs run side by side and report as they finish; per-step lines would interleave.
     let settings = experiments::Settings {
-        progress: study,
-        control_iterations: iterations.unwrap_or(settings.control_iterations),
+        progress: args.levers,
+        control_iterations: args
+            .iterations
+            .map_or(settings.control_iterations, |n| n as usize),
+        seeds: args.common.seeds_or(settings.seeds),
         ..settings
     };
-    if study {
+    if args.levers {
         println!("{}", levers::run(&settings, &out)?);
         return Ok(());
     }

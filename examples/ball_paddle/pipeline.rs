@@ -1,14 +1,14 @@
 //! The whole experiment as one function, writing everything to one folder.
 
-use crate::analytic::Analytic;
+use lab::ball_paddle::analytic::Analytic;
 use crate::diagnostics::{self, Roughness, SpinStudy};
-use crate::episodes::{Episode, Runner};
+use lab::ball_paddle::episodes::{Episode, Runner};
 use crate::experiments::{self, Kind, Reading, Settings, Trained};
 use crate::plots;
-use crate::sim::Physics;
-use crate::stats::{self, Paired};
+use lab::ball_paddle::sim::Physics;
+use lab::stats::{self, Paired};
 use crate::table::{self, Comparison, ModelRow, Outcomes, Row};
-use crate::tasks::Task;
+use lab::ball_paddle::tasks::Task;
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -222,7 +222,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
             tasks.len()
         ),
     );
-    let mut runs = experiments::parallel(&jobs, verbose, |&(kind, reading, r)| {
+    let mut runs = lab::jobs::parallel(&jobs, verbose, |&(kind, reading, r)| {
         let name = format!("{}, {}", kind.name(), reading.name());
         let seed = experiments::training_seed(s, r);
         let t = experiments::train(&name, kind, reading.problem(s), base, &train_set, s, seed)?;
@@ -444,7 +444,7 @@ fn sweep(
         .iter()
         .flat_map(|&e| (0..s.seeds).map(move |r| (e, r)))
         .collect();
-    let mut runs = experiments::parallel(&jobs, verbose, |&(err, r)| {
+    let mut runs = lab::jobs::parallel(&jobs, verbose, |&(err, r)| {
         let t = experiments::train(
             "residual",
             Kind::Residual,

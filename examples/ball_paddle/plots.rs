@@ -1,34 +1,21 @@
 //! The paper's figures, as PNG and SVG (plotters, with a bundled font).
 
-use crate::episodes::Episode;
+use lab::ball_paddle::episodes::Episode;
 use crate::table::Row;
-use crate::tasks::Task;
+use lab::ball_paddle::tasks::Task;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::Once;
+use suffice::plot::{Style, training_curve};
 use suffice::solver::History;
 use suffice::{Error, Result};
-
-static FONT: Once = Once::new();
-
-fn font() {
-    FONT.call_once(|| {
-        // A failure here only loses the text of the plots; the figures still draw.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            include_bytes!("../../src/assets/DejaVuSans.ttf"),
-        );
-    });
-}
 
 type Draw<'a> = dyn Fn(&DrawingArea<BitMapBackend, Shift>) -> std::result::Result<(), String> + 'a;
 type DrawSvg<'a> = dyn Fn(&DrawingArea<SVGBackend, Shift>) -> std::result::Result<(), String> + 'a;
 
 /// Draws a figure into `stem.png` and `stem.svg`.
 fn both(stem: &Path, size: (u32, u32), png: &Draw, svg: &DrawSvg) -> Result<()> {
-    font();
+    suffice::plot::register_font();
     let err = |e: String| Error::invalid(format!("plot {}", stem.display()), e);
     let png_path = stem.with_extension("png");
     {
@@ -51,98 +38,16 @@ macro_rules! figure {
     };
 }
 
-fn smooth(v: &[f64], window: usize) -> Vec<f64> {
-    let mut out = Vec::with_capacity(v.len());
-    let mut acc = 0.0;
-    for i in 0..v.len() {
-        acc += v[i];
-        if i >= window {
-            acc -= v[i - window];
-        }
-        out.push(acc / (i + 1).min(window) as f64);
-    }
-    out
-}
-
-fn scaled(v: &[f64]) -> Vec<f64> {
-    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-12);
-    v.iter().map(|x| x / m).collect()
-}
-
 /// Fig. 2: objective, constraint slack and λ of the constrained full model, each scaled
 /// to at most 1 in magnitude, raw and smoothed.
 pub fn training_curves(stem: &Path, h: &History, epsilon: f64, caption: &str) -> Result<()> {
-    let steps: Vec<f64> = h.records.iter().map(|r| r.step as f64).collect();
-    let obj: Vec<f64> = h.records.iter().map(|r| r.objective).collect();
-    let slack: Vec<f64> = h
-        .records
-        .iter()
-        .map(|r| r.constraints.first().map_or(0.0, |c| c - epsilon))
-        .collect();
-    let lambda: Vec<f64> = h
-        .records
-        .iter()
-        .map(|r| r.lambda.first().copied().unwrap_or(0.0))
-        .collect();
-    let w = (steps.len() / 50).max(1);
-    let series = [
-        ("objective l", scaled(&obj), RGBColor(255, 140, 0)),
-        (
-            "constraint g = E[h·I] − ε",
-            scaled(&slack),
-            RGBColor(0, 150, 150),
-        ),
-        ("dual variable λ", scaled(&lambda), RGBColor(20, 40, 140)),
-    ];
-    let x_max = steps.last().copied().unwrap_or(1.0);
-    figure!(
-        stem,
-        (900, 500),
-        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
-            let mut chart = ChartBuilder::on(root)
-                .caption(caption, ("sans-serif", 20))
-                .margin(10)
-                .x_label_area_size(35)
-                .y_label_area_size(45)
-                .build_cartesian_2d(0.0..x_max, -1.05..1.05)
-                .map_err(|e| e.to_string())?;
-            chart
-                .configure_mesh()
-                .x_desc("step")
-                .draw()
-                .map_err(|e| e.to_string())?;
-            for (name, v, color) in &series {
-                let light = color.mix(0.25);
-                chart
-                    .draw_series(LineSeries::new(
-                        steps.iter().copied().zip(v.iter().copied()),
-                        light,
-                    ))
-                    .map_err(|e| e.to_string())?;
-                let c = *color;
-                chart
-                    .draw_series(LineSeries::new(
-                        steps.iter().copied().zip(smooth(v, w)),
-                        c.stroke_width(2),
-                    ))
-                    .map_err(|e| e.to_string())?
-                    .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-            }
-            chart
-                .draw_series(LineSeries::new(
-                    [(0.0, 0.0), (x_max, 0.0)],
-                    RED.stroke_width(1),
-                ))
-                .map_err(|e| e.to_string())?;
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| e.to_string())
-        }
-    )
+    let style = Style::Overlay {
+        caption,
+        epsilon,
+        windows: 50,
+    };
+    training_curve(&stem.with_extension("png"), h, style)?;
+    training_curve(&stem.with_extension("svg"), h, style)
 }
 
 /// Fig. 3: x, y and z of the ball over time for one task, two models.

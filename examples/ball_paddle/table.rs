@@ -1,9 +1,10 @@
 //! Table 1 over training seeds: per-model rows, paired comparisons on the same tasks, and
 //! why episodes failed.
 
-use crate::episodes::{Episode, Failure};
-use crate::stats::{self, Paired};
-use crate::tasks::Task;
+use lab::ball_paddle::episodes::{Episode, Failure};
+use lab::stats::{self, Paired};
+use lab::table::{Spread, spread_cell};
+use lab::ball_paddle::tasks::Task;
 use nalgebra::Vector2;
 use std::fmt::Write as _;
 
@@ -13,52 +14,6 @@ pub struct Outcomes {
     pub name: String,
     /// `per_seed[r][t]`: seed `r`, task `t`.
     pub per_seed: Vec<Vec<Episode>>,
-}
-
-/// A value per seed, summarised.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Spread {
-    /// Mean over seeds.
-    pub mean: f64,
-    /// Standard deviation over seeds.
-    pub sd: f64,
-    /// Smallest and largest seed.
-    pub range: (f64, f64),
-    /// Seeds.
-    pub n: usize,
-}
-
-impl Spread {
-    /// From per-seed values; `None` when there are none or one is not finite.
-    pub fn of(v: &[f64]) -> Option<Self> {
-        if v.iter().any(|x| !x.is_finite()) {
-            return None;
-        }
-        Some(Spread {
-            mean: stats::mean(v)?,
-            sd: stats::sd(v),
-            range: (
-                v.iter().copied().fold(f64::INFINITY, f64::min),
-                v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-            ),
-            n: v.len(),
-        })
-    }
-}
-
-impl std::fmt::Display for Spread {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let p = f.precision().unwrap_or(3);
-        if self.n == 1 {
-            // One value has no spread to show.
-            return write!(f, "{:.p$}", self.mean);
-        }
-        write!(
-            f,
-            "{:.p$} ± {:.p$} ({:.p$}–{:.p$})",
-            self.mean, self.sd, self.range.0, self.range.1
-        )
-    }
 }
 
 /// What an episode list gives per seed.
@@ -187,7 +142,7 @@ pub struct FailureCauses {
 }
 
 /// Classifies every failure of `o`.
-pub fn failures(o: &Outcomes, physics: &crate::sim::Physics, hits: usize) -> FailureCauses {
+pub fn failures(o: &Outcomes, physics: &lab::ball_paddle::sim::Physics, hits: usize) -> FailureCauses {
     let mut c = FailureCauses {
         by_hit: vec![0; hits],
         ..FailureCauses::default()
@@ -239,10 +194,6 @@ pub fn failures(o: &Outcomes, physics: &crate::sim::Physics, hits: usize) -> Fai
     c
 }
 
-fn or_dash(v: Option<Spread>, precision: usize) -> String {
-    v.map_or("—".into(), |s| format!("{s:.precision$}"))
-}
-
 /// Table 1 as Markdown.
 pub fn rows_markdown(rows: &[ModelRow]) -> String {
     let mut s = String::from(
@@ -254,9 +205,9 @@ pub fn rows_markdown(rows: &[ModelRow]) -> String {
             "| {} | {} | {} | {} | {} |",
             r.name,
             r.seeds,
-            or_dash(r.failure, 1),
-            or_dash(r.landing_error, 3),
-            or_dash(r.time_error, 3)
+            spread_cell(r.failure, 1),
+            spread_cell(r.landing_error, 3),
+            spread_cell(r.time_error, 3)
         );
     }
     s
@@ -304,7 +255,7 @@ pub fn comparisons_markdown(c: &[Comparison]) -> String {
 /// The failure causes as Markdown.
 pub fn failures_markdown(
     models: &[Outcomes],
-    physics: &crate::sim::Physics,
+    physics: &lab::ball_paddle::sim::Physics,
     hits: usize,
 ) -> String {
     let mut s = String::from(

@@ -1,10 +1,10 @@
 //! Tests of the reference example: physics, models, controller, and the quick pipeline.
 
-use crate::analytic::Analytic;
-use crate::controller::{self, PaddleProblem, Situation, control_config};
+use lab::ball_paddle::analytic::Analytic;
+use lab::ball_paddle::controller::{self, PaddleProblem, Situation, control_config};
 use crate::experiments::Settings;
-use crate::sim::{self, G, Physics};
-use crate::tasks::Task;
+use lab::ball_paddle::sim::{self, G, Physics};
+use lab::ball_paddle::tasks::Task;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use nalgebra::{Vector2, Vector3};
@@ -460,7 +460,7 @@ fn residual_and_host(
 
 #[test]
 fn the_host_fast_path_has_autograds_lagrangian_gradient() {
-    use crate::controller::HostPaddle;
+    use lab::ball_paddle::controller::HostPaddle;
     use suffice::control::HostActionProblem;
     let (model, mut host) = residual_and_host(21);
     let tasks = Task::list(8, 9);
@@ -546,7 +546,7 @@ fn the_host_fast_path_has_autograds_lagrangian_gradient() {
 
 #[test]
 fn host_and_tensor_solvers_reach_the_same_decision() {
-    use crate::controller::HostPaddle;
+    use lab::ball_paddle::controller::HostPaddle;
     let (model, mut host) = residual_and_host(5);
     let solver = ActionSolver::new(control_config(50)).unwrap();
     let task = Task {
@@ -597,7 +597,7 @@ fn host_and_tensor_solvers_reach_the_same_decision() {
 
 #[test]
 fn the_papers_mean_error_averages_the_distance_over_time() {
-    use crate::episodes::Episode;
+    use lab::ball_paddle::episodes::Episode;
     // From the origin to (2, 0) in 1 s, then a second flight of 3 s landing there again;
     // goal (1, 0). First flight: |2u − 1| averages 0.5; second: 1 throughout.
     let e = Episode {
@@ -615,7 +615,7 @@ fn the_papers_mean_error_averages_the_distance_over_time() {
 
 #[test]
 fn failures_are_classified_by_cause_and_hit() {
-    use crate::episodes::{Failure, Runner};
+    use lab::ball_paddle::episodes::{Failure, Runner};
     let physics = Physics::default();
     // The rule itself.
     let at = Vector2::zeros();

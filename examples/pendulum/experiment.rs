@@ -1,10 +1,10 @@
 //! Data from the faulty controller, the two kinds of model over seeds, episodes on seeded
 //! tasks, and the paired comparison.
 
-use crate::mpc::{Balance, Model, policy};
-use crate::system::{Pendulum, U_MAX};
-use candle_core::Device;
-use candle_nn::VarMap;
+use lab::pendulum::mpc::{Balance, Model, policy};
+use lab::pendulum::system::{Pendulum, U_MAX};
+use lab::table::{interval_cell, mean_cell};
+use lab::train::Recipe;
 use suffice::control::MlpDynamics;
 use suffice::model::HostMlp;
 use suffice::prelude::*;
@@ -72,31 +72,23 @@ pub fn train(
     data: &Dataset,
     seed: u64,
 ) -> Result<Trained> {
-    let dev = Device::Cpu;
-    let varmap = VarMap::new();
-    let config = MlpConfig {
-        input: 3,
-        hidden: s.hidden.clone(),
-        output: 2,
-        activation: Activation::Prelu,
+    let recipe = Recipe {
+        config: MlpConfig {
+            input: 3,
+            hidden: s.hidden.clone(),
+            output: 2,
+            activation: Activation::Prelu,
+        },
+        solver: &s.solver,
+        batch: s.batch,
+        steps: s.train_steps,
+        progress: None,
+        log: None,
     };
-    let net = Mlp::seeded(&config, &varmap, "net", seed, &dev)?;
-    let mut learning = ModelLearning::new(
-        problem,
-        net,
-        varmap.all_vars(),
-        data.clone(),
-        s.batch,
-        seed,
-        &dev,
-    )?;
-    let mut solver = s.solver.build()?;
-    let report = Trainer::new(&mut learning, &mut solver)
-        .max_steps(s.train_steps)
-        .run()?;
+    let fit = recipe.fit(problem, data, seed, |net| net)?;
     Ok(Trained {
-        net: HostMlp::from_mlp(learning.model())?,
-        report,
+        net: HostMlp::from_mlp(fit.learning.model())?,
+        report: fit.report,
     })
 }
 
@@ -266,13 +258,11 @@ pub fn models(
     held: &Dataset,
     tasks: &[[f64; 2]],
 ) -> Result<Vec<Outcome>> {
-    use rayon::prelude::*;
     let jobs: Vec<(Kind, &ConstrainedProblem, u64)> = problems
         .iter()
         .flat_map(|(k, p)| (0..s.seeds).map(move |r| (*k, p, s.seed + 1000 * r as u64)))
         .collect();
-    jobs.par_iter()
-        .map(|(kind, problem, seed)| {
+    lab::jobs::parallel(&jobs, false, |(kind, problem, seed)| {
             let t = train(s, (*problem).clone(), data, *seed)?;
             let (near, far, rest) = errors(&t.net, held)?;
             let episodes = tasks
@@ -291,8 +281,7 @@ pub fn models(
                 met: t.report.feasible(),
                 episodes,
             })
-        })
-        .collect()
+    })
 }
 
 /// The training data (seed `s.seed`) and a held-out set a quarter its size (the next seed).
@@ -378,9 +367,7 @@ pub fn validation(s: &Settings, n: usize, out: &std::path::Path) -> Result<Strin
          | model | error near upright | error at rest | success | cost |\n|---|---|---|---|---|\n",
         s.seeds
     );
-    let show = |v: Vec<f64>, digits: usize| {
-        crate::stats::mean(&v).map_or("—".to_string(), |m| format!("{m:.digits$}"))
-    };
+    let show = |v: Vec<f64>, digits: usize| mean_cell(&v, digits);
     for ((label, _, _), chunk) in named.iter().zip(outcomes.chunks(s.seeds)) {
         text += &format!(
             "| {label} | {} | {} | {} | {} |\n",
@@ -419,11 +406,8 @@ type Measure<'a> = (&'a str, &'a dyn Fn(&Episode) -> f64);
 /// The table: per kind, held-out errors, success and cost over seeds (95 % t-intervals),
 /// then the paired differences over tasks (each task's mean over seeds).
 pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) -> String {
-    use crate::stats::{mean, paired, t_interval};
-    let fmt = |v: &[f64], digits: usize| match t_interval(v) {
-        Some((m, h)) => format!("{m:.digits$} ± {h:.digits$}"),
-        None => mean(v).map_or("—".into(), |m| format!("{m:.digits$}")),
-    };
+    use lab::stats::{mean, paired};
+    let fmt = interval_cell;
     let mut t = format!(
         "{} training rows; {} seeds per kind; {} tasks; {seconds:.0} s\n\n\
          | model | error near upright, held-out | error elsewhere | success rate | cost per task |\n\

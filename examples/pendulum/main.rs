@@ -3,20 +3,15 @@
 //! learned model, unconstrained against sufficiently accurate near upright.
 //!
 //! `cargo run --release --example pendulum` (`-- --quick` for a small run,
-//! `-- --validation` to compare ε values on the validation tasks, `--out DIR`).
+//! `-- --validation` to compare ε values on the validation tasks, `--out DIR`, `--seeds N`).
 
 mod experiment;
-mod mpc;
 mod plot;
-#[path = "../ball_paddle/stats.rs"]
-#[allow(dead_code)]
-mod stats;
-mod system;
 #[cfg(test)]
 mod tests;
 
 use experiment::Settings;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use suffice::prelude::*;
 
 #[derive(serde::Deserialize)]
@@ -84,37 +79,28 @@ fn settings(path: &Path) -> Result<(Settings, usize)> {
     ))
 }
 
+/// The pendulum held upright through a learned model, unconstrained against
+/// sufficiently accurate near upright.
+#[derive(clap::Parser)]
+struct Args {
+    #[command(flatten)]
+    common: lab::args::Common,
+    /// Compare the candidate problems on the validation tasks instead.
+    #[arg(long)]
+    validation: bool,
+}
+
 fn main() -> Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let known = ["--quick", "--validation", "--out"];
-    if let Some(bad) = args
-        .iter()
-        .find(|a| a.starts_with("--") && !known.contains(&a.as_str()))
-    {
-        return Err(Error::invalid(
-            bad.clone(),
-            "unknown option; use --quick, --validation and --out DIR",
-        ));
-    }
-    let quick = args.iter().any(|a| a == "--quick");
-    let out = match args.iter().position(|a| a == "--out") {
-        Some(i) => PathBuf::from(
-            args.get(i + 1)
-                .ok_or_else(|| Error::invalid("--out", "needs a folder"))?,
-        ),
-        None => PathBuf::from(if quick {
-            "target/suffice/pendulum_quick"
-        } else {
-            "target/suffice/pendulum"
-        }),
-    };
+    let args = <Args as clap::Parser>::parse();
+    let out = args.common.out_or("pendulum");
     let spec = Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints/pendulum.toml");
     let (mut s, validation) = settings(&spec)?;
-    if quick {
+    if args.common.quick {
         s.quick();
     }
+    s.seeds = args.common.seeds_or(s.seeds);
     let folder = suffice::io::RunFolder::lock(&out)?;
-    let summary = if args.iter().any(|a| a == "--validation") {
+    let summary = if args.validation {
         experiment::validation(&s, validation.max(1), folder.path())?
     } else {
         experiment::run(&s, folder.path())?

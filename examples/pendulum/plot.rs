@@ -1,18 +1,14 @@
 //! One trajectory per kind of model: `θ(t)` on the first task, first seed.
 
 use crate::experiment::{Kind, Outcome, Settings};
-use crate::system::DT;
+use lab::pendulum::system::DT;
 use plotters::prelude::*;
 use std::path::Path;
 use suffice::{Error, Result};
 
 /// Draws `stem.png` and `stem.svg`.
 pub fn trajectories(stem: &Path, outcomes: &[Outcome], s: &Settings) -> Result<()> {
-    let _ = plotters::style::register_font(
-        "sans-serif",
-        FontStyle::Normal,
-        include_bytes!("../../src/assets/DejaVuSans.ttf"),
-    );
+    suffice::plot::register_font();
     let lines: Vec<(Kind, &[f64])> = Kind::ALL
         .into_iter()
         .filter_map(|k| {

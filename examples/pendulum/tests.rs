@@ -1,7 +1,7 @@
 //! The pendulum's physics, the analytic model's gradients and the quick pipeline.
 
-use crate::mpc::{Balance, Model};
-use crate::system::{DT, Pendulum};
+use lab::pendulum::mpc::{Balance, Model};
+use lab::pendulum::system::{DT, Pendulum};
 use suffice::control::{HostHorizonProblem, host_lagrangian};
 
 #[test]
@@ -20,7 +20,7 @@ fn the_real_pendulum_falls_from_upright_and_friction_slows_it() {
     // The torque limit: more than U_MAX acts as U_MAX.
     assert_eq!(
         p.step([0.0, 0.0], 100.0),
-        p.step([0.0, 0.0], crate::system::U_MAX)
+        p.step([0.0, 0.0], lab::pendulum::system::U_MAX)
     );
 }
 

@@ -1,7 +1,5 @@
 //! `suffice`: check, train and evaluate constrained-learning runs declared in TOML specs.
 
-mod plot;
-
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -326,7 +324,11 @@ fn train(
     suffice::io::write_atomic(&folder.join("report.json"), text.as_bytes())?;
     suffice::io::write_atomic(&folder.join("report.txt"), report.to_string().as_bytes())?;
     if s.outputs.plot {
-        plot::training_curve(&folder.join("training.png"), &history)?;
+        suffice::plot::training_curve(
+            &folder.join("training.png"),
+            &history,
+            suffice::plot::Style::Panels,
+        )?;
     }
     if cli.json {
         json(&doc);

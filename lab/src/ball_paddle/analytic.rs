@@ -4,7 +4,7 @@
 //! Model input, as for the learned models: ball velocity before impact (3), paddle
 //! velocity (3), roll, pitch; output: ball velocity after impact (3).
 
-use crate::sim::normal;
+use super::sim::normal;
 use candle_core::{Module, Tensor};
 use nalgebra::Vector3;
 

@@ -8,10 +8,10 @@
 //! along its normal at [`MIN_APPROACH`] or more (a paddle that recedes from the ball does
 //! not hit it, whatever Eq. 15 says).
 
-use crate::analytic::Analytic;
-use crate::dual::D;
-use crate::sim::G;
-use crate::tasks::{MAX_OBSTACLES, Task};
+use super::analytic::Analytic;
+use super::dual::D;
+use super::sim::G;
+use super::tasks::{MAX_OBSTACLES, Task};
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;

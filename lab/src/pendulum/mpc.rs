@@ -2,7 +2,7 @@
 //! `c_s = θ² + 0.1 ω² + 0.01 u²`, `c_f = 10 (θ² + ω²)`, the speed bounded on the way
 //! (`ω² ≤ 4`) and the final angle within 0.05 rad (`θ² ≤ 0.0025`), through either model.
 
-use crate::system::Pendulum;
+use super::system::Pendulum;
 use suffice::Result;
 use suffice::control::{ActionStep, ControlConfig, HorizonPolicy, HostHorizonProblem, MlpDynamics};
 
@@ -23,6 +23,7 @@ impl Model {
 
 /// The horizon problem through `model`.
 pub struct Balance {
+    /// What it plans with.
     pub model: Model,
 }
 
@@ -97,8 +98,8 @@ pub fn policy() -> Result<HorizonPolicy> {
             dual_lr: 0.5,
             iterations: 30,
             tol: 0.0,
-            lower: vec![-crate::system::U_MAX],
-            upper: vec![crate::system::U_MAX],
+            lower: vec![-super::system::U_MAX],
+            upper: vec![super::system::U_MAX],
         },
         20,
     )

@@ -12,7 +12,9 @@ const STICTION: f64 = 0.05;
 /// A point mass on a massless rod; `θ` from upright, `ω = θ̇`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pendulum {
+    /// Mass at the rod's end, kg.
     pub mass: f64,
+    /// Rod length, m.
     pub length: f64,
     /// Viscous friction, N·m·s.
     pub viscous: f64,

@@ -10,15 +10,19 @@
 //! to be trusted on its own.
 //!
 //! Run: `cargo run --release --example normalized_error [-- --quick] [--steps N] [--repeats N]`
-
-use candle_core::Device;
+//! (`--seeds N`: the specs' seed and `N − 1` more, as `--repeats N−1`; `--out DIR`).
 
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-use candle_nn::VarMap;
+
+#[cfg(test)]
+mod tests;
+
+use candle_core::Device;
+use clap::Parser;
+use lab::train::{Fit, Recipe};
 use std::path::{Path, PathBuf};
 use suffice::prelude::*;
-use suffice::solver::{CsvLog, Progress};
 use suffice::spec::schema::DataSpec;
 use suffice::spec::{Experiment, Registry};
 
@@ -136,42 +140,28 @@ fn train(
 ) -> Result<Trained> {
     let (train, held_out) = data;
     let spec = exp.spec();
-    let dev = Device::Cpu;
-    let varmap = VarMap::new();
-    let mut cfg = exp.mlp_config(train);
+    let mut config = exp.mlp_config(train);
     if let Some(h) = &s.hidden {
-        cfg.hidden = h.clone();
+        config.hidden = h.clone();
     }
+    let recipe = Recipe {
+        config,
+        solver: exp.solver(),
+        batch: spec.solver.batch_size,
+        steps: s.steps.or(spec.solver.steps).unwrap_or(1000),
+        progress: s.verbose.then(|| (10, format!("[{name}]"))),
+        log: s
+            .out
+            .as_ref()
+            .map(|o| o.join(format!("history_{name}.csv"))),
+    };
     let seed = s.seed.unwrap_or(spec.solver.seed);
-    let model = Mlp::seeded(&cfg, &varmap, "net", seed, &dev)?;
-    let mut learning = ModelLearning::new(
-        exp.problem().clone(),
-        model,
-        varmap.all_vars(),
-        train.clone(),
-        spec.solver.batch_size,
-        seed,
-        &dev,
-    )?;
-    let mut solver = exp.solver().build()?;
-    let steps = s.steps.or(spec.solver.steps).unwrap_or(1000);
-    let mut history = History::default();
-    let mut progress = Progress::every(steps.div_ceil(10).max(1), format!("[{name}]"));
-    let mut trainer = Trainer::new(&mut learning, &mut solver)
-        .max_steps(steps)
-        .observe(&mut history);
-    if s.verbose {
-        trainer = trainer.observe(&mut progress);
-    }
-    let mut log = s
-        .out
-        .as_ref()
-        .map(|o| CsvLog::new(o.join(format!("history_{name}.csv"))));
-    if let Some(log) = log.as_mut() {
-        trainer = trainer.observe(log);
-    }
-    let report = trainer.run()?;
-
+    let Fit {
+        learning,
+        varmap,
+        report,
+        history,
+    } = recipe.fit(exp.problem().clone(), train, seed, |net| net)?;
     let pred = learning.predict(held_out)?;
     let target = held_out.table(Block::Target);
     let d = target.dim();
@@ -197,7 +187,7 @@ fn train(
         held_out.clone(),
         1,
         0,
-        &dev,
+        &Device::Cpu,
     )?;
     let (held_out_objective, c) = scorer.evaluate_on(held_out)?;
     let (train_objective, _) = scorer.evaluate_on(train)?;
@@ -465,22 +455,22 @@ pub fn share_above(t: &Trained) -> f64 {
     v as f64 / n.max(1) as f64
 }
 
-/// The value after `--name` on the command line, if any.
-fn flag(name: &str) -> Result<Option<u64>> {
-    let args: Vec<String> = std::env::args().collect();
-    match args.iter().position(|a| a == name) {
-        None => Ok(None),
-        Some(i) => args
-            .get(i + 1)
-            .and_then(|v| v.parse().ok())
-            .map(Some)
-            .ok_or_else(|| Error::invalid(name, "expects a whole number")),
-    }
+/// The paper's normalized-error example (Eq. 5) on generated data, read from specs.
+#[derive(Parser)]
+struct Args {
+    #[command(flatten)]
+    common: lab::args::Common,
+    /// Solver steps, instead of the specs'.
+    #[arg(long, value_name = "N")]
+    steps: Option<u64>,
+    /// Training seeds after the specs' one (the spread over seeds).
+    #[arg(long, value_name = "N", conflicts_with = "seeds")]
+    repeats: Option<u64>,
 }
 
 fn main() -> Result<()> {
-    let quick = std::env::args().any(|a| a == "--quick");
-    let s = if quick {
+    let args = Args::parse();
+    let s = if args.common.quick {
         Settings {
             verbose: true,
             ..Settings::quick()
@@ -488,11 +478,11 @@ fn main() -> Result<()> {
     } else {
         Settings::full()
     };
-    // `--steps N` and `--repeats N` override the specs' step count and the number of
-    // further seeds.
+    let repeats = args.repeats.or(args.common.seeds.map(|n| n - 1));
     let s = Settings {
-        steps: flag("--steps")?.or(s.steps),
-        repeats: flag("--repeats")?.unwrap_or(s.repeats),
+        steps: args.steps.or(s.steps),
+        repeats: repeats.unwrap_or(s.repeats),
+        out: args.common.out.clone().or(s.out),
         ..s
     };
     let started = std::time::Instant::now();

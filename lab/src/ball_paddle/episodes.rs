@@ -1,9 +1,9 @@
 //! Running the controller in the simulator: many episodes in lockstep, one batched
 //! decision per hit.
 
-use crate::controller::{ACTION_DIM, PaddleProblem, Situation};
-use crate::sim::{self, Physics};
-use crate::tasks::Task;
+use super::controller::{ACTION_DIM, PaddleProblem, Situation};
+use super::sim::{self, Physics};
+use super::tasks::Task;
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;

@@ -1,11 +1,7 @@
 //! The normalized-error example (the paper's Eq. 5), run small: the constrained models
 //! meet their constraints on held-out data.
 
-#![allow(clippy::unwrap_used)]
-
-#[path = "../examples/normalized_error.rs"]
-#[allow(dead_code)]
-mod example;
+use crate as example;
 
 #[test]
 fn constrained_models_meet_their_constraints_on_held_out_data() {

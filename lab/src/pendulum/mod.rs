@@ -1,0 +1,5 @@
+//! The second reference system: a pendulum with joint friction and a torque limit, and
+//! its receding-horizon controller.
+
+pub mod mpc;
+pub mod system;
