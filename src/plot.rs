@@ -115,10 +115,7 @@ fn panels<DB: DrawingBackend>(
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..x_max, lo..hi)
             .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .draw()
-            .map_err(|e| e.to_string())?;
+        chart.configure_mesh().draw().map_err(|e| e.to_string())?;
         chart
             .draw_series(LineSeries::new(
                 steps.iter().copied().zip(v.iter().copied()),

@@ -2,11 +2,11 @@
 //! along lines in action space against the simulator's, and how much of the model error
 //! the ball's spin (absent from the state) explains.
 
-use lab::ball_paddle::analytic::Analytic;
 use crate::experiments::{self, Collected, Kind, Settings, Trained};
+use candle_core::{Device, Module, Tensor};
+use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::sim::{self, Physics};
 use lab::table::Spread;
-use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use std::fmt::Write as _;
 use suffice::prelude::*;

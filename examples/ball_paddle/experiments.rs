@@ -2,13 +2,13 @@
 //! models, evaluate every controller on the same tasks (Table 1), and sweep the roll error
 //! (Fig. 5).
 
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{VarBuilder, VarMap};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::controller::{ACTION_DIM, control_config};
 use lab::ball_paddle::episodes::Runner;
 use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::Task;
-use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{VarBuilder, VarMap};
 use lab::train::Recipe;
 use std::collections::HashMap;
 use suffice::control::ActionSolver;
@@ -362,9 +362,7 @@ pub fn train(
         solver: &s.solver,
         batch: s.batch,
         steps: s.train_steps,
-        progress: s
-            .progress
-            .then(|| (5, format!("  [{name}, seed {seed}]"))),
+        progress: s.progress.then(|| (5, format!("  [{name}, seed {seed}]"))),
         log: None,
     };
     let fit = recipe.fit(problem, data, seed, |net| match kind {

@@ -8,13 +8,13 @@
 //! `--out` and `--iterations`, whose data set it reads; 84 minutes of data are collected
 //! anew).
 
+use crate::experiments::{self, Kind, Reading, Settings};
+use crate::table;
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::episodes::{Failure, Runner};
-use crate::experiments::{self, Kind, Reading, Settings};
 use lab::ball_paddle::sim::Physics;
-use crate::table;
-use lab::table::{Spread, spread_cell};
 use lab::ball_paddle::tasks::Task;
+use lab::table::{Spread, spread_cell};
 use std::fmt::Write as _;
 use std::path::Path;
 use suffice::io::write_atomic;
@@ -154,9 +154,9 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
     eprintln!("{} levers × {SEEDS} seeds", all.len());
     let runs = lab::jobs::parallel(&jobs, true, |&(l, r)| {
         let lever = &all[l];
-        let solver = suffice::control::ActionSolver::new(lab::ball_paddle::controller::control_config(
-            lever.iterations,
-        ))?;
+        let solver = suffice::control::ActionSolver::new(
+            lab::ball_paddle::controller::control_config(lever.iterations),
+        )?;
         let runner = Runner::evaluation(&physics, &solver, s.hits);
         let set = match lever.data {
             Data::Half => &half,

@@ -1,14 +1,14 @@
 //! The whole experiment as one function, writing everything to one folder.
 
-use lab::ball_paddle::analytic::Analytic;
 use crate::diagnostics::{self, Roughness, SpinStudy};
-use lab::ball_paddle::episodes::{Episode, Runner};
 use crate::experiments::{self, Kind, Reading, Settings, Trained};
 use crate::plots;
-use lab::ball_paddle::sim::Physics;
-use lab::stats::{self, Paired};
 use crate::table::{self, Comparison, ModelRow, Outcomes, Row};
+use lab::ball_paddle::analytic::Analytic;
+use lab::ball_paddle::episodes::{Episode, Runner};
+use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::Task;
+use lab::stats::{self, Paired};
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::Path;

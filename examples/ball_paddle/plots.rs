@@ -1,7 +1,7 @@
 //! The paper's figures, as PNG and SVG (plotters, with a bundled font).
 
-use lab::ball_paddle::episodes::Episode;
 use crate::table::Row;
+use lab::ball_paddle::episodes::Episode;
 use lab::ball_paddle::tasks::Task;
 use plotters::coord::Shift;
 use plotters::prelude::*;

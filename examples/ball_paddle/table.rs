@@ -2,9 +2,9 @@
 //! why episodes failed.
 
 use lab::ball_paddle::episodes::{Episode, Failure};
+use lab::ball_paddle::tasks::Task;
 use lab::stats::{self, Paired};
 use lab::table::{Spread, spread_cell};
-use lab::ball_paddle::tasks::Task;
 use nalgebra::Vector2;
 use std::fmt::Write as _;
 
@@ -142,7 +142,11 @@ pub struct FailureCauses {
 }
 
 /// Classifies every failure of `o`.
-pub fn failures(o: &Outcomes, physics: &lab::ball_paddle::sim::Physics, hits: usize) -> FailureCauses {
+pub fn failures(
+    o: &Outcomes,
+    physics: &lab::ball_paddle::sim::Physics,
+    hits: usize,
+) -> FailureCauses {
     let mut c = FailureCauses {
         by_hit: vec![0; hits],
         ..FailureCauses::default()

@@ -1,12 +1,12 @@
 //! Tests of the reference example: physics, models, controller, and the quick pipeline.
 
-use lab::ball_paddle::analytic::Analytic;
-use lab::ball_paddle::controller::{self, PaddleProblem, Situation, control_config};
 use crate::experiments::Settings;
-use lab::ball_paddle::sim::{self, G, Physics};
-use lab::ball_paddle::tasks::Task;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use lab::ball_paddle::analytic::Analytic;
+use lab::ball_paddle::controller::{self, PaddleProblem, Situation, control_config};
+use lab::ball_paddle::sim::{self, G, Physics};
+use lab::ball_paddle::tasks::Task;
 use nalgebra::{Vector2, Vector3};
 use rapier3d::prelude::*;
 use suffice::control::{ActionProblem, ActionSolver, input_gradient};

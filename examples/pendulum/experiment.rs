@@ -263,24 +263,24 @@ pub fn models(
         .flat_map(|(k, p)| (0..s.seeds).map(move |r| (*k, p, s.seed + 1000 * r as u64)))
         .collect();
     lab::jobs::parallel(&jobs, false, |(kind, problem, seed)| {
-            let t = train(s, (*problem).clone(), data, *seed)?;
-            let (near, far, rest) = errors(&t.net, held)?;
-            let episodes = tasks
-                .iter()
-                .map(|&start| episode(s, &t.net, start))
-                .collect::<Result<Vec<_>>>()?;
-            eprintln!(
-                "  {} seed {seed}: error near upright {near:.5}",
-                kind.name()
-            );
-            Ok(Outcome {
-                kind: *kind,
-                near,
-                far,
-                rest,
-                met: t.report.feasible(),
-                episodes,
-            })
+        let t = train(s, (*problem).clone(), data, *seed)?;
+        let (near, far, rest) = errors(&t.net, held)?;
+        let episodes = tasks
+            .iter()
+            .map(|&start| episode(s, &t.net, start))
+            .collect::<Result<Vec<_>>>()?;
+        eprintln!(
+            "  {} seed {seed}: error near upright {near:.5}",
+            kind.name()
+        );
+        Ok(Outcome {
+            kind: *kind,
+            near,
+            far,
+            rest,
+            met: t.report.feasible(),
+            episodes,
+        })
     })
 }
 

@@ -60,7 +60,10 @@ mod tests {
     #[test]
     fn flags_and_defaults() {
         let a = Args::try_parse_from(["x", "--quick", "--seeds", "3"]).expect("parses");
-        assert_eq!(a.common.out_or("pd"), PathBuf::from("target/suffice/pd_quick"));
+        assert_eq!(
+            a.common.out_or("pd"),
+            PathBuf::from("target/suffice/pd_quick")
+        );
         assert_eq!(a.common.seeds_or(5), 3);
         let b = Args::try_parse_from(["x", "--out", "/tmp/o"]).expect("parses");
         assert_eq!(b.common.out_or("pd"), PathBuf::from("/tmp/o"));

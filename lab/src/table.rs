@@ -75,7 +75,10 @@ mod tests {
     fn cells() {
         assert_eq!(mean_cell(&[], 2), "—");
         assert_eq!(interval_cell(&[1.0], 2), "1.00");
-        assert_eq!(spread_cell(Spread::of(&[1.0, 3.0]), 1), "2.0 ± 1.4 (1.0–3.0)");
+        assert_eq!(
+            spread_cell(Spread::of(&[1.0, 3.0]), 1),
+            "2.0 ± 1.4 (1.0–3.0)"
+        );
         assert_eq!(spread_cell(Spread::of(&[f64::NAN]), 1), "—");
     }
 }

@@ -7,7 +7,7 @@ use super::tasks::Task;
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;
-use suffice::control::ActionSolver;
+use suffice::control::{ActionSolver, Decision};
 use suffice::rng::Rng;
 
 /// Height above the hit plane from which each episode drops the ball, m.
@@ -133,6 +133,9 @@ pub struct Runner<'a> {
     pub trajectories: bool,
 }
 
+/// Per-row values, as candle gives them.
+type Rows = Vec<Vec<f32>>;
+
 struct Live {
     at: Vector2<f64>,
     v_in: Vector3<f64>,
@@ -157,8 +160,50 @@ impl<'a> Runner<'a> {
     pub fn run(&self, model: &dyn Module, tasks: &[Task]) -> Result<Vec<Episode>> {
         let dev = Device::Cpu;
         let mut rng = self.noise.map(|(_, seed)| Rng::seed_from(seed));
+        let (mut live, mut episodes) = self.start(tasks);
+        let mut lambda: Option<Tensor> = None;
+        for hit in 0..self.hits {
+            let idx: Vec<usize> = (0..tasks.len()).filter(|&i| live[i].is_some()).collect();
+            if idx.is_empty() {
+                break;
+            }
+            let (decision, actions, predicted) =
+                self.decide(model, tasks, &live, &idx, lambda.as_ref(), &dev)?;
+            let mut keep = Vec::new();
+            for (row, &i) in idx.iter().enumerate() {
+                let Some(l) = live[i].as_mut() else { continue };
+                let mut a: [f64; ACTION_DIM] = std::array::from_fn(|j| actions[row][j] as f64);
+                l.action = a;
+                if let (Some(r), Some((sigma, _))) = (rng.as_mut(), self.noise) {
+                    for j in 0..ACTION_DIM {
+                        a[j] += sigma[j] * r.normal();
+                    }
+                }
+                if self.advance(l, &mut episodes[i], &tasks[i], a, &predicted[row], hit) {
+                    keep.push(row as u32);
+                } else {
+                    live[i] = None;
+                }
+            }
+            // Warm-start the multipliers of the episodes still running.
+            lambda = if keep.is_empty() {
+                None
+            } else {
+                let k = keep.len();
+                Some(
+                    decision
+                        .lambda
+                        .index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?,
+                )
+            };
+        }
+        Ok(episodes)
+    }
+
+    /// Every ball dropped from [`DROP_HEIGHT`] onto the paddle at the origin.
+    fn start(&self, tasks: &[Task]) -> (Vec<Option<Live>>, Vec<Episode>) {
         let drop_speed = (2.0 * sim::G * DROP_HEIGHT).sqrt();
-        let mut live: Vec<Option<Live>> = tasks
+        let live: Vec<Option<Live>> = tasks
             .iter()
             .map(|_| {
                 Some(Live {
@@ -189,116 +234,108 @@ impl<'a> Runner<'a> {
                 }
             }
         }
-        let mut lambda: Option<Tensor> = None;
-        for hit in 0..self.hits {
-            let idx: Vec<usize> = (0..tasks.len()).filter(|&i| live[i].is_some()).collect();
-            if idx.is_empty() {
-                break;
-            }
-            let situations: Vec<Situation> = idx
-                .iter()
-                .filter_map(|&i| {
-                    live[i].as_ref().map(|l| Situation {
-                        v_in: l.v_in,
-                        at: l.at,
-                        task: &tasks[i],
-                    })
-                })
-                .collect();
-            let problem = PaddleProblem::new(model, &situations, &dev)?;
-            let start: Vec<f32> = idx
-                .iter()
-                .filter_map(|&i| live[i].as_ref())
-                .flat_map(|l| l.action.map(|v| v as f32))
-                .collect();
-            let start = Tensor::from_vec(start, (idx.len(), ACTION_DIM), &dev)?;
-            let decision = self.solver.solve(
-                &problem,
-                &start,
-                lambda.as_ref().filter(|l| l.dim(0).ok() == Some(idx.len())),
-            )?;
-            let actions = decision.action.to_vec2::<f32>()?;
-            // What the model expects of the chosen actions, to tell model errors from plans.
-            let v_in: Vec<f32> = situations
-                .iter()
-                .flat_map(|x| [x.v_in.x as f32, x.v_in.y as f32, x.v_in.z as f32])
-                .collect();
-            let input = Tensor::cat(
-                &[
-                    Tensor::from_vec(v_in, (idx.len(), 3), &dev)?,
-                    decision.action.clone(),
-                ],
-                1,
-            )?;
-            let predicted = model.forward(&input)?.to_vec2::<f32>()?;
-            let mut keep = Vec::new();
-            for (row, &i) in idx.iter().enumerate() {
-                let Some(l) = live[i].as_mut() else { continue };
-                let mut a: [f64; ACTION_DIM] = std::array::from_fn(|j| actions[row][j] as f64);
-                l.action = a;
-                if let (Some(r), Some((sigma, _))) = (rng.as_mut(), self.noise) {
-                    for j in 0..ACTION_DIM {
-                        a[j] += sigma[j] * r.normal();
-                    }
-                }
-                let v_p = Vector3::new(a[0], a[1], a[2]);
-                let out = self.physics.impact(l.v_in, l.spin, v_p, a[3], a[4]);
-                let ep = &mut episodes[i];
-                let q = &predicted[row];
-                ep.predicted
-                    .push(Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64));
-                ep.samples.push(Sample {
+        (live, episodes)
+    }
+
+    /// One batched decision for the episodes `idx`: the solver's decision, its actions,
+    /// and what the model expects of them (to tell model errors from plans).
+    fn decide(
+        &self,
+        model: &dyn Module,
+        tasks: &[Task],
+        live: &[Option<Live>],
+        idx: &[usize],
+        lambda: Option<&Tensor>,
+        dev: &Device,
+    ) -> Result<(Decision, Rows, Rows)> {
+        let situations: Vec<Situation> = idx
+            .iter()
+            .filter_map(|&i| {
+                live[i].as_ref().map(|l| Situation {
                     v_in: l.v_in,
-                    action: a,
-                    v_out: out.velocity,
-                    spin_in: l.spin,
-                });
-                let lost = self.physics.lost(l.at, out.velocity);
-                let landed = sim::landing(l.at, out.velocity);
-                let (Some((p, t, v_next)), false) = (landed, lost == Some(Failure::WeakRebound))
-                else {
-                    ep.failed = true;
-                    ep.failure = Some((Failure::WeakRebound, hit));
-                    live[i] = None;
-                    continue;
-                };
-                if self.trajectories {
-                    let from = Vector3::new(l.at.x, l.at.y, 0.0);
-                    for k in 1..=30 {
-                        let s = t * k as f64 / 30.0;
-                        ep.trajectory
-                            .push((l.time + s, sim::position(from, out.velocity, s)));
-                    }
-                }
-                ep.seconds += t;
-                ep.flights.push(t);
-                ep.landings.push(p);
-                ep.errors.push((p - tasks[i].goal).norm());
-                ep.obstacle_landings += tasks[i].blocked(p) as usize;
-                if lost == Some(Failure::OutOfReach) {
-                    ep.failed = true;
-                    ep.failure = Some((Failure::OutOfReach, hit));
-                    live[i] = None;
-                    continue;
-                }
-                l.at = p;
-                l.v_in = v_next;
-                l.spin = out.spin;
-                l.time += t;
-                keep.push(row as u32);
+                    at: l.at,
+                    task: &tasks[i],
+                })
+            })
+            .collect();
+        let problem = PaddleProblem::new(model, &situations, dev)?;
+        let start: Vec<f32> = idx
+            .iter()
+            .filter_map(|&i| live[i].as_ref())
+            .flat_map(|l| l.action.map(|v| v as f32))
+            .collect();
+        let start = Tensor::from_vec(start, (idx.len(), ACTION_DIM), dev)?;
+        let decision = self.solver.solve(
+            &problem,
+            &start,
+            lambda.filter(|l| l.dim(0).ok() == Some(idx.len())),
+        )?;
+        let actions = decision.action.to_vec2::<f32>()?;
+        let v_in: Vec<f32> = situations
+            .iter()
+            .flat_map(|x| [x.v_in.x as f32, x.v_in.y as f32, x.v_in.z as f32])
+            .collect();
+        let input = Tensor::cat(
+            &[
+                Tensor::from_vec(v_in, (idx.len(), 3), dev)?,
+                decision.action.clone(),
+            ],
+            1,
+        )?;
+        let predicted = model.forward(&input)?.to_vec2::<f32>()?;
+        Ok((decision, actions, predicted))
+    }
+
+    /// Executes action `a` in episode `ep` (the model predicted `q`): the impact, the
+    /// flight and where it lands. Whether the episode goes on.
+    fn advance(
+        &self,
+        l: &mut Live,
+        ep: &mut Episode,
+        task: &Task,
+        a: [f64; ACTION_DIM],
+        q: &[f32],
+        hit: usize,
+    ) -> bool {
+        let v_p = Vector3::new(a[0], a[1], a[2]);
+        let out = self.physics.impact(l.v_in, l.spin, v_p, a[3], a[4]);
+        ep.predicted
+            .push(Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64));
+        ep.samples.push(Sample {
+            v_in: l.v_in,
+            action: a,
+            v_out: out.velocity,
+            spin_in: l.spin,
+        });
+        let lost = self.physics.lost(l.at, out.velocity);
+        let landed = sim::landing(l.at, out.velocity);
+        let (Some((p, t, v_next)), false) = (landed, lost == Some(Failure::WeakRebound)) else {
+            ep.failed = true;
+            ep.failure = Some((Failure::WeakRebound, hit));
+            return false;
+        };
+        if self.trajectories {
+            let from = Vector3::new(l.at.x, l.at.y, 0.0);
+            for k in 1..=30 {
+                let s = t * k as f64 / 30.0;
+                ep.trajectory
+                    .push((l.time + s, sim::position(from, out.velocity, s)));
             }
-            // Warm-start the multipliers of the episodes still running.
-            lambda = if keep.is_empty() {
-                None
-            } else {
-                let k = keep.len();
-                Some(
-                    decision
-                        .lambda
-                        .index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?,
-                )
-            };
         }
-        Ok(episodes)
+        ep.seconds += t;
+        ep.flights.push(t);
+        ep.landings.push(p);
+        ep.errors.push((p - task.goal).norm());
+        ep.obstacle_landings += task.blocked(p) as usize;
+        if lost == Some(Failure::OutOfReach) {
+            ep.failed = true;
+            ep.failure = Some((Failure::OutOfReach, hit));
+            return false;
+        }
+        l.at = p;
+        l.v_in = v_next;
+        l.spin = out.spin;
+        l.time += t;
+        true
     }
 }

@@ -93,36 +93,8 @@ impl Physics {
             * Rotation3::from_axis_angle(&Vector3::x_axis(), roll);
         let axis = rot.scaled_axis();
 
-        let mut bodies = RigidBodySet::new();
-        let mut colliders = ColliderSet::new();
-        let paddle = bodies.insert(
-            RigidBodyBuilder::kinematic_velocity_based()
-                .rotation(v3(axis))
-                .linvel(v3(v_paddle)),
-        );
-        colliders.insert_with_parent(
-            ColliderBuilder::cuboid(0.2, 0.2, half as f32)
-                .restitution(self.restitution as f32)
-                .friction(self.friction as f32),
-            paddle,
-            &mut bodies,
-        );
-        let ball = bodies.insert(
-            RigidBodyBuilder::dynamic()
-                .translation(v3(start))
-                .linvel(v3(v_in))
-                .angvel(v3(spin))
-                .ccd_enabled(true)
-                .can_sleep(false),
-        );
-        colliders.insert_with_parent(
-            ColliderBuilder::ball(self.radius as f32)
-                .density(self.density as f32)
-                .restitution(self.restitution as f32)
-                .friction(self.friction as f32),
-            ball,
-            &mut bodies,
-        );
+        let (mut bodies, mut colliders, paddle, ball) =
+            self.world(start, v3(axis), v_in, spin, v_paddle, half);
         let mut pipeline = PhysicsPipeline::new();
         let mut islands = IslandManager::new();
         let mut broad_phase = DefaultBroadPhase::new();
@@ -168,6 +140,49 @@ impl Physics {
             velocity: n3(b.linvel()),
             spin: n3(b.angvel()),
         }
+    }
+
+    /// The paddle (kinematic, rotated by `axis`) and the ball at `start`, as rapier bodies.
+    fn world(
+        &self,
+        start: Vector3<f64>,
+        axis: Vector,
+        v_in: Vector3<f64>,
+        spin: Vector3<f64>,
+        v_paddle: Vector3<f64>,
+        half: f64,
+    ) -> (RigidBodySet, ColliderSet, RigidBodyHandle, RigidBodyHandle) {
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let paddle = bodies.insert(
+            RigidBodyBuilder::kinematic_velocity_based()
+                .rotation(axis)
+                .linvel(v3(v_paddle)),
+        );
+        colliders.insert_with_parent(
+            ColliderBuilder::cuboid(0.2, 0.2, half as f32)
+                .restitution(self.restitution as f32)
+                .friction(self.friction as f32),
+            paddle,
+            &mut bodies,
+        );
+        let ball = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(v3(start))
+                .linvel(v3(v_in))
+                .angvel(v3(spin))
+                .ccd_enabled(true)
+                .can_sleep(false),
+        );
+        colliders.insert_with_parent(
+            ColliderBuilder::ball(self.radius as f32)
+                .density(self.density as f32)
+                .restitution(self.restitution as f32)
+                .friction(self.friction as f32),
+            ball,
+            &mut bodies,
+        );
+        (bodies, colliders, paddle, ball)
     }
 }
 
