@@ -13,7 +13,7 @@ const LAYERS: &[&[&str]] = &[
     &["region", "function"],
     &["problem", "model"],
     &["solver", "control"],
-    &["spec"],
+    &["spec", "plot"],
     &["prelude"],
 ];
 

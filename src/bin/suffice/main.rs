@@ -1,7 +1,5 @@
 //! `suffice`: check, train and evaluate constrained-learning runs declared in TOML specs.
 
-mod plot;
-
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -354,7 +352,11 @@ fn write_record(
     suffice::io::write_atomic(&folder.join("report.json"), text.as_bytes())?;
     suffice::io::write_atomic(&folder.join("report.txt"), report.to_string().as_bytes())?;
     if let Some(history) = history {
-        plot::training_curve(&folder.join("training.png"), history)?;
+        suffice::plot::training_curve(
+            &folder.join("training.png"),
+            history,
+            suffice::plot::Style::Panels,
+        )?;
     }
     Ok(())
 }
