@@ -28,12 +28,23 @@ fn uses(text: &str) -> Vec<String> {
         let code = line.split("//").next().unwrap_or("");
         let mut rest = code;
         while let Some(i) = rest.find("crate::") {
-            let name: String = rest[i + 7..]
-                .chars()
-                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
-                .collect();
-            out.push(name);
             rest = &rest[i + 7..];
+            // `crate::{a::X, b}` names every module in the braces.
+            let names = match rest.strip_prefix('{') {
+                Some(group) => group.split('}').next().unwrap_or(""),
+                None => rest,
+            };
+            for part in names.split(',') {
+                let name: String = part
+                    .trim()
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                    .collect();
+                out.push(name);
+                if !rest.starts_with('{') {
+                    break;
+                }
+            }
         }
     }
     out

@@ -117,6 +117,7 @@ fn levers(s: &Settings) -> Result<Vec<Lever>> {
 }
 
 /// Runs every lever on the full model and writes `levers.md` to `out`.
+// Long on purpose: one lever after another, each a few lines, in the order of the table.
 pub fn run(s: &Settings, out: &Path) -> Result<String> {
     let _folder = suffice::io::RunFolder::lock(out)?;
     let physics = Physics::default();

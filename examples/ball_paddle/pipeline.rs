@@ -138,6 +138,7 @@ fn save_model(out: &Path, t: &Trained, file: &str) -> Result<()> {
 }
 
 /// Runs everything; `verbose` prints progress to stderr.
+// Long on purpose: the stages of Section V in the order they run and write, read top to bottom.
 pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let started = Instant::now();
     let physics = Physics::default();

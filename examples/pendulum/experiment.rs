@@ -405,6 +405,7 @@ type Measure<'a> = (&'a str, &'a dyn Fn(&Episode) -> f64);
 
 /// The table: per kind, held-out errors, success and cost over seeds (95 % t-intervals),
 /// then the paired differences over tasks (each task's mean over seeds).
+// Long on purpose: the summary text, section by section, in the order it prints.
 pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) -> String {
     use lab::stats::{mean, paired};
     let fmt = interval_cell;
