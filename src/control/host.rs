@@ -1,6 +1,12 @@
 //! Algorithm 2 on the host, one decision at a time, for fast control loops: the problem
 //! gives the gradient itself (for example through [`crate::model::HostMlp::vjp`]), and
 //! the iteration is the same as [`ActionSolver::solve`]'s, in `f64` without tensors.
+//!
+//! Written out a second time rather than shared through a trait over "tensor or slice":
+//! the tensor path runs a batch of rows through autograd, this one a single decision whose
+//! gradient the problem gives, and the Adam step they share is one (`adam.rs`).
+//! `tests/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
+//! hold the two together.
 
 use super::{ActionSolver, ActionStep};
 use crate::error::{Error, Result};

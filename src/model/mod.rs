@@ -1,4 +1,15 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
+//!
+//! The MLP's forward pass exists four ways, one per setting, each checked against candle's
+//! plain ops (`tests/fused.rs`, `tests/model.rs`):
+//! - `Mlp::forward` on a CPU `f32` batch: the whole network as one autograd node
+//!   (`fused_mlp.rs`), where training spends its time;
+//! - `Mlp::forward_by_layer`: one node per layer (`linear.rs`, `prelu.rs`), for every
+//!   other device, dtype or shape, so any backend trains;
+//! - `HostMlp::forward` / `vjp`: one sample on the host without autograd, for a
+//!   controller's decision, where candle's per-op overhead would dominate;
+//! - `HostMlp::forward_rows` / `vjp_rows`: a batch of rows on the host through the same
+//!   matrix kernels as the fused layers, for batched decisions.
 
 mod fused_mlp;
 mod host;
