@@ -521,3 +521,23 @@ fn attack_6_check_is_a_dry_run_of_columns_widths_and_memory() {
         stderr(&o)
     );
 }
+
+#[test]
+fn a_data_file_larger_than_memory_is_refused_before_it_is_read() {
+    let dir = tmp("sparse");
+    let s = spec(&dir, "sparse", &[]);
+    // A 1 TiB sparse file: reading it would take hours; its size alone refuses it.
+    let data = dir.join("huge.csv");
+    std::fs::File::create(&data)
+        .unwrap()
+        .set_len(1 << 40)
+        .unwrap();
+    let out = train(&s, &dir.join("out"), &["--data", data.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("may take up to") && err.contains("huge.csv"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

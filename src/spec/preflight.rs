@@ -198,6 +198,46 @@ impl Experiment {
         })
     }
 
+    /// The data for training, read once and checked as [`Experiment::preflight`] checks
+    /// it: `(train, held_out)`.
+    ///
+    /// Before the file is read, its size bounds what loading it can take (a CSV value has
+    /// at least two bytes of text and becomes four; a safetensors file loads as its size),
+    /// so a file that cannot fit is refused without being read. Then the whole data set's
+    /// training memory is checked and the problem is evaluated on its first rows.
+    pub fn load_checked(&self) -> Result<(Dataset, Dataset)> {
+        if let Some(path) = self.data_path() {
+            let size = std::fs::metadata(&path)
+                .map_err(|e| Error::io(&path, e))?
+                .len() as f64;
+            let bound = match &self.spec.data {
+                DataSpec::Csv { .. } => 2.0 * size,
+                _ => size,
+            };
+            let limit = available_memory()
+                .unwrap_or(f64::INFINITY)
+                .min(isize::MAX as f64);
+            if bound > limit {
+                return Err(self.located(
+                    "data",
+                    format!(
+                        "reading {} may take up to {}, more than the {} this machine has available",
+                        crate::io::quote(&path.display().to_string()),
+                        bytes(bound),
+                        bytes(limit)
+                    ),
+                ));
+            }
+        }
+        let data = self.read_data(false)?;
+        self.check_memory(&data, data.len() as f64)?;
+        self.dry_run(&data)?;
+        data.split(
+            super::data::held_out(&self.spec.data),
+            self.spec.solver.seed,
+        )
+    }
+
     /// Evaluates every term on `sample` with the untrained model; an error names the term.
     fn dry_run(&self, sample: &Dataset) -> Result<()> {
         let varmap = candle_nn::VarMap::new();

@@ -248,8 +248,7 @@ fn train(
     // writable and no other run holds it, the spec fits its data and this machine's memory.
     let dev = exp.device()?;
     let folder = suffice::io::RunFolder::lock(&out)?;
-    exp.preflight()?;
-    let (train_set, held_out) = exp.load_data()?;
+    let (train_set, held_out) = exp.load_checked()?;
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
     let model = exp.build_model(&train_set, &varmap, &dev)?;
