@@ -5,63 +5,12 @@
 
 use candle_core::{Device, Tensor};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Command;
 use suffice::prelude::*;
 
-fn suffice() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_suffice"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("suffice-attack-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-/// `constraints/small_csv.toml` with its data named absolutely, `steps` steps, and edits.
-fn spec(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
-    let data = std::fs::canonicalize("constraints/data/small.csv").unwrap();
-    let mut text = std::fs::read_to_string("constraints/small_csv.toml")
-        .unwrap()
-        .replace("data/small.csv", &data.display().to_string())
-        .replace("epochs = 20", "steps = 5")
-        // A copied spec keeps its outputs beside it (its own `../target` would leave).
-        .replace("dir = \"../target/suffice/runs\"", "dir = \"runs\"");
-    for (from, to) in edits {
-        assert!(text.contains(from), "{from}");
-        text = text.replace(from, to);
-    }
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn train(spec: &Path, out: &Path, extra: &[&str]) -> Output {
-    suffice()
-        .args(["--quiet", "train"])
-        .arg(spec)
-        .arg("--out")
-        .arg(out)
-        .args(extra)
-        .output()
-        .unwrap()
-}
-
-fn eval(spec: &Path, checkpoint: &Path) -> Output {
-    suffice()
-        .args(["--quiet", "eval"])
-        .arg(spec)
-        .arg("--checkpoint")
-        .arg(checkpoint)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::cli::{eval, spec, stderr, suffice, tmp, train, trained};
 
 /// Rewrites a checkpoint as a damaged-but-consistent file would be: tensors and header
 /// edited, the checksum recomputed the way the format defines it.
@@ -101,17 +50,6 @@ fn reseal(
         safetensors::tensor::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
             .unwrap();
     std::fs::write(path, out).unwrap();
-}
-
-/// A trained run of the small spec: (spec, output folder, checkpoint).
-fn trained(name: &str) -> (PathBuf, PathBuf, PathBuf) {
-    let dir = tmp(name);
-    let s = spec(&dir, "run", &[]);
-    let out = dir.join("out");
-    let o = train(&s, &out, &[]);
-    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
-    let ck = out.join("checkpoint.safetensors");
-    (s, out, ck)
 }
 
 #[test]
@@ -320,7 +258,12 @@ fn attack_3_another_runs_checkpoint_is_refused_with_what_differs() {
     assert_eq!(eval(&other, &ck).status.code(), Some(0));
     let o = train(&other, &out, &["--resume"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("`problem`"), "{}", stderr(&o));
+    assert!(
+        stderr(&o)
+            .contains("`problem.constraints[0].epsilon` is `0.07` here, `0.05` in the checkpoint"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(eval(&s, &ck).status.code(), Some(0));
 }
 

@@ -242,6 +242,22 @@ impl Dataset {
         self.len() == 0
     }
 
+    /// A CRC-32 of every column's name and every value, block by block: equal for the
+    /// same rows in the same order, so a checkpoint can tell its data from other data.
+    pub fn checksum(&self) -> u32 {
+        let mut h = crc32fast::Hasher::new();
+        for t in [&self.state, &self.action, &self.target] {
+            for name in t.names() {
+                h.update(name.as_bytes());
+                h.update(&[0]);
+            }
+            for v in t.values() {
+                h.update(&v.to_le_bytes());
+            }
+        }
+        h.finalize()
+    }
+
     /// Where the data came from (a path or `<memory>`).
     pub fn origin(&self) -> &str {
         &self.origin

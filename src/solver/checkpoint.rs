@@ -30,7 +30,7 @@ use std::path::Path;
 /// The `format` a checkpoint header names.
 pub const FORMAT: &str = "suffice-checkpoint";
 /// The layout this build writes and reads.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 const STATE_KEY: &str = "suffice";
 /// The header text's first line; the checksum of the rest and of the tensors follows.
@@ -63,21 +63,47 @@ impl Fingerprint {
         self.0.get(key).map(String::as_str)
     }
 
-    /// The entries of `self` that `stored` lacks or holds otherwise, described.
+    /// The entries of `self` that `stored` lacks or holds otherwise, and the entries of
+    /// `stored` that `self` lacks within a section (`problem`, `solver`, … the text before
+    /// the first `.` or `[`) that `self` has, each described with both values.
     pub fn differences(&self, stored: &Fingerprint) -> Vec<String> {
-        self.0
+        let q = crate::io::quote;
+        let mut out: Vec<String> = self
+            .0
             .iter()
             .filter_map(|(k, here)| match stored.0.get(k) {
                 Some(there) if there == here => None,
                 Some(there) => Some(format!(
-                    "`{k}` is `{}` here, `{}` in the checkpoint",
-                    crate::io::quote(here),
-                    crate::io::quote(there)
+                    "`{}` is `{}` here, `{}` in the checkpoint",
+                    q(k),
+                    q(here),
+                    q(there)
                 )),
-                None => Some(format!("the checkpoint records no `{k}`")),
+                None => Some(format!("the checkpoint records no `{}`", q(k))),
             })
-            .collect()
+            .collect();
+        let sections: std::collections::BTreeSet<&str> =
+            self.0.keys().map(|k| section(k)).collect();
+        out.extend(
+            stored
+                .0
+                .iter()
+                .filter(|(k, _)| !self.0.contains_key(*k) && sections.contains(section(k)))
+                .map(|(k, v)| format!("`{}` is `{}` in the checkpoint, absent here", q(k), q(v))),
+        );
+        out
     }
+
+    /// Without the entries of one section (what `--allow-changed SECTION` lets differ).
+    pub fn without(mut self, section_name: &str) -> Self {
+        self.0.retain(|k, _| section(k) != section_name);
+        self
+    }
+}
+
+/// A fingerprint key's section: the text before its first `.` or `[`.
+fn section(key: &str) -> &str {
+    key.split(['.', '[']).next().unwrap_or(key)
 }
 
 /// The header's solver state.
@@ -314,9 +340,12 @@ fn set_weights(checked: Vec<(candle_core::Var, Tensor)>) -> Result<()> {
 }
 
 /// Reads only the model weights of a checkpoint into `varmap` (build the model first),
-/// checking the entries of `expected` against the checkpoint's fingerprint.
-pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Result<()> {
-    set_weights(checked_weights(&read(path, expected)?, varmap, path)?)
+/// checking the entries of `expected` against the checkpoint's fingerprint, which it
+/// returns (for a reader that checks more of it, such as which rows were held out).
+pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Result<Fingerprint> {
+    let loaded = read(path, expected)?;
+    set_weights(checked_weights(&loaded, varmap, path)?)?;
+    Ok(loaded.header.fingerprint)
 }
 
 /// Reads a checkpoint: sets every variable of `varmap` (build the model first), restores

@@ -282,6 +282,18 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
         }
         let (objective, values) = self.problem.evaluate_full()?;
+        // Every constraint is judged, or the run is an error: a report short of values
+        // would call a problem feasible that was never checked.
+        if values.len() != names.len() {
+            return Err(Error::Shape {
+                context: "StochasticProblem::evaluate_full".into(),
+                reason: format!(
+                    "{} values for {} constraints: one per constraint",
+                    values.len(),
+                    names.len()
+                ),
+            });
+        }
         for (v, what) in std::iter::once((objective, "objective".to_string())).chain(
             values
                 .iter()
@@ -329,6 +341,8 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 max: sum.max,
                 active: mu.iter().filter(|&&m| m > 0.0).count(),
                 max_multiplier: mu.iter().copied().fold(0.0, f64::max),
+                satisfied: sum.in_region == 0
+                    || self.feasibility.met(Sense::AtMost, sum.max, epsilon),
             });
         }
         Ok(())

@@ -34,16 +34,24 @@ pub trait StochasticProblem {
     fn evaluate(&self) -> Result<Evaluation>;
 
     /// The same quantities on all the data, as numbers: `(objective, constraint values)`.
-    /// By default, the current draw.
+    /// By default, the current draw: the stacked estimates where the evaluation has them,
+    /// and a rate constraint's exact value where it has one (what the report judges).
     fn evaluate_full(&self) -> Result<(f64, Vec<f64>)> {
         let e = self.evaluate()?;
-        Ok((
-            crate::transfer::scalar(&e.objective)?,
-            e.constraints
+        let mut values = match &e.stacked {
+            Some(all) => crate::transfer::to_host(&all.flatten_all()?)?,
+            None => e
+                .constraints
                 .iter()
                 .map(crate::transfer::scalar)
                 .collect::<Result<_>>()?,
-        ))
+        };
+        for (v, exact) in values.iter_mut().zip(&e.exact) {
+            if let Some(x) = exact {
+                *v = *x;
+            }
+        }
+        Ok((crate::transfer::scalar(&e.objective)?, values))
     }
 
     /// Rows (samples) in the current draw, if that means anything: the report's

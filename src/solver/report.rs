@@ -99,6 +99,9 @@ pub struct PointwiseReport {
     pub active: usize,
     /// The largest multiplier.
     pub max_multiplier: f64,
+    /// Whether every sample in the region meets `h ≤ ε` within the run's tolerance (its
+    /// largest `h` does): a pointwise constraint is met only where all its samples are.
+    pub satisfied: bool,
 }
 
 /// The result of a run.
@@ -136,9 +139,10 @@ pub struct Report {
 }
 
 impl Report {
-    /// Whether every constraint is met on all the data.
+    /// Whether every constraint is met on all the data: each expectation constraint, and
+    /// each pointwise constraint at every sample of its region.
     pub fn feasible(&self) -> bool {
-        self.constraints.iter().all(|c| c.satisfied)
+        self.constraints.iter().all(|c| c.satisfied) && self.pointwise.iter().all(|p| p.satisfied)
     }
 
     /// Builds the report from whole-data estimates; "met" is judged by `feasibility`.
@@ -288,10 +292,20 @@ impl fmt::Display for Report {
             }
         }
         for p in &self.pointwise {
+            let max = match p.in_region {
+                0 => "— (no sample in its region)".to_string(),
+                _ => sig(p.max),
+            };
             writeln!(
                 f,
-                "pointwise  {:<16} max {:.6} (ε = {}), {} of {} samples above ε, {} active multipliers (max {:.4})",
-                p.name, p.max, p.epsilon, p.violated, p.in_region, p.active, p.max_multiplier
+                "pointwise  {:<16} max {max} ≤ {} {}, {} of {} samples above ε, {} active multipliers (max {})",
+                p.name,
+                sig(p.epsilon),
+                if p.satisfied { "met" } else { "NOT met" },
+                p.violated,
+                p.in_region,
+                p.active,
+                sig(p.max_multiplier)
             )?;
         }
         for d in &self.infeasible {

@@ -271,18 +271,38 @@ impl Experiment {
         Ok(())
     }
 
-    /// What checkpoints of this run belong to: the model (architecture, activation,
-    /// residual base, widths), the data columns, the problem, and the batch sampling.
-    pub fn fingerprint(&self, data: &Dataset) -> Result<Fingerprint> {
-        let problem = toml::to_string(&self.spec.problem)
-            .map_err(|e| Error::invalid("problem", e.to_string()))?;
-        Ok(self.model_fingerprint(data)?.with("problem", problem).with(
-            "sampling",
-            format!(
-                "batch_size {} seed {}",
-                self.spec.solver.batch_size, self.spec.solver.seed
-            ),
-        ))
+    /// What a resumed run must share with the checkpoint's: the model and columns
+    /// ([`Experiment::model_fingerprint`]), the training rows (their checksum) and how they
+    /// were split off, every field of the problem and every solver setting that shapes the
+    /// iterates (`solver.primal.lr`, `solver.seed`, …; not the step limit, so a run can be
+    /// extended), one entry per field so that a difference names the field.
+    pub fn fingerprint(&self, train: &Dataset) -> Result<Fingerprint> {
+        let mut fp = self.split_fingerprint(self.model_fingerprint(train)?, train);
+        fp = flatten_into(fp, "problem", &self.spec.problem)?;
+        let s = &self.spec.solver;
+        let shaping = SolverShape {
+            primal: &s.primal,
+            dual: &s.dual,
+            lambda0: s.lambda0,
+            order: s.order,
+            pointwise_lr: s.pointwise_lr,
+            batch_size: s.batch_size,
+        };
+        flatten_into(fp, "solver", &shaping)
+    }
+
+    /// `fingerprint` entries for the training rows: their count and checksum, the held-out
+    /// fraction and the seed of the split (`eval` checks them before it calls rows held out).
+    pub fn split_fingerprint(&self, fp: Fingerprint, train: &Dataset) -> Fingerprint {
+        fp.with(
+            "data.training_rows",
+            format!("{} rows, crc32 {:08x}", train.len(), train.checksum()),
+        )
+        .with(
+            "split.held_out",
+            super::data::held_out(&self.spec.data).to_string(),
+        )
+        .with("split.seed", self.spec.solver.seed.to_string())
     }
 
     /// The part of [`Experiment::fingerprint`] that evaluating a checkpoint depends on: the
@@ -302,4 +322,45 @@ impl Experiment {
                 ),
             ))
     }
+}
+
+/// The solver settings that shape the iterates (a resumed run must keep them).
+#[derive(serde::Serialize)]
+struct SolverShape<'a> {
+    primal: &'a crate::solver::PrimalConfig,
+    dual: &'a crate::solver::DualConfig,
+    lambda0: f64,
+    order: crate::solver::UpdateOrder,
+    pointwise_lr: f64,
+    batch_size: usize,
+}
+
+/// `value`'s fields as fingerprint entries, one per leaf: `problem.constraints[2].epsilon`.
+fn flatten_into(
+    fp: Fingerprint,
+    prefix: &str,
+    value: &impl serde::Serialize,
+) -> Result<Fingerprint> {
+    let v = toml::Value::try_from(value).map_err(|e| Error::invalid(prefix, e.to_string()))?;
+    let mut fp = fp;
+    let mut stack = vec![(prefix.to_string(), v)];
+    while let Some((key, v)) = stack.pop() {
+        match v {
+            toml::Value::Table(t) => {
+                stack.extend(t.into_iter().map(|(k, v)| (format!("{key}.{k}"), v)));
+            }
+            toml::Value::Array(a) => {
+                if a.is_empty() {
+                    fp = fp.with(key.clone(), "[]");
+                }
+                stack.extend(
+                    a.into_iter()
+                        .enumerate()
+                        .map(|(i, v)| (format!("{key}[{i}]"), v)),
+                );
+            }
+            leaf => fp = fp.with(key, leaf.to_string()),
+        }
+    }
+    Ok(fp)
 }

@@ -107,6 +107,30 @@ pub(super) fn function(spec: &FunctionSpec, at: &str, reg: &Registry) -> Check<S
     })
 }
 
+/// A pointwise constraint is `h ≤ ε` at every sample with one multiplier each: a sense,
+/// a dual rule or a rate of its own would be ignored, so they are refused.
+fn pointwise_fits(c: &schema::ConstraintSpec, at: &str) -> Check<()> {
+    if c.sense != crate::problem::Sense::AtMost {
+        return Err(bad(
+            format!("{at}.sense"),
+            "a pointwise constraint is `h ≤ ε` at every sample: `at_most` only",
+        ));
+    }
+    if c.dual.is_some() {
+        return Err(bad(
+            format!("{at}.dual"),
+            "a pointwise constraint's per-sample multipliers take `solver.pointwise_lr`, not a dual rule",
+        ));
+    }
+    if c.rate.is_some() {
+        return Err(bad(
+            format!("{at}.rate"),
+            "a rate is an expectation: give it under `problem.constraints`",
+        ));
+    }
+    Ok(())
+}
+
 /// Checks and builds a list of constraints (expected or pointwise); fields under `list[i]`.
 pub(super) fn constraints_of(
     specs: &[schema::ConstraintSpec],
@@ -126,6 +150,9 @@ pub(super) fn constraints_of(
             ));
         }
         let equal = c.sense == crate::problem::Sense::Equal;
+        if list.ends_with("pointwise") {
+            pointwise_fits(c, &at)?;
+        }
         if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || equal)) {
             return Err(bad(
                 format!("{at}.epsilon"),

@@ -5,6 +5,8 @@ use candle_core::{DType, Device, Tensor, Var};
 use nalgebra::{DMatrix, DVector};
 use suffice::prelude::*;
 
+pub mod cli;
+
 /// `min ‖x − c‖²  s.t.  A x ≤ b` (rows marked in `senses` as equalities: `= b`),
 /// deterministic (every draw is the same), in f64 unless built `in_dtype`.
 pub struct Qp {

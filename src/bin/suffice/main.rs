@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use suffice::device::DeviceSpec;
 use suffice::prelude::*;
-use suffice::problem::Totals;
+use suffice::problem::{Sense, Totals};
 use suffice::solver::sig;
 use suffice::solver::{CsvLog, RunInfo};
 use suffice::spec::{Experiment, Registry};
@@ -56,6 +56,10 @@ enum Command {
         /// Continue from the output folder's checkpoint, if there is one.
         #[arg(long)]
         resume: bool,
+        /// With --resume: continue although this part of the run differs from the
+        /// checkpoint's (repeat for several). Bit-exact resumption no longer holds.
+        #[arg(long, value_enum, value_name = "SECTION", requires = "resume")]
+        allow_changed: Vec<Section>,
         /// Read the data from this file instead of the spec's (outside its folder, too).
         #[arg(long, value_name = "PATH")]
         data: Option<PathBuf>,
@@ -79,6 +83,30 @@ enum Command {
     },
 }
 
+/// A part of a run that `--resume --allow-changed` may let differ from the checkpoint's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Section {
+    /// The problem: objective, constraints, tolerances, regions.
+    Problem,
+    /// The solver settings that shape the iterates (optimiser, dual rule, batch size, …).
+    Solver,
+    /// The training rows' content.
+    Data,
+    /// The held-out fraction and the seed of the split.
+    Split,
+}
+
+impl Section {
+    fn key(self) -> &'static str {
+        match self {
+            Section::Problem => "problem",
+            Section::Solver => "solver",
+            Section::Data => "data",
+            Section::Split => "split",
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let registry = Registry::default();
@@ -89,17 +117,12 @@ fn main() -> ExitCode {
             out,
             checkpoint_every,
             resume,
+            allow_changed,
             data,
             device,
         } => load(spec, data.as_deref(), *device, &registry).and_then(|(spec, exp)| {
-            train(
-                &cli,
-                &spec,
-                &exp,
-                out.as_deref(),
-                *checkpoint_every,
-                *resume,
-            )
+            let resume = resume.then_some(allow_changed.as_slice());
+            train(&cli, &spec, &exp, out.as_deref(), *checkpoint_every, resume)
         }),
         Command::Eval {
             spec,
@@ -237,7 +260,7 @@ fn train(
     exp: &Experiment,
     out: Option<&Path>,
     checkpoint_every: Option<u64>,
-    resume: bool,
+    resume: Option<&[Section]>,
 ) -> Result<ExitCode> {
     let s = exp.spec();
     let out = match out {
@@ -263,14 +286,17 @@ fn train(
     )?;
     let mut solver = exp.solver().build()?;
     let checkpoint = folder.join("checkpoint.safetensors");
-    let resumed = resume && checkpoint.exists();
-    if resumed {
+    let resumed = resume.is_some() && checkpoint.exists();
+    if let Some(allowed) = resume.filter(|_| resumed) {
+        let expected = allowed
+            .iter()
+            .fold(fingerprint.clone(), |fp, s| fp.without(s.key()));
         suffice::solver::checkpoint::resume(
             &checkpoint,
             &varmap,
             &mut solver,
             &mut learning,
-            &fingerprint,
+            &expected,
         )?;
     }
     let mut history = History::default();
@@ -363,20 +389,25 @@ fn write_record(
 fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<ExitCode> {
     let dev = exp.device()?;
     // The spec's test file when it has one, else the held-out part, else all the data.
-    let (data, part) = match exp.load_test()? {
-        Some(test) => (test, "test"),
+    let (data, split, part) = match exp.load_test()? {
+        Some(test) => (test, None, "test"),
         None => {
             let (train_set, held_out) = exp.load_data()?;
-            if held_out.is_empty() {
-                (train_set, "training")
-            } else {
-                (held_out, "held-out")
+            let split = exp.split_fingerprint(Default::default(), &train_set);
+            match held_out.is_empty() {
+                true => (train_set, Some(split), "training"),
+                false => (held_out, Some(split), "held-out"),
             }
         }
     };
     let varmap = VarMap::new();
     let model = exp.build_model(&data, &varmap, &dev)?;
-    suffice::solver::checkpoint::load_weights(checkpoint, &varmap, &exp.model_fingerprint(&data)?)?;
+    let stored = suffice::solver::checkpoint::load_weights(
+        checkpoint,
+        &varmap,
+        &exp.model_fingerprint(&data)?,
+    )?;
+    let part = rows_part(checkpoint, &stored, split, part)?;
     let problem = exp.problem();
     let mut totals = Totals::default();
     for batch in data.chunks(8192, &dev) {
@@ -384,42 +415,7 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
         let pred = candle_nn::Module::forward(&model, batch.input())?;
         problem.accumulate(&pred, &batch, &mut totals)?;
     }
-    let (objective, values) = problem.finish(&totals);
-    let fractions = totals.fractions_in_region();
-    let mut rows = Vec::new();
-    let terms = std::iter::once(("objective".to_string(), problem.objective(), None)).chain(
-        problem
-            .constraints()
-            .iter()
-            .map(|c| (c.name.clone(), &c.term, Some((c.epsilon, c.sense)))),
-    );
-    let feasibility = exp.spec().solver.feasibility;
-    for ((name, term, eps), (i, &(sum, count))) in terms.zip(totals.sums().iter().enumerate()) {
-        let value = if i == 0 { objective } else { values[i - 1] };
-        let mean = (count > 0.0).then(|| sum / count);
-        // A number a user reads is right or an error: NaN never becomes `0.000000`.
-        if !value.is_finite() || mean.is_some_and(|m| !m.is_finite()) {
-            return Err(Error::Checkpoint {
-                path: checkpoint.to_path_buf(),
-                reason: format!(
-                    "the model gives a non-finite `{name}` ({value}) on {} rows of {}",
-                    data.len(),
-                    data.origin()
-                ),
-            });
-        }
-        rows.push(serde_json::json!({
-            "term": name,
-            "function": term.function.describe(),
-            "region": term.region.describe(),
-            "fraction_in_region": fractions.get(i).copied().unwrap_or(0.0),
-            "mean_in_region": mean,
-            "value": value,
-            "epsilon": eps.map(|e| e.0),
-            "sense": eps.map(|e| e.1),
-            "satisfied": eps.map(|(e, sense)| feasibility.met(sense, value, e)),
-        }));
-    }
+    let rows = term_rows(exp, &totals, &data, checkpoint)?;
     let met = rows.iter().all(|r| r["satisfied"].as_bool() != Some(false));
     let doc = serde_json::json!({
         "spec": spec,
@@ -443,6 +439,112 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
     })
 }
 
+/// One row per term of the problem, as `eval` reports them: the objective, every
+/// expectation constraint (a rate constraint by its indicator, whose share is the value),
+/// and every pointwise constraint (its largest `h`, met when every sample meets ε).
+fn term_rows(
+    exp: &Experiment,
+    totals: &Totals,
+    data: &Dataset,
+    checkpoint: &Path,
+) -> Result<Vec<serde_json::Value>> {
+    let problem = exp.problem();
+    let (objective, values) = problem.finish(totals);
+    let fractions = totals.fractions_in_region();
+    let mut rows = Vec::new();
+    let terms = std::iter::once(("objective".to_string(), problem.objective(), None)).chain(
+        problem.constraints().iter().map(|c| {
+            let shown = c.exact.as_ref().unwrap_or(&c.term);
+            (c.name.clone(), shown, Some((c.epsilon, c.sense)))
+        }),
+    );
+    let feasibility = exp.spec().solver.feasibility;
+    let values = std::iter::once(objective).chain(values);
+    for (((name, term, eps), value), (i, &(sum, count))) in
+        terms.zip(values).zip(totals.sums().iter().enumerate())
+    {
+        let mean = (count > 0.0).then(|| sum / count);
+        // A number a user reads is right or an error: NaN never becomes `0.000000`.
+        if !value.is_finite() || mean.is_some_and(|m| !m.is_finite()) {
+            return Err(Error::Checkpoint {
+                path: checkpoint.to_path_buf(),
+                reason: format!(
+                    "the model gives a non-finite `{name}` ({value}) on {} rows of {}",
+                    data.len(),
+                    data.origin()
+                ),
+            });
+        }
+        rows.push(serde_json::json!({
+            "term": name,
+            "kind": if i == 0 { "objective" } else { "expectation" },
+            "function": term.function.describe(),
+            "region": term.region.describe(),
+            "fraction_in_region": fractions.get(i).copied().unwrap_or(0.0),
+            "mean_in_region": mean,
+            "value": value,
+            "epsilon": eps.map(|e| e.0),
+            "sense": eps.map(|e| e.1),
+            "satisfied": eps.map(|(e, sense)| feasibility.met(sense, value, e)),
+        }));
+    }
+    for (p, sum) in problem.pointwise().iter().zip(totals.pointwise()) {
+        let max = (sum.in_region > 0).then_some(sum.max);
+        if max.is_some_and(|m| !m.is_finite()) {
+            return Err(Error::Checkpoint {
+                path: checkpoint.to_path_buf(),
+                reason: format!(
+                    "the model gives a non-finite `{}` on {} rows of {}",
+                    p.name,
+                    data.len(),
+                    data.origin()
+                ),
+            });
+        }
+        rows.push(serde_json::json!({
+            "term": p.name,
+            "kind": "pointwise",
+            "function": p.term.function.describe(),
+            "region": p.term.region.describe(),
+            "fraction_in_region": sum.in_region as f64 / totals.rows().max(1) as f64,
+            "mean_in_region": null,
+            "value": max,
+            "violated": sum.violated,
+            "in_region": sum.in_region,
+            "epsilon": p.epsilon,
+            "sense": Sense::AtMost,
+            "satisfied": max.is_none_or(|m| feasibility.met(Sense::AtMost, m, p.epsilon)),
+        }));
+    }
+    Ok(rows)
+}
+
+/// What the evaluated rows are to the checkpoint's run: `part` as the spec says, checked
+/// against the split the checkpoint records. Held-out rows that the run did not hold out
+/// are an error; training rows that are not the run's are called so.
+fn rows_part(
+    checkpoint: &Path,
+    stored: &suffice::solver::checkpoint::Fingerprint,
+    split: Option<suffice::solver::checkpoint::Fingerprint>,
+    part: &'static str,
+) -> Result<&'static str> {
+    let Some(split) = split else {
+        return Ok(part);
+    };
+    let diff = split.differences(stored);
+    match (diff.is_empty(), part) {
+        (true, _) => Ok(part),
+        (false, "held-out") => Err(Error::Checkpoint {
+            path: checkpoint.to_path_buf(),
+            reason: format!(
+                "this spec's held-out rows are not the ones its run held out: {}",
+                diff.join("; ")
+            ),
+        }),
+        (false, _) => Ok("other (not the run's training data)"),
+    }
+}
+
 /// The evaluation as a table, each column as wide as its widest cell.
 fn print_terms(rows: &[serde_json::Value]) {
     let text = |r: &serde_json::Value, k: &str| r[k].as_str().unwrap_or("").to_string();
@@ -453,7 +555,11 @@ fn print_terms(rows: &[serde_json::Value]) {
                 (Some(e), Some(ok)) => {
                     let op = if r["sense"] == "equal" { "=" } else { "≤" };
                     let verdict = if ok { "met" } else { "NOT met" };
-                    format!("{op} {}  {verdict}", sig(e))
+                    let every = match (r["violated"].as_u64(), r["in_region"].as_u64()) {
+                        (Some(v), Some(n)) => format!(" at every sample ({v} of {n} above)"),
+                        _ => String::new(),
+                    };
+                    format!("{op} {}{every}  {verdict}", sig(e))
                 }
                 _ => String::new(),
             };
@@ -466,7 +572,7 @@ fn print_terms(rows: &[serde_json::Value]) {
                     100.0 * r["fraction_in_region"].as_f64().unwrap_or(0.0)
                 ),
                 r["mean_in_region"].as_f64().map_or_else(|| "—".into(), sig),
-                sig(r["value"].as_f64().unwrap_or(f64::NAN)),
+                r["value"].as_f64().map_or_else(|| "—".into(), sig),
                 bound,
             ]
         })

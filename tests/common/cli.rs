@@ -1,0 +1,70 @@
+//! The built `suffice` binary on copies of the small shipped spec, for the command-line
+//! tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn suffice() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_suffice"))
+}
+
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("suffice-attack-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// `constraints/small_csv.toml` with its data named absolutely, `steps` steps, and edits.
+pub fn spec(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let data = std::fs::canonicalize("constraints/data/small.csv").unwrap();
+    let mut text = std::fs::read_to_string("constraints/small_csv.toml")
+        .unwrap()
+        .replace("data/small.csv", &data.display().to_string())
+        .replace("epochs = 20", "steps = 5")
+        // A copied spec keeps its outputs beside it (its own `../target` would leave).
+        .replace("dir = \"../target/suffice/runs\"", "dir = \"runs\"");
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replace(from, to);
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+pub fn train(spec: &Path, out: &Path, extra: &[&str]) -> Output {
+    suffice()
+        .args(["--quiet", "train"])
+        .arg(spec)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+pub fn eval(spec: &Path, checkpoint: &Path) -> Output {
+    suffice()
+        .args(["--quiet", "eval"])
+        .arg(spec)
+        .arg("--checkpoint")
+        .arg(checkpoint)
+        .output()
+        .unwrap()
+}
+
+/// A trained run of the small spec: (spec, output folder, checkpoint).
+pub fn trained(name: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let dir = tmp(name);
+    let s = spec(&dir, "run", &[]);
+    let out = dir.join("out");
+    let o = train(&s, &out, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let ck = out.join("checkpoint.safetensors");
+    (s, out, ck)
+}

@@ -1,0 +1,232 @@
+//! Issue #20, "every promise of a run holds": each defect reproduced, through the built
+//! binary where a user meets it. Every test here failed before its fix.
+
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::Qp;
+use common::cli::{eval, spec, stderr, suffice, tmp, train, trained};
+use suffice::prelude::*;
+
+/// `suffice eval` with its table on standard output.
+fn loud_eval(spec: &std::path::Path, checkpoint: &std::path::Path) -> std::process::Output {
+    suffice()
+        .arg("eval")
+        .arg(spec)
+        .arg("--checkpoint")
+        .arg(checkpoint)
+        .output()
+        .unwrap()
+}
+
+/// The small spec with a pointwise constraint `‖φ − f‖ ≤ epsilon` at every sample.
+const POINTWISE: &str = "[[problem.pointwise]]\nname = \"tight\"\nfunction = { kind = \"error_norm\" }\nepsilon = 1e-9\n\n[solver]";
+
+#[test]
+fn a_pointwise_constraint_violated_everywhere_fails_train_and_eval() {
+    let dir = tmp("pointwise-gate");
+    let s = spec(&dir, "pw", &[("[solver]", POINTWISE)]);
+    let out = dir.join("out");
+    let o = train(&s, &out, &[]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        report.contains("pointwise  tight") && report.contains("NOT met"),
+        "{report}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(json["report"]["pointwise"][0]["satisfied"], false);
+
+    let ck = out.join("checkpoint.safetensors");
+    let o = suffice()
+        .args(["--json", "eval"])
+        .arg(&s)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(doc["all_met"], false);
+    let terms = doc["terms"].as_array().unwrap();
+    let tight = terms.iter().find(|t| t["term"] == "tight").unwrap();
+    assert_eq!(tight["kind"], "pointwise");
+    assert_eq!(tight["satisfied"], false);
+    assert!(tight["violated"].as_u64().unwrap() > 0);
+    let text = loud_eval(&s, &ck);
+    let printed = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        printed.contains("tight") && printed.contains("at every sample"),
+        "{printed}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_pointwise_constraint_takes_no_sense_dual_or_negative_epsilon() {
+    let dir = tmp("pointwise-fields");
+    for (name, edit, field) in [
+        (
+            "sense",
+            "epsilon = 1e-9\nsense = \"equal\"",
+            "problem.pointwise[0].sense",
+        ),
+        (
+            "dual",
+            "epsilon = 1e-9\ndual = { kind = \"gradient_ascent\", lr = 0.1 }",
+            "problem.pointwise[0].dual",
+        ),
+        ("negative", "epsilon = -0.5", "problem.pointwise[0].epsilon"),
+    ] {
+        let text = POINTWISE.replace("epsilon = 1e-9", edit);
+        let s = spec(&dir, name, &[("[solver]", &text)]);
+        let o = suffice().arg("check").arg(&s).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains(field), "{name}: {}", stderr(&o));
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn stacked_estimates_are_reported_and_judged() {
+    // min ‖x − c‖² s.t. x₀ ≤ 0.2, −x₁ ≤ 0.5, 0.3 Σx ≤ 0.1 — all three stacked in one tensor.
+    let mut qp = Qp::new(
+        vec![1.0, -2.0, 0.5],
+        vec![
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, -1.0, 0.0],
+            vec![0.3, 0.3, 0.3],
+        ],
+        vec![0.2, 0.5, 0.1],
+        &[0.0, 0.0, 0.0],
+    );
+    qp.stacked = true;
+    let mut pd = PrimalDualConfig {
+        primal: PrimalConfig::sgd(0.05),
+        dual: DualConfig::GradientAscent { lr: 0.3 },
+        ..PrimalDualConfig::default()
+    }
+    .build()
+    .unwrap();
+    let report = Trainer::new(&mut qp, &mut pd).max_steps(3).run().unwrap();
+    assert_eq!(report.constraints.len(), 3);
+    let x = qp.x();
+    let second = report.constraints[1].value;
+    assert!((second + x[1]).abs() < 1e-12, "{second} vs {}", -x[1]);
+}
+
+#[test]
+fn resume_refuses_changed_settings_and_data_naming_each_field() {
+    let (s, out, _) = trained("resume-fields");
+    let dir = out.parent().unwrap().to_path_buf();
+    for (name, edits, field) in [
+        (
+            "lr",
+            vec![("lr = 3e-3", "lr = 1e-3")],
+            "`solver.primal.lr` is `0.001` here, `0.003` in the checkpoint",
+        ),
+        (
+            "sgd",
+            vec![("kind = \"adam\"", "kind = \"sgd\"")],
+            "`solver.primal.kind` is `\"sgd\"` here, `\"adam\"` in the checkpoint",
+        ),
+        (
+            "seed",
+            vec![("seed = 3", "seed = 4")],
+            "`split.seed` is `4` here, `3` in the checkpoint",
+        ),
+    ] {
+        let changed = spec(&dir, name, &edits);
+        let o = train(&changed, &out, &["--resume"]);
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains(field), "{name}: {}", stderr(&o));
+    }
+    // The same rows with targets ×1000: the data's checksum differs.
+    let csv = std::fs::read_to_string("constraints/data/small.csv").unwrap();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    let cols: Vec<&str> = header.split(',').collect();
+    let mut scaled = format!("{header}\n");
+    for line in lines.filter(|l| !l.is_empty()) {
+        let row: Vec<String> = line
+            .split(',')
+            .zip(&cols)
+            .map(|(v, c)| match c.starts_with('f') {
+                true => (v.parse::<f64>().unwrap() * 1000.0).to_string(),
+                false => v.to_string(),
+            })
+            .collect();
+        scaled.push_str(&row.join(","));
+        scaled.push('\n');
+    }
+    let data = dir.join("scaled.csv");
+    std::fs::write(&data, scaled).unwrap();
+    let o = train(&s, &out, &["--resume", "--data", data.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("`data.training_rows`"),
+        "{}",
+        stderr(&o)
+    );
+    // Asked for, a change goes through.
+    let lr = spec(&dir, "lr", &[("lr = 3e-3", "lr = 1e-3")]);
+    let o = train(&lr, &out, &["--resume", "--allow-changed", "solver"]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+}
+
+#[test]
+fn eval_calls_rows_held_out_only_when_the_run_held_them_out() {
+    let (_, out, ck) = trained("held-out");
+    let dir = out.parent().unwrap();
+    let other = spec(dir, "seed4", &[("seed = 3", "seed = 4")]);
+    let o = eval(&other, &ck);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("held-out rows are not the ones its run held out")
+            && err.contains("`split.seed` is `4` here, `3` in the checkpoint"),
+        "{err}"
+    );
+    // All of the data as training rows, but not this run's: not called its training rows.
+    let all = spec(dir, "all", &[("held_out = 0.25", "held_out = 0.0")]);
+    let o = loud_eval(&all, &ck);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let printed = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        printed.contains("other (not the run's training data)"),
+        "{printed}"
+    );
+}
+
+#[test]
+fn eval_labels_a_rate_constraint_by_its_indicator() {
+    let dir = tmp("rate-label");
+    let s = spec(
+        &dir,
+        "rate",
+        &[(
+            "epsilon = 0.05\n",
+            "epsilon = 0.05\nrate = { threshold = 0.1, width = 0.05 }\n",
+        )],
+    );
+    let out = dir.join("out");
+    let o = train(&s, &out, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let o = suffice()
+        .args(["--json", "eval"])
+        .arg(&s)
+        .arg("--checkpoint")
+        .arg(out.join("checkpoint.safetensors"))
+        .output()
+        .unwrap();
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let term = &doc["terms"][1];
+    assert_eq!(term["term"], "small_label_error");
+    let f = term["function"].as_str().unwrap();
+    assert!(f.starts_with("1[") && !f.contains("hinge"), "{f}");
+    let share = term["value"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&share), "{share}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
