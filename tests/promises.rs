@@ -230,3 +230,209 @@ fn eval_labels_a_rate_constraint_by_its_indicator() {
     assert!((0.0..=1.0).contains(&share), "{share}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_name_with_a_comma_and_quotes_survives_the_log_and_resume() {
+    let dir = tmp("csv-name");
+    let name = "small, \\\"label\\\" error";
+    let edit = format!("name = \"{name}\"");
+    let s = spec(&dir, "comma", &[("name = \"small_label_error\"", &edit)]);
+    let out = dir.join("out");
+    let o = train(&s, &out, &["--checkpoint-every", "2"]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let longer = spec(
+        &dir,
+        "comma",
+        &[
+            ("name = \"small_label_error\"", &edit),
+            ("steps = 5", "steps = 8"),
+        ],
+    );
+    let o = train(&longer, &out, &["--resume", "--checkpoint-every", "2"]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let mut rdr = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
+    let header = rdr.headers().unwrap().clone();
+    assert_eq!(&header[3], "small, \"label\" error");
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 8);
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_name_with_a_line_break_or_a_bidi_mark_is_refused() {
+    let dir = tmp("bidi-name");
+    for (label, name) in [("newline", "a\\nb"), ("bidi", "err\u{202e}or")] {
+        let edit = format!("name = \"{name}\"");
+        let s = spec(&dir, label, &[("name = \"small_label_error\"", &edit)]);
+        let o = suffice().arg("check").arg(&s).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{label}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("problem.constraints[0].name"),
+            "{label}: {}",
+            stderr(&o)
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn resuming_a_finished_infeasible_run_keeps_its_record() {
+    let dir = tmp("finished");
+    let s = spec(
+        &dir,
+        "tight",
+        &[
+            ("epsilon = 0.05", "epsilon = 1e-9"),
+            ("steps = 5", "steps = 40"),
+        ],
+    );
+    let out = dir.join("out");
+    let o = train(&s, &out, &["--checkpoint-every", "10"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        report.contains("infeasible: `small_label_error`"),
+        "{report}"
+    );
+    let plot = std::fs::read(out.join("training.png")).unwrap();
+    let o = train(&s, &out, &["--resume", "--checkpoint-every", "10"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let again = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    // Equal but for the first line's wall time.
+    let body = |t: &str| t.lines().skip(1).collect::<Vec<_>>().join("\n");
+    assert_eq!(body(&again), body(&report));
+    assert!(std::fs::read(out.join("training.png")).unwrap() == plot);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_resumed_run_diagnoses_the_second_half_of_the_whole_run() {
+    // x₀ ≤ −1 and x₀ ≥ 1: infeasible, λ grows without end.
+    let make = || {
+        let qp = Qp::new(
+            vec![0.0, 0.0],
+            vec![vec![1.0, 0.0], vec![-1.0, 0.0]],
+            vec![-1.0, -1.0],
+            &[0.0, 0.0],
+        );
+        let pd = PrimalDualConfig {
+            primal: PrimalConfig::sgd(0.05),
+            dual: DualConfig::GradientAscent { lr: 0.1 },
+            ..PrimalDualConfig::default()
+        }
+        .build()
+        .unwrap();
+        (qp, pd)
+    };
+    let (mut qp, mut pd) = make();
+    let whole = Trainer::new(&mut qp, &mut pd).max_steps(40).run().unwrap();
+    assert!(!whole.infeasible.is_empty());
+    // The same run stopped at step 17, then resumed with its earlier records.
+    let (mut qp, mut pd) = make();
+    let mut first = History::default();
+    Trainer::new(&mut qp, &mut pd)
+        .max_steps(17)
+        .observe(&mut first)
+        .run()
+        .unwrap();
+    let resumed = Trainer::new(&mut qp, &mut pd)
+        .max_steps(40)
+        .earlier(first.records)
+        .run()
+        .unwrap();
+    assert_eq!(resumed.infeasible, whole.infeasible);
+    assert_eq!(resumed.constraints, whole.constraints);
+}
+
+/// A model whose output is a strided view (a narrow of a wider tensor).
+struct Strided(Mlp);
+
+impl candle_nn::Module for Strided {
+    fn forward(&self, x: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {
+        let y = self.0.forward(x)?;
+        let w = y.dim(1)?;
+        candle_core::Tensor::cat(&[&y, &y], 1)?.narrow(1, 0, w)
+    }
+}
+
+#[test]
+fn a_model_with_a_strided_output_trains_on_a_region() {
+    let mut rng = Rng::seed_from(1);
+    let rows: Vec<([f32; 1], [f32; 1], [f32; 2])> = (0..64)
+        .map(|_| {
+            let x = rng.uniform(-1.0, 1.0) as f32;
+            ([x], [0.5], [x, 2.0 * x])
+        })
+        .collect();
+    let (s, a, f): (Vec<_>, Vec<_>, Vec<_>) =
+        rows.into_iter()
+            .fold((vec![], vec![], vec![]), |mut acc, (s, a, f)| {
+                acc.0.push(s);
+                acc.1.push(a);
+                acc.2.push(f);
+                acc
+            });
+    let data = Dataset::from_rows(&s, &a, &f).unwrap();
+    let k = norm_at_least(Block::Target, 0.5).unwrap();
+    let problem = ConstrainedProblem::builder()
+        .objective(ErrorNorm, k)
+        .constraint("rest", ErrorNorm, k.not(), 0.5)
+        .build()
+        .unwrap();
+    let vars = candle_nn::VarMap::new();
+    let dev = candle_core::Device::Cpu;
+    let net = Mlp::seeded(&MlpConfig::paper(2, 2), &vars, "net", 0, &dev).unwrap();
+    let mut learning =
+        ModelLearning::new(problem, Strided(net), vars.all_vars(), data, 16, 0, &dev).unwrap();
+    let mut solver = PrimalDualConfig::default().build().unwrap();
+    let report = Trainer::new(&mut learning, &mut solver)
+        .max_steps(3)
+        .run()
+        .unwrap();
+    assert!(report.objective.is_finite());
+}
+
+#[test]
+fn an_unreachable_equality_is_not_told_to_loosen_its_tolerance() {
+    // x₀ = 1 and x₀ = −1 at once.
+    let mut qp = Qp::new(
+        vec![0.0, 0.0],
+        vec![vec![1.0, 0.0], vec![1.0, 0.0]],
+        vec![1.0, -1.0],
+        &[0.0, 0.0],
+    )
+    .with_equalities(&[0, 1]);
+    let mut pd = PrimalDualConfig {
+        primal: PrimalConfig::sgd(0.05),
+        dual: DualConfig::GradientAscent { lr: 0.1 },
+        ..PrimalDualConfig::default()
+    }
+    .build()
+    .unwrap();
+    let report = Trainer::new(&mut qp, &mut pd).max_steps(60).run().unwrap();
+    assert!(!report.infeasible.is_empty());
+    for d in &report.infeasible {
+        assert!(
+            !d.suggestion.contains("loosen") && d.suggestion.contains("target"),
+            "{}",
+            d.suggestion
+        );
+    }
+}
+
+#[test]
+fn a_planted_or_foreign_log_is_refused_on_resume() {
+    let (s, out, _) = trained("planted-log");
+    let log = out.join("metrics.csv");
+    std::fs::write(&log, "step,objective,lagrangian,a,lambda_a\n1,0,0,0,0\n").unwrap();
+    let o = train(&s, &out, &["--resume"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("1 constraint columns for a run with 2"), "{}", stderr(&o));
+    std::fs::remove_file(&log).unwrap();
+    let made = std::process::Command::new("mkfifo").arg(&log).status().unwrap();
+    assert!(made.success());
+    let o = train(&s, &out, &["--resume"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("not a regular file"), "{}", stderr(&o));
+}

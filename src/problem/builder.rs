@@ -191,6 +191,9 @@ fn check_named(list: &str, items: &[Constraint]) -> Result<()> {
                 format!("`{}` is used twice", c.name),
             ));
         }
+        if let Err(reason) = printable_name(&c.name) {
+            return Err(Error::invalid(format!("{list}[{i}].name"), reason));
+        }
         // An equality's target may be any finite value (a signed h may average to −0.5).
         if !(c.epsilon.is_finite() && (c.epsilon >= 0.0 || c.sense == Sense::Equal)) {
             return Err(Error::invalid(
@@ -241,5 +244,23 @@ impl std::fmt::Debug for ConstrainedProblem {
             )
             .field("estimator", &self.estimator)
             .finish()
+    }
+}
+
+/// A constraint's name reaches CSV headers, reports and terminals: one line of printable
+/// text, without control characters or the invisible marks that reorder text (bidi).
+pub(crate) fn printable_name(name: &str) -> std::result::Result<(), String> {
+    let hidden = |c: char| {
+        c.is_control()
+            || matches!(c, '\u{061c}' | '\u{200e}' | '\u{200f}' | '\u{feff}')
+            || ('\u{202a}'..='\u{202e}').contains(&c)
+            || ('\u{2066}'..='\u{2069}').contains(&c)
+    };
+    match name.chars().find(|&c| hidden(c)) {
+        Some(c) => Err(format!(
+            "a name is one line of printable text; it holds U+{:04X}",
+            c as u32
+        )),
+        None => Ok(()),
     }
 }

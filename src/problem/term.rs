@@ -117,10 +117,11 @@ impl Term {
         } else {
             let idx = Tensor::from_vec(inside.clone(), inside.len(), prediction.device())?;
             let sub = batch.select_known(&inside, &idx)?;
-            let h = self
-                .function
-                .eval(&prediction.index_select(&idx, 0)?, &sub)?;
-            (h, mask.index_select(&idx, 0)?)
+            // A model's output (or a region's mask) may be a strided view: index_select
+            // needs contiguous rows.
+            let rows = prediction.contiguous()?.index_select(&idx, 0)?;
+            let h = self.function.eval(&rows, &sub)?;
+            (h, mask.contiguous()?.index_select(&idx, 0)?)
         };
         let k = inside.len();
         let (values, count) = match (h.dims(), component) {

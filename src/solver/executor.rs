@@ -59,6 +59,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     fingerprint: super::checkpoint::Fingerprint,
     feasibility: Feasibility,
     gap_steps: u64,
+    earlier: Vec<super::StepRecord>,
 }
 
 #[derive(Default)]
@@ -83,7 +84,17 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             fingerprint: Default::default(),
             feasibility: Feasibility::default(),
             gap_steps: 0,
+            earlier: Vec::new(),
         }
+    }
+
+    /// The records of the steps a resumed run took before it stopped (from its log, say
+    /// [`super::CsvLog::records`]): the report's infeasibility diagnosis then judges the
+    /// second half of the whole run, as an uninterrupted run's would. Observers are not
+    /// told them again.
+    pub fn earlier(mut self, records: Vec<super::StepRecord>) -> Self {
+        self.earlier = records;
+        self
     }
 
     /// When a constraint counts as met, for the report, the infeasibility diagnosis and
@@ -165,8 +176,14 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
     }
 
-    /// Writes the checkpoint, if the run keeps one.
-    fn save(&self) -> Result<()> {
+    /// Writes the checkpoint, if the run keeps one, after the observers have brought
+    /// their files up to this step.
+    fn save(&mut self) -> Result<()> {
+        if self.checkpoint.is_some() {
+            for o in self.observers.iter_mut() {
+                o.checkpoint()?;
+            }
+        }
         match &self.checkpoint {
             Some((_, path, varmap)) => super::checkpoint::save(
                 path,
@@ -208,13 +225,21 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             senses: &senses,
             feasibility: self.feasibility,
         };
-        let halfway = self.solver.steps() + (max_steps.saturating_sub(self.solver.steps())) / 2;
+        // The run's first step: before the earlier records of a resumed run, if it has them.
+        let done = self.solver.steps();
+        let first = self
+            .earlier
+            .first()
+            .map_or(done, |r| r.step.saturating_sub(1).min(done));
         let mut track = Track {
             best: vec![f64::INFINITY; names.len()],
             lambda_mid: self.solver.lambda().to_vec(),
             samples: None,
-            halfway,
+            halfway: first + (max_steps.saturating_sub(first)) / 2,
         };
+        for r in self.earlier.iter().filter(|r| r.step <= done) {
+            track.push(r, None, &judge);
+        }
         let mut window = Window::default();
         let mut stop = StopReason::MaxSteps;
         let started = std::time::Instant::now();

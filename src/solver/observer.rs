@@ -24,6 +24,12 @@ pub trait Observer {
     }
     /// Called after every step.
     fn observe(&mut self, record: &StepRecord) -> Result<()>;
+    /// Called just before every checkpoint is written (and before the last one), so an
+    /// observer that keeps a file can bring it up to the checkpoint's step: a run killed
+    /// after the checkpoint loses none of its record.
+    fn checkpoint(&mut self) -> Result<()> {
+        Ok(())
+    }
     /// Called once with the final report.
     fn finish(&mut self, _report: &Report) -> Result<()> {
         Ok(())
@@ -57,11 +63,15 @@ impl Observer for History {
 }
 
 impl History {
-    /// The history as CSV: `step,objective,lagrangian,<name>,lambda_<name>,...`.
+    /// The history as CSV: `step,objective,lagrangian,<name>,lambda_<name>,...`; a name
+    /// with a comma, a quote or a line break is quoted as CSV quotes it.
     pub fn to_csv(&self) -> String {
         let mut out = String::from("step,objective,lagrangian");
         for n in &self.constraints {
-            out.push_str(&format!(",{n},lambda_{n}"));
+            out.push(',');
+            out.push_str(&csv_field(n));
+            out.push(',');
+            out.push_str(&csv_field(&format!("lambda_{n}")));
         }
         out.push('\n');
         for r in &self.records {
@@ -100,31 +110,38 @@ impl CsvLog {
     }
 
     /// Keeps the rows of an existing log up to `step` (to resume a run whose log this is).
+    /// The file must be a regular file of at most 1 GiB whose rows are numbers; `start`
+    /// then checks that they have this run's columns.
     pub fn resume_from(mut self, step: u64) -> Result<Self> {
-        let text = match std::fs::read_to_string(&self.path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(self),
-            Err(e) => return Err(crate::Error::io(&self.path, e)),
-        };
+        if !self.path.exists() {
+            return Ok(self);
+        }
+        let bytes = crate::io::read_bytes(&self.path, 1 << 30)?;
         let origin = self.path.display().to_string();
-        for (i, line) in text.lines().enumerate().skip(1) {
-            let v: Vec<f64> = line
-                .split(',')
-                .map(|x| x.parse::<f64>())
-                .collect::<std::result::Result<_, _>>()
-                .map_err(|_| crate::Error::Data {
-                    origin: origin.clone(),
-                    row: i + 1,
-                    column: "<row>".into(),
-                    reason: "not a number".into(),
-                })?;
+        let bad = |row: usize, reason: &str| crate::Error::Data {
+            origin: origin.clone(),
+            row,
+            column: "<row>".into(),
+            reason: reason.into(),
+        };
+        let mut rdr = ::csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(true)
+            .from_reader(bytes.as_slice());
+        for (i, record) in rdr.byte_records().enumerate() {
+            let row = i + 2;
+            let record = record.map_err(|_| bad(row, "not CSV"))?;
+            let v: Vec<f64> = record
+                .iter()
+                .map(|x| {
+                    std::str::from_utf8(x)
+                        .ok()
+                        .and_then(|t| t.parse::<f64>().ok())
+                })
+                .collect::<Option<_>>()
+                .ok_or_else(|| bad(row, "not a number"))?;
             if v.len() < 3 || v.len().is_multiple_of(2) {
-                return Err(crate::Error::Data {
-                    origin: origin.clone(),
-                    row: i + 1,
-                    column: "<row>".into(),
-                    reason: "wrong width".into(),
-                });
+                return Err(bad(row, "wrong width"));
             }
             let rec = StepRecord {
                 step: v[0] as u64,
@@ -140,6 +157,11 @@ impl CsvLog {
         Ok(self)
     }
 
+    /// The records kept from the log (to resume a run's history and its diagnosis).
+    pub fn records(&self) -> &[StepRecord] {
+        &self.history.records
+    }
+
     fn flush(&self) -> Result<()> {
         crate::io::write_atomic(&self.path, self.history.to_csv().as_bytes())
     }
@@ -147,8 +169,29 @@ impl CsvLog {
 
 impl Observer for CsvLog {
     fn start(&mut self, info: &RunInfo) -> Result<()> {
+        let m = info.constraints.len();
+        if let Some((i, r)) = self
+            .history
+            .records
+            .iter()
+            .enumerate()
+            .find(|(_, r)| r.constraints.len() != m)
+        {
+            return Err(crate::Error::Data {
+                origin: self.path.display().to_string(),
+                row: i + 2,
+                column: "<row>".into(),
+                reason: format!(
+                    "{} constraint columns for a run with {m}: another run's log?",
+                    r.constraints.len()
+                ),
+            });
+        }
         self.history.constraints = info.constraints.clone();
         Ok(())
+    }
+    fn checkpoint(&mut self) -> Result<()> {
+        self.flush()
     }
     fn observe(&mut self, record: &StepRecord) -> Result<()> {
         self.history.observe(record)?;
@@ -160,6 +203,15 @@ impl Observer for CsvLog {
     }
     fn finish(&mut self, _report: &Report) -> Result<()> {
         self.flush()
+    }
+}
+
+/// One CSV field: quoted (quotes doubled) when it holds a comma, a quote or a line break.
+fn csv_field(text: &str) -> String {
+    if text.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text.to_string()
     }
 }
 

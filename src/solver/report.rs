@@ -218,19 +218,33 @@ impl Report {
                     best: reached,
                     value: c.value,
                     lambda: (mid, c.lambda),
-                    suggestion: format!(
-                        "`{}` stayed {} ε = {} (closest batch value in the second half {}, final {}) while |λ| grew from {} to {}; \
-                         loosen ε to at least {}, let the resilient dual rule (`kind = \"resilient\"`) find \
-                         the relaxation, or train longer if λ was still settling",
-                        c.name,
-                        if c.sense == Sense::Equal { "away from" } else { "above" },
-                        sig(c.epsilon),
-                        sig(reached),
-                        sig(c.value),
-                        sig(mid),
-                        sig(c.lambda),
-                        sig(looser)
-                    ),
+                    suggestion: match c.sense {
+                        Sense::AtMost => format!(
+                            "`{}` stayed above ε = {} (closest batch value in the second half {}, final {}) while |λ| grew from {} to {}; \
+                             loosen ε to at least {}, let the resilient dual rule (`kind = \"resilient\"`) find \
+                             the relaxation, or train longer if λ was still settling",
+                            c.name,
+                            sig(c.epsilon),
+                            sig(reached),
+                            sig(c.value),
+                            sig(mid),
+                            sig(c.lambda),
+                            sig(looser)
+                        ),
+                        // An equality has no looser side: the target itself is what the model
+                        // cannot reach.
+                        Sense::Equal => format!(
+                            "`{}` stayed away from its target {} (closest batch value in the second half within {} of it, final {}) while |λ| grew from {} to {}; \
+                             set the target to a value the model can reach (the final value is one), make it an inequality, \
+                             or train longer if λ was still settling",
+                            c.name,
+                            sig(c.epsilon),
+                            sig(best),
+                            sig(c.value),
+                            sig(mid),
+                            sig(c.lambda)
+                        ),
+                    },
                 }
             })
             .collect();

@@ -149,6 +149,7 @@ pub(super) fn constraints_of(
                 format!("`{}` names two constraints", c.name),
             ));
         }
+        crate::problem::printable_name(&c.name).map_err(|m| bad(format!("{at}.name"), m))?;
         let equal = c.sense == crate::problem::Sense::Equal;
         if list.ends_with("pointwise") {
             pointwise_fits(c, &at)?;

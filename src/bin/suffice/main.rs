@@ -304,11 +304,16 @@ fn train(
     // every row up to its checkpoint.
     let mut metrics =
         CsvLog::new(folder.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
-    if resumed {
+    if resumed && s.outputs.metrics {
+        // The steps before the checkpoint, from the log: the plot and the diagnosis of
+        // the resumed run cover the whole run, as an uninterrupted one's do.
         metrics = metrics.resume_from(solver.steps())?;
+        history.records = metrics.records().to_vec();
     }
+    let earlier = history.records.clone();
     let mut bar = progress_bar(cli);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
+        .earlier(earlier)
         .fingerprint(fingerprint)
         .feasibility(s.solver.feasibility)
         .duality_gap(s.solver.gap_steps)
