@@ -428,9 +428,16 @@ fn a_planted_or_foreign_log_is_refused_on_resume() {
     std::fs::write(&log, "step,objective,lagrangian,a,lambda_a\n1,0,0,0,0\n").unwrap();
     let o = train(&s, &out, &["--resume"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("1 constraint columns for a run with 2"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("1 constraint columns for a run with 2"),
+        "{}",
+        stderr(&o)
+    );
     std::fs::remove_file(&log).unwrap();
-    let made = std::process::Command::new("mkfifo").arg(&log).status().unwrap();
+    let made = std::process::Command::new("mkfifo")
+        .arg(&log)
+        .status()
+        .unwrap();
     assert!(made.success());
     let o = train(&s, &out, &["--resume"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
