@@ -140,6 +140,55 @@ pub fn quote(text: &str) -> String {
     out
 }
 
+/// An error if `path` exists as anything but a regular file (or, unless `no_links`, a
+/// symbolic link, which a write replaces).
+fn planted(path: &Path, no_links: bool) -> Result<()> {
+    let Ok(meta) = std::fs::symlink_metadata(path) else {
+        return Ok(());
+    };
+    let kind = meta.file_type();
+    if kind.is_file() || (kind.is_symlink() && !no_links) {
+        return Ok(());
+    }
+    let what = if kind.is_symlink() {
+        "a link"
+    } else if kind.is_dir() {
+        "a folder"
+    } else {
+        "a FIFO, socket or device"
+    };
+    Err(Error::io(
+        path,
+        std::io::Error::new(
+            ErrorKind::InvalidInput,
+            format!("{what} is in the place of this output; move it away"),
+        ),
+    ))
+}
+
+/// Removes the temporaries that a killed writer left in `dir` (`.<name>.<pid>.<n>.<ns>.tmp`,
+/// regular files only). Called with the folder's lock held, so no live writer owns them.
+fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        let Some(inner) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else {
+            continue;
+        };
+        let parts: Vec<&str> = inner.rsplitn(4, '.').collect();
+        let numeric = parts.len() == 4
+            && parts[..3]
+                .iter()
+                .all(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()));
+        if numeric && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let path = entry.path();
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// A run's output folder, created, checked writable and locked for as long as this
 /// value lives, so two runs never write into one folder at once.
 #[derive(Debug)]
@@ -155,6 +204,8 @@ impl RunFolder {
         let dir = dir.into();
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         let path = dir.join(".lock");
+        // A FIFO would block the open, a link would lock (and create) a file elsewhere.
+        planted(&path, true)?;
         let lock = OpenOptions::new()
             .write(true)
             .create(true)
@@ -178,7 +229,18 @@ impl RunFolder {
         let (tmp, f) = create_temp(&dir, "probe").map_err(|e| Error::io(&dir, e))?;
         drop(f);
         std::fs::remove_file(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        remove_stale_temporaries(&dir)?;
         Ok(RunFolder { dir, _lock: lock })
+    }
+
+    /// Refuses what was put in place of the outputs `names` before any work: a folder, a
+    /// FIFO or a device there would fail (or hang) the write at the end of a run; for the
+    /// files a run reads back (`read_back`: its log and checkpoint), a link too.
+    pub fn check_outputs(&self, names: &[&str], read_back: &[&str]) -> Result<()> {
+        for name in names {
+            planted(&self.dir.join(name), read_back.contains(name))?;
+        }
+        Ok(())
     }
 
     /// The folder.

@@ -441,5 +441,79 @@ fn a_planted_or_foreign_log_is_refused_on_resume() {
     assert!(made.success());
     let o = train(&s, &out, &["--resume"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("not a regular file"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("a FIFO"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_closed_pipe_or_a_full_disk_on_standard_output_is_not_a_panic() {
+    let (s, _, ck) = trained("stdout");
+    let mut child = suffice()
+        .arg("eval")
+        .arg(&s)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before anything is written (`eval … | head` at its end).
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(141), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let o = suffice()
+        .arg("eval")
+        .arg(&s)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .stdout(full)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("No space left"), "{}", stderr(&o));
+}
+
+#[test]
+fn things_planted_in_the_output_folder_are_refused_before_training() {
+    let (s, out, _) = trained("planted");
+    let bad = |o: &std::process::Output, what: &str| {
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(o));
+        assert!(stderr(o).contains(what), "{}", stderr(o));
+    };
+    // A link as the log the run reads back.
+    let log = out.join("metrics.csv");
+    std::fs::remove_file(&log).unwrap();
+    std::os::unix::fs::symlink("/etc/hostname", &log).unwrap();
+    bad(&train(&s, &out, &["--resume"]), "a link is in the place");
+    std::fs::remove_file(&log).unwrap();
+    // A folder where the checkpoint goes: found before 5 steps, not after.
+    let ck = out.join("checkpoint.safetensors");
+    std::fs::remove_file(&ck).unwrap();
+    std::fs::create_dir(&ck).unwrap();
+    std::fs::remove_file(out.join("report.txt")).unwrap();
+    bad(&train(&s, &out, &[]), "a folder is in the place");
+    assert!(!out.join("report.txt").exists());
+    std::fs::remove_dir(&ck).unwrap();
+    // A FIFO as the lock: refused, not waited on.
+    let lock = out.join(".lock");
+    std::fs::remove_file(&lock).unwrap();
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&lock)
+            .status()
+            .unwrap()
+            .success()
+    );
+    bad(&train(&s, &out, &[]), "a FIFO");
+    std::fs::remove_file(&lock).unwrap();
+    // A temporary that a killed writer left is removed at the next start.
+    let stale = out.join(".report.txt.4242.0.000000001.tmp");
+    std::fs::write(&stale, vec![0u8; 1 << 20]).unwrap();
+    let o = train(&s, &out, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    assert!(!stale.exists());
 }

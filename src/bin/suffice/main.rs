@@ -83,6 +83,23 @@ enum Command {
     },
 }
 
+/// Writes to standard output; a closed pipe or a full disk is an error, not a panic.
+fn stdout(text: std::fmt::Arguments) -> Result<()> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    stdout
+        .write_fmt(text)
+        .and_then(|()| stdout.flush())
+        .map_err(|e| Error::io("<standard output>", e))
+}
+
+/// `println!` through [`stdout`].
+macro_rules! say {
+    ($($t:tt)*) => {
+        stdout(format_args!("{}\n", format_args!($($t)*)))
+    };
+}
+
 /// A part of a run that `--resume --allow-changed` may let differ from the checkpoint's.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum Section {
@@ -134,6 +151,11 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(code) => code,
+        // A reader that stopped reading (`| head`): end quietly, as a Unix tool killed by
+        // SIGPIPE would (128 + 13).
+        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => {
+            ExitCode::from(141)
+        }
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(2)
@@ -158,11 +180,11 @@ fn load(
     Ok((spec.to_path_buf(), exp))
 }
 
-fn json(v: &serde_json::Value) {
-    println!(
+fn json(v: &serde_json::Value) -> Result<()> {
+    say!(
         "{}",
         serde_json::to_string_pretty(v).unwrap_or_else(|_| "null".into())
-    );
+    )
 }
 
 fn check(
@@ -191,12 +213,12 @@ fn check(
                     _ => format!("; {pre}"),
                 };
                 if !cli.quiet && !cli.json {
-                    println!(
+                    say!(
                         "ok    {} ({} constraints, {} pointwise{note})",
                         path.display(),
                         p.constraints().len(),
                         p.pointwise().len()
-                    );
+                    )?;
                 }
                 results.push(serde_json::json!({
                     "spec": path,
@@ -218,7 +240,7 @@ fn check(
         }
     }
     if cli.json {
-        json(&serde_json::Value::Array(results));
+        json(&serde_json::Value::Array(results))?;
     }
     Ok(if failed == 0 {
         ExitCode::SUCCESS
@@ -271,6 +293,16 @@ fn train(
     // writable and no other run holds it, the spec fits its data and this machine's memory.
     let dev = exp.device()?;
     let folder = suffice::io::RunFolder::lock(&out)?;
+    folder.check_outputs(
+        &[
+            "checkpoint.safetensors",
+            "metrics.csv",
+            "report.json",
+            "report.txt",
+            "training.png",
+        ],
+        &["checkpoint.safetensors", "metrics.csv"],
+    )?;
     let (train_set, held_out) = exp.load_checked()?;
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
@@ -341,13 +373,13 @@ fn train(
     }
     write_record(&folder, &doc, &report, s.outputs.plot.then_some(&history))?;
     if cli.json {
-        json(&doc);
+        json(&doc)?;
     } else if !cli.quiet {
-        print!("{report}");
+        stdout(format_args!("{report}"))?;
         if let Some((objective, constraints)) = held {
-            println!("held out: objective {objective:.6}, constraints {constraints:.6?}");
+            say!("held out: objective {objective:.6}, constraints {constraints:.6?}")?;
         }
-        println!("outputs in {}", out.display());
+        say!("outputs in {}", out.display())?;
     }
     Ok(if report.feasible() {
         ExitCode::SUCCESS
@@ -431,10 +463,10 @@ fn eval(cli: &Cli, spec: &Path, exp: &Experiment, checkpoint: &Path) -> Result<E
         "terms": rows,
     });
     if cli.json {
-        json(&doc);
+        json(&doc)?;
     } else if !cli.quiet {
-        println!("{} {part} rows of {}", data.len(), data.origin());
-        print_terms(&rows);
+        say!("{} {part} rows of {}", data.len(), data.origin())?;
+        print_terms(&rows)?;
     }
     // 0: every constraint met; 3: one is not (as `train`); 2: an error.
     Ok(if met {
@@ -551,7 +583,7 @@ fn rows_part(
 }
 
 /// The evaluation as a table, each column as wide as its widest cell.
-fn print_terms(rows: &[serde_json::Value]) {
+fn print_terms(rows: &[serde_json::Value]) -> Result<()> {
     let text = |r: &serde_json::Value, k: &str| r[k].as_str().unwrap_or("").to_string();
     let cells: Vec<[String; 7]> = rows
         .iter()
@@ -616,10 +648,11 @@ fn print_terms(rows: &[serde_json::Value]) {
                 }
             })
             .collect();
-        println!("{}", parts.join("  ").trim_end());
+        say!("{}", parts.join("  ").trim_end())
     };
-    line(&head.map(String::from));
+    line(&head.map(String::from))?;
     for c in &cells {
-        line(c);
+        line(c)?;
     }
+    Ok(())
 }
