@@ -108,6 +108,41 @@ pub fn read_bytes(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
     Ok(out)
 }
 
+/// Reads a whole safetensors file after judging its header: the 8-byte header length
+/// must be plausible (at most 100 MB, within the file) and the header a JSON object, all
+/// read before the rest, so a large file that is not one (a sparse file of zeros, say) is
+/// refused after 8 bytes instead of being read whole.
+pub fn read_safetensors(path: &Path) -> Result<Vec<u8>> {
+    let mut file = open_regular(path, u64::MAX)?;
+    let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let bad = |reason: String| {
+        Error::io(
+            path,
+            std::io::Error::new(
+                ErrorKind::InvalidData,
+                format!("not a safetensors file: {reason}"),
+            ),
+        )
+    };
+    let mut len = [0u8; 8];
+    std::io::Read::read_exact(&mut file, &mut len)
+        .map_err(|_| bad(format!("{size} bytes, shorter than its header length")))?;
+    let n = u64::from_le_bytes(len);
+    if !(2..=100_000_000).contains(&n) || n > size - 8 {
+        return Err(bad(format!("a header of {n} bytes in a file of {size}")));
+    }
+    let mut out = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
+    out.extend_from_slice(&len);
+    let mut header = vec![0u8; n as usize];
+    std::io::Read::read_exact(&mut file, &mut header).map_err(|e| Error::io(path, e))?;
+    if header.first() != Some(&b'{') || std::str::from_utf8(&header).is_err() {
+        return Err(bad("its header is not a JSON object".into()));
+    }
+    out.extend_from_slice(&header);
+    std::io::Read::read_to_end(&mut file, &mut out).map_err(|e| Error::io(path, e))?;
+    Ok(out)
+}
+
 /// Reads a whole text file (a spec: at most 4 MiB), naming the file on failure.
 pub fn read_text(path: &Path) -> Result<String> {
     let bytes = read_bytes(path, 4 << 20)?;

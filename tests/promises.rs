@@ -517,3 +517,20 @@ fn things_planted_in_the_output_folder_are_refused_before_training() {
     assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
     assert!(!stale.exists());
 }
+
+#[test]
+fn a_sparse_file_as_checkpoint_or_data_is_refused_by_its_first_bytes() {
+    let (s, _, _) = trained("sparse-ck");
+    let dir = s.parent().unwrap();
+    let sparse = dir.join("sparse.safetensors");
+    std::fs::File::create(&sparse)
+        .unwrap()
+        .set_len(1 << 40)
+        .unwrap();
+    // Refused after its 8-byte header length, not after reading 1 TiB.
+    let o = eval(&s, &sparse);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("a header of 0 bytes"), "{}", stderr(&o));
+    let err = Dataset::from_safetensors(&sparse).unwrap_err().to_string();
+    assert!(err.contains("a header of 0 bytes"), "{err}");
+}

@@ -97,7 +97,7 @@ impl Dataset {
     /// tensors `state`, `action` and `target`). Returns the data and the header metadata.
     pub fn from_safetensors(path: impl AsRef<Path>) -> Result<(Self, HashMap<String, String>)> {
         let path = path.as_ref();
-        let buf = crate::io::read_bytes(path, u64::MAX)?;
+        let buf = crate::io::read_safetensors(path)?;
         Self::parse_safetensors(&buf, &path.display().to_string())
     }
 

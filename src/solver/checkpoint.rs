@@ -236,7 +236,12 @@ fn read(path: &Path, expected: &Fingerprint) -> Result<Loaded> {
         path: path.to_path_buf(),
         reason,
     };
-    let bytes = crate::io::read_bytes(path, u64::MAX)?;
+    let bytes = crate::io::read_safetensors(path).map_err(|e| match e {
+        Error::Io { source, .. } if source.kind() == std::io::ErrorKind::InvalidData => {
+            bad(source.to_string())
+        }
+        other => other,
+    })?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| bad(format!("not a safetensors file ({e})")))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
