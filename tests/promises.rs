@@ -534,3 +534,35 @@ fn a_sparse_file_as_checkpoint_or_data_is_refused_by_its_first_bytes() {
     let err = Dataset::from_safetensors(&sparse).unwrap_err().to_string();
     assert!(err.contains("a header of 0 bytes"), "{err}");
 }
+
+#[test]
+fn check_finds_what_train_and_eval_would_refuse() {
+    let dir = tmp("check-all");
+    let check = |name: &str, edits: &[(&str, &str)], field: &str| {
+        let s = spec(&dir, name, edits);
+        let o = suffice().arg("check").arg(&s).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains(field), "{name}: {}", stderr(&o));
+    };
+    // A held-out fraction that leaves no training row.
+    check(
+        "held",
+        &[("held_out = 0.25", "held_out = 0.999")],
+        "data.held_out",
+    );
+    // A test file without one of the target columns.
+    let test = dir.join("test.csv");
+    std::fs::write(&test, "s0,s1,a0,f0\n0.1,0.2,0.3,0.4\n").unwrap();
+    let line = format!("held_out = 0.25\ntest = \"{}\"", test.display());
+    check("test", &[("held_out = 0.25", &line)], "data.test");
+    // A dual rule that cannot take an equality.
+    check(
+        "rule",
+        &[(
+            "epsilon = 1.0",
+            "epsilon = 1.0\nsense = \"equal\"\ndual = { kind = \"resilient\", lr = 0.05, lr_u = 0.05, cost = { kind = \"quadratic\", alpha = 1.0 } }",
+        )],
+        "problem.constraints[1].sense",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -64,20 +64,34 @@ impl Experiment {
         Ok(())
     }
 
+    /// The first rows of the test set, for a dry run (a CSV file is not read whole).
+    pub(super) fn test_head(&self) -> Result<Option<Dataset>> {
+        match &self.spec.data {
+            DataSpec::Csv { test: Some(t), .. } => Ok(Some(Dataset::from_csv_head(
+                self.beside_spec(t),
+                &self.columns().unwrap_or_default(),
+                SAMPLE_ROWS,
+            )?)),
+            DataSpec::Safetensors { test: Some(_), .. } => self.load_test(),
+            _ => Ok(None),
+        }
+    }
+
+    fn beside_spec(&self, p: &Path) -> PathBuf {
+        self.file
+            .parent()
+            .map_or_else(|| p.to_path_buf(), |d| d.join(p))
+    }
+
     /// The separate test set the spec names, if any (same columns as the data).
     pub fn load_test(&self) -> Result<Option<Dataset>> {
-        let dir = |p: &Path| {
-            self.file
-                .parent()
-                .map_or_else(|| p.to_path_buf(), |d| d.join(p))
-        };
         match &self.spec.data {
             DataSpec::Csv { test: Some(t), .. } => Ok(Some(Dataset::from_csv(
-                dir(t),
+                self.beside_spec(t),
                 &self.columns().unwrap_or_default(),
             )?)),
             DataSpec::Safetensors { test: Some(t), .. } => {
-                Ok(Some(Dataset::from_safetensors(dir(t))?.0))
+                Ok(Some(Dataset::from_safetensors(self.beside_spec(t))?.0))
             }
             _ => Ok(None),
         }

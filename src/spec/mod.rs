@@ -181,6 +181,30 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
         Error::InvalidParameter { name, reason } => bad(format!("solver.{name}"), reason),
         other => bad("solver", other.to_string()),
     })?;
+    // What the solver's `init` would refuse at the first step of `train`.
+    for (i, c) in p.constraints.iter().enumerate() {
+        let (config, field) = match &c.dual {
+            Some(d) => (d, format!("problem.constraints[{i}].dual")),
+            None => (&s.dual, "solver.dual".to_string()),
+        };
+        let rule = config.build().map_err(|e| lib(&field, e))?;
+        if !rule.supports(c.sense) {
+            return Err(bad(
+                format!("problem.constraints[{i}].sense"),
+                format!(
+                    "the `{}` rule (`{field}`) cannot take the equality constraint `{}`",
+                    rule.name(),
+                    c.name
+                ),
+            ));
+        }
+    }
+    if s.order == crate::solver::UpdateOrder::Extragradient && !p.pointwise.is_empty() {
+        return Err(bad(
+            "solver.order",
+            "extragradient does not take pointwise constraints; use `simultaneous` or `alternating`",
+        ));
+    }
     if s.batch_size == 0 {
         return Err(bad("solver.batch_size", "expected at least 1"));
     }

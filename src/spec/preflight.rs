@@ -187,7 +187,9 @@ impl Experiment {
             _ => sample.len() as f64,
         };
         let (parameters, need, available) = self.check_memory(&sample, rows)?;
+        self.check_split(rows as usize)?;
         self.dry_run(&sample)?;
+        self.check_test(&sample)?;
         Ok(Preflight {
             data_path: path,
             data_found: true,
@@ -231,11 +233,49 @@ impl Experiment {
         }
         let data = self.read_data(false)?;
         self.check_memory(&data, data.len() as f64)?;
+        self.check_split(data.len())?;
         self.dry_run(&data)?;
         data.split(
             super::data::held_out(&self.spec.data),
             self.spec.solver.seed,
         )
+    }
+
+    /// Refuses a held-out fraction that leaves no row of `rows` to train on.
+    fn check_split(&self, rows: usize) -> Result<()> {
+        let h = super::data::held_out(&self.spec.data);
+        let held = (rows as f64 * h).round() as usize;
+        if rows > 0 && held >= rows {
+            return Err(self.located(
+                "data.held_out",
+                format!("holds out {held} of {rows} rows: none is left to train on"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The test file's first rows read with the spec's columns: a missing column or
+    /// another width is found by `check`, not by `eval`.
+    fn check_test(&self, sample: &Dataset) -> Result<()> {
+        let test = self
+            .test_head()
+            .map_err(|e| self.located("data.test", e.to_string()))?;
+        if let Some(t) = test {
+            for block in [Block::State, Block::Action, Block::Target] {
+                if t.dim(block) != sample.dim(block) {
+                    return Err(self.located(
+                        "data.test",
+                        format!(
+                            "its {} has {} columns, the data's {}",
+                            block.name(),
+                            t.dim(block),
+                            sample.dim(block)
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Evaluates every term on `sample` with the untrained model; an error names the term.
