@@ -566,3 +566,65 @@ fn check_finds_what_train_and_eval_would_refuse() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_run_stopped_by_a_signal_resumes_to_the_same_bytes() {
+    let dir = tmp("signal");
+    for attempt in 0..4u32 {
+        let steps = 5000 * 4u64.pow(attempt);
+        let s = spec(&dir, "long", &[("steps = 5", &format!("steps = {steps}"))]);
+        let (cut, whole) = (dir.join("cut"), dir.join("whole"));
+        let _ = std::fs::remove_dir_all(&cut);
+        let mut child = suffice()
+            .args(["--quiet", "train"])
+            .arg(&s)
+            .arg("--out")
+            .arg(&cut)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(400));
+        let sent = std::process::Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let o = child.wait_with_output().unwrap();
+        if o.status.code() != Some(130) {
+            // Finished before the signal came: try a longer run.
+            assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+            continue;
+        }
+        assert!(stderr(&o).contains("interrupted at step"), "{}", stderr(&o));
+        let report = std::fs::read_to_string(cut.join("report.txt")).unwrap();
+        assert!(report.contains("Interrupted"), "{report}");
+        let o = train(&s, &cut, &["--resume"]);
+        assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+        let o = train(&s, &whole, &[]);
+        assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+        for f in ["checkpoint.safetensors", "metrics.csv", "training.png"] {
+            let (a, b) = (
+                std::fs::read(cut.join(f)).unwrap(),
+                std::fs::read(whole.join(f)).unwrap(),
+            );
+            assert!(a == b, "{f} differs");
+        }
+        // The reports differ only in the wall time and the rate.
+        let body = |t: String| t.lines().skip(1).collect::<Vec<_>>().join("\n");
+        let read = |d: &std::path::Path| std::fs::read_to_string(d.join("report.txt")).unwrap();
+        assert_eq!(body(read(&cut)), body(read(&whole)));
+        let json = |d: &std::path::Path| {
+            let mut v: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(d.join("report.json")).unwrap()).unwrap();
+            for k in ["seconds", "samples_per_second"] {
+                v["report"][k] = serde_json::Value::Null;
+            }
+            v["out"] = serde_json::Value::Null;
+            v
+        };
+        assert_eq!(json(&cut), json(&whole));
+        std::fs::remove_dir_all(&dir).unwrap();
+        return;
+    }
+    panic!("every run finished before the signal");
+}

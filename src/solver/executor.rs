@@ -60,6 +60,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     feasibility: Feasibility,
     gap_steps: u64,
     earlier: Vec<super::StepRecord>,
+    stop: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 #[derive(Default)]
@@ -85,7 +86,16 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             feasibility: Feasibility::default(),
             gap_steps: 0,
             earlier: Vec::new(),
+            stop: None,
         }
+    }
+
+    /// Stops before the next step once `flag` is set (by a signal handler, say), then
+    /// finishes as at the limit: whole-data values, the last checkpoint, the observers'
+    /// records, a report whose `stop` is [`StopReason::Interrupted`].
+    pub fn stop_when(mut self, flag: &'a std::sync::atomic::AtomicBool) -> Self {
+        self.stop = Some(flag);
+        self
     }
 
     /// The records of the steps a resumed run took before it stopped (from its log, say
@@ -244,6 +254,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let mut stop = StopReason::MaxSteps;
         let started = std::time::Instant::now();
         while self.solver.steps() < max_steps {
+            if self
+                .stop
+                .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+            {
+                stop = StopReason::Interrupted;
+                break;
+            }
             let record = self.solver.step(&mut *self.problem)?;
             track.push(&record, self.problem.batch_len(), &judge);
             for o in self.observers.iter_mut() {

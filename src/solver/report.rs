@@ -13,6 +13,9 @@ pub enum StopReason {
     MaxSteps,
     /// The convergence rule fired.
     Converged,
+    /// Stopped on request ([`super::Trainer::stop_when`], a signal in the CLI) before its
+    /// limit: the checkpoint and the record hold the last step, ready to resume.
+    Interrupted,
 }
 
 /// One constraint at the end of a run, evaluated on all the data.

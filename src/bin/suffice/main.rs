@@ -293,6 +293,7 @@ fn train(
     // writable and no other run holds it, the spec fits its data and this machine's memory.
     let dev = exp.device()?;
     let folder = suffice::io::RunFolder::lock(&out)?;
+    catch_signals()?;
     folder.check_outputs(
         &[
             "checkpoint.safetensors",
@@ -363,7 +364,7 @@ fn train(
         (None, Some(e)) => trainer.max_epochs(e),
         (None, None) => trainer.max_steps(1),
     };
-    let report = trainer.run()?;
+    let report = trainer.stop_when(&STOP).run()?;
     let held = (!held_out.is_empty())
         .then(|| learning.evaluate_on(&held_out))
         .transpose()?;
@@ -381,11 +382,36 @@ fn train(
         }
         say!("outputs in {}", out.display())?;
     }
+    if report.stop == suffice::solver::StopReason::Interrupted {
+        eprintln!(
+            "interrupted at step {}: {} the log and the report are written; `--resume` continues the run",
+            report.steps,
+            if s.outputs.checkpoint {
+                "the checkpoint,"
+            } else {
+                "(no checkpoint: outputs.checkpoint is off)"
+            }
+        );
+        return Ok(ExitCode::from(130));
+    }
     Ok(if report.feasible() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)
     })
+}
+
+/// Set by SIGINT, SIGTERM or SIGHUP: the run stops before its next step and writes its
+/// last checkpoint and record. A second signal ends the process at once.
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+fn catch_signals() -> Result<()> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })
+    .map_err(|e| Error::invalid("signals", e.to_string()))
 }
 
 /// The progress bar of a run, unless the output is quiet or JSON.
