@@ -575,7 +575,7 @@ fn a_run_stopped_by_a_signal_resumes_to_the_same_bytes() {
         let s = spec(&dir, "long", &[("steps = 5", &format!("steps = {steps}"))]);
         let (cut, whole) = (dir.join("cut"), dir.join("whole"));
         let _ = std::fs::remove_dir_all(&cut);
-        let mut child = suffice()
+        let child = suffice()
             .args(["--quiet", "train"])
             .arg(&s)
             .arg("--out")
@@ -627,4 +627,32 @@ fn a_run_stopped_by_a_signal_resumes_to_the_same_bytes() {
         return;
     }
     panic!("every run finished before the signal");
+}
+
+#[test]
+fn links_out_of_the_spec_folder_do_not_count_as_inside() {
+    let dir = tmp("links");
+    let outside = tmp("links-outside");
+    let secret = outside.join("secret.csv");
+    std::fs::copy("constraints/data/small.csv", &secret).unwrap();
+    std::os::unix::fs::symlink(&secret, dir.join("linked.csv")).unwrap();
+    let real = std::fs::canonicalize("constraints/data/small.csv").unwrap();
+    let real = real.display().to_string();
+    let s = spec(&dir, "linked", &[(real.as_str(), "linked.csv")]);
+    let o = suffice().arg("check").arg(&s).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("through a link"), "{}", stderr(&o));
+    // The output folder as a link out: nothing is written there.
+    let plain = spec(&dir, "plain", &[]);
+    std::os::unix::fs::symlink(&outside, dir.join("runs")).unwrap();
+    let o = suffice()
+        .args(["--quiet", "train"])
+        .arg(&plain)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("through a link"), "{}", stderr(&o));
+    assert!(!outside.join("small_csv").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&outside).unwrap();
 }

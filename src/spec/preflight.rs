@@ -29,20 +29,56 @@ pub(super) fn normalize(p: &Path) -> PathBuf {
 }
 
 /// `p` (relative to the spec `file`) resolved, if it lies inside the spec's folder or the
-/// working folder (by the text of the paths: what does not exist yet counts too); else
-/// what is wrong.
+/// working folder, both by the text of the paths (what does not exist yet counts too) and
+/// with the links of what exists followed (a link to a file elsewhere does not count as
+/// inside); else what is wrong.
 pub(super) fn contained(file: &Path, p: &Path) -> std::result::Result<PathBuf, String> {
     let cwd = std::env::current_dir().map_err(|e| format!("no working folder: {e}"))?;
     let spec_dir = file.parent().unwrap_or(Path::new(""));
     let dir = normalize(&cwd.join(spec_dir));
     let target = normalize(&dir.join(p));
-    if target.starts_with(&dir) || target.starts_with(normalize(&cwd)) {
+    let outside = || {
+        format!(
+            "`{}` resolves outside the spec's folder and the working folder",
+            crate::io::quote(&p.display().to_string())
+        )
+    };
+    if !(target.starts_with(&dir) || target.starts_with(normalize(&cwd))) {
+        return Err(outside());
+    }
+    let (real, real_dir, real_cwd) = (resolved(&target), resolved(&dir), resolved(&cwd));
+    if real.starts_with(&real_dir) || real.starts_with(&real_cwd) {
         Ok(spec_dir.join(p))
     } else {
         Err(format!(
-            "`{}` resolves outside the spec's folder and the working folder",
-            crate::io::quote(&p.display().to_string())
+            "{} (through a link, to `{}`)",
+            outside(),
+            crate::io::quote(&real.display().to_string())
         ))
+    }
+}
+
+/// `p` with the links of its longest existing part followed; the rest as written.
+fn resolved(p: &Path) -> PathBuf {
+    let mut existing = p.to_path_buf();
+    let mut rest = Vec::new();
+    loop {
+        if let Ok(real) = existing.canonicalize() {
+            return rest
+                .iter()
+                .rev()
+                .fold(real, |acc, c: &std::ffi::OsString| acc.join(c));
+        }
+        match (
+            existing.file_name().map(|n| n.to_os_string()),
+            existing.parent(),
+        ) {
+            (Some(name), Some(parent)) => {
+                rest.push(name);
+                existing = parent.to_path_buf();
+            }
+            _ => return p.to_path_buf(),
+        }
     }
 }
 
