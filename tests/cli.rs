@@ -195,13 +195,19 @@ fn a_killed_run_resumes_to_the_same_result() {
     // No half-written file is ever left behind: only whole outputs or temporaries.
     let status = run(&killed, true).status().unwrap();
     assert!(matches!(status.code(), Some(0) | Some(3)));
-    for f in ["checkpoint.safetensors", "metrics.csv"] {
+    for f in ["checkpoint.safetensors", "metrics.csv", "training.png"] {
         let (a, b) = (
             std::fs::read(whole.join(f)).unwrap(),
             std::fs::read(killed.join(f)).unwrap(),
         );
         assert!(a == b, "{f} differs after resume");
     }
+    // The report too, but for its first line's wall time.
+    let body = |d: &PathBuf| {
+        let t = std::fs::read_to_string(d.join("report.txt")).unwrap();
+        t.lines().skip(1).collect::<Vec<_>>().join("\n")
+    };
+    assert_eq!(body(&whole), body(&killed));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -137,6 +137,11 @@ fn resume_refuses_changed_settings_and_data_naming_each_field() {
             vec![("seed = 3", "seed = 4")],
             "`split.seed` is `4` here, `3` in the checkpoint",
         ),
+        (
+            "atol",
+            vec![("seed = 3", "seed = 3\nfeasibility = { atol = 1e-3 }")],
+            "`solver.feasibility.atol` is `0.001` here, `0.000001` in the checkpoint",
+        ),
     ] {
         let changed = spec(&dir, name, &edits);
         let o = train(&changed, &out, &["--resume"]);

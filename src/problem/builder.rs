@@ -250,17 +250,50 @@ impl std::fmt::Debug for ConstrainedProblem {
 /// A constraint's name reaches CSV headers, reports and terminals: one line of printable
 /// text, without control characters or the invisible marks that reorder text (bidi).
 pub(crate) fn printable_name(name: &str) -> std::result::Result<(), String> {
-    let hidden = |c: char| {
-        c.is_control()
-            || matches!(c, '\u{061c}' | '\u{200e}' | '\u{200f}' | '\u{feff}')
-            || ('\u{202a}'..='\u{202e}').contains(&c)
-            || ('\u{2066}'..='\u{2069}').contains(&c)
-    };
     match name.chars().find(|&c| hidden(c)) {
         Some(c) => Err(format!(
             "a name is one line of printable text; it holds U+{:04X}",
             c as u32
         )),
         None => Ok(()),
+    }
+}
+
+/// A character a reader would not see: a control character, a byte-order mark, or a mark
+/// that reorders text (bidi).
+fn hidden(c: char) -> bool {
+    c.is_control()
+        || matches!(c, '\u{061c}' | '\u{200e}' | '\u{200f}' | '\u{feff}')
+        || ('\u{202a}'..='\u{202e}').contains(&c)
+        || ('\u{2066}'..='\u{2069}').contains(&c)
+}
+
+/// `name` as a report prints it: hidden characters escaped (`\u{202e}`), so a name from a
+/// user's own `StochasticProblem`, which no builder checked, cannot disguise a line.
+pub(crate) fn shown(name: &str) -> std::borrow::Cow<'_, str> {
+    if name.chars().any(hidden) {
+        name.chars()
+            .map(|c| match hidden(c) {
+                true => c.escape_unicode().to_string(),
+                false => c.to_string(),
+            })
+            .collect::<String>()
+            .into()
+    } else {
+        name.into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hidden_characters_are_refused_in_names_and_escaped_in_reports() {
+        assert!(printable_name("small, \"label\" error").is_ok());
+        assert!(printable_name("a\nb").is_err());
+        assert!(printable_name("err\u{202e}or").is_err());
+        assert_eq!(shown("err\u{202e}or"), "err\\u{202e}or");
+        assert_eq!(shown("plain"), "plain");
     }
 }

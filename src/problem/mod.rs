@@ -15,7 +15,7 @@ mod sense;
 mod term;
 
 pub use builder::ProblemBuilder;
-pub(crate) use builder::printable_name;
+pub(crate) use builder::{printable_name, shown};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
 pub use rate::{Exceeds, HingeAbove};
 pub use sense::Sense;

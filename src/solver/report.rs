@@ -226,7 +226,7 @@ impl Report {
                             "`{}` stayed above ε = {} (closest batch value in the second half {}, final {}) while |λ| grew from {} to {}; \
                              loosen ε to at least {}, let the resilient dual rule (`kind = \"resilient\"`) find \
                              the relaxation, or train longer if λ was still settling",
-                            c.name,
+                            crate::problem::shown(&c.name),
                             sig(c.epsilon),
                             sig(reached),
                             sig(c.value),
@@ -240,7 +240,7 @@ impl Report {
                             "`{}` stayed away from its target {} (closest batch value in the second half within {} of it, final {}) while |λ| grew from {} to {}; \
                              set the target to a value the model can reach (the final value is one), make it an inequality, \
                              or train longer if λ was still settling",
-                            c.name,
+                            crate::problem::shown(&c.name),
                             sig(c.epsilon),
                             sig(best),
                             sig(c.value),
@@ -289,7 +289,7 @@ impl fmt::Display for Report {
             writeln!(
                 f,
                 "constraint {:<16} {} {sign} ε = {}  λ = {}{}",
-                c.name,
+                crate::problem::shown(&c.name),
                 sig(c.value),
                 sig(c.epsilon),
                 sig(c.lambda),
@@ -316,7 +316,7 @@ impl fmt::Display for Report {
             writeln!(
                 f,
                 "pointwise  {:<16} max {max} ≤ {} {}, {} of {} samples above ε, {} active multipliers (max {})",
-                p.name,
+                crate::problem::shown(&p.name),
                 sig(p.epsilon),
                 if p.satisfied { "met" } else { "NOT met" },
                 p.violated,

@@ -349,9 +349,10 @@ impl Experiment {
 
     /// What a resumed run must share with the checkpoint's: the model and columns
     /// ([`Experiment::model_fingerprint`]), the training rows (their checksum) and how they
-    /// were split off, every field of the problem and every solver setting that shapes the
-    /// iterates (`solver.primal.lr`, `solver.seed`, …; not the step limit, so a run can be
-    /// extended), one entry per field so that a difference names the field.
+    /// were split off, every field of the problem, every solver setting that shapes the
+    /// iterates or the report (`solver.primal.lr`, `split.seed`, …; not the step limit, so
+    /// a run can be extended) and the device, one entry per field so that a difference
+    /// names the field.
     pub fn fingerprint(&self, train: &Dataset) -> Result<Fingerprint> {
         let mut fp = self.split_fingerprint(self.model_fingerprint(train)?, train);
         fp = flatten_into(fp, "problem", &self.spec.problem)?;
@@ -363,8 +364,11 @@ impl Experiment {
             order: s.order,
             pointwise_lr: s.pointwise_lr,
             batch_size: s.batch_size,
+            feasibility: s.feasibility,
+            gap_steps: s.gap_steps,
         };
-        flatten_into(fp, "solver", &shaping)
+        let device = format!("{:?}", self.device_override.unwrap_or(self.spec.device));
+        Ok(flatten_into(fp, "solver", &shaping)?.with("device", device))
     }
 
     /// `fingerprint` entries for the training rows: their count and checksum, the held-out
@@ -409,6 +413,9 @@ struct SolverShape<'a> {
     order: crate::solver::UpdateOrder,
     pointwise_lr: f64,
     batch_size: usize,
+    // Not the iterates, but what the report judges them by.
+    feasibility: crate::solver::Feasibility,
+    gap_steps: u64,
 }
 
 /// `value`'s fields as fingerprint entries, one per leaf: `problem.constraints[2].epsilon`.

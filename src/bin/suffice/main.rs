@@ -111,6 +111,8 @@ enum Section {
     Data,
     /// The held-out fraction and the seed of the split.
     Split,
+    /// The device (another one computes other bits).
+    Device,
 }
 
 impl Section {
@@ -120,6 +122,7 @@ impl Section {
             Section::Solver => "solver",
             Section::Data => "data",
             Section::Split => "split",
+            Section::Device => "device",
         }
     }
 }
