@@ -208,7 +208,9 @@ fn host_decision_latency(decisions: usize) -> Result<(f64, f64)> {
 /// iterations, one stage constraint per step and one final, the host path) through a
 /// network of its size (3 → 64 → 64 → 2, PReLU, increments): median ms and decisions/s.
 /// Each decision starts from a new state with the last plan shifted.
-fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64)> {
+/// Also: how many decisions were solved to the KKT tolerance (1e-6), and the median
+/// residual.
+fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64, usize, f64)> {
     use suffice::control::MlpDynamics;
     let vm = VarMap::new();
     let cfg = MlpConfig {
@@ -226,17 +228,24 @@ fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64)> {
     let mut policy = mpc::policy()?;
     let mut rng = Rng::seed_from(9);
     let mut times = Vec::with_capacity(decisions);
+    let mut residuals = Vec::with_capacity(decisions);
+    let mut solved = 0;
     for _ in 0..decisions {
         let s0 = [rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5)];
         let t = Instant::now();
         let d = policy.decide_host(&mut problem, &s0, None)?;
         times.push(t.elapsed().as_secs_f64());
         assert_eq!(d.iterations, 30);
+        solved += d.status.converged() as usize;
+        residuals.push(d.status.kkt.max());
     }
     times.sort_by(f64::total_cmp);
+    residuals.sort_by(f64::total_cmp);
     Ok((
         times[times.len() / 2] * 1e3,
         1.0 / (times.iter().sum::<f64>() / times.len() as f64),
+        solved,
+        residuals[residuals.len() / 2],
     ))
 }
 
@@ -495,7 +504,9 @@ fn main() -> Result<()> {
     let host_grad = host_input_gradient_rate(10_000 / k as usize)?;
     let (median_ms, decisions) = decision_latency(300 / k as usize)?;
     let (host_ms, host_decisions) = host_decision_latency(1000 / k as usize)?;
-    let (horizon_ms, horizon_decisions) = horizon_decision_latency(500 / k as usize)?;
+    let horizon_n = 500 / k as usize;
+    let (horizon_ms, horizon_decisions, horizon_solved, horizon_kkt) =
+        horizon_decision_latency(horizon_n)?;
     let small = small_step_micros(5000 / k as usize, true)?;
     let small_candle = small_step_micros(5000 / k as usize, false)?;
     let small_x = small_problem_x()?;
@@ -518,11 +529,16 @@ fn main() -> Result<()> {
     println!(
         "horizon T = 20, 30 it., host {horizon_ms:>12.3} ms median ({horizon_decisions:.0} decisions/s)"
     );
+    // Algorithm 2's status at this budget, on an untrained network of the pendulum's size
+    // (so not the trained pendulum's problems).
+    println!(
+        "  of which solved to KKT 1e-6 {horizon_solved:>8} / {horizon_n} (median residual {horizon_kkt:.2e})"
+    );
     println!("small problem step           {small:>12.1} µs/step");
     println!("the same, candle's matmul    {small_candle:>12.1} µs/step");
     let rows = constraint_rows(k as usize)?;
     let json = format!(
-        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"horizon_decision_median_ms\":{horizon_ms},\"horizon_decisions_per_s\":{horizon_decisions},\"small_step_us\":{small},\"small_step_candle_matmul_us\":{small_candle},\"small_x\":{}}}\n",
+        "{{{rows},\"threads\":\"{threads}\",\"train_256_samples_per_s\":{b256},\"train_4096_samples_per_s\":{b4096},\"input_gradient_calls_per_s\":{grad},\"host_input_gradient_calls_per_s\":{host_grad},\"decision_median_ms\":{median_ms},\"decisions_per_s\":{decisions},\"host_decision_median_ms\":{host_ms},\"host_decisions_per_s\":{host_decisions},\"horizon_decision_median_ms\":{horizon_ms},\"horizon_decisions_per_s\":{horizon_decisions},\"horizon_solved\":{horizon_solved},\"horizon_decisions\":{horizon_n},\"horizon_median_kkt\":{horizon_kkt},\"small_step_us\":{small},\"small_step_candle_matmul_us\":{small_candle},\"small_x\":{}}}\n",
         json_list(&small_x)
     );
     suffice::io::write_atomic(

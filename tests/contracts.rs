@@ -80,6 +80,7 @@ fn a_nan_action_on_the_host_path_is_non_finite_not_converged() {
         dual_lr: 1.0,
         iterations: 50,
         tol: 1e-6,
+        kkt_tol: 1e-6,
         lower: vec![-2.0],
         upper: vec![2.0],
     })

@@ -302,6 +302,7 @@ fn linear_config(u: f64, iterations: usize) -> ControlConfig {
         dual_lr: 0.0,
         iterations,
         tol: 0.0,
+        kkt_tol: 1e-6,
         lower: vec![-u],
         upper: vec![u],
     }
@@ -374,6 +375,7 @@ fn tracking_config() -> ControlConfig {
         dual_lr: 0.5,
         iterations: 40,
         tol: 0.0,
+        kkt_tol: 1e-6,
         lower: vec![-1.0; 2],
         upper: vec![1.0; 2],
     }

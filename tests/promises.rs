@@ -92,16 +92,7 @@ fn a_pointwise_constraint_takes_no_sense_dual_or_negative_epsilon() {
 #[test]
 fn stacked_estimates_are_reported_and_judged() {
     // min ‖x − c‖² s.t. x₀ ≤ 0.2, −x₁ ≤ 0.5, 0.3 Σx ≤ 0.1 — all three stacked in one tensor.
-    let mut qp = Qp::new(
-        vec![1.0, -2.0, 0.5],
-        vec![
-            vec![1.0, 0.0, 0.0],
-            vec![0.0, -1.0, 0.0],
-            vec![0.3, 0.3, 0.3],
-        ],
-        vec![0.2, 0.5, 0.1],
-        &[0.0, 0.0, 0.0],
-    );
+    let mut qp = Qp::three_rows();
     qp.stacked = true;
     let mut pd = PrimalDualConfig {
         primal: PrimalConfig::sgd(0.05),

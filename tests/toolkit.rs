@@ -290,16 +290,7 @@ fn per_constraint_dual_rules_step_by_hand() {
 #[test]
 fn stacked_constraints_give_the_same_steps_as_one_tensor_each() {
     let make = |stacked| {
-        let mut qp = Qp::new(
-            vec![1.0, -2.0, 0.5],
-            vec![
-                vec![1.0, 0.0, 0.0],
-                vec![0.0, -1.0, 0.0],
-                vec![0.3, 0.3, 0.3],
-            ],
-            vec![0.2, 0.5, 0.1],
-            &[0.0, 0.0, 0.0],
-        );
+        let mut qp = Qp::three_rows();
         qp.stacked = stacked;
         qp
     };

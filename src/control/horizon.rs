@@ -47,6 +47,11 @@ pub struct HorizonDecision {
     pub cost: f64,
     /// Constraint values of the plan, laid out as `lambda`.
     pub constraints: Vec<f64>,
+    /// Whether the plan is solved: the KKT residual at `(plan, lambda)` and what ended
+    /// the iterations. A stage constraint that no action can change (one on the given
+    /// state at `t = 0`, say) is listed in `status.unreachable` and its multiplier is 0,
+    /// so it does not grow from one warm start to the next.
+    pub status: super::Status,
 }
 
 impl HorizonDecision {
@@ -155,22 +160,16 @@ impl HorizonPolicy {
         }
     }
 
-    fn finish(
-        &mut self,
-        plan: Vec<f64>,
-        lambda: Vec<f64>,
-        iterations: usize,
-        cost: f64,
-        constraints: Vec<f64>,
-    ) -> HorizonDecision {
-        self.warm = Some((plan.clone(), lambda.clone()));
+    fn finish(&mut self, d: super::HostDecision) -> HorizonDecision {
+        self.warm = Some((d.action.clone(), d.lambda.clone()));
         HorizonDecision {
-            action: plan[..self.width].to_vec(),
-            plan,
-            lambda,
-            iterations,
-            cost,
-            constraints,
+            action: d.action[..self.width].to_vec(),
+            plan: d.action,
+            lambda: d.lambda,
+            iterations: d.iterations,
+            cost: d.cost,
+            constraints: d.constraints,
+            status: d.status,
         }
     }
 
@@ -183,6 +182,18 @@ impl HorizonPolicy {
         guess: Option<&[f64]>,
     ) -> Result<HorizonDecision> {
         let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
+        if state.rank() != 2 || state.dim(0)? != 1 {
+            return Err(Error::Shape {
+                context: "horizon state".into(),
+                reason: format!("expected one state as (1, n), got {:?}", state.dims()),
+            });
+        }
+        if let Some(i) = crate::transfer::first_non_finite(state)? {
+            return Err(Error::invalid(
+                format!("state[{i}]"),
+                "the state to decide from must be finite",
+            ));
+        }
         let (plan, lambda) = self.start(guess, m_s, m_f)?;
         let like = state;
         let a0 = crate::transfer::from_host(&plan, (1, plan.len()), like)?;
@@ -196,9 +207,19 @@ impl HorizonPolicy {
             width: self.width,
         };
         let d = self.solver.solve(&rolled, &a0, l0.as_ref())?;
-        let plan = crate::transfer::to_host(&d.action)?;
-        let lambda = crate::transfer::to_host(&d.lambda)?;
-        Ok(self.finish(plan, lambda, d.iterations, d.cost[0], d.constraints))
+        let status = d
+            .status
+            .first()
+            .cloned()
+            .ok_or_else(|| Error::invalid("horizon", "no decision was made"))?;
+        Ok(self.finish(super::HostDecision {
+            action: crate::transfer::to_host(&d.action)?,
+            lambda: crate::transfer::to_host(&d.lambda)?,
+            iterations: d.iterations,
+            cost: d.cost.first().copied().unwrap_or(f64::NAN),
+            constraints: d.constraints,
+            status,
+        }))
     }
 
     /// [`decide`](Self::decide) on the host: the problem gives its own gradients.
@@ -215,7 +236,7 @@ impl HorizonPolicy {
         let d = self
             .solver
             .solve_host(&mut rolled, &plan, lambda.as_deref())?;
-        Ok(self.finish(d.action, d.lambda, d.iterations, d.cost, d.constraints))
+        Ok(self.finish(d))
     }
 }
 

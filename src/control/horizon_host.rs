@@ -158,6 +158,12 @@ impl<'a> HostRollout<'a> {
                 reason: format!("{} values for a state of width {n}", state.len()),
             });
         }
+        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("state[{i}]"),
+                format!("the state to decide from must be finite, got {}", state[i]),
+            ));
+        }
         Ok(HostRollout {
             problem,
             s0: state.to_vec(),

@@ -8,6 +8,7 @@
 //! `tests/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
 //! hold the two together.
 
+use super::status::{Cycle, Kkt, Status, outcome};
 use super::{ActionSolver, ActionStep};
 use crate::error::{Error, Result};
 
@@ -39,6 +40,8 @@ pub struct HostDecision {
     pub cost: f64,
     /// Constraint values at the action.
     pub constraints: Vec<f64>,
+    /// Whether it is solved: the KKT residual at `(action, lambda)` and what ended it.
+    pub status: Status,
 }
 
 impl ActionSolver {
@@ -80,8 +83,10 @@ impl ActionSolver {
         let (mut m1, mut m2) = (vec![0.0; d], vec![0.0; d]);
         let mut grad = vec![0.0; d];
         let mut taken = 0;
+        let (mut cycle, mut stopped) = (Cycle::default(), false);
         for it in 0..c.iterations {
             taken = it + 1;
+            cycle.push(&a);
             grad.iter_mut().for_each(|g| *g = 0.0);
             let (_, g) = problem.evaluate(&a, &lam, &mut grad)?;
             let mut next = a.clone();
@@ -115,9 +120,11 @@ impl ActionSolver {
             }
             a = next;
             if moved < c.tol {
+                stopped = true;
                 break;
             }
         }
+        grad.iter_mut().for_each(|g| *g = 0.0);
         let (cost, constraints) = problem.evaluate(&a, &lam, &mut grad)?;
         if !cost.is_finite() || constraints.iter().any(|g| !g.is_finite()) {
             return Err(Error::NonFinite {
@@ -125,12 +132,65 @@ impl ActionSolver {
                 quantity: "cost or constraint at the final action".into(),
             });
         }
+        let unreachable = unreachable(problem, &a, &constraints, c.kkt_tol)?;
+        for &k in &unreachable {
+            lam[k] = 0.0;
+        }
+        let kkt = Kkt::at(&a, (&c.lower, &c.upper), &grad, &constraints, &lam);
+        let status = Status {
+            outcome: outcome(
+                &kkt,
+                c.kkt_tol,
+                !stopped,
+                cycle.oscillating(&a),
+                !unreachable.is_empty(),
+            ),
+            kkt,
+            iterations: taken,
+            unreachable,
+        };
         Ok(HostDecision {
             action: a,
             lambda: lam,
             iterations: taken,
             cost,
             constraints,
+            status,
         })
     }
+}
+
+/// The violated constraints (`g_k > tol`) whose gradient in the action is zero, found
+/// by one more evaluation at `λ = 0` and one at `λ = e_k` for each violated `k`.
+fn unreachable(
+    problem: &mut dyn HostActionProblem,
+    action: &[f64],
+    g: &[f64],
+    tol: f64,
+) -> Result<Vec<usize>> {
+    let violated: Vec<usize> = (0..g.len()).filter(|&k| g[k] > tol).collect();
+    if violated.is_empty() {
+        return Ok(violated);
+    }
+    let d = action.len();
+    let mut base = vec![0.0; d];
+    let mut lam = vec![0.0; g.len()];
+    problem.evaluate(action, &lam, &mut base)?;
+    let mut out = Vec::new();
+    for k in violated {
+        lam[k] = 1.0;
+        let mut with = vec![0.0; d];
+        problem.evaluate(action, &lam, &mut with)?;
+        lam[k] = 0.0;
+        let moved = with
+            .iter()
+            .zip(&base)
+            .map(|(w, b)| (w - b).abs())
+            .fold(0.0, f64::max);
+        let scale = base.iter().map(|b| b.abs()).fold(1.0, f64::max);
+        if moved <= 1e-12 * scale {
+            out.push(k);
+        }
+    }
+    Ok(out)
 }

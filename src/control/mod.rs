@@ -10,12 +10,14 @@ mod adam;
 mod horizon;
 mod horizon_host;
 mod host;
+mod status;
 
 pub use horizon::{
     HorizonDecision, HorizonPolicy, HorizonProblem, HostHorizonProblem, MlpDynamics,
     host_lagrangian,
 };
 pub use host::{HostActionProblem, HostDecision};
+pub use status::{Kkt, Outcome, Status};
 
 use crate::error::{Error, Result};
 use candle_core::{Tensor, Var};
@@ -59,10 +61,35 @@ pub struct ControlConfig {
     pub iterations: usize,
     /// Stop early when no action component moves more than this in an iteration.
     pub tol: f64,
+    /// The KKT residual a decision must reach to be reported converged
+    /// ([`Status`]); it does not stop the iterations.
+    #[serde(default = "default_kkt_tol")]
+    pub kkt_tol: f64,
     /// Lower bounds per action component (may be `-inf`).
     pub lower: Vec<f64>,
     /// Upper bounds per action component (may be `inf`).
     pub upper: Vec<f64>,
+}
+
+fn default_kkt_tol() -> f64 {
+    1e-6
+}
+
+impl Default for ControlConfig {
+    /// Adam at 0.05 decaying to a tenth, dual step 0.5, 100 iterations, no early stop,
+    /// KKT tolerance 1e-6, and no bounds: set `lower` and `upper`, one per action
+    /// component (infinite bounds are allowed).
+    fn default() -> Self {
+        ControlConfig {
+            step: ActionStep::Adam { lr: 0.05 },
+            dual_lr: 0.5,
+            iterations: 100,
+            tol: 0.0,
+            kkt_tol: default_kkt_tol(),
+            lower: Vec::new(),
+            upper: Vec::new(),
+        }
+    }
 }
 
 impl ControlConfig {
@@ -85,6 +112,12 @@ impl ControlConfig {
         }
         if self.iterations == 0 {
             return Err(Error::invalid("control.iterations", "must be at least 1"));
+        }
+        if !(self.kkt_tol.is_finite() && self.kkt_tol >= 0.0) {
+            return Err(Error::invalid(
+                "control.kkt_tol",
+                format!("must be finite and ≥ 0, got {}", self.kkt_tol),
+            ));
         }
         if self.lower.len() != self.upper.len() {
             return Err(Error::invalid(
@@ -117,6 +150,9 @@ pub struct Decision {
     pub cost: Vec<f64>,
     /// Constraint values per row at the returned action, row-major `(B, m)`.
     pub constraints: Vec<f64>,
+    /// Per row, whether it is solved: the KKT residual at the returned action and
+    /// multipliers and what ended it (no unreachable-constraint check on this path).
+    pub status: Vec<Status>,
 }
 
 /// The primal–dual solver over actions (Algorithm 2).
@@ -182,8 +218,14 @@ impl ActionSolver {
         let mut moments: Option<(Tensor, Tensor)> = None;
         let iters = self.config.iterations;
         let mut taken = 0;
+        let mut stopped = false;
+        let mut cycle = Vec::with_capacity(2);
         for it in 0..iters {
             taken = it + 1;
+            if cycle.len() == 2 {
+                cycle.remove(0);
+            }
+            cycle.push(crate::transfer::to_host(a.as_tensor())?);
             let (cost, g) = problem.evaluate(a.as_tensor())?;
             let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
             let grads = lagrangian.backward()?;
@@ -206,18 +248,79 @@ impl ActionSolver {
             }
             a.set(&next)?;
             if moved < self.config.tol {
+                stopped = true;
                 break;
             }
         }
         let (cost, g) = problem.evaluate(a.as_tensor())?;
+        let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
+        let grads = lagrangian.backward()?;
+        let grad = grads
+            .get(a.as_tensor())
+            .ok_or_else(|| Error::invalid("action", "the cost does not depend on the action"))?;
         let f64s = crate::transfer::to_host;
+        let (constraints, lambda) = (f64s(&g)?, f64s(&lam)?);
+        let (plan, grad) = (f64s(a.as_tensor())?, f64s(grad)?);
+        let status = self.statuses(
+            &plan,
+            &grad,
+            &constraints,
+            &lambda,
+            &cycle,
+            (taken, stopped),
+        );
         Ok(Decision {
             action: a.as_tensor().detach(),
             lambda: lam,
             iterations: taken,
             cost: f64s(&cost)?,
-            constraints: f64s(&g)?,
+            constraints,
+            status,
         })
+    }
+
+    /// Each row's status from the host copies of the final plan, gradient, constraints
+    /// and multipliers (row-major), and the plans of the last two iterations.
+    fn statuses(
+        &self,
+        plan: &[f64],
+        grad: &[f64],
+        g: &[f64],
+        lambda: &[f64],
+        last: &[Vec<f64>],
+        (taken, stopped): (usize, bool),
+    ) -> Vec<Status> {
+        let c = &self.config;
+        let d = c.lower.len().max(1);
+        let m = if plan.is_empty() {
+            0
+        } else {
+            g.len() * d / plan.len()
+        };
+        (0..plan.len() / d)
+            .map(|r| {
+                let row = |v: &[f64], w: usize| v[r * w..(r + 1) * w].to_vec();
+                let (a, gr) = (row(plan, d), row(grad, d));
+                let (gv, l) = (row(g, m), row(lambda, m));
+                let kkt = status::Kkt::at(&a, (&c.lower, &c.upper), &gr, &gv, &l);
+                let mut cycle = status::Cycle::default();
+                for p in last {
+                    cycle.push(&row(p, d));
+                }
+                Status {
+                    outcome: status::outcome(
+                        &kkt,
+                        c.kkt_tol,
+                        !stopped,
+                        cycle.oscillating(&a),
+                        false,
+                    ),
+                    kkt,
+                    iterations: taken,
+                    unreachable: Vec::new(),
+                }
+            })
+            .collect()
     }
 }
 

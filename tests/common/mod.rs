@@ -52,6 +52,20 @@ impl Qp {
         }
     }
 
+    /// `min ‖x − (1, −2, 0.5)‖²` s.t. `x₀ ≤ 0.2`, `−x₁ ≤ 0.5`, `0.3 Σx ≤ 0.1`, from 0.
+    pub fn three_rows() -> Self {
+        Qp::new(
+            vec![1.0, -2.0, 0.5],
+            vec![
+                vec![1.0, 0.0, 0.0],
+                vec![0.0, -1.0, 0.0],
+                vec![0.3, 0.3, 0.3],
+            ],
+            vec![0.2, 0.5, 0.1],
+            &[0.0, 0.0, 0.0],
+        )
+    }
+
     /// The same problem with the rows `rows` as equalities.
     pub fn with_equalities(mut self, rows: &[usize]) -> Self {
         for &i in rows {

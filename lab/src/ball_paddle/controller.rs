@@ -34,6 +34,7 @@ pub fn control_config(iterations: usize) -> ControlConfig {
         dual_lr: 2.0,
         iterations,
         tol: 1e-5,
+        kkt_tol: 1e-6,
         lower: vec![-1.0, -1.0, -1.0, -0.35, -0.35],
         upper: vec![1.0, 1.0, 3.0, 0.35, 0.35],
     }

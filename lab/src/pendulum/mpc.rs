@@ -98,6 +98,7 @@ pub fn policy() -> Result<HorizonPolicy> {
             dual_lr: 0.5,
             iterations: 30,
             tol: 0.0,
+            kkt_tol: 1e-6,
             lower: vec![-super::system::U_MAX],
             upper: vec![super::system::U_MAX],
         },

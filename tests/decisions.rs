@@ -1,0 +1,194 @@
+//! Every decision says whether it is solved (#21): the KKT residual at what it returns,
+//! and what ended it: converged, the iteration cap, stalled, a cycle, or a constraint no
+//! action can meet.
+
+#![allow(clippy::unwrap_used)]
+
+use candle_core::{Device, Tensor};
+use suffice::control::{
+    ActionProblem, ActionSolver, ActionStep, ControlConfig, HorizonPolicy, HostActionProblem,
+    HostHorizonProblem, Outcome,
+};
+use suffice::prelude::*;
+
+/// `min (a − 2)²  s.t.  a − 1 ≤ 0` on `[−5, 5]` (solution `a = 1`, `λ = 2`), and with
+/// `stuck` a second constraint `0.3 ≤ 0` that no action changes.
+struct Quad {
+    stuck: bool,
+}
+
+impl HostActionProblem for Quad {
+    fn num_constraints(&self) -> usize {
+        1 + self.stuck as usize
+    }
+    fn evaluate(&mut self, a: &[f64], lambda: &[f64], grad: &mut [f64]) -> Result<(f64, Vec<f64>)> {
+        grad[0] += 2.0 * (a[0] - 2.0) + lambda[0];
+        let mut g = vec![a[0] - 1.0];
+        if self.stuck {
+            g.push(0.3);
+        }
+        Ok(((a[0] - 2.0).powi(2), g))
+    }
+}
+
+impl ActionProblem for Quad {
+    fn num_constraints(&self) -> usize {
+        1
+    }
+    fn evaluate(&self, a: &Tensor) -> Result<(Tensor, Tensor)> {
+        let cost = (a - 2.0)?.sqr()?.sum(1)?;
+        Ok((cost, (a - 1.0)?))
+    }
+}
+
+fn config(iterations: usize) -> ControlConfig {
+    ControlConfig {
+        step: ActionStep::Gradient { lr: 0.1 },
+        dual_lr: 0.5,
+        iterations,
+        lower: vec![-5.0],
+        upper: vec![5.0],
+        ..ControlConfig::default()
+    }
+}
+
+#[test]
+fn a_solved_decision_says_so_and_an_unsolved_one_does_not() {
+    let solver = ActionSolver::new(config(2000)).unwrap();
+    let d = solver
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    assert!((d.action[0] - 1.0).abs() < 1e-6 && (d.lambda[0] - 2.0).abs() < 1e-5);
+    assert_eq!(d.status.outcome, Outcome::Converged, "{:?}", d.status);
+    assert!(d.status.kkt.max() <= 1e-6);
+    let few = ActionSolver::new(config(5)).unwrap();
+    let d = few
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    assert_eq!(d.status.outcome, Outcome::IterationCap);
+    assert!(d.status.kkt.max() > 1e-3, "{:?}", d.status.kkt);
+    // Stopped by `tol` before the KKT tolerance: stalled, not converged.
+    let early = ActionSolver::new(ControlConfig {
+        tol: 0.5,
+        ..config(2000)
+    })
+    .unwrap();
+    let d = early
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    assert_eq!(d.status.outcome, Outcome::Stalled, "{:?}", d.status);
+}
+
+#[test]
+fn the_tensor_path_reports_each_rows_status() {
+    let solver = ActionSolver::new(config(2000)).unwrap();
+    let start = Tensor::new(&[[0.0f64], [4.0]], &Device::Cpu).unwrap();
+    let d = solver.solve(&Quad { stuck: false }, &start, None).unwrap();
+    assert_eq!(d.status.len(), 2);
+    for s in &d.status {
+        assert_eq!(s.outcome, Outcome::Converged, "{s:?}");
+    }
+    let few = ActionSolver::new(config(5)).unwrap();
+    let d = few.solve(&Quad { stuck: false }, &start, None).unwrap();
+    assert!(d.status.iter().all(|s| s.outcome == Outcome::IterationCap));
+}
+
+#[test]
+fn a_constraint_no_action_changes_is_reported_and_its_multiplier_kept_at_zero() {
+    let solver = ActionSolver::new(config(2000)).unwrap();
+    let d = solver
+        .solve_host(&mut Quad { stuck: true }, &[0.0], None)
+        .unwrap();
+    assert_eq!(d.status.outcome, Outcome::Infeasible);
+    assert_eq!(d.status.unreachable, vec![1]);
+    assert_eq!(d.lambda[1], 0.0);
+    // The other constraint is still solved for.
+    assert!((d.action[0] - 1.0).abs() < 1e-6);
+}
+
+/// `s' = s + a`, stage cost `s² + a²`, stage constraint `s − 0.5 ≤ 0`: at `t = 0` it is on
+/// the given state, which no action changes.
+struct Integrator;
+
+impl HostHorizonProblem for Integrator {
+    fn state_dim(&self) -> usize {
+        1
+    }
+    fn stage_constraints(&self) -> usize {
+        1
+    }
+    fn final_constraints(&self) -> usize {
+        0
+    }
+    fn step(&mut self, _t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+        next[0] = s[0] + a[0];
+        Ok(())
+    }
+    fn step_vjp(&mut self, _t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
+        gs[0] += p[0];
+        ga[0] += p[0];
+        Ok(())
+    }
+    fn stage(
+        &mut self,
+        _t: usize,
+        s: &[f64],
+        a: &[f64],
+        lambda: &[f64],
+        g: &mut [f64],
+        gs: &mut [f64],
+        ga: &mut [f64],
+    ) -> Result<f64> {
+        g[0] = s[0] - 0.5;
+        gs[0] += 2.0 * s[0] + lambda[0];
+        ga[0] += 2.0 * a[0];
+        Ok(s[0] * s[0] + a[0] * a[0])
+    }
+    fn terminal(&mut self, s: &[f64], _mu: &[f64], _g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
+        gs[0] += 2.0 * s[0];
+        Ok(s[0] * s[0])
+    }
+}
+
+#[test]
+fn a_constraint_on_the_given_state_does_not_grow_from_decision_to_decision() {
+    let mut policy = HorizonPolicy::new(config(300), 5).unwrap();
+    for _ in 0..3 {
+        let d = policy.decide_host(&mut Integrator, &[0.9], None).unwrap();
+        assert_eq!(d.status.unreachable, vec![0], "{:?}", d.status);
+        assert_eq!(d.status.outcome, Outcome::Infeasible);
+        assert_eq!(d.lambda[0], 0.0);
+    }
+}
+
+#[test]
+fn a_non_finite_or_misshapen_state_is_an_error_that_names_it() {
+    let mut policy = HorizonPolicy::new(config(10), 5).unwrap();
+    let err = policy
+        .decide_host(&mut Integrator, &[f64::NAN], None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("state[0]"), "{err}");
+    let err = policy
+        .decide_host(&mut Integrator, &[0.1, 0.2], None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("horizon state"), "{err}");
+}
+
+#[test]
+fn control_config_has_defaults_that_check() {
+    let c = ControlConfig {
+        lower: vec![-1.0],
+        upper: vec![1.0],
+        ..ControlConfig::default()
+    };
+    assert!(ActionSolver::new(c).is_ok());
+    assert!(
+        ActionSolver::new(ControlConfig {
+            kkt_tol: -1.0,
+            ..ControlConfig::default()
+        })
+        .is_err()
+    );
+}
