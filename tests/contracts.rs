@@ -81,6 +81,7 @@ fn a_nan_action_on_the_host_path_is_non_finite_not_converged() {
         iterations: 50,
         tol: 1e-6,
         kkt_tol: 1e-6,
+        stop_when_solved: false,
         lower: vec![-2.0],
         upper: vec![2.0],
     })

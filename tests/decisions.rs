@@ -192,3 +192,77 @@ fn control_config_has_defaults_that_check() {
         .is_err()
     );
 }
+
+#[test]
+fn a_host_network_from_raw_weights_is_the_one_from_the_mlp() {
+    use suffice::model::{HostLayer, HostMlp};
+    for activation in [Activation::Prelu, Activation::Tanh] {
+        let vm = candle_nn::VarMap::new();
+        let cfg = MlpConfig {
+            input: 3,
+            hidden: vec![8, 8],
+            output: 2,
+            activation,
+        };
+        let net = Mlp::seeded(&cfg, &vm, "net", 4, &Device::Cpu).unwrap();
+        let f64s = |t: &Tensor| -> Vec<f64> {
+            t.to_dtype(candle_core::DType::F64)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let layers: Vec<HostLayer<f64>> = net
+            .layers()
+            .iter()
+            .map(|l| {
+                let (n_out, n_in) = l.weight().dims2().unwrap();
+                HostLayer {
+                    weight: f64s(l.weight()),
+                    bias: f64s(l.bias().unwrap()),
+                    n_in,
+                    n_out,
+                }
+            })
+            .collect();
+        let slopes: Vec<Vec<f64>> = net.slopes().iter().map(f64s).collect();
+        let mut raw = HostMlp::from_weights(&layers, &slopes, activation).unwrap();
+        let mut from = HostMlp::from_mlp(&net).unwrap();
+        let x = [0.3f32, -0.2, 0.7];
+        assert_eq!(raw.forward(&x).unwrap(), from.forward(&x).unwrap());
+        // Widths that do not chain, and a NaN, are named.
+        let mut broken = layers.clone();
+        broken[1].n_in = 7;
+        let err = HostMlp::from_weights(&broken, &slopes, activation).unwrap_err();
+        assert!(err.to_string().contains("layers[1]"), "{err}");
+        let mut nan = layers.clone();
+        nan[0].bias[0] = f64::NAN;
+        let err = HostMlp::from_weights(&nan, &slopes, activation).unwrap_err();
+        assert!(err.to_string().contains("layers[0]"), "{err}");
+    }
+}
+
+#[test]
+fn a_decision_can_stop_as_soon_as_it_is_solved() {
+    let full = ActionSolver::new(config(2000)).unwrap();
+    let all = full
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    let early = ActionSolver::new(ControlConfig {
+        stop_when_solved: true,
+        ..config(2000)
+    })
+    .unwrap();
+    let d = early
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    assert_eq!(d.status.outcome, Outcome::Converged, "{:?}", d.status);
+    assert!(
+        d.iterations < all.iterations,
+        "{} vs {}",
+        d.iterations,
+        all.iterations
+    );
+    assert!((d.action[0] - 1.0).abs() < 1e-5 && (d.lambda[0] - 2.0).abs() < 1e-4);
+}

@@ -303,6 +303,7 @@ fn linear_config(u: f64, iterations: usize) -> ControlConfig {
         iterations,
         tol: 0.0,
         kkt_tol: 1e-6,
+        stop_when_solved: false,
         lower: vec![-u],
         upper: vec![u],
     }
@@ -376,6 +377,7 @@ fn tracking_config() -> ControlConfig {
         iterations: 40,
         tol: 0.0,
         kkt_tol: 1e-6,
+        stop_when_solved: false,
         lower: vec![-1.0; 2],
         upper: vec![1.0; 2],
     }

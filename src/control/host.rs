@@ -89,6 +89,14 @@ impl ActionSolver {
             cycle.push(&a);
             grad.iter_mut().for_each(|g| *g = 0.0);
             let (_, g) = problem.evaluate(&a, &lam, &mut grad)?;
+            if c.stop_when_solved
+                && Kkt::at(&a, (&c.lower, &c.upper), &grad, &g, &lam).max() <= c.kkt_tol
+            {
+                // The final evaluation below is at this same pair: the status will say so.
+                taken = it;
+                stopped = true;
+                break;
+            }
             let mut next = a.clone();
             match c.step {
                 ActionStep::Gradient { lr } => {

@@ -65,6 +65,11 @@ pub struct ControlConfig {
     /// ([`Status`]); it does not stop the iterations.
     #[serde(default = "default_kkt_tol")]
     pub kkt_tol: f64,
+    /// Stop as soon as the KKT residual at the current plan and multipliers is within
+    /// `kkt_tol` (host path), returning that pair: a solved decision takes only the
+    /// iterations it needs. Off by default (Algorithm 2 as the paper runs it).
+    #[serde(default)]
+    pub stop_when_solved: bool,
     /// Lower bounds per action component (may be `-inf`).
     pub lower: Vec<f64>,
     /// Upper bounds per action component (may be `inf`).
@@ -86,6 +91,7 @@ impl Default for ControlConfig {
             iterations: 100,
             tol: 0.0,
             kkt_tol: default_kkt_tol(),
+            stop_when_solved: false,
             lower: Vec::new(),
             upper: Vec::new(),
         }

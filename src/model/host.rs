@@ -19,6 +19,55 @@ struct Layer {
     n_out: usize,
 }
 
+impl std::fmt::Debug for HostMlp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let widths: Vec<usize> = std::iter::once(self.input_dim())
+            .chain(self.layers.iter().map(|l| l.n_out))
+            .collect();
+        f.debug_struct("HostMlp")
+            .field("widths", &widths)
+            .field("activation", &self.activation)
+            .finish()
+    }
+}
+
+/// One layer's weights for [`HostMlp::from_weights`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct HostLayer<F> {
+    /// Row-major `(n_out, n_in)`, as candle's `Linear` and PyTorch's `nn.Linear` keep it.
+    pub weight: Vec<F>,
+    /// `n_out` values.
+    pub bias: Vec<F>,
+    /// Inputs.
+    pub n_in: usize,
+    /// Outputs.
+    pub n_out: usize,
+}
+
+/// `f32` or `f64`: what [`HostMlp::from_weights`] takes (the network runs in `f32`).
+pub trait HostFloat: Copy + sealed::Sealed {
+    /// As `f32`.
+    fn to_f32(self) -> f32;
+}
+
+impl HostFloat for f32 {
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+impl HostFloat for f64 {
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
 /// An [`Mlp`]'s weights copied to the host, with a forward pass and a vector–Jacobian
 /// product for one sample at a time.
 #[derive(Clone)]
@@ -105,6 +154,97 @@ impl HostMlp {
             layers,
             slopes,
             activation: mlp.activation(),
+            z,
+            h,
+            zb: Vec::new(),
+            hb: Vec::new(),
+            rows: 0,
+        })
+    }
+
+    /// A network from its weights, without an [`Mlp`] or `Var` names: per layer a
+    /// [`HostLayer`] (`weight` row-major `(n_out, n_in)`, `bias` of `n_out`), and for
+    /// PReLU one slope per unit of each hidden layer (none for the other activations).
+    /// `f32` or `f64` (kept as `f32`, as the network runs). Widths that do not chain,
+    /// lengths that do not fit and non-finite values are errors naming the layer.
+    pub fn from_weights<F: HostFloat>(
+        layers: &[HostLayer<F>],
+        slopes: &[Vec<F>],
+        activation: Activation,
+    ) -> Result<Self> {
+        let bad = |k: usize, reason: String| Error::invalid(format!("layers[{k}]"), reason);
+        if layers.is_empty() {
+            return Err(Error::invalid("layers", "a network has at least one layer"));
+        }
+        let mut built = Vec::with_capacity(layers.len());
+        for (k, l) in layers.iter().enumerate() {
+            let (n_in, n_out) = (l.n_in, l.n_out);
+            if n_in == 0 || n_out == 0 {
+                return Err(bad(k, format!("a {n_out} × {n_in} layer")));
+            }
+            if l.weight.len() != n_in * n_out || l.bias.len() != n_out {
+                return Err(bad(
+                    k,
+                    format!(
+                        "{} weights and {} biases for a {n_out} × {n_in} layer",
+                        l.weight.len(),
+                        l.bias.len()
+                    ),
+                ));
+            }
+            if k > 0 && layers[k - 1].n_out != n_in {
+                return Err(bad(
+                    k,
+                    format!(
+                        "takes {n_in} inputs after a layer of {} outputs",
+                        layers[k - 1].n_out
+                    ),
+                ));
+            }
+            let w: Vec<f32> = l.weight.iter().map(|v| v.to_f32()).collect();
+            let b: Vec<f32> = l.bias.iter().map(|v| v.to_f32()).collect();
+            if w.iter().chain(&b).any(|v| !v.is_finite()) {
+                return Err(bad(
+                    k,
+                    "holds a non-finite weight (or one beyond f32)".into(),
+                ));
+            }
+            let wt = (0..n_in * n_out)
+                .map(|i| w[(i % n_out) * n_in + i / n_out])
+                .collect();
+            built.push(Layer {
+                w,
+                wt,
+                b,
+                n_in,
+                n_out,
+            });
+        }
+        let hidden: Vec<usize> = built[..built.len() - 1].iter().map(|l| l.n_out).collect();
+        let want = match activation {
+            Activation::Prelu => hidden.clone(),
+            _ => Vec::new(),
+        };
+        let got: Vec<usize> = slopes.iter().map(Vec::len).collect();
+        if got != want {
+            return Err(Error::invalid(
+                "slopes",
+                format!("{got:?} slopes per hidden layer for {activation:?} layers of {hidden:?}"),
+            ));
+        }
+        let slopes: Vec<Vec<f32>> = slopes
+            .iter()
+            .map(|s| s.iter().map(|v| v.to_f32()).collect())
+            .collect();
+        if slopes.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Error::invalid("slopes", "must be finite"));
+        }
+        let z = built.iter().map(|l| vec![0.0; l.n_out]).collect();
+        let h = built.iter().map(|l| vec![0.0; l.n_in]).collect();
+        Ok(HostMlp {
+            layers: built,
+            slopes,
+            activation,
             z,
             h,
             zb: Vec::new(),

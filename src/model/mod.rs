@@ -20,7 +20,7 @@ pub(crate) mod prelu;
 mod residual;
 
 pub use crate::kernels::generic_ops;
-pub use host::{HostMlp, SampleTape};
+pub use host::{HostFloat, HostLayer, HostMlp, SampleTape};
 pub use linear::linear;
 pub use matmul::matmul;
 pub use mlp::{Activation, Mlp, MlpConfig};

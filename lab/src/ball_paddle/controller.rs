@@ -35,6 +35,7 @@ pub fn control_config(iterations: usize) -> ControlConfig {
         iterations,
         tol: 1e-5,
         kkt_tol: 1e-6,
+        stop_when_solved: false,
         lower: vec![-1.0, -1.0, -1.0, -0.35, -0.35],
         upper: vec![1.0, 1.0, 3.0, 0.35, 0.35],
     }

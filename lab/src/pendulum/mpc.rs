@@ -99,6 +99,7 @@ pub fn policy() -> Result<HorizonPolicy> {
             iterations: 30,
             tol: 0.0,
             kkt_tol: 1e-6,
+            stop_when_solved: false,
             lower: vec![-super::system::U_MAX],
             upper: vec![super::system::U_MAX],
         },
