@@ -266,3 +266,21 @@ fn a_decision_can_stop_as_soon_as_it_is_solved() {
     );
     assert!((d.action[0] - 1.0).abs() < 1e-5 && (d.lambda[0] - 2.0).abs() < 1e-4);
 }
+
+#[test]
+fn a_dual_step_too_large_to_settle_is_reported_as_a_cycle() {
+    // At this dual step the iterates cycle through five (a, λ) pairs for good.
+    let s = ActionSolver::new(ControlConfig {
+        dual_lr: 5.0,
+        step: ActionStep::Gradient { lr: 0.5 },
+        ..config(400)
+    })
+    .unwrap();
+    let d = s
+        .solve_host(&mut Quad { stuck: false }, &[0.0], None)
+        .unwrap();
+    assert_eq!(d.status.outcome, Outcome::Oscillating, "{:?}", d.status);
+    let start = Tensor::new(&[[0.0f64]], &Device::Cpu).unwrap();
+    let d = s.solve(&Quad { stuck: false }, &start, None).unwrap();
+    assert_eq!(d.status[0].outcome, Outcome::Oscillating, "{:?}", d.status);
+}

@@ -86,7 +86,7 @@ impl ActionSolver {
         let (mut cycle, mut stopped) = (Cycle::default(), false);
         for it in 0..c.iterations {
             taken = it + 1;
-            cycle.push(&a);
+            cycle.push(&a, &lam);
             grad.iter_mut().for_each(|g| *g = 0.0);
             let (_, g) = problem.evaluate(&a, &lam, &mut grad)?;
             if c.stop_when_solved
@@ -150,7 +150,7 @@ impl ActionSolver {
                 &kkt,
                 c.kkt_tol,
                 !stopped,
-                cycle.oscillating(&a),
+                cycle.oscillating(&a, &lam),
                 !unreachable.is_empty(),
             ),
             kkt,

@@ -225,13 +225,17 @@ impl ActionSolver {
         let iters = self.config.iterations;
         let mut taken = 0;
         let mut stopped = false;
-        let mut cycle = Vec::with_capacity(2);
+        let mut cycle = Vec::with_capacity(16);
         for it in 0..iters {
             taken = it + 1;
-            if cycle.len() == 2 {
+            if cycle.len() == 16 {
                 cycle.remove(0);
             }
-            cycle.push(crate::transfer::to_host(a.as_tensor())?);
+            let at = (
+                crate::transfer::to_host(a.as_tensor())?,
+                crate::transfer::to_host(&lam)?,
+            );
+            cycle.push(at);
             let (cost, g) = problem.evaluate(a.as_tensor())?;
             let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
             let grads = lagrangian.backward()?;
@@ -286,14 +290,15 @@ impl ActionSolver {
     }
 
     /// Each row's status from the host copies of the final plan, gradient, constraints
-    /// and multipliers (row-major), and the plans of the last two iterations.
+    /// and multipliers (row-major), and the `(plan, λ)` each of the last iterations
+    /// started from.
     fn statuses(
         &self,
         plan: &[f64],
         grad: &[f64],
         g: &[f64],
         lambda: &[f64],
-        last: &[Vec<f64>],
+        last: &[(Vec<f64>, Vec<f64>)],
         (taken, stopped): (usize, bool),
     ) -> Vec<Status> {
         let c = &self.config;
@@ -310,17 +315,12 @@ impl ActionSolver {
                 let (gv, l) = (row(g, m), row(lambda, m));
                 let kkt = status::Kkt::at(&a, (&c.lower, &c.upper), &gr, &gv, &l);
                 let mut cycle = status::Cycle::default();
-                for p in last {
-                    cycle.push(&row(p, d));
+                for (p, lp) in last {
+                    cycle.push(&row(p, d), &row(lp, m));
                 }
+                let cycling = cycle.oscillating(&a, &l);
                 Status {
-                    outcome: status::outcome(
-                        &kkt,
-                        c.kkt_tol,
-                        !stopped,
-                        cycle.oscillating(&a),
-                        false,
-                    ),
+                    outcome: status::outcome(&kkt, c.kkt_tol, !stopped, cycling, false),
                     kkt,
                     iterations: taken,
                     unreachable: Vec::new(),

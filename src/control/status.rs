@@ -114,34 +114,47 @@ impl Status {
     }
 }
 
-/// Watches the last iterates for a period-2 cycle.
+/// How many past iterates a cycle is looked for in: periods up to this long are found.
+const CYCLE_MEMORY: usize = 16;
+
+/// Watches the last iterates `(plan, λ)` for a cycle: an iteration that comes back to
+/// where it was a few iterations ago while its steps stay large.
 #[derive(Default)]
 pub(super) struct Cycle {
-    before: Option<Vec<f64>>,
-    last: Option<Vec<f64>>,
+    past: std::collections::VecDeque<Vec<f64>>,
 }
 
 impl Cycle {
-    /// Records the plan an iteration starts from.
-    pub(super) fn push(&mut self, plan: &[f64]) {
-        self.before = self.last.take();
-        self.last = Some(plan.to_vec());
+    /// Records the plan and multipliers an iteration starts from.
+    pub(super) fn push(&mut self, plan: &[f64], lambda: &[f64]) {
+        if self.past.len() == CYCLE_MEMORY {
+            self.past.pop_front();
+        }
+        self.past
+            .push_back(plan.iter().chain(lambda).copied().collect());
     }
 
-    /// Whether `plan` is back where it was two iterations ago while the last step moved
-    /// it far: a cycle, not convergence.
-    pub(super) fn oscillating(&self, plan: &[f64]) -> bool {
-        let (Some(before), Some(last)) = (&self.before, &self.last) else {
-            return false;
-        };
-        let dist = |x: &[f64], y: &[f64]| {
+    /// Whether `(plan, lambda)` is back where the iteration was two or more iterations
+    /// ago while the last step moved it far: a cycle, not convergence.
+    pub(super) fn oscillating(&self, plan: &[f64], lambda: &[f64]) -> bool {
+        let now: Vec<f64> = plan.iter().chain(lambda).copied().collect();
+        let dist = |x: &[f64]| {
             x.iter()
-                .zip(y)
+                .zip(&now)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max)
         };
-        let step = dist(plan, last);
-        step > 1e-6 && dist(plan, before) < 1e-3 * step
+        let Some(last) = self.past.back() else {
+            return false;
+        };
+        let step = dist(last);
+        step > 1e-6
+            && self
+                .past
+                .iter()
+                .rev()
+                .skip(1)
+                .any(|earlier| dist(earlier) < 1e-3 * step)
     }
 }
 
@@ -171,16 +184,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_period_two_cycle_is_told_from_convergence() {
+    fn a_cycle_is_told_from_convergence() {
         let mut c = Cycle::default();
-        c.push(&[0.0, 1.0]);
-        c.push(&[1.0, 0.0]);
-        assert!(c.oscillating(&[0.0, 1.0]));
+        c.push(&[0.0, 1.0], &[0.0]);
+        c.push(&[1.0, 0.0], &[0.0]);
+        assert!(c.oscillating(&[0.0, 1.0], &[0.0]));
+        // Period 3, in the multipliers only.
+        let mut three = Cycle::default();
+        for l in [0.0, 5.0, 10.0] {
+            three.push(&[1.0], &[l]);
+        }
+        assert!(three.oscillating(&[1.0], &[0.0]));
         let mut settling = Cycle::default();
-        settling.push(&[0.0, 1.0]);
-        settling.push(&[0.5, 0.5]);
-        assert!(!settling.oscillating(&[0.5, 0.5]));
-        assert!(!settling.oscillating(&[0.75, 0.25]));
+        settling.push(&[0.0, 1.0], &[1.0]);
+        settling.push(&[0.5, 0.5], &[1.0]);
+        assert!(!settling.oscillating(&[0.5, 0.5], &[1.0]));
+        assert!(!settling.oscillating(&[0.75, 0.25], &[1.0]));
     }
 
     #[test]
