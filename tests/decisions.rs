@@ -33,11 +33,16 @@ impl HostActionProblem for Quad {
 
 impl ActionProblem for Quad {
     fn num_constraints(&self) -> usize {
-        1
+        1 + self.stuck as usize
     }
     fn evaluate(&self, a: &Tensor) -> Result<(Tensor, Tensor)> {
         let cost = (a - 2.0)?.sqr()?.sum(1)?;
-        Ok((cost, (a - 1.0)?))
+        let g = (a - 1.0)?;
+        if self.stuck {
+            let constant = Tensor::full(0.3f64, (a.dim(0)?, 1), a.device())?;
+            return Ok((cost, Tensor::cat(&[&g, &constant], 1)?));
+        }
+        Ok((cost, g))
     }
 }
 
@@ -283,4 +288,28 @@ fn a_dual_step_too_large_to_settle_is_reported_as_a_cycle() {
     let start = Tensor::new(&[[0.0f64]], &Device::Cpu).unwrap();
     let d = s.solve(&Quad { stuck: false }, &start, None).unwrap();
     assert_eq!(d.status[0].outcome, Outcome::Oscillating, "{:?}", d.status);
+}
+
+#[test]
+fn the_tensor_path_finds_unreachable_constraints_and_stops_when_solved() {
+    let solver = ActionSolver::new(config(2000)).unwrap();
+    let start = Tensor::new(&[[0.0f64], [4.0]], &Device::Cpu).unwrap();
+    let d = solver.solve(&Quad { stuck: true }, &start, None).unwrap();
+    for s in &d.status {
+        assert_eq!(s.outcome, Outcome::Infeasible, "{s:?}");
+        assert_eq!(s.unreachable, vec![1]);
+    }
+    let lambda = d.lambda.to_vec2::<f64>().unwrap();
+    assert!(lambda.iter().all(|row| row[1] == 0.0), "{lambda:?}");
+    let early = ActionSolver::new(ControlConfig {
+        stop_when_solved: true,
+        ..config(2000)
+    })
+    .unwrap();
+    let d = early.solve(&Quad { stuck: false }, &start, None).unwrap();
+    assert!(
+        d.iterations < 2000 && d.status.iter().all(|s| s.converged()),
+        "{:?}",
+        d.status
+    );
 }

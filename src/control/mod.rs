@@ -66,8 +66,9 @@ pub struct ControlConfig {
     #[serde(default = "default_kkt_tol")]
     pub kkt_tol: f64,
     /// Stop as soon as the KKT residual at the current plan and multipliers is within
-    /// `kkt_tol` (host path), returning that pair: a solved decision takes only the
-    /// iterations it needs. Off by default (Algorithm 2 as the paper runs it).
+    /// `kkt_tol` (every row, on the tensor path), returning that pair: a solved decision
+    /// takes only the iterations it needs. Off by default (Algorithm 2 as the paper runs
+    /// it).
     #[serde(default)]
     pub stop_when_solved: bool,
     /// Lower bounds per action component (may be `-inf`).
@@ -157,7 +158,8 @@ pub struct Decision {
     /// Constraint values per row at the returned action, row-major `(B, m)`.
     pub constraints: Vec<f64>,
     /// Per row, whether it is solved: the KKT residual at the returned action and
-    /// multipliers and what ended it (no unreachable-constraint check on this path).
+    /// multipliers and what ended it; a violated constraint no action changes is listed
+    /// and its multiplier returned as 0.
     pub status: Vec<Status>,
 }
 
@@ -242,6 +244,11 @@ impl ActionSolver {
             let grad = grads.get(a.as_tensor()).ok_or_else(|| {
                 Error::invalid("action", "the cost does not depend on the action")
             })?;
+            if self.config.stop_when_solved && self.all_solved(a.as_tensor(), grad, &g, &lam)? {
+                taken = it;
+                stopped = true;
+                break;
+            }
             let step = match self.config.step {
                 ActionStep::Gradient { lr } => (grad * lr)?,
                 ActionStep::Adam { lr } => adam::step_tensor(&mut moments, grad, (lr, it, iters))?,
@@ -269,14 +276,21 @@ impl ActionSolver {
             .get(a.as_tensor())
             .ok_or_else(|| Error::invalid("action", "the cost does not depend on the action"))?;
         let f64s = crate::transfer::to_host;
-        let (constraints, lambda) = (f64s(&g)?, f64s(&lam)?);
+        let (constraints, mut lambda) = (f64s(&g)?, f64s(&lam)?);
+        let unreachable = self.unreachable(&a, &g, &constraints, m)?;
+        if unreachable.iter().any(|u| !u.is_empty()) {
+            for (r, ks) in unreachable.iter().enumerate() {
+                for &k in ks {
+                    lambda[r * m + k] = 0.0;
+                }
+            }
+            lam = crate::transfer::from_host(&lambda, (b, m), &lam)?;
+        }
         let (plan, grad) = (f64s(a.as_tensor())?, f64s(grad)?);
         let status = self.statuses(
-            &plan,
-            &grad,
-            &constraints,
-            &lambda,
+            (&plan, &grad, &constraints, &lambda),
             &cycle,
+            unreachable,
             (taken, stopped),
         );
         Ok(Decision {
@@ -294,11 +308,9 @@ impl ActionSolver {
     /// started from.
     fn statuses(
         &self,
-        plan: &[f64],
-        grad: &[f64],
-        g: &[f64],
-        lambda: &[f64],
+        (plan, grad, g, lambda): (&[f64], &[f64], &[f64], &[f64]),
         last: &[(Vec<f64>, Vec<f64>)],
+        unreachable: Vec<Vec<usize>>,
         (taken, stopped): (usize, bool),
     ) -> Vec<Status> {
         let c = &self.config;
@@ -319,14 +331,65 @@ impl ActionSolver {
                     cycle.push(&row(p, d), &row(lp, m));
                 }
                 let cycling = cycle.oscillating(&a, &l);
+                let unreachable = unreachable.get(r).cloned().unwrap_or_default();
+                let stuck = !unreachable.is_empty();
                 Status {
-                    outcome: status::outcome(&kkt, c.kkt_tol, !stopped, cycling, false),
+                    outcome: status::outcome(&kkt, c.kkt_tol, !stopped, cycling, stuck),
                     kkt,
                     iterations: taken,
-                    unreachable: Vec::new(),
+                    unreachable,
                 }
             })
             .collect()
+    }
+
+    /// Whether every row's KKT residual is within `kkt_tol` at `(a, λ)`.
+    fn all_solved(&self, a: &Tensor, grad: &Tensor, g: &Tensor, lam: &Tensor) -> Result<bool> {
+        let f64s = crate::transfer::to_host;
+        let (plan, grad, g, lam) = (f64s(a)?, f64s(grad)?, f64s(g)?, f64s(lam)?);
+        let c = &self.config;
+        let d = c.lower.len().max(1);
+        let m = lam.len() / (plan.len() / d).max(1);
+        fn row(v: &[f64], r: usize, w: usize) -> &[f64] {
+            &v[r * w..(r + 1) * w]
+        }
+        Ok((0..plan.len() / d).all(|r| {
+            let (a, gr) = (row(&plan, r, d), row(&grad, r, d));
+            let (gv, l) = (row(&g, r, m), row(&lam, r, m));
+            status::Kkt::at(a, (&c.lower, &c.upper), gr, gv, l).max() <= c.kkt_tol
+        }))
+    }
+
+    /// Per row, the violated constraints (`g > kkt_tol`) whose gradient in that row's
+    /// action is zero: one backward pass per constraint that some row violates.
+    fn unreachable(
+        &self,
+        a: &Var,
+        g: &Tensor,
+        values: &[f64],
+        m: usize,
+    ) -> Result<Vec<Vec<usize>>> {
+        let tol = self.config.kkt_tol;
+        let rows = values.len().checked_div(m).unwrap_or(0);
+        let mut out = vec![Vec::new(); rows];
+        for k in 0..m {
+            let violated: Vec<usize> = (0..rows).filter(|&r| values[r * m + k] > tol).collect();
+            if violated.is_empty() {
+                continue;
+            }
+            let grads = g.narrow(1, k, 1)?.sum_all()?.backward()?;
+            let d = a.dim(1)?;
+            let grad = match grads.get(a.as_tensor()) {
+                Some(t) => crate::transfer::to_host(t)?,
+                None => vec![0.0; rows * d],
+            };
+            for r in violated {
+                if grad[r * d..(r + 1) * d].iter().all(|v| v.abs() <= 1e-12) {
+                    out[r].push(k);
+                }
+            }
+        }
+        Ok(out)
     }
 }
 
