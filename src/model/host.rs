@@ -120,46 +120,29 @@ impl HostMlp {
 
     /// Copies the weights of `mlp` (a snapshot: later training does not show).
     pub fn from_mlp(mlp: &Mlp) -> Result<Self> {
-        let mut layers = Vec::new();
-        for l in mlp.layers() {
-            let (n_out, n_in) = l.weight().dims2()?;
-            let w = l
-                .weight()
-                .to_dtype(candle_core::DType::F32)?
+        let f32s = |t: &candle_core::Tensor| -> Result<Vec<f32>> {
+            Ok(t.to_dtype(candle_core::DType::F32)?
                 .flatten_all()?
-                .to_vec1::<f32>()?;
-            let b = match l.bias() {
-                Some(b) => b.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?,
-                None => vec![0.0; n_out],
-            };
-            let wt = (0..n_in * n_out)
-                .map(|k| w[(k % n_out) * n_in + k / n_out])
-                .collect();
-            layers.push(Layer {
-                w,
-                wt,
-                b,
-                n_in,
-                n_out,
-            });
-        }
-        let slopes = mlp
-            .slopes()
+                .to_vec1::<f32>()?)
+        };
+        let layers = mlp
+            .layers()
             .iter()
-            .map(|s| Ok(s.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?))
+            .map(|l| {
+                let (n_out, n_in) = l.weight().dims2()?;
+                Ok(HostLayer {
+                    weight: f32s(l.weight())?,
+                    bias: match l.bias() {
+                        Some(b) => f32s(b)?,
+                        None => vec![0.0; n_out],
+                    },
+                    n_in,
+                    n_out,
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
-        let z = layers.iter().map(|l| vec![0.0; l.n_out]).collect();
-        let h = layers.iter().map(|l| vec![0.0; l.n_in]).collect();
-        Ok(HostMlp {
-            layers,
-            slopes,
-            activation: mlp.activation(),
-            z,
-            h,
-            zb: Vec::new(),
-            hb: Vec::new(),
-            rows: 0,
-        })
+        let slopes = mlp.slopes().iter().map(f32s).collect::<Result<Vec<_>>>()?;
+        Self::from_weights(&layers, &slopes, mlp.activation())
     }
 
     /// A network from its weights, without an [`Mlp`] or `Var` names: per layer a
