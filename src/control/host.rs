@@ -8,7 +8,7 @@
 //! `tests/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
 //! hold the two together.
 
-use super::status::{Cycle, Kkt, Status, outcome};
+use super::status::{CYCLE_MEMORY, Cycle, Kkt, Status, outcome};
 use super::{ActionSolver, ActionStep};
 use crate::error::{Error, Result};
 
@@ -86,7 +86,10 @@ impl ActionSolver {
         let (mut cycle, mut stopped) = (Cycle::default(), false);
         for it in 0..c.iterations {
             taken = it + 1;
-            cycle.push(&a, &lam);
+            // Only the window a cycle is looked for in: no copy on the other iterations.
+            if it + CYCLE_MEMORY >= c.iterations {
+                cycle.push(&a, &lam);
+            }
             grad.iter_mut().for_each(|g| *g = 0.0);
             let (_, g) = problem.evaluate(&a, &lam, &mut grad)?;
             if c.stop_when_solved

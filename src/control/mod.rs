@@ -227,24 +227,26 @@ impl ActionSolver {
         let iters = self.config.iterations;
         let mut taken = 0;
         let mut stopped = false;
-        let mut cycle = Vec::with_capacity(16);
+        let mut cycle = Vec::with_capacity(status::CYCLE_MEMORY);
         for it in 0..iters {
             taken = it + 1;
-            if cycle.len() == 16 {
-                cycle.remove(0);
+            // Only the window a cycle is looked for in: no transfer on the other iterations.
+            if it + status::CYCLE_MEMORY >= iters {
+                let at = (
+                    crate::transfer::to_host(a.as_tensor())?,
+                    crate::transfer::to_host(&lam)?,
+                );
+                cycle.push(at);
             }
-            let at = (
-                crate::transfer::to_host(a.as_tensor())?,
-                crate::transfer::to_host(&lam)?,
-            );
-            cycle.push(at);
             let (cost, g) = problem.evaluate(a.as_tensor())?;
             let lagrangian = (cost.sum_all()? + g.mul(&lam)?.sum_all()?)?;
             let grads = lagrangian.backward()?;
             let grad = grads.get(a.as_tensor()).ok_or_else(|| {
                 Error::invalid("action", "the cost does not depend on the action")
             })?;
-            if self.config.stop_when_solved && self.all_solved(a.as_tensor(), grad, &g, &lam)? {
+            if self.config.stop_when_solved
+                && self.all_solved((a.as_tensor(), grad), &g, &lam, m)?
+            {
                 taken = it;
                 stopped = true;
                 break;
@@ -289,6 +291,7 @@ impl ActionSolver {
         let (plan, grad) = (f64s(a.as_tensor())?, f64s(grad)?);
         let status = self.statuses(
             (&plan, &grad, &constraints, &lambda),
+            m,
             &cycle,
             unreachable,
             (taken, stopped),
@@ -309,17 +312,13 @@ impl ActionSolver {
     fn statuses(
         &self,
         (plan, grad, g, lambda): (&[f64], &[f64], &[f64], &[f64]),
+        m: usize,
         last: &[(Vec<f64>, Vec<f64>)],
         unreachable: Vec<Vec<usize>>,
         (taken, stopped): (usize, bool),
     ) -> Vec<Status> {
         let c = &self.config;
         let d = c.lower.len().max(1);
-        let m = if plan.is_empty() {
-            0
-        } else {
-            g.len() * d / plan.len()
-        };
         (0..plan.len() / d)
             .map(|r| {
                 let row = |v: &[f64], w: usize| v[r * w..(r + 1) * w].to_vec();
@@ -344,12 +343,17 @@ impl ActionSolver {
     }
 
     /// Whether every row's KKT residual is within `kkt_tol` at `(a, λ)`.
-    fn all_solved(&self, a: &Tensor, grad: &Tensor, g: &Tensor, lam: &Tensor) -> Result<bool> {
+    fn all_solved(
+        &self,
+        (a, grad): (&Tensor, &Tensor),
+        g: &Tensor,
+        lam: &Tensor,
+        m: usize,
+    ) -> Result<bool> {
         let f64s = crate::transfer::to_host;
         let (plan, grad, g, lam) = (f64s(a)?, f64s(grad)?, f64s(g)?, f64s(lam)?);
         let c = &self.config;
         let d = c.lower.len().max(1);
-        let m = lam.len() / (plan.len() / d).max(1);
         fn row(v: &[f64], r: usize, w: usize) -> &[f64] {
             &v[r * w..(r + 1) * w]
         }

@@ -115,7 +115,7 @@ impl Status {
 }
 
 /// How many past iterates a cycle is looked for in: periods up to this long are found.
-const CYCLE_MEMORY: usize = 16;
+pub(super) const CYCLE_MEMORY: usize = 16;
 
 /// Watches the last iterates `(plan, λ)` for a cycle: an iteration that comes back to
 /// where it was a few iterations ago while its steps stay large.

@@ -413,16 +413,7 @@ fn stored_state(loaded: &Loaded, varmap: &VarMap, solver: &PrimalDual) -> Result
             moments.push((m, v));
         }
     }
-    if h.pointwise != solver.pointwise_multipliers().len() {
-        return Err(Error::invalid(
-            "pointwise",
-            format!(
-                "{} pointwise constraints for a problem with {}",
-                h.pointwise,
-                solver.pointwise_multipliers().len()
-            ),
-        ));
-    }
+    // A count that does not fit the problem is refused by `restore`, which checks it.
     let pointwise = (0..h.pointwise)
         .map(|k| {
             let t = tensor(&format!("__pointwise.{k}"))?;

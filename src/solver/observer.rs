@@ -91,6 +91,8 @@ pub struct CsvLog {
     path: PathBuf,
     every: u64,
     history: History,
+    /// Records on disk after the last write: a checkpoint at a flush step writes once.
+    written: Option<usize>,
 }
 
 impl CsvLog {
@@ -100,6 +102,7 @@ impl CsvLog {
             path: path.into(),
             every: 1000,
             history: History::default(),
+            written: None,
         }
     }
 
@@ -162,8 +165,14 @@ impl CsvLog {
         &self.history.records
     }
 
-    fn flush(&self) -> Result<()> {
-        crate::io::write_atomic(&self.path, self.history.to_csv().as_bytes())
+    fn flush(&mut self) -> Result<()> {
+        let n = self.history.records.len();
+        if self.written == Some(n) {
+            return Ok(());
+        }
+        crate::io::write_atomic(&self.path, self.history.to_csv().as_bytes())?;
+        self.written = Some(n);
+        Ok(())
     }
 }
 

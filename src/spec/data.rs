@@ -42,11 +42,9 @@ impl Experiment {
             return Some(p.clone());
         }
         match &self.spec.data {
-            DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } => Some(
-                self.file
-                    .parent()
-                    .map_or_else(|| path.clone(), |dir| dir.join(path)),
-            ),
+            DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } => {
+                Some(self.beside_spec(path))
+            }
             DataSpec::Generated { .. } => None,
         }
     }

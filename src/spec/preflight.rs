@@ -130,6 +130,12 @@ fn available_memory() -> Option<f64> {
     Some(kb * 1024.0)
 }
 
+/// What an allocation can have: the memory available where the system says, and beyond
+/// `isize::MAX` nothing whatever it says.
+fn memory_limit(available: Option<f64>) -> f64 {
+    available.unwrap_or(f64::INFINITY).min(isize::MAX as f64)
+}
+
 impl Experiment {
     /// The parameters of the model for data of these widths.
     fn parameters(&self, input: usize, output: usize) -> f64 {
@@ -171,8 +177,7 @@ impl Experiment {
     ) -> Result<(f64, f64, Option<f64>)> {
         let (params, need) = self.training_bytes(data, rows);
         let available = available_memory();
-        // Beyond isize::MAX no allocation can succeed, whatever the system says.
-        let limit = available.unwrap_or(f64::INFINITY).min(isize::MAX as f64);
+        let limit = memory_limit(available);
         if need > limit {
             let width = (data.dim(Block::State) + data.dim(Block::Action)) as f64
                 + data.dim(Block::Target) as f64;
@@ -252,9 +257,7 @@ impl Experiment {
                 DataSpec::Csv { .. } => 2.0 * size,
                 _ => size,
             };
-            let limit = available_memory()
-                .unwrap_or(f64::INFINITY)
-                .min(isize::MAX as f64);
+            let limit = memory_limit(available_memory());
             if bound > limit {
                 return Err(self.located(
                     "data",
