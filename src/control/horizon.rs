@@ -68,9 +68,7 @@ impl HorizonDecision {
 #[derive(Clone, Debug)]
 pub struct HorizonPolicy {
     solver: ActionSolver,
-    horizon: usize,
-    width: usize,
-    warm: Option<(Vec<f64>, Vec<f64>)>,
+    warm: super::warm::Warm,
 }
 
 impl HorizonPolicy {
@@ -90,15 +88,13 @@ impl HorizonPolicy {
         };
         Ok(HorizonPolicy {
             solver: ActionSolver::new(stacked)?,
-            horizon,
-            width,
-            warm: None,
+            warm: super::warm::Warm::new(horizon, width),
         })
     }
 
     /// `T`.
     pub fn horizon(&self) -> usize {
-        self.horizon
+        self.warm.horizon
     }
 
     /// The solver over the stacked actions.
@@ -108,23 +104,13 @@ impl HorizonPolicy {
 
     /// Forgets the warm start (a new episode).
     pub fn reset(&mut self) {
-        self.warm = None;
+        self.warm.reset();
     }
 
     /// The next decision's starting plan and multipliers: the last solution moved one step
     /// on, its last step repeated. `None` before the first decision.
     pub fn warm_start(&self, stage_constraints: usize) -> Option<(Vec<f64>, Vec<f64>)> {
-        let (plan, lambda) = self.warm.as_ref()?;
-        let (d, m) = (self.width, stage_constraints);
-        let shift = |v: &[f64], w: usize, tail: usize| -> Vec<f64> {
-            let steps = &v[..self.horizon * w];
-            let mut out = steps[w.min(steps.len())..].to_vec();
-            out.extend_from_slice(&steps[steps.len().saturating_sub(w)..]);
-            out.extend_from_slice(&v[self.horizon * w..self.horizon * w + tail]);
-            out
-        };
-        let finals = lambda.len().checked_sub(self.horizon * m)?;
-        Some((shift(plan, d, 0), shift(lambda, m, finals)))
+        self.warm.shifted(stage_constraints)
     }
 
     fn start(
@@ -133,37 +119,16 @@ impl HorizonPolicy {
         m_s: usize,
         m_f: usize,
     ) -> Result<(Vec<f64>, Option<Vec<f64>>)> {
-        let n = self.horizon * self.width;
-        let warm = self
-            .warm_start(m_s)
-            .filter(|(p, l)| p.len() == n && l.len() == self.horizon * m_s + m_f);
-        match (guess, warm) {
-            (Some(g), _) if g.len() != n => Err(Error::Shape {
-                context: "horizon plan".into(),
-                reason: format!(
-                    "{} values for {} steps of {} actions",
-                    g.len(),
-                    self.horizon,
-                    self.width
-                ),
-            }),
-            (Some(g), w) => Ok((g.to_vec(), w.map(|(_, l)| l))),
-            (None, Some((p, l))) => Ok((p, Some(l))),
-            (None, None) => {
-                let mid = |(l, u): (&f64, &f64)| match (l.is_finite(), u.is_finite()) {
-                    (true, true) => 0.5 * (l + u),
-                    _ => 0.0f64.clamp(*l, *u),
-                };
-                let c = self.solver.config();
-                Ok((c.lower.iter().zip(&c.upper).map(mid).collect(), None))
-            }
-        }
+        let c = self.solver.config();
+        let d = self.warm.width;
+        self.warm
+            .start(guess, (m_s, m_f), (&c.lower[..d], &c.upper[..d]))
     }
 
     fn finish(&mut self, d: super::HostDecision) -> HorizonDecision {
-        self.warm = Some((d.action.clone(), d.lambda.clone()));
+        self.warm.keep(&d.action, &d.lambda);
         HorizonDecision {
-            action: d.action[..self.width].to_vec(),
+            action: d.action[..self.warm.width].to_vec(),
             plan: d.action,
             lambda: d.lambda,
             iterations: d.iterations,
@@ -203,8 +168,8 @@ impl HorizonPolicy {
         let rolled = Rollout {
             problem,
             state,
-            horizon: self.horizon,
-            width: self.width,
+            horizon: self.warm.horizon,
+            width: self.warm.width,
         };
         let d = self.solver.solve(&rolled, &a0, l0.as_ref())?;
         let status = d
@@ -231,8 +196,12 @@ impl HorizonPolicy {
     ) -> Result<HorizonDecision> {
         let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
         let (plan, lambda) = self.start(guess, m_s, m_f)?;
-        let mut rolled =
-            super::horizon_host::HostRollout::new(problem, state, self.horizon, self.width)?;
+        let mut rolled = super::horizon_host::HostRollout::new(
+            problem,
+            state,
+            self.warm.horizon,
+            self.warm.width,
+        )?;
         let d = self
             .solver
             .solve_host(&mut rolled, &plan, lambda.as_deref())?;

@@ -10,13 +10,19 @@ mod adam;
 mod horizon;
 mod horizon_host;
 mod host;
+mod qp;
+mod second_order;
+mod sqp;
 mod status;
+mod warm;
 
 pub use horizon::{
     HorizonDecision, HorizonPolicy, HorizonProblem, HostHorizonProblem, MlpDynamics,
     host_lagrangian,
 };
 pub use host::{HostActionProblem, HostDecision};
+pub use second_order::{Expansion, JetDynamics, SecondOrderHorizon};
+pub use sqp::{SqpConfig, SqpPolicy};
 pub use status::{Kkt, Outcome, Status};
 
 use crate::error::{Error, Result};

@@ -9,6 +9,9 @@ use super::{Activation, Mlp};
 use crate::error::{Error, Result};
 use crate::kernels::{Axpys, View, dispatch, matmul_serial};
 
+/// One layer's `(weight, bias, n_in, n_out)`, borrowed.
+pub(super) type LayerParts<'a> = (&'a [f32], &'a [f32], usize, usize);
+
 #[derive(Clone)]
 struct Layer {
     w: Vec<f32>,
@@ -234,6 +237,17 @@ impl HostMlp {
             hb: Vec::new(),
             rows: 0,
         })
+    }
+
+    /// Per layer `(weight, bias, n_in, n_out)`, the PReLU slopes and the activation: what
+    /// [`JetMlp`](super::JetMlp) widens to `f64`.
+    pub(super) fn parts(&self) -> (Vec<LayerParts<'_>>, &[Vec<f32>], Activation) {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| (l.w.as_slice(), l.b.as_slice(), l.n_in, l.n_out))
+            .collect();
+        (layers, &self.slopes, self.activation)
     }
 
     /// Input width.

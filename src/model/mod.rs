@@ -13,6 +13,7 @@
 
 mod fused_mlp;
 mod host;
+mod jet;
 mod linear;
 mod matmul;
 mod mlp;
@@ -21,6 +22,7 @@ mod residual;
 
 pub use crate::kernels::generic_ops;
 pub use host::{HostFloat, HostLayer, HostMlp, SampleTape};
+pub use jet::{Jet, JetMlp};
 pub use linear::linear;
 pub use matmul::matmul;
 pub use mlp::{Activation, Mlp, MlpConfig};

@@ -1,0 +1,411 @@
+//! A second-order solver for the horizon problem, beside Algorithm 2: sequential
+//! quadratic programming over the plan, with the model's Jacobians (and curvature), the
+//! constraints and action bounds linearised exactly, an `ℓ1` merit function for the line
+//! search, and the same warm start as [`HorizonPolicy`](super::HorizonPolicy).
+//!
+//! Each iteration rolls the plan out ([`Linearization`]), assembles the Lagrangian's
+//! Hessian and the constraints' Jacobian in the actions, solves the elastic QP
+//! (`qp.rs`) for a step and new multipliers, and backtracks until the merit
+//! `cost + ρ Σ max(0, g)` falls by a fraction of what the QP predicts. It stops when the
+//! KKT residual at the current plan and multipliers — the same [`Kkt`] as Algorithm 2's
+//! status — is within `kkt_tol`; what it returns is that pair.
+
+use super::HorizonDecision;
+use super::qp::{self, Qp};
+use super::second_order::{Linearization, SecondOrderHorizon};
+use super::status::{Cycle, Kkt, Outcome, Status, outcome};
+use super::warm::Warm;
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+/// Settings of [`SqpPolicy`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SqpConfig {
+    /// Iteration limit (QP steps per decision).
+    pub iterations: usize,
+    /// The KKT residual at which a decision is solved and the iterations stop.
+    pub kkt_tol: f64,
+    /// The merit function's first weight `ρ` on constraint violation; raised (×10, to
+    /// 1e8) while a QP's multipliers reach it with its linearisation unmet.
+    pub penalty: f64,
+    /// Lower bounds per action component and step (may be `-inf`).
+    pub lower: Vec<f64>,
+    /// Upper bounds per action component and step (may be `inf`).
+    pub upper: Vec<f64>,
+}
+
+impl Default for SqpConfig {
+    /// 50 iterations, KKT tolerance 1e-6, penalty 100, and no bounds: set `lower` and
+    /// `upper`, one per action component.
+    fn default() -> Self {
+        SqpConfig {
+            iterations: 50,
+            kkt_tol: 1e-6,
+            penalty: 100.0,
+            lower: Vec::new(),
+            upper: Vec::new(),
+        }
+    }
+}
+
+impl SqpConfig {
+    /// Checks the settings.
+    pub fn check(&self) -> Result<()> {
+        if self.iterations == 0 {
+            return Err(Error::invalid("sqp.iterations", "must be at least 1"));
+        }
+        if !(self.kkt_tol.is_finite() && self.kkt_tol > 0.0) {
+            return Err(Error::invalid(
+                "sqp.kkt_tol",
+                format!("must be finite and > 0, got {}", self.kkt_tol),
+            ));
+        }
+        if !(self.penalty.is_finite() && self.penalty > 0.0) {
+            return Err(Error::invalid(
+                "sqp.penalty",
+                format!("must be finite and > 0, got {}", self.penalty),
+            ));
+        }
+        if self.lower.is_empty() || self.lower.len() != self.upper.len() {
+            return Err(Error::invalid(
+                "sqp.upper",
+                format!(
+                    "needs one bound per action component in both lower and upper, got {} and {}",
+                    self.lower.len(),
+                    self.upper.len()
+                ),
+            ));
+        }
+        for (j, (l, u)) in self.lower.iter().zip(&self.upper).enumerate() {
+            if l.is_nan() || u.is_nan() || l > u {
+                return Err(Error::invalid(
+                    format!("sqp.lower[{j}]"),
+                    format!("need lower ≤ upper, got {l}, {u}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The largest merit weight tried before a linearisation is called unmeetable.
+const MAX_PENALTY: f64 = 1e8;
+
+/// Receding-horizon control by SQP: the settings, the horizon and the warm start.
+#[derive(Clone, Debug)]
+pub struct SqpPolicy {
+    config: SqpConfig,
+    warm: Warm,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+impl SqpPolicy {
+    /// A policy over `horizon` steps; `config`'s bounds are per step.
+    pub fn new(config: SqpConfig, horizon: usize) -> Result<Self> {
+        config.check()?;
+        if horizon == 0 {
+            return Err(Error::invalid("horizon", "must be at least 1"));
+        }
+        let width = config.lower.len();
+        Ok(SqpPolicy {
+            lower: config.lower.repeat(horizon),
+            upper: config.upper.repeat(horizon),
+            warm: Warm::new(horizon, width),
+            config,
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &SqpConfig {
+        &self.config
+    }
+
+    /// `T`.
+    pub fn horizon(&self) -> usize {
+        self.warm.horizon
+    }
+
+    /// Forgets the warm start (a new episode).
+    pub fn reset(&mut self) {
+        self.warm.reset();
+    }
+
+    /// The next decision's starting plan and multipliers (the last solution shifted).
+    pub fn warm_start(&self, stage_constraints: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+        self.warm.shifted(stage_constraints)
+    }
+
+    /// One decision from `state`; `guess` replaces the warm start's plan.
+    pub fn decide(
+        &mut self,
+        problem: &mut dyn SecondOrderHorizon,
+        state: &[f64],
+        guess: Option<&[f64]>,
+    ) -> Result<HorizonDecision> {
+        let n = problem.state_dim();
+        if state.len() != n {
+            return Err(Error::Shape {
+                context: "horizon state".into(),
+                reason: format!("{} values for a state of width {n}", state.len()),
+            });
+        }
+        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("state[{i}]"),
+                format!("the state to decide from must be finite, got {}", state[i]),
+            ));
+        }
+        let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
+        let m = self.warm.horizon * m_s + m_f;
+        let d = self.warm.width;
+        let (mut plan, lambda) =
+            self.warm
+                .start(guess, (m_s, m_f), (&self.config.lower, &self.config.upper))?;
+        if let Some(i) = plan.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(format!("guess[{i}]"), "must be finite"));
+        }
+        for ((x, l), u) in plan.iter_mut().zip(&self.lower).zip(&self.upper) {
+            *x = x.clamp(*l, *u);
+        }
+        let mut lam = lambda.unwrap_or_else(|| vec![0.0; m]);
+        lam.iter_mut().for_each(|l| *l = l.max(0.0));
+        let run = Run {
+            problem,
+            s0: state,
+            horizon: self.warm.horizon,
+            bounds: (&self.lower, &self.upper),
+            tol: self.config.kkt_tol,
+        };
+        let d_out = run.solve(&mut plan, &mut lam, &self.config)?;
+        self.warm.keep(&plan, &lam);
+        Ok(HorizonDecision {
+            action: plan[..d].to_vec(),
+            plan,
+            lambda: lam,
+            iterations: d_out.iterations,
+            cost: d_out.cost,
+            constraints: d_out.constraints,
+            status: d_out.status,
+        })
+    }
+}
+
+struct Run<'a> {
+    problem: &'a mut dyn SecondOrderHorizon,
+    s0: &'a [f64],
+    horizon: usize,
+    bounds: (&'a [f64], &'a [f64]),
+    tol: f64,
+}
+
+struct Solved {
+    iterations: usize,
+    cost: f64,
+    constraints: Vec<f64>,
+    status: Status,
+}
+
+impl Run<'_> {
+    fn at(&mut self, plan: &[f64], lam: &[f64]) -> Result<Linearization> {
+        Linearization::at(self.problem, self.s0, plan, lam, self.horizon)
+    }
+
+    /// The KKT residual at `(plan, lam)`, over the constraints not in `skip`.
+    fn kkt(&self, lin: &Linearization, plan: &[f64], lam: &[f64], skip: &[usize]) -> Kkt {
+        let (_, grad) = lin.adjoint(lam);
+        let mut g = lin.g.clone();
+        for &k in skip {
+            g[k] = g[k].min(0.0);
+        }
+        Kkt::at(plan, self.bounds, &grad, &g, lam)
+    }
+
+    fn solve(mut self, plan: &mut Vec<f64>, lam: &mut Vec<f64>, c: &SqpConfig) -> Result<Solved> {
+        let big_n = plan.len();
+        let mut lin = self.at(plan, lam)?;
+        if !lin.finite() {
+            return Err(Error::NonFinite {
+                step: 0,
+                quantity: "cost, constraint or state of the starting plan".into(),
+            });
+        }
+        let mut rho = lam.iter().fold(c.penalty, |r, l| r.max(2.0 * l));
+        let mut unreachable: Vec<usize> = Vec::new();
+        let mut unmet_linearisation = false;
+        let (mut taken, mut hit_cap, mut cycle) = (0, true, Cycle::default());
+        for it in 0..c.iterations {
+            let kkt = self.kkt(&lin, plan, lam, &unreachable);
+            if kkt.max() <= self.tol {
+                hit_cap = false;
+                break;
+            }
+            cycle.push(plan, lam);
+            let (p, _) = lin.adjoint(lam);
+            let (mut h, jac_g, grad_f) = lin.assemble(self.problem, &p)?;
+            // A violated constraint no action moves is left out of the step.
+            let row_scale = |k: usize| {
+                jac_g[k * big_n..(k + 1) * big_n]
+                    .iter()
+                    .fold(0.0f64, |a, v| a.max(v.abs()))
+            };
+            for k in 0..lin.g.len() {
+                if lin.g[k] > self.tol && row_scale(k) <= 1e-12 && !unreachable.contains(&k) {
+                    unreachable.push(k);
+                }
+            }
+            for &k in &unreachable {
+                lam[k] = 0.0;
+            }
+            convexify(&mut h, big_n)?;
+            let g_step: Vec<f64> = (0..lin.g.len())
+                .map(|k| {
+                    if unreachable.contains(&k) {
+                        -1.0
+                    } else {
+                        lin.g[k]
+                    }
+                })
+                .collect();
+            let lo: Vec<f64> = plan.iter().zip(self.bounds.0).map(|(x, l)| l - x).collect();
+            let hi: Vec<f64> = plan.iter().zip(self.bounds.1).map(|(x, u)| u - x).collect();
+            let sol = loop {
+                let sol = qp::solve(
+                    &Qp {
+                        h: &h,
+                        q: &grad_f,
+                        jac: &jac_g,
+                        g: &g_step,
+                        lo: &lo,
+                        hi: &hi,
+                        penalty: rho,
+                    },
+                    1e-11,
+                )?;
+                let unmet = sol.t.iter().any(|t| *t > 1e-9);
+                if unmet && rho < MAX_PENALTY {
+                    rho *= 10.0;
+                    continue;
+                }
+                unmet_linearisation = unmet;
+                break sol;
+            };
+            // The merit and the decrease its model predicts for the full step.
+            let viol = |g: &[f64]| -> f64 {
+                g.iter()
+                    .enumerate()
+                    .filter(|(k, _)| !unreachable.contains(k))
+                    .map(|(_, v)| v.max(0.0))
+                    .sum()
+            };
+            let merit = lin.cost + rho * viol(&lin.g);
+            let linear_g: Vec<f64> = (0..lin.g.len())
+                .map(|k| {
+                    let row = &jac_g[k * big_n..(k + 1) * big_n];
+                    lin.g[k] + row.iter().zip(&sol.d).map(|(a, b)| a * b).sum::<f64>()
+                })
+                .collect();
+            let pred = -grad_f.iter().zip(&sol.d).map(|(a, b)| a * b).sum::<f64>()
+                + rho * (viol(&lin.g) - viol(&linear_g));
+            let mut alpha = 1.0;
+            let mut accepted = None;
+            for _ in 0..30 {
+                let trial: Vec<f64> = plan
+                    .iter()
+                    .zip(&sol.d)
+                    .zip(self.bounds.0.iter().zip(self.bounds.1))
+                    .map(|((x, d), (l, u))| (x + alpha * d).clamp(*l, *u))
+                    .collect();
+                let trial_lam: Vec<f64> = (0..lam.len())
+                    .map(|k| {
+                        if unreachable.contains(&k) {
+                            0.0
+                        } else {
+                            (lam[k] + alpha * (sol.y[k] - lam[k])).max(0.0)
+                        }
+                    })
+                    .collect();
+                let t_lin = self.at(&trial, &trial_lam)?;
+                if t_lin.finite() {
+                    let t_merit = t_lin.cost + rho * viol(&t_lin.g);
+                    let noise = 1e-13 * (1.0 + merit.abs());
+                    let armijo = t_merit <= merit - 1e-4 * alpha * pred.max(0.0) + noise;
+                    // Near the solution a full step may raise the merit a little (the
+                    // Maratos effect) while the residual falls fast: take it then.
+                    let closer = alpha == 1.0
+                        && self.kkt(&t_lin, &trial, &trial_lam, &unreachable).max()
+                            <= 0.5 * kkt.max();
+                    if armijo || closer {
+                        accepted = Some((trial, trial_lam, t_lin));
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            let Some((trial, trial_lam, t_lin)) = accepted else {
+                hit_cap = false;
+                break;
+            };
+            *plan = trial;
+            *lam = trial_lam;
+            lin = t_lin;
+            taken = it + 1;
+        }
+        let kkt_all = self.kkt(&lin, plan, lam, &[]);
+        let kkt_reached = self.kkt(&lin, plan, lam, &unreachable);
+        let mut out = outcome(
+            &kkt_all,
+            self.tol,
+            hit_cap,
+            cycle.oscillating(plan, lam),
+            !unreachable.is_empty(),
+        );
+        // Stopped at a point of least violation: the linearised constraints could not be
+        // met at any penalty, and the step has nothing left to give.
+        if out != Outcome::Converged && unmet_linearisation && kkt_reached.primal > self.tol {
+            out = Outcome::Infeasible;
+        }
+        unreachable.sort_unstable();
+        Ok(Solved {
+            iterations: taken,
+            cost: lin.cost,
+            constraints: lin.g.clone(),
+            status: Status {
+                outcome: out,
+                kkt: kkt_all,
+                iterations: taken,
+                unreachable,
+            },
+        })
+    }
+}
+
+/// Makes `h` positive definite for the QP: unchanged when it is, otherwise shifted by
+/// the smallest `δ I` (from 1e-8 of its scale, ×10) whose Cholesky factorisation holds.
+fn convexify(h: &mut [f64], n: usize) -> Result<()> {
+    let scale = (0..n).map(|i| h[i * n + i].abs()).fold(1.0, f64::max);
+    let mut shift = 0.0;
+    let mut work = h.to_vec();
+    for _ in 0..20 {
+        work.copy_from_slice(h);
+        for i in 0..n {
+            work[i * n + i] += shift;
+        }
+        if qp::cholesky(&mut work, n).is_ok() {
+            for i in 0..n {
+                h[i * n + i] += shift;
+            }
+            return Ok(());
+        }
+        shift = if shift == 0.0 {
+            1e-8 * scale
+        } else {
+            shift * 10.0
+        };
+    }
+    Err(Error::NonFinite {
+        step: 0,
+        quantity: "the Lagrangian's Hessian (no shift makes it positive definite)".into(),
+    })
+}

@@ -1,0 +1,248 @@
+//! The host MLP in `f64` with forward-mode derivatives, for second-order control: one
+//! sample's output, its Jacobian in the input, and the curvature `Σ_k p_k ∇²y_k` of the
+//! outputs weighted by a costate `p`.
+//!
+//! `f64` because a KKT residual of 1e-6 is below what an `f32` gradient resolves (its
+//! rounding is ~1e-7 of the gradient's size). The tangents ride along the forward pass, one
+//! per input (a controller's network has a handful of inputs and many units), so the
+//! Jacobian costs about `1 + inputs` forward passes; the curvature is then one backward
+//! pass: the only second derivatives are the activations', so
+//! `∇²(pᵀy) = Σ_ℓ T_ℓᵀ diag(g_ℓ ⊙ σ''(z_ℓ)) T_ℓ` with `T_ℓ = ∂z_ℓ/∂x` the kept tangents
+//! and `g_ℓ` the costate at layer `ℓ`'s output. PReLU and ReLU have `σ'' = 0` (almost
+//! everywhere), and their curvature is zero.
+
+use super::Activation;
+use super::host::HostMlp;
+use crate::error::{Error, Result};
+
+#[derive(Clone, Debug)]
+struct JetLayer {
+    /// Row-major `(n_out, n_in)`: the costate's backward pass runs along its rows.
+    w: Vec<f64>,
+    /// Transposed, `(n_in, n_out)`: the forward pass runs along its rows.
+    wt: Vec<f64>,
+    b: Vec<f64>,
+    n_in: usize,
+    n_out: usize,
+}
+
+/// A network's weights in `f64` with [`linearize`](JetMlp::linearize) and
+/// [`curvature`](JetMlp::curvature).
+#[derive(Clone, Debug)]
+pub struct JetMlp {
+    layers: Vec<JetLayer>,
+    slopes: Vec<Vec<f64>>,
+    activation: Activation,
+}
+
+/// What [`JetMlp::linearize`] keeps of one sample's pass for [`JetMlp::curvature`]:
+/// per hidden layer the pre-activation's tangents (one row per input) and the
+/// activation's first and second derivatives.
+#[derive(Clone, Debug, Default)]
+pub struct Jet {
+    tangents: Vec<Vec<f64>>,
+    d1: Vec<Vec<f64>>,
+    d2: Vec<Vec<f64>>,
+    /// Scratch: the value and tangents flowing through the layers.
+    value: Vec<f64>,
+    next: Vec<f64>,
+    flow: Vec<f64>,
+    flow_next: Vec<f64>,
+}
+
+impl JetMlp {
+    /// The weights of `net`, widened to `f64` (exactly: every `f32` is an `f64`).
+    pub fn from_host(net: &HostMlp) -> Self {
+        let (layers, slopes, activation) = net.parts();
+        let layers = layers
+            .iter()
+            .map(|(w, b, n_in, n_out)| {
+                let w: Vec<f64> = w.iter().map(|&v| f64::from(v)).collect();
+                let wt = (0..n_in * n_out)
+                    .map(|i| w[(i % n_out) * n_in + i / n_out])
+                    .collect();
+                JetLayer {
+                    w,
+                    wt,
+                    b: b.iter().map(|&v| f64::from(v)).collect(),
+                    n_in: *n_in,
+                    n_out: *n_out,
+                }
+            })
+            .collect();
+        let slopes = slopes
+            .iter()
+            .map(|s| s.iter().map(|&v| f64::from(v)).collect())
+            .collect();
+        JetMlp {
+            layers,
+            slopes,
+            activation,
+        }
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.n_in)
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.n_out)
+    }
+
+    /// `y = φ(x)` into `y` and `∂y/∂x` (row-major `(outputs, inputs)`) into `jac`; keeps
+    /// the pass in `jet` for [`curvature`](Self::curvature).
+    pub fn linearize(
+        &self,
+        x: &[f64],
+        y: &mut [f64],
+        jac: &mut [f64],
+        jet: &mut Jet,
+    ) -> Result<()> {
+        let (nx, ny) = (self.input_dim(), self.output_dim());
+        if x.len() != nx || y.len() != ny || jac.len() != nx * ny {
+            return Err(Error::Shape {
+                context: "JetMlp".into(),
+                reason: format!(
+                    "input {}, output {}, Jacobian {} for a {nx} → {ny} network",
+                    x.len(),
+                    y.len(),
+                    jac.len()
+                ),
+            });
+        }
+        let hidden = self.layers.len() - 1;
+        jet.tangents.resize(hidden, Vec::new());
+        jet.d1.resize(hidden, Vec::new());
+        jet.d2.resize(hidden, Vec::new());
+        jet.value.clear();
+        jet.value.extend_from_slice(x);
+        // The tangents start as the identity: row `c` is ∂x/∂x_c.
+        jet.flow.clear();
+        jet.flow.resize(nx * nx, 0.0);
+        for c in 0..nx {
+            jet.flow[c * nx + c] = 1.0;
+        }
+        for (k, l) in self.layers.iter().enumerate() {
+            let n_out = l.n_out;
+            jet.next.clear();
+            jet.next.extend_from_slice(&l.b);
+            jet.flow_next.clear();
+            jet.flow_next.resize(nx * n_out, 0.0);
+            for j in 0..l.n_in {
+                let row = &l.wt[j * n_out..(j + 1) * n_out];
+                axpy(jet.value[j], row, &mut jet.next);
+                for c in 0..nx {
+                    let coef = jet.flow[c * l.n_in + j];
+                    if coef != 0.0 {
+                        axpy(coef, row, &mut jet.flow_next[c * n_out..(c + 1) * n_out]);
+                    }
+                }
+            }
+            if k == hidden {
+                y.copy_from_slice(&jet.next);
+                // Tangent row c is column c of the Jacobian.
+                for c in 0..nx {
+                    for i in 0..ny {
+                        jac[i * nx + c] = jet.flow_next[c * ny + i];
+                    }
+                }
+                break;
+            }
+            let (d1, d2) = (&mut jet.d1[k], &mut jet.d2[k]);
+            d1.clear();
+            d2.clear();
+            for (i, z) in jet.next.iter_mut().enumerate() {
+                let (h, s1, s2) = match self.activation {
+                    Activation::Prelu => {
+                        let a = self.slopes[k][i];
+                        if *z > 0.0 {
+                            (*z, 1.0, 0.0)
+                        } else {
+                            (a * *z, a, 0.0)
+                        }
+                    }
+                    Activation::Relu => {
+                        if *z > 0.0 {
+                            (*z, 1.0, 0.0)
+                        } else {
+                            (0.0, 0.0, 0.0)
+                        }
+                    }
+                    Activation::Tanh => {
+                        let h = z.tanh();
+                        let s1 = 1.0 - h * h;
+                        (h, s1, -2.0 * h * s1)
+                    }
+                };
+                *z = h;
+                d1.push(s1);
+                d2.push(s2);
+            }
+            std::mem::swap(&mut jet.tangents[k], &mut jet.flow_next);
+            // The next layer's input tangents: σ'(z) ⊙ ∂z/∂x, row by row.
+            jet.flow.clear();
+            for c in 0..nx {
+                let t = &jet.tangents[k][c * n_out..(c + 1) * n_out];
+                jet.flow.extend(t.iter().zip(d1.iter()).map(|(t, s)| t * s));
+            }
+            std::mem::swap(&mut jet.value, &mut jet.next);
+        }
+        Ok(())
+    }
+
+    /// Adds `Σ_k p_k ∇²y_k` (row-major `(inputs, inputs)`) to `hess`, at the sample of the
+    /// pass kept in `jet`. Zero for PReLU and ReLU networks.
+    pub fn curvature(&self, jet: &Jet, p: &[f64], hess: &mut [f64]) -> Result<()> {
+        let (nx, ny) = (self.input_dim(), self.output_dim());
+        let hidden = self.layers.len() - 1;
+        if p.len() != ny || hess.len() != nx * nx || jet.tangents.len() != hidden {
+            return Err(Error::Shape {
+                context: "JetMlp curvature".into(),
+                reason: format!(
+                    "costate {}, Hessian {} for a {nx} → {ny} network (pass kept: {})",
+                    p.len(),
+                    hess.len(),
+                    jet.tangents.len() == hidden
+                ),
+            });
+        }
+        if !matches!(self.activation, Activation::Tanh) {
+            return Ok(());
+        }
+        // r: the costate at the current layer's pre-activation, from the output down.
+        let mut r = p.to_vec();
+        for k in (0..hidden).rev() {
+            let above = &self.layers[k + 1];
+            let mut g = vec![0.0; above.n_in];
+            for (i, ri) in r.iter().enumerate() {
+                axpy(*ri, &above.w[i * above.n_in..(i + 1) * above.n_in], &mut g);
+            }
+            let (t, d1, d2) = (&jet.tangents[k], &jet.d1[k], &jet.d2[k]);
+            if t.len() != nx * above.n_in {
+                return Err(Error::invalid("jet", "kept from a network of other widths"));
+            }
+            let w: Vec<f64> = g.iter().zip(d2).map(|(g, s)| g * s).collect();
+            for a in 0..nx {
+                let ta = &t[a * above.n_in..(a + 1) * above.n_in];
+                for b in a..nx {
+                    let tb = &t[b * above.n_in..(b + 1) * above.n_in];
+                    let v: f64 = ta.iter().zip(tb).zip(&w).map(|((x, y), w)| x * y * w).sum();
+                    hess[a * nx + b] += v;
+                    if b != a {
+                        hess[b * nx + a] += v;
+                    }
+                }
+            }
+            r = g.iter().zip(d1).map(|(g, s)| g * s).collect();
+        }
+        Ok(())
+    }
+}
+
+fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
