@@ -211,7 +211,6 @@ fn host_decision_latency(decisions: usize) -> Result<(f64, f64)> {
 /// Also: how many decisions were solved to the KKT tolerance (1e-6), and the median
 /// residual.
 fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64, usize, f64)> {
-    use suffice::control::MlpDynamics;
     let vm = VarMap::new();
     let cfg = MlpConfig {
         input: 3,
@@ -221,9 +220,7 @@ fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64, usize, f64)> 
     };
     let net = Mlp::seeded(&cfg, &vm, "net", 1, &Device::Cpu)?;
     let mut problem = mpc::Balance {
-        model: mpc::Model::Learned(MlpDynamics::increment(suffice::model::HostMlp::from_mlp(
-            &net,
-        )?)),
+        model: mpc::Model::learned(&suffice::model::HostMlp::from_mlp(&net)?),
     };
     let mut policy = mpc::policy()?;
     let mut rng = Rng::seed_from(9);

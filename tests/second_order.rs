@@ -531,3 +531,116 @@ fn a_network_problem_converges_and_warm_starts_take_fewer_iterations() {
         );
     }
 }
+
+/// The pendulum-like network as a plain candle model (linear layers and tanh), f64.
+struct CandleNet(Vec<candle_nn::Linear>);
+
+impl candle_core::Module for CandleNet {
+    fn forward(&self, x: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {
+        let mut h = x.clone();
+        for (k, l) in self.0.iter().enumerate() {
+            h = l.forward(&h)?;
+            if k + 1 < self.0.len() {
+                h = h.tanh()?;
+            }
+        }
+        Ok(h)
+    }
+}
+
+struct SwingModule {
+    model: suffice::control::ModuleDynamics<CandleNet>,
+    costs: Swing,
+}
+
+impl SecondOrderHorizon for SwingModule {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn stage_constraints(&self) -> usize {
+        1
+    }
+    fn final_constraints(&self) -> usize {
+        1
+    }
+    fn linearize(
+        &mut self,
+        _: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
+        self.model.linearize(s, a, next, jac)
+    }
+    fn stage(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        l: &[f64],
+        e: &mut Expansion,
+    ) -> Result<()> {
+        self.costs.stage(t, s, a, l, e)
+    }
+    fn terminal(&mut self, s: &[f64], mu: &[f64], e: &mut Expansion) -> Result<()> {
+        self.costs.terminal(s, mu, e)
+    }
+}
+
+/// Any candle model through autograd (Gauss–Newton, no curvature) reaches the same
+/// solution as the host network with its exact curvature.
+#[test]
+fn a_candle_model_through_autograd_reaches_the_host_networks_solution() {
+    use candle_core::{Device, Tensor};
+    let host = pendulum_like(Activation::Tanh, 7);
+    let (layers, _) = host.weights();
+    let linears = layers
+        .iter()
+        .map(|l| {
+            let w: Vec<f64> = l.weight.iter().map(|&v| f64::from(v)).collect();
+            let b: Vec<f64> = l.bias.iter().map(|&v| f64::from(v)).collect();
+            candle_nn::Linear::new(
+                Tensor::from_vec(w, (l.n_out, l.n_in), &Device::Cpu).unwrap(),
+                Some(Tensor::from_vec(b, l.n_out, &Device::Cpu).unwrap()),
+            )
+        })
+        .collect();
+    let mut through_candle = SwingModule {
+        model: suffice::control::ModuleDynamics::increment(
+            CandleNet(linears),
+            &Device::Cpu,
+            candle_core::DType::F64,
+        ),
+        costs: swing(Activation::Tanh),
+    };
+    let mut on_host = swing(Activation::Tanh);
+    let s0 = [0.8, 0.0];
+    let a = swing_policy().decide(&mut on_host, &s0, None).unwrap();
+    let b = swing_policy()
+        .decide(&mut through_candle, &s0, None)
+        .unwrap();
+    assert!(
+        a.status.converged() && b.status.converged(),
+        "{:?} {:?}",
+        a.status,
+        b.status
+    );
+    let gap = a
+        .plan
+        .iter()
+        .zip(&b.plan)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    // Both within 1e-6 of stationarity; the action weight 0.01 makes the cost flat in the
+    // plan (curvature 0.02), so plans within 1e-6 / 0.02 of each other are both solved.
+    assert!(gap < 1e-4, "max plan difference {gap:e}");
+    assert!((a.cost - b.cost).abs() <= 1e-9 * a.cost.abs().max(1.0));
+    // Exact curvature converges in fewer iterations than Gauss–Newton.
+    assert!(
+        a.iterations <= b.iterations,
+        "{} vs {}",
+        a.iterations,
+        b.iterations
+    );
+}

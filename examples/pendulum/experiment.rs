@@ -5,7 +5,6 @@ use lab::pendulum::mpc::{Balance, Model, policy};
 use lab::pendulum::system::{Pendulum, U_MAX};
 use lab::table::{interval_cell, mean_cell};
 use lab::train::Recipe;
-use suffice::control::MlpDynamics;
 use suffice::model::HostMlp;
 use suffice::prelude::*;
 
@@ -118,7 +117,7 @@ pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> 
     let real = Pendulum::real();
     let mut controller = policy()?;
     let mut problem = Balance {
-        model: Model::Learned(MlpDynamics::increment(net.clone())),
+        model: Model::learned(net),
     };
     let mut x = start;
     let (mut angles, mut cost, mut left_box) = (vec![x[0]], 0.0, false);

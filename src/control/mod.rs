@@ -21,7 +21,7 @@ pub use horizon::{
     host_lagrangian,
 };
 pub use host::{HostActionProblem, HostDecision};
-pub use second_order::{Expansion, JetDynamics, SecondOrderHorizon};
+pub use second_order::{Expansion, JetDynamics, ModuleDynamics, SecondOrderHorizon};
 pub use sqp::{SqpConfig, SqpPolicy};
 pub use status::{Kkt, Outcome, Status};
 

@@ -120,10 +120,10 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
                 quantity: "the QP subproblem's iterate".into(),
             });
         }
-        // Complementarity far below the residuals: at a weakly active bound (multiplier
+        // Complementarity well below the residuals: at a weakly active bound (multiplier
         // and slack both ~√μ) the plan's distance to the bound is what a projected
-        // gradient reads.
-        if worst <= tol * scale && mu <= 1e-3 * tol * tol * scale {
+        // gradient reads, and √1e-16 is far inside the solver's 1e-6.
+        if worst <= tol * scale && mu <= 1e-16 * scale {
             return Ok(done(p, qp));
         }
         // The reduced matrix H + D_box + Gᵀ E⁻¹ G and its factor, shared by both solves.
@@ -151,16 +151,16 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
                 }
             }
         }
-        if cholesky(&mut chol, n).is_err() {
-            // The reduced matrix's spread grows as μ → 0 until its factorisation fails:
-            // with the residuals met, the point is as good as it gets.
-            if worst <= tol * scale {
-                return Ok(done(p, qp));
-            }
-            return Err(Error::NonFinite {
-                step: 0,
-                quantity: "the QP subproblem's reduced matrix (not positive definite)".into(),
-            });
+        // The reduced matrix's spread grows as μ → 0 until its factorisation fails:
+        // with the residuals met, the point reached is the solution; before that, a
+        // shift of the diagonal rescues the step.
+        if worst <= tol * scale && cholesky(&mut chol.clone(), n).is_err() {
+            return Ok(done(p, qp));
+        }
+        if !factor_regularised(&mut chol, n) {
+            // No shift rescues it: the point reached is the step (the line search
+            // judges it).
+            return Ok(done(p, qp));
         }
         // Predictor (σ = 0), then the corrector with the predictor's second-order term.
         let rc = |p: &Point, sigma_mu: f64, aff: Option<&Step>| {
@@ -407,6 +407,29 @@ fn moved(p: &Point, d: &Step, a: f64) -> Point {
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(a, b)| a * b).sum()
+}
+
+/// Factors `a` in place, shifting its diagonal (from 1e-12 of its largest entry, ×100)
+/// when rounding has left it indefinite; `false` if no shift helps.
+fn factor_regularised(a: &mut [f64], n: usize) -> bool {
+    let original = a.to_vec();
+    let scale = (0..n).map(|i| a[i * n + i].abs()).fold(0.0, f64::max);
+    let mut shift = 0.0;
+    for _ in 0..5 {
+        if cholesky(a, n).is_ok() {
+            return true;
+        }
+        shift = if shift == 0.0 {
+            1e-12 * scale
+        } else {
+            100.0 * shift
+        };
+        a.copy_from_slice(&original);
+        for i in 0..n {
+            a[i * n + i] += shift;
+        }
+    }
+    false
 }
 
 /// In-place lower Cholesky factor of the `n × n` row-major `a`; an error if `a` is not

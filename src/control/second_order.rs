@@ -389,3 +389,85 @@ fn quadratic(m: &[f64], z: &[f64], w: usize, big_n: usize, mz: &mut [f64], h: &m
         }
     }
 }
+
+/// Any candle model of `s_{t+1}` from `[s_t, a_t]` (`(rows, n + d) → (rows, n)`) as the
+/// model of a second-order horizon problem: the Jacobian by one backward pass through
+/// `n` copies of the input (row `i` differentiates output `i`; the rows must not
+/// interact, as they do not in any model without batch statistics), no curvature
+/// (Gauss–Newton). Slower than [`JetDynamics`] by candle's per-operation overhead.
+pub struct ModuleDynamics<M> {
+    model: M,
+    increment: bool,
+    device: candle_core::Device,
+    dtype: candle_core::DType,
+}
+
+impl<M: candle_core::Module> ModuleDynamics<M> {
+    /// The model predicts the next state; it runs on `device` in `dtype`.
+    pub fn next_state(model: M, device: &candle_core::Device, dtype: candle_core::DType) -> Self {
+        ModuleDynamics {
+            model,
+            increment: false,
+            device: device.clone(),
+            dtype,
+        }
+    }
+
+    /// The model predicts the change of state.
+    pub fn increment(model: M, device: &candle_core::Device, dtype: candle_core::DType) -> Self {
+        ModuleDynamics {
+            increment: true,
+            ..Self::next_state(model, device, dtype)
+        }
+    }
+
+    /// [`SecondOrderHorizon::linearize`] through the model and autograd.
+    pub fn linearize(
+        &mut self,
+        state: &[f64],
+        action: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
+        use candle_core::{Tensor, Var};
+        let (n, w) = (state.len(), state.len() + action.len());
+        if next.len() != n || jac.len() != n * w {
+            return Err(Error::Shape {
+                context: "ModuleDynamics".into(),
+                reason: format!(
+                    "next {} and Jacobian {} for n = {n}, n + d = {w}",
+                    next.len(),
+                    jac.len()
+                ),
+            });
+        }
+        let row: Vec<f64> = state.iter().chain(action).copied().collect();
+        let rows = Tensor::from_vec(row.repeat(n), (n, w), &self.device)?.to_dtype(self.dtype)?;
+        let x = Var::from_tensor(&rows)?;
+        let y = self.model.forward(x.as_tensor())?;
+        if y.dims() != [n, n] {
+            return Err(Error::Shape {
+                context: "ModuleDynamics".into(),
+                reason: format!(
+                    "the model maps ({n}, {w}) to {:?}, expected ({n}, {n})",
+                    y.dims()
+                ),
+            });
+        }
+        let eye = Tensor::eye(n, self.dtype, &self.device)?;
+        let grads = (&y * &eye)?.sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).ok_or_else(|| {
+            Error::invalid("ModuleDynamics", "the output does not depend on the input")
+        })?;
+        let g = crate::transfer::to_host(g)?;
+        let y = crate::transfer::to_host(&y)?;
+        for i in 0..n {
+            next[i] = y[i * n + i] + if self.increment { state[i] } else { 0.0 };
+            jac[i * w..(i + 1) * w].copy_from_slice(&g[i * w..(i + 1) * w]);
+            if self.increment {
+                jac[i * w + i] += 1.0;
+            }
+        }
+        Ok(())
+    }
+}

@@ -231,9 +231,16 @@ impl Run<'_> {
                 quantity: "cost, constraint or state of the starting plan".into(),
             });
         }
-        let mut rho = lam.iter().fold(c.penalty, |r, l| r.max(2.0 * l));
+        // Multipliers carried from an infeasible decision sit at the penalty: start from
+        // at most the largest one, so that they do not grow from one decision to the next.
+        lam.iter_mut().for_each(|l| *l = l.min(MAX_PENALTY));
+        let mut rho = lam
+            .iter()
+            .fold(c.penalty, |r, l| r.max(2.0 * l))
+            .min(MAX_PENALTY);
         let mut unreachable: Vec<usize> = Vec::new();
         let mut unmet_linearisation = false;
+        let mut damping = 0.0;
         let (mut taken, mut hit_cap, mut cycle) = (0, true, Cycle::default());
         for it in 0..c.iterations {
             let kkt = self.kkt(&lin, plan, lam, &unreachable);
@@ -270,87 +277,71 @@ impl Run<'_> {
                 .collect();
             let lo: Vec<f64> = plan.iter().zip(self.bounds.0).map(|(x, l)| l - x).collect();
             let hi: Vec<f64> = plan.iter().zip(self.bounds.1).map(|(x, u)| u - x).collect();
-            let sol = loop {
-                let sol = qp::solve(
-                    &Qp {
-                        h: &h,
-                        q: &grad_f,
-                        jac: &jac_g,
-                        g: &g_step,
-                        lo: &lo,
-                        hi: &hi,
-                        penalty: rho,
-                    },
-                    1e-11,
-                )?;
-                let unmet = sol.t.iter().any(|t| *t > 1e-9);
-                if unmet && rho < MAX_PENALTY {
-                    rho *= 10.0;
-                    continue;
+            // Levenberg–Marquardt damping on top: where the quadratic model overreaches
+            // (a network's flat directions, a piecewise-linear model's kinks) the step
+            // shortens; where full steps succeed the damping decays to 0 and the
+            // iteration is Newton's again.
+            let h_scale = (0..big_n)
+                .map(|i| h[i * big_n + i].abs())
+                .fold(1e-12, f64::max);
+            let mut tries = 0;
+            let accepted = loop {
+                let mut hd = h.clone();
+                for i in 0..big_n {
+                    hd[i * big_n + i] += damping;
                 }
+                let sub = Sub {
+                    h: &hd,
+                    jac_g: &jac_g,
+                    grad_f: &grad_f,
+                    g: &g_step,
+                    lo: &lo,
+                    hi: &hi,
+                };
+                let (sol, unmet) = sub.solve(&mut rho)?;
                 unmet_linearisation = unmet;
-                break sol;
-            };
-            // The merit and the decrease its model predicts for the full step.
-            let viol = |g: &[f64]| -> f64 {
-                g.iter()
-                    .enumerate()
-                    .filter(|(k, _)| !unreachable.contains(k))
-                    .map(|(_, v)| v.max(0.0))
-                    .sum()
-            };
-            let merit = lin.cost + rho * viol(&lin.g);
-            let linear_g: Vec<f64> = (0..lin.g.len())
-                .map(|k| {
-                    let row = &jac_g[k * big_n..(k + 1) * big_n];
-                    lin.g[k] + row.iter().zip(&sol.d).map(|(a, b)| a * b).sum::<f64>()
-                })
-                .collect();
-            let pred = -grad_f.iter().zip(&sol.d).map(|(a, b)| a * b).sum::<f64>()
-                + rho * (viol(&lin.g) - viol(&linear_g));
-            let mut alpha = 1.0;
-            let mut accepted = None;
-            for _ in 0..30 {
-                let trial: Vec<f64> = plan
-                    .iter()
-                    .zip(&sol.d)
-                    .zip(self.bounds.0.iter().zip(self.bounds.1))
-                    .map(|((x, d), (l, u))| (x + alpha * d).clamp(*l, *u))
-                    .collect();
-                let trial_lam: Vec<f64> = (0..lam.len())
-                    .map(|k| {
-                        if unreachable.contains(&k) {
+                let found =
+                    self.line_search(&lin, plan, lam, &sol, &sub, rho, kkt.max(), &unreachable)?;
+                match found {
+                    Some(step) => {
+                        damping = if step.3 < 1.0 {
+                            (4.0 * damping).max(1e-4 * h_scale)
+                        } else if damping <= 1e-8 * h_scale {
                             0.0
                         } else {
-                            (lam[k] + alpha * (sol.y[k] - lam[k])).max(0.0)
+                            0.25 * damping
+                        };
+                        break Some(step);
+                    }
+                    None => {
+                        damping = (10.0 * damping).max(1e-3 * h_scale);
+                        tries += 1;
+                        if tries == MAX_DAMPING_TRIES {
+                            break None;
                         }
-                    })
-                    .collect();
-                let t_lin = self.at(&trial, &trial_lam)?;
-                if t_lin.finite() {
-                    let t_merit = t_lin.cost + rho * viol(&t_lin.g);
-                    let noise = 1e-13 * (1.0 + merit.abs());
-                    let armijo = t_merit <= merit - 1e-4 * alpha * pred.max(0.0) + noise;
-                    // Near the solution a full step may raise the merit a little (the
-                    // Maratos effect) while the residual falls fast: take it then.
-                    let closer = alpha == 1.0
-                        && self.kkt(&t_lin, &trial, &trial_lam, &unreachable).max()
-                            <= 0.5 * kkt.max();
-                    if armijo || closer {
-                        accepted = Some((trial, trial_lam, t_lin));
-                        break;
                     }
                 }
-                alpha *= 0.5;
-            }
-            let Some((trial, trial_lam, t_lin)) = accepted else {
+            };
+            let Some((trial, trial_lam, t_lin, _)) = accepted else {
                 hit_cap = false;
                 break;
             };
+            // A step that no longer moves the plan: nothing more to gain (a point of
+            // least violation, or the limit of the arithmetic).
+            let moved = trial
+                .iter()
+                .zip(plan.iter())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            let still = moved <= 1e-12 * (1.0 + plan.iter().fold(0.0f64, |m, v| m.max(v.abs())));
             *plan = trial;
             *lam = trial_lam;
             lin = t_lin;
             taken = it + 1;
+            if still {
+                hit_cap = false;
+                break;
+            }
         }
         let kkt_all = self.kkt(&lin, plan, lam, &[]);
         let kkt_reached = self.kkt(&lin, plan, lam, &unreachable);
@@ -378,6 +369,123 @@ impl Run<'_> {
                 unreachable,
             },
         })
+    }
+}
+
+/// Backtracking halvings per line search before the damping is raised.
+const HALVINGS: usize = 12;
+/// Raised dampings tried at one plan before the decision is called stalled.
+const MAX_DAMPING_TRIES: usize = 6;
+
+/// One iteration's QP data.
+struct Sub<'a> {
+    h: &'a [f64],
+    jac_g: &'a [f64],
+    grad_f: &'a [f64],
+    g: &'a [f64],
+    lo: &'a [f64],
+    hi: &'a [f64],
+}
+
+impl Sub<'_> {
+    /// The QP's step at penalty `rho`, raised (×10, to [`MAX_PENALTY`]) while the
+    /// linearised constraints stay unmet; and whether they still are.
+    fn solve(&self, rho: &mut f64) -> Result<(qp::QpSolution, bool)> {
+        loop {
+            let sol = qp::solve(
+                &Qp {
+                    h: self.h,
+                    q: self.grad_f,
+                    jac: self.jac_g,
+                    g: self.g,
+                    lo: self.lo,
+                    hi: self.hi,
+                    penalty: *rho,
+                },
+                1e-11,
+            )?;
+            let unmet = sol.t.iter().any(|t| *t > 1e-9);
+            if unmet && *rho < MAX_PENALTY {
+                *rho *= 10.0;
+                continue;
+            }
+            return Ok((sol, unmet));
+        }
+    }
+}
+
+/// An accepted step: plan, multipliers, its rollout, and the step length taken.
+type Step = (Vec<f64>, Vec<f64>, Linearization, f64);
+
+impl Run<'_> {
+    /// Backtracks along the QP's step until the merit `cost + ρ Σ max(0, g)` falls by a
+    /// fraction of the decrease the QP predicts (or, for the full step, the KKT residual
+    /// halves: near the solution the Maratos effect can raise the merit a little).
+    #[allow(clippy::too_many_arguments)]
+    fn line_search(
+        &mut self,
+        lin: &Linearization,
+        plan: &[f64],
+        lam: &[f64],
+        sol: &qp::QpSolution,
+        sub: &Sub,
+        rho: f64,
+        kkt: f64,
+        unreachable: &[usize],
+    ) -> Result<Option<Step>> {
+        let big_n = plan.len();
+        let viol = |g: &[f64]| -> f64 {
+            g.iter()
+                .enumerate()
+                .filter(|(k, _)| !unreachable.contains(k))
+                .map(|(_, v)| v.max(0.0))
+                .sum()
+        };
+        let merit = lin.cost + rho * viol(&lin.g);
+        let linear_g: Vec<f64> = (0..lin.g.len())
+            .map(|k| {
+                let row = &sub.jac_g[k * big_n..(k + 1) * big_n];
+                lin.g[k] + row.iter().zip(&sol.d).map(|(a, b)| a * b).sum::<f64>()
+            })
+            .collect();
+        let pred = -sub
+            .grad_f
+            .iter()
+            .zip(&sol.d)
+            .map(|(a, b)| a * b)
+            .sum::<f64>()
+            + rho * (viol(&lin.g) - viol(&linear_g));
+        let mut alpha = 1.0;
+        for _ in 0..HALVINGS {
+            let trial: Vec<f64> = plan
+                .iter()
+                .zip(&sol.d)
+                .zip(self.bounds.0.iter().zip(self.bounds.1))
+                .map(|((x, d), (l, u))| (x + alpha * d).clamp(*l, *u))
+                .collect();
+            let trial_lam: Vec<f64> = (0..lam.len())
+                .map(|k| {
+                    if unreachable.contains(&k) {
+                        0.0
+                    } else {
+                        (lam[k] + alpha * (sol.y[k] - lam[k])).max(0.0)
+                    }
+                })
+                .collect();
+            let t_lin = self.at(&trial, &trial_lam)?;
+            if t_lin.finite() {
+                let t_merit = t_lin.cost + rho * viol(&t_lin.g);
+                let noise = 1e-13 * (1.0 + merit.abs());
+                let armijo = t_merit <= merit - 1e-4 * alpha * pred.max(0.0) + noise;
+                let closer = alpha == 1.0
+                    && self.kkt(&t_lin, &trial, &trial_lam, unreachable).max() <= 0.5 * kkt;
+                if armijo || closer {
+                    return Ok(Some((trial, trial_lam, t_lin, alpha)));
+                }
+            }
+            alpha *= 0.5;
+        }
+        Ok(None)
     }
 }
 

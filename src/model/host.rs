@@ -250,6 +250,27 @@ impl HostMlp {
         (layers, &self.slopes, self.activation)
     }
 
+    /// The weights as [`from_weights`](Self::from_weights) takes them: per layer a
+    /// [`HostLayer`], and the PReLU slopes per hidden layer (none for other activations).
+    pub fn weights(&self) -> (Vec<HostLayer<f32>>, Vec<Vec<f32>>) {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| HostLayer {
+                weight: l.w.clone(),
+                bias: l.b.clone(),
+                n_in: l.n_in,
+                n_out: l.n_out,
+            })
+            .collect();
+        (layers, self.slopes.clone())
+    }
+
+    /// The activation of the hidden layers.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// Input width.
     pub fn input_dim(&self) -> usize {
         self.layers.first().map_or(0, |l| l.n_in)

@@ -33,6 +33,8 @@ pub struct JetMlp {
     layers: Vec<JetLayer>,
     slopes: Vec<Vec<f64>>,
     activation: Activation,
+    /// The width of the smoothed kink of PReLU and ReLU (0: exact).
+    smoothing: f64,
 }
 
 /// What [`JetMlp::linearize`] keeps of one sample's pass for [`JetMlp::curvature`]:
@@ -78,7 +80,26 @@ impl JetMlp {
             layers,
             slopes,
             activation,
+            smoothing: 0.0,
         }
+    }
+
+    /// The same network with the kink of each PReLU (or ReLU) unit rounded over a width
+    /// `tau`: `a z + (1 − a) τ log(1 + e^{z/τ})` in place of `max(z, 0) + a min(z, 0)`,
+    /// within `(1 − a) τ log 2` of it everywhere. A piecewise-linear network makes the
+    /// horizon problem non-smooth (its gradient jumps wherever a unit changes sign, and
+    /// a Newton method stalls at such a corner); the smoothed copy is twice
+    /// differentiable, so a second-order solver converges on it. Tanh networks are
+    /// unchanged. `tau` must be finite and `≥ 0` (0 keeps the kink).
+    pub fn smoothed(mut self, tau: f64) -> Result<Self> {
+        if !(tau.is_finite() && tau >= 0.0) {
+            return Err(Error::invalid(
+                "tau",
+                format!("the kink's width must be finite and ≥ 0, got {tau}"),
+            ));
+        }
+        self.smoothing = tau;
+        Ok(self)
     }
 
     /// Input width.
@@ -154,7 +175,28 @@ impl JetMlp {
             d1.clear();
             d2.clear();
             for (i, z) in jet.next.iter_mut().enumerate() {
+                let tau = self.smoothing;
                 let (h, s1, s2) = match self.activation {
+                    Activation::Prelu | Activation::Relu if tau > 0.0 => {
+                        let a = match self.activation {
+                            Activation::Prelu => self.slopes[k][i],
+                            _ => 0.0,
+                        };
+                        let x = *z / tau;
+                        // softplus and the logistic, stable on both sides.
+                        let sp = x.max(0.0) + (-x.abs()).exp().ln_1p();
+                        let sig = if x >= 0.0 {
+                            1.0 / (1.0 + (-x).exp())
+                        } else {
+                            let e = x.exp();
+                            e / (1.0 + e)
+                        };
+                        (
+                            a * *z + (1.0 - a) * tau * sp,
+                            a + (1.0 - a) * sig,
+                            (1.0 - a) * sig * (1.0 - sig) / tau,
+                        )
+                    }
                     Activation::Prelu => {
                         let a = self.slopes[k][i];
                         if *z > 0.0 {
@@ -208,7 +250,7 @@ impl JetMlp {
                 ),
             });
         }
-        if !matches!(self.activation, Activation::Tanh) {
+        if !matches!(self.activation, Activation::Tanh) && self.smoothing == 0.0 {
             return Ok(());
         }
         // r: the costate at the current layer's pre-activation, from the output down.

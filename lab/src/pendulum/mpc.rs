@@ -4,20 +4,42 @@
 
 use super::system::Pendulum;
 use suffice::Result;
-use suffice::control::{ActionStep, ControlConfig, HorizonPolicy, HostHorizonProblem, MlpDynamics};
+use suffice::control::{
+    ActionStep, ControlConfig, Expansion, HorizonPolicy, HostHorizonProblem, JetDynamics,
+    MlpDynamics, SecondOrderHorizon, SqpConfig, SqpPolicy,
+};
+use suffice::model::{HostMlp, JetMlp};
 
 /// The model a controller plans with.
 pub enum Model {
     /// The faulty analytic model.
     Analytic(Pendulum, Vec<[[f64; 2]; 3]>),
-    /// A learned network predicting the change of state.
-    Learned(MlpDynamics),
+    /// A learned network predicting the change of state: its `f32` host path for
+    /// Algorithm 2's products, its `f64` jet for the second-order solver.
+    Learned(MlpDynamics, JetDynamics),
 }
 
 impl Model {
     /// The analytic model `p`.
     pub fn analytic(p: Pendulum) -> Self {
         Model::Analytic(p, Vec::new())
+    }
+
+    /// A network trained on increments.
+    pub fn learned(net: &HostMlp) -> Self {
+        Model::Learned(
+            MlpDynamics::increment(net.clone()),
+            JetDynamics::increment(JetMlp::from_host(net)),
+        )
+    }
+
+    /// The same, the second-order solver planning through a copy whose PReLU kinks are
+    /// rounded over `tau` ([`JetMlp::smoothed`]).
+    pub fn learned_smoothed(net: &HostMlp, tau: f64) -> Result<Self> {
+        Ok(Model::Learned(
+            MlpDynamics::increment(net.clone()),
+            JetDynamics::increment(JetMlp::from_host(net).smoothed(tau)?),
+        ))
     }
 }
 
@@ -39,7 +61,7 @@ impl HostHorizonProblem for Balance {
     }
     fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
         match &mut self.model {
-            Model::Learned(m) => m.step(t, s, a, next),
+            Model::Learned(m, _) => m.step(t, s, a, next),
             Model::Analytic(p, jac) => {
                 let (n, js, ju) = p.euler([s[0], s[1]], a[0]);
                 if jac.len() <= t {
@@ -54,7 +76,7 @@ impl HostHorizonProblem for Balance {
     }
     fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
         match &mut self.model {
-            Model::Learned(m) => m.vjp(t, p, gs, ga),
+            Model::Learned(m, _) => m.vjp(t, p, gs, ga),
             Model::Analytic(_, jac) => {
                 let [dth, dom, du] = jac[t];
                 gs[0] += dth[0] * p[0] + dth[1] * p[1];
@@ -88,6 +110,85 @@ impl HostHorizonProblem for Balance {
         gs[1] += 20.0 * om;
         Ok(10.0 * (th * th + om * om))
     }
+}
+
+/// The same problem with its second derivatives, for [`SqpPolicy`]: the analytic
+/// model by Gauss–Newton (its Jacobian only), a network with its curvature.
+impl SecondOrderHorizon for Balance {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn stage_constraints(&self) -> usize {
+        1
+    }
+    fn final_constraints(&self) -> usize {
+        1
+    }
+    fn linearize(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(_, m) => m.linearize(t, s, a, next, jac),
+            Model::Analytic(p, _) => {
+                let (n, js, ju) = p.euler([s[0], s[1]], a[0]);
+                next.copy_from_slice(&n);
+                jac.copy_from_slice(&[js[0][0], js[0][1], ju[0], js[1][0], js[1][1], ju[1]]);
+                Ok(())
+            }
+        }
+    }
+    fn curvature(&mut self, t: usize, p: &[f64], hess: &mut [f64]) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(_, m) => m.curvature(t, p, hess),
+            Model::Analytic(..) => Ok(()),
+        }
+    }
+    fn stage(
+        &mut self,
+        _: usize,
+        s: &[f64],
+        a: &[f64],
+        l: &[f64],
+        e: &mut Expansion,
+    ) -> Result<()> {
+        let (th, om, u) = (s[0], s[1], a[0]);
+        e.cost = th * th + 0.1 * om * om + 0.01 * u * u;
+        e.gradient.copy_from_slice(&[2.0 * th, 0.2 * om, 0.02 * u]);
+        e.hessian[0] = 2.0;
+        e.hessian[4] = 0.2 + 2.0 * l[0];
+        e.hessian[8] = 0.02;
+        e.constraints[0] = om * om - 4.0;
+        e.jacobian.copy_from_slice(&[0.0, 2.0 * om, 0.0]);
+        Ok(())
+    }
+    fn terminal(&mut self, s: &[f64], mu: &[f64], e: &mut Expansion) -> Result<()> {
+        let (th, om) = (s[0], s[1]);
+        e.cost = 10.0 * (th * th + om * om);
+        e.gradient.copy_from_slice(&[20.0 * th, 20.0 * om]);
+        e.hessian
+            .copy_from_slice(&[20.0 + 2.0 * mu[0], 0.0, 0.0, 20.0]);
+        e.constraints[0] = th * th - 0.0025;
+        e.jacobian.copy_from_slice(&[2.0 * th, 0.0]);
+        Ok(())
+    }
+}
+
+/// The second-order controller: the same horizon and torque limit, solved by SQP to a
+/// KKT residual of 1e-6.
+pub fn sqp_policy() -> Result<SqpPolicy> {
+    SqpPolicy::new(
+        SqpConfig {
+            lower: vec![-super::system::U_MAX],
+            upper: vec![super::system::U_MAX],
+            ..SqpConfig::default()
+        },
+        20,
+    )
 }
 
 /// The controller: `T = 20` (1 s), 30 Adam iterations per decision, the torque limit.
