@@ -176,7 +176,37 @@ fn profile(activation: Activation) -> Result<()> {
     Ok(())
 }
 
+/// `-- --jet`: µs per `JetMlp::linearize` and per `curvature` of the 3 → 64 → 64 → 2 tanh network.
+fn jet() -> Result<()> {
+    let act = if std::env::var("JET_PRELU").is_ok() {
+        Activation::Prelu
+    } else {
+        Activation::Tanh
+    };
+    let net = fitted(act, &[64, 64], 10, 1)?;
+    let jet = suffice::model::JetMlp::from_host(&net);
+    let mut tape = suffice::model::Jet::default();
+    let (mut y, mut j, mut h) = ([0.0; 2], [0.0; 6], [0.0; 9]);
+    let n = 200_000;
+    let t = Instant::now();
+    for k in 0..n {
+        let x = [0.1 + 1e-6 * k as f64, -0.2, 0.3];
+        jet.linearize(&x, &mut y, &mut j, &mut tape)?;
+    }
+    let lin = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+    let t = Instant::now();
+    for _ in 0..n {
+        jet.curvature(&tape, &[0.3, -0.7], &mut h)?;
+    }
+    let curv = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+    println!("linearize {lin:.3} µs, curvature {curv:.3} µs ({y:?})");
+    Ok(())
+}
+
 fn main() -> Result<()> {
+    if std::env::args().any(|a| a == "--jet") {
+        return jet();
+    }
     if let Some(kind) = std::env::args().skip_while(|a| a != "--profile").nth(1) {
         return profile(if kind == "prelu" {
             Activation::Prelu

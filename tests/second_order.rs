@@ -369,6 +369,59 @@ fn the_networks_jacobian_and_curvature_match_finite_differences() {
     }
 }
 
+/// A PReLU network with its kinks rounded: within `(1 − a) τ log 2` per unit of the
+/// exact one, twice differentiable (its curvature matches finite differences), and a
+/// width that is not a number is refused.
+#[test]
+fn a_smoothed_prelu_network_is_close_and_twice_differentiable() {
+    let host = network(&[3, 16, 16, 2], Activation::Prelu, 4);
+    let exact = JetMlp::from_host(&host);
+    let smooth = JetMlp::from_host(&host).smoothed(0.01).unwrap();
+    let mut tape = suffice::model::Jet::default();
+    let x = [0.3, -0.2, 0.5];
+    let (mut y0, mut y1, mut j, mut jac) = ([0.0; 2], [0.0; 2], [0.0; 6], [0.0; 6]);
+    exact.linearize(&x, &mut y0, &mut j, &mut tape).unwrap();
+    smooth.linearize(&x, &mut y1, &mut jac, &mut tape).unwrap();
+    let gap = (y0[0] - y1[0]).abs().max((y0[1] - y1[1]).abs());
+    assert!(gap > 0.0 && gap < 0.05, "{gap}");
+    let p = [0.7, -1.3];
+    let mut hess = [0.0; 9];
+    smooth.curvature(&tape, &p, &mut hess).unwrap();
+    assert!(hess.iter().any(|v| *v != 0.0));
+    let h = 1e-6;
+    for c in 0..3 {
+        let (mut xp, mut xm) = (x, x);
+        xp[c] += h;
+        xm[c] -= h;
+        let jac_at = |x: &[f64]| {
+            let (mut y, mut j) = ([0.0; 2], [0.0; 6]);
+            smooth
+                .linearize(x, &mut y, &mut j, &mut suffice::model::Jet::default())
+                .unwrap();
+            j
+        };
+        let (jp, jm) = (jac_at(&xp), jac_at(&xm));
+        for r in 0..3 {
+            let fd: f64 = (0..2)
+                .map(|i| p[i] * (jp[i * 3 + r] - jm[i * 3 + r]))
+                .sum::<f64>()
+                / (2.0 * h);
+            assert!(
+                (fd - hess[r * 3 + c]).abs() < 1e-5 * (1.0 + fd.abs()),
+                "H[{r}][{c}]: {fd} vs {}",
+                hess[r * 3 + c]
+            );
+        }
+    }
+    for bad in [f64::NAN, -1.0, f64::INFINITY] {
+        let e = JetMlp::from_host(&host)
+            .smoothed(bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("tau"), "{e}");
+    }
+}
+
 /// The pendulum-like task through a tanh network: bring `θ` to 0 with `|u| ≤ 1`,
 /// `ω² ≤ 1` on the way and `θ_T² ≤ 0.01`.
 struct Swing {

@@ -6,6 +6,7 @@ and stop-when-solved KKT test as the crate's `HorizonPolicy`).
 
 Reads target/suffice/control.json, prints one table, writes target/suffice/control_baseline.json.
 Run through benches/baseline/control.sh (which installs casadi and jax into a venv).
+The tanh network only, unless CONTROL_ALL=1.
 """
 import json
 import math
@@ -207,6 +208,10 @@ def main():
         if run.get("smoothing", 0.0) > 0.0:
             continue  # the crate's own variant; the anchors solve the network as it is
         kind = run["activation"]
+        if kind != "Tanh" and not os.environ.get("CONTROL_ALL"):
+            # A PReLU network makes the problem non-smooth: neither IPOPT nor the crate's
+            # solvers reach a KKT point; CONTROL_ALL=1 runs it anyway (slowly).
+            continue
         ds = run["decisions"]
         rows = {
             "suffice_sqp": {"median_ms": statistics.median(d["sqp"]["ms"] for d in ds),

@@ -1,7 +1,7 @@
 //! Data from the faulty controller, the two kinds of model over seeds, episodes on seeded
 //! tasks, and the paired comparison.
 
-use lab::pendulum::mpc::{Balance, Model, policy};
+use lab::pendulum::mpc::{Balance, Model, policy, sqp_policy};
 use lab::pendulum::system::{Pendulum, U_MAX};
 use lab::table::{interval_cell, mean_cell};
 use lab::train::Recipe;
@@ -25,7 +25,23 @@ pub struct Settings {
     pub seed: u64,
     pub solver: PrimalDualConfig,
     pub problem: ConstrainedProblem,
+    /// Who decides the torques on the tasks.
+    pub controller: Controller,
 }
+
+/// The controller on the tasks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Controller {
+    /// Algorithm 2: 30 Adam iterations per decision (the paper's method).
+    Algorithm2,
+    /// The second-order solver to a KKT residual of 1e-6, through a copy of the network
+    /// whose PReLU kinks are rounded over [`SMOOTHING`] (`JetMlp::smoothed`).
+    Sqp,
+}
+
+/// How far the second-order controller rounds the network's kinks (chosen on the
+/// benchmark's fitted network, `benches/control.rs`, not on these tasks).
+pub const SMOOTHING: f64 = 0.01;
 
 /// Transitions `(θ, ω), u → (Δθ, Δω)` of the real pendulum under the analytic model's
 /// controller, a share `explore` of its actions replaced by random torques, from starts
@@ -110,19 +126,30 @@ pub struct Episode {
     pub cost: f64,
     /// Whether the real trajectory left the constraint's box at some step.
     pub left_box: bool,
+    /// Decisions whose status is converged (KKT residual within 1e-6).
+    pub solved: usize,
 }
 
 /// Runs the controller through `net` from `start` for `task_steps` steps.
 pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> {
     let real = Pendulum::real();
     let mut controller = policy()?;
+    let mut second = sqp_policy()?;
     let mut problem = Balance {
-        model: Model::learned(net),
+        model: match s.controller {
+            Controller::Algorithm2 => Model::learned(net),
+            Controller::Sqp => Model::learned_smoothed(net, SMOOTHING)?,
+        },
     };
     let mut x = start;
-    let (mut angles, mut cost, mut left_box) = (vec![x[0]], 0.0, false);
+    let (mut angles, mut cost, mut left_box, mut solved) = (vec![x[0]], 0.0, false, 0);
     for _ in 0..s.task_steps {
-        let u = controller.decide_host(&mut problem, &x, None)?.action[0];
+        let d = match s.controller {
+            Controller::Algorithm2 => controller.decide_host(&mut problem, &x, None)?,
+            Controller::Sqp => second.decide(&mut problem, &x, None)?,
+        };
+        solved += usize::from(d.status.converged());
+        let u = d.action[0];
         cost += x[0] * x[0] + 0.1 * x[1] * x[1] + 0.01 * u * u;
         x = real.step(x, u);
         angles.push(x[0]);
@@ -134,6 +161,7 @@ pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> 
         angles,
         cost,
         left_box,
+        solved,
     })
 }
 
@@ -408,7 +436,26 @@ type Measure<'a> = (&'a str, &'a dyn Fn(&Episode) -> f64);
 pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) -> String {
     use lab::stats::{mean, paired};
     let fmt = interval_cell;
+    let decisions: usize = outcomes
+        .iter()
+        .flat_map(|o| &o.episodes)
+        .map(|e| e.angles.len() - 1)
+        .sum();
+    let solved: usize = outcomes
+        .iter()
+        .flat_map(|o| &o.episodes)
+        .map(|e| e.solved)
+        .sum();
+    let controller = match s.controller {
+        Controller::Algorithm2 => "Algorithm 2 (30 Adam iterations)".to_string(),
+        Controller::Sqp => {
+            format!("the second-order solver (SQP), the network's kinks rounded over {SMOOTHING}")
+        }
+    };
     let mut t = format!(
+        "controller: {controller}; decisions solved to KKT 1e-6: {solved} of {decisions}\n"
+    );
+    t += &format!(
         "{} training rows; {} seeds per kind; {} tasks; {seconds:.0} s\n\n\
          | model | error near upright, held-out | error elsewhere | success rate | cost per task |\n\
          |---|---|---|---|---|\n",

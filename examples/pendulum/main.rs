@@ -74,6 +74,7 @@ fn settings(path: &Path) -> Result<(Settings, usize)> {
             seed: spec.solver.seed,
             solver: exp.solver().clone(),
             problem: exp.problem().clone(),
+            controller: experiment::Controller::Algorithm2,
         },
         table.validation_tasks,
     ))
@@ -88,6 +89,9 @@ struct Args {
     /// Compare the candidate problems on the validation tasks instead.
     #[arg(long)]
     validation: bool,
+    /// Who decides the torques: Algorithm 2 (the paper's) or the second-order solver.
+    #[arg(long, value_enum, default_value = "algorithm2")]
+    controller: experiment::Controller,
 }
 
 fn main() -> Result<()> {
@@ -99,6 +103,7 @@ fn main() -> Result<()> {
         s.quick();
     }
     s.seeds = args.common.seeds_or(s.seeds);
+    s.controller = args.controller;
     let folder = suffice::io::RunFolder::lock(&out)?;
     let summary = if args.validation {
         experiment::validation(&s, validation.max(1), folder.path())?

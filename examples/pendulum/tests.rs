@@ -51,6 +51,26 @@ fn the_analytic_models_horizon_gradient_matches_finite_differences() {
     assert_eq!(b.state_dim(), 2);
 }
 
+/// The second-order problem (`SecondOrderHorizon for Balance`) and the first-order one
+/// (`HostHorizonProblem`) are the same problem: the SQP's solution through the analytic
+/// model is a KKT point by the first-order path's own gradient.
+#[test]
+fn the_second_order_controller_solves_the_problem_the_first_order_path_states() {
+    use suffice::control::Kkt;
+    let mut b = Balance {
+        model: Model::analytic(Pendulum::faulty()),
+    };
+    let mut sqp = lab::pendulum::mpc::sqp_policy().unwrap();
+    let s0 = [0.2, -0.3];
+    let d = sqp.decide(&mut b, &s0, None).unwrap();
+    assert!(d.status.converged(), "{:?}", d.status);
+    let (cost, g, grad) = host_lagrangian(&mut b, &s0, 20, &d.plan, &d.lambda).unwrap();
+    assert!((cost - d.cost).abs() <= 1e-9 * cost.abs().max(1.0));
+    let u = lab::pendulum::system::U_MAX;
+    let kkt = Kkt::at(&d.plan, (&[-u; 20], &[u; 20]), &grad, &g, &d.lambda);
+    assert!(kkt.max() <= 1e-6, "{kkt:?}");
+}
+
 #[test]
 fn quick_pipeline_runs_and_writes_its_table_and_figure() {
     let spec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("constraints/pendulum.toml");

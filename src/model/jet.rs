@@ -14,6 +14,7 @@
 use super::Activation;
 use super::host::HostMlp;
 use crate::error::{Error, Result};
+use crate::kernels::{Kernel, dispatch};
 
 #[derive(Clone, Debug)]
 struct JetLayer {
@@ -151,16 +152,14 @@ impl JetMlp {
             jet.next.extend_from_slice(&l.b);
             jet.flow_next.clear();
             jet.flow_next.resize(nx * n_out, 0.0);
-            for j in 0..l.n_in {
-                let row = &l.wt[j * n_out..(j + 1) * n_out];
-                axpy(jet.value[j], row, &mut jet.next);
-                for c in 0..nx {
-                    let coef = jet.flow[c * l.n_in + j];
-                    if coef != 0.0 {
-                        axpy(coef, row, &mut jet.flow_next[c * n_out..(c + 1) * n_out]);
-                    }
-                }
-            }
+            dispatch(LayerPass {
+                wt: &l.wt,
+                n_in: l.n_in,
+                value: &jet.value,
+                flow: &jet.flow,
+                next: &mut jet.next,
+                flow_next: &mut jet.flow_next,
+            });
             if k == hidden {
                 y.copy_from_slice(&jet.next);
                 // Tangent row c is column c of the Jacobian.
@@ -213,7 +212,10 @@ impl JetMlp {
                         }
                     }
                     Activation::Tanh => {
-                        let h = z.tanh();
+                        // tanh through expm1: as accurate (a few ulp), about twice as fast
+                        // as libm's tanh here; saturated beyond |z| = 20 (tanh = ±1 in f64).
+                        let e = (2.0 * z.clamp(-20.0, 20.0)).exp_m1();
+                        let h = e / (e + 2.0);
                         let s1 = 1.0 - h * h;
                         (h, s1, -2.0 * h * s1)
                     }
@@ -253,6 +255,20 @@ impl JetMlp {
         if !matches!(self.activation, Activation::Tanh) && self.smoothing == 0.0 {
             return Ok(());
         }
+        let mut pass = CurvaturePass {
+            net: self,
+            jet,
+            p,
+            hess,
+            result: Ok(()),
+        };
+        dispatch(&mut pass);
+        pass.result
+    }
+
+    #[inline(always)]
+    fn curvature_body(&self, jet: &Jet, p: &[f64], hess: &mut [f64]) -> Result<()> {
+        let (nx, hidden) = (self.input_dim(), self.layers.len() - 1);
         // r: the costate at the current layer's pre-activation, from the output down.
         let mut r = p.to_vec();
         for k in (0..hidden).rev() {
@@ -283,6 +299,84 @@ impl JetMlp {
     }
 }
 
+/// [`JetMlp::curvature`]'s passes, compiled for the widest vector unit present.
+struct CurvaturePass<'a> {
+    net: &'a JetMlp,
+    jet: &'a Jet,
+    p: &'a [f64],
+    hess: &'a mut [f64],
+    result: Result<()>,
+}
+
+impl Kernel for &mut CurvaturePass<'_> {
+    #[inline(always)]
+    fn run(self) {
+        self.result = self.net.curvature_body(self.jet, self.p, self.hess);
+    }
+}
+
+/// One layer's product for the value and every tangent: `next += Wᵀ-rows · value`,
+/// `flow_next[c] = Σ_j flow[c][j] · wt[j]`, compiled for the widest vector unit present
+/// (the crate is built for baseline x86-64).
+struct LayerPass<'a> {
+    wt: &'a [f64],
+    n_in: usize,
+    value: &'a [f64],
+    flow: &'a [f64],
+    next: &'a mut [f64],
+    flow_next: &'a mut [f64],
+}
+
+impl Kernel for LayerPass<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let n_out = self.next.len();
+        if n_out == 0 {
+            return;
+        }
+        let nx = self.flow.len() / self.n_in.max(1);
+        if nx == 3 && n_out.is_multiple_of(16) {
+            // The common shape (two state components and one action, or three inputs):
+            // 16 outputs × 4 columns held in registers across the whole input.
+            for i0 in (0..n_out).step_by(16) {
+                let mut acc = [[0.0f64; 16]; 4];
+                for j in 0..self.n_in {
+                    let w = &self.wt[j * n_out + i0..j * n_out + i0 + 16];
+                    let v = [
+                        self.value[j],
+                        self.flow[j],
+                        self.flow[self.n_in + j],
+                        self.flow[2 * self.n_in + j],
+                    ];
+                    for (a, vc) in acc.iter_mut().zip(v) {
+                        for l in 0..16 {
+                            a[l] += vc * w[l];
+                        }
+                    }
+                }
+                for (n, a) in self.next[i0..i0 + 16].iter_mut().zip(&acc[0]) {
+                    *n += a;
+                }
+                for c in 0..3 {
+                    self.flow_next[c * n_out + i0..c * n_out + i0 + 16]
+                        .copy_from_slice(&acc[c + 1]);
+                }
+            }
+            return;
+        }
+        for (j, row) in self.wt.chunks_exact(n_out).enumerate().take(self.n_in) {
+            axpy(self.value[j], row, self.next);
+            for c in 0..nx {
+                let coef = self.flow[c * self.n_in + j];
+                if coef != 0.0 {
+                    axpy(coef, row, &mut self.flow_next[c * n_out..(c + 1) * n_out]);
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
 fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
     for (y, x) in y.iter_mut().zip(x) {
         *y += a * x;

@@ -16,7 +16,7 @@ pub enum Model {
     Analytic(Pendulum, Vec<[[f64; 2]; 3]>),
     /// A learned network predicting the change of state: its `f32` host path for
     /// Algorithm 2's products, its `f64` jet for the second-order solver.
-    Learned(MlpDynamics, JetDynamics),
+    Learned(MlpDynamics, Box<JetDynamics>),
 }
 
 impl Model {
@@ -29,7 +29,7 @@ impl Model {
     pub fn learned(net: &HostMlp) -> Self {
         Model::Learned(
             MlpDynamics::increment(net.clone()),
-            JetDynamics::increment(JetMlp::from_host(net)),
+            Box::new(JetDynamics::increment(JetMlp::from_host(net))),
         )
     }
 
@@ -38,7 +38,7 @@ impl Model {
     pub fn learned_smoothed(net: &HostMlp, tau: f64) -> Result<Self> {
         Ok(Model::Learned(
             MlpDynamics::increment(net.clone()),
-            JetDynamics::increment(JetMlp::from_host(net).smoothed(tau)?),
+            Box::new(JetDynamics::increment(JetMlp::from_host(net).smoothed(tau)?)),
         ))
     }
 }
