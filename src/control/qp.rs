@@ -64,8 +64,30 @@ struct Residuals {
 
 const MAX_ITERATIONS: usize = 100;
 
-/// Solves `qp` to relative tolerance `tol` on its residuals and complementarity.
+/// Solves `qp` to relative tolerance `tol` on its residuals and complementarity,
+/// compiled for the widest vector unit present (the crate is built for baseline x86-64).
 pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
+    let mut k = SolveKernel { qp, tol, out: None };
+    crate::kernels::dispatch(&mut k);
+    k.out
+        .unwrap_or_else(|| Err(Error::invalid("QP", "the solve did not run")))
+}
+
+struct SolveKernel<'a, 'b> {
+    qp: &'a Qp<'b>,
+    tol: f64,
+    out: Option<Result<QpSolution>>,
+}
+
+impl crate::kernels::Kernel for &mut SolveKernel<'_, '_> {
+    #[inline(always)]
+    fn run(self) {
+        self.out = Some(solve_body(self.qp, self.tol));
+    }
+}
+
+#[inline(always)]
+fn solve_body(qp: &Qp, tol: f64) -> Result<QpSolution> {
     let (n, m) = (qp.q.len(), qp.g.len());
     if qp.h.len() != n * n || qp.jac.len() != m * n || qp.lo.len() != n || qp.hi.len() != n {
         return Err(Error::Shape {
@@ -102,6 +124,7 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
         2 * m + has_lo.iter().filter(|b| **b).count() + has_hi.iter().filter(|b| **b).count();
     let scale = 1.0 + qp.q.iter().chain(qp.g).map(|v| v.abs()).fold(0.0, f64::max) + rho;
     let mut chol = vec![0.0; n * n];
+    let mut orig = vec![0.0; n * n];
     for _ in 0..MAX_ITERATIONS {
         let r = residuals(qp, &p, &has_lo, &has_hi);
         let mu = if pairs == 0 {
@@ -154,13 +177,17 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
         // The reduced matrix's spread grows as μ → 0 until its factorisation fails:
         // with the residuals met, the point reached is the solution; before that, a
         // shift of the diagonal rescues the step.
-        if worst <= tol * scale && cholesky(&mut chol.clone(), n).is_err() {
-            return Ok(done(p, qp));
-        }
-        if !factor_regularised(&mut chol, n) {
-            // No shift rescues it: the point reached is the step (the line search
-            // judges it).
-            return Ok(done(p, qp));
+        orig.copy_from_slice(&chol);
+        if cholesky(&mut chol, n).is_err() {
+            if worst <= tol * scale {
+                return Ok(done(p, qp));
+            }
+            chol.copy_from_slice(&orig);
+            if !factor_regularised(&mut chol, n) {
+                // No shift rescues it: the point reached is the step (the line search
+                // judges it).
+                return Ok(done(p, qp));
+            }
         }
         // Predictor (σ = 0), then the corrector with the predictor's second-order term.
         let rc = |p: &Point, sigma_mu: f64, aff: Option<&Step>| {
@@ -207,7 +234,7 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
         let mu_aff = if pairs == 0 {
             0.0
         } else {
-            gap(&moved(&p, &aff, alpha), &has_lo, &has_hi) / pairs as f64
+            gap_after(&p, &aff, alpha, &has_lo, &has_hi) / pairs as f64
         };
         let sigma = if mu > 0.0 {
             (mu_aff / mu).powi(3).min(1.0)
@@ -224,13 +251,14 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
             (&has_lo, &has_hi),
         );
         let alpha = step_length(&p, &step, &has_lo, &has_hi, 0.995);
-        p = moved(&p, &step, alpha);
+        advance(&mut p, &step, alpha);
     }
     Ok(done(p, qp))
 }
 
 /// The solution, each bound whose multiplier exceeds its slack (active, as the interior
 /// point identifies it) met exactly rather than approached.
+#[inline(always)]
 fn done(mut p: Point, qp: &Qp) -> QpSolution {
     for i in 0..p.x.len() {
         if qp.lo[i].is_finite() && p.zl[i] > p.sl[i] {
@@ -246,6 +274,7 @@ fn done(mut p: Point, qp: &Qp) -> QpSolution {
     }
 }
 
+#[inline(always)]
 fn residuals(qp: &Qp, p: &Point, has_lo: &[bool], has_hi: &[bool]) -> Residuals {
     let (n, m) = (qp.q.len(), qp.g.len());
     let mut r1 = qp.q.to_vec();
@@ -275,6 +304,7 @@ fn residuals(qp: &Qp, p: &Point, has_lo: &[bool], has_hi: &[bool]) -> Residuals 
     Residuals { r1, r2, r3, r4, r5 }
 }
 
+#[inline(always)]
 fn gap(p: &Point, has_lo: &[bool], has_hi: &[bool]) -> f64 {
     let mut g = dot(&p.y, &p.s) + dot(&p.w, &p.t);
     for i in 0..p.x.len() {
@@ -302,6 +332,7 @@ struct Step {
 
 /// One Newton step for complementarity targets `rc` (`y∘s − σμ`, …), by the closed-form
 /// elimination of the box, `t`, `s` and `w` onto `Δx` (the module doc's reduced system).
+#[inline(always)]
 fn newton(
     qp: &Qp,
     p: &Point,
@@ -370,6 +401,7 @@ fn newton(
 
 /// The largest `α ≤ 1` keeping every positive variable at least `(1 − fraction)` of
 /// the way from its boundary.
+#[inline(always)]
 fn step_length(p: &Point, d: &Step, has_lo: &[bool], has_hi: &[bool], fraction: f64) -> f64 {
     let mut alpha: f64 = 1.0;
     let mut limit = |v: &[f64], dv: &[f64], on: Option<&[bool]>| {
@@ -390,27 +422,44 @@ fn step_length(p: &Point, d: &Step, has_lo: &[bool], has_hi: &[bool], fraction: 
     alpha
 }
 
-fn moved(p: &Point, d: &Step, a: f64) -> Point {
-    let add = |v: &[f64], dv: &[f64]| v.iter().zip(dv).map(|(v, d)| v + a * d).collect();
-    Point {
-        x: add(&p.x, &d.x),
-        t: add(&p.t, &d.t),
-        s: add(&p.s, &d.s),
-        y: add(&p.y, &d.y),
-        w: add(&p.w, &d.w),
-        sl: add(&p.sl, &d.sl),
-        zl: add(&p.zl, &d.zl),
-        su: add(&p.su, &d.su),
-        zu: add(&p.zu, &d.zu),
-    }
+/// The complementarity gap at `p + a d`, without forming the point.
+#[inline(always)]
+fn gap_after(p: &Point, d: &Step, a: f64, has_lo: &[bool], has_hi: &[bool]) -> f64 {
+    let pair = |u: &[f64], du: &[f64], v: &[f64], dv: &[f64], on: Option<&[bool]>| -> f64 {
+        (0..u.len())
+            .filter(|&i| on.is_none_or(|o| o[i]))
+            .map(|i| (u[i] + a * du[i]) * (v[i] + a * dv[i]))
+            .sum()
+    };
+    pair(&p.y, &d.y, &p.s, &d.s, None)
+        + pair(&p.w, &d.w, &p.t, &d.t, None)
+        + pair(&p.zl, &d.zl, &p.sl, &d.sl, Some(has_lo))
+        + pair(&p.zu, &d.zu, &p.su, &d.su, Some(has_hi))
 }
 
+/// `p += a d`, in place.
+#[inline(always)]
+fn advance(p: &mut Point, d: &Step, a: f64) {
+    let add = |v: &mut [f64], dv: &[f64]| v.iter_mut().zip(dv).for_each(|(v, d)| *v += a * d);
+    add(&mut p.x, &d.x);
+    add(&mut p.t, &d.t);
+    add(&mut p.s, &d.s);
+    add(&mut p.y, &d.y);
+    add(&mut p.w, &d.w);
+    add(&mut p.sl, &d.sl);
+    add(&mut p.zl, &d.zl);
+    add(&mut p.su, &d.su);
+    add(&mut p.zu, &d.zu);
+}
+
+#[inline(always)]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(a, b)| a * b).sum()
 }
 
 /// Factors `a` in place, shifting its diagonal (from 1e-12 of its largest entry, ×100)
 /// when rounding has left it indefinite; `false` if no shift helps.
+#[inline(always)]
 fn factor_regularised(a: &mut [f64], n: usize) -> bool {
     let original = a.to_vec();
     let scale = (0..n).map(|i| a[i * n + i].abs()).fold(0.0, f64::max);
@@ -434,6 +483,7 @@ fn factor_regularised(a: &mut [f64], n: usize) -> bool {
 
 /// In-place lower Cholesky factor of the `n × n` row-major `a`; an error if `a` is not
 /// positive definite.
+#[inline(always)]
 pub(super) fn cholesky(a: &mut [f64], n: usize) -> Result<()> {
     for j in 0..n {
         let mut d = a[j * n + j];
@@ -460,6 +510,7 @@ pub(super) fn cholesky(a: &mut [f64], n: usize) -> Result<()> {
 }
 
 /// Solves `L Lᵀ x = b` with the factor from [`cholesky`].
+#[inline(always)]
 pub(super) fn cholesky_solve(l: &[f64], n: usize, mut b: Vec<f64>) -> Vec<f64> {
     for i in 0..n {
         for k in 0..i {

@@ -38,7 +38,9 @@ impl Model {
     pub fn learned_smoothed(net: &HostMlp, tau: f64) -> Result<Self> {
         Ok(Model::Learned(
             MlpDynamics::increment(net.clone()),
-            Box::new(JetDynamics::increment(JetMlp::from_host(net).smoothed(tau)?)),
+            Box::new(JetDynamics::increment(
+                JetMlp::from_host(net).smoothed(tau)?,
+            )),
         ))
     }
 }
