@@ -152,18 +152,7 @@ impl<'a> HostRollout<'a> {
         width: usize,
     ) -> Result<Self> {
         let n = problem.state_dim();
-        if state.len() != n {
-            return Err(Error::Shape {
-                context: "horizon state".into(),
-                reason: format!("{} values for a state of width {n}", state.len()),
-            });
-        }
-        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
-            return Err(Error::invalid(
-                format!("state[{i}]"),
-                format!("the state to decide from must be finite, got {}", state[i]),
-            ));
-        }
+        super::warm::check_state(state, n)?;
         Ok(HostRollout {
             problem,
             s0: state.to_vec(),

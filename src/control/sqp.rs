@@ -145,18 +145,7 @@ impl SqpPolicy {
         guess: Option<&[f64]>,
     ) -> Result<HorizonDecision> {
         let n = problem.state_dim();
-        if state.len() != n {
-            return Err(Error::Shape {
-                context: "horizon state".into(),
-                reason: format!("{} values for a state of width {n}", state.len()),
-            });
-        }
-        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
-            return Err(Error::invalid(
-                format!("state[{i}]"),
-                format!("the state to decide from must be finite, got {}", state[i]),
-            ));
-        }
+        super::warm::check_state(state, n)?;
         let (m_s, m_f) = (problem.stage_constraints(), problem.final_constraints());
         let m = self.warm.horizon * m_s + m_f;
         let d = self.warm.width;

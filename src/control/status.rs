@@ -88,7 +88,9 @@ pub enum Outcome {
     /// The last iterates alternate between two plans: the steps are too large to settle.
     Oscillating,
     /// A constraint is violated that no action changes (one on the given state, say):
-    /// see [`Status::unreachable`].
+    /// see [`Status::unreachable`]; or, from [`SqpPolicy`](super::SqpPolicy), the
+    /// linearised constraints could not be met at any penalty and the plan is one of
+    /// least violation (its multipliers are then the penalty, not a KKT point's).
     Infeasible,
 }
 

@@ -80,3 +80,20 @@ impl Warm {
         }
     }
 }
+
+/// The state a horizon decision starts from: `n` finite values.
+pub(super) fn check_state(state: &[f64], n: usize) -> Result<()> {
+    if state.len() != n {
+        return Err(Error::Shape {
+            context: "horizon state".into(),
+            reason: format!("{} values for a state of width {n}", state.len()),
+        });
+    }
+    if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(
+            format!("state[{i}]"),
+            format!("the state to decide from must be finite, got {}", state[i]),
+        ));
+    }
+    Ok(())
+}
