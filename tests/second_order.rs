@@ -697,3 +697,121 @@ fn a_candle_model_through_autograd_reaches_the_host_networks_solution() {
         b.iterations
     );
 }
+
+/// [`Swing`] as a first-order problem on the same f64 model (the products from its
+/// Jacobians), for Algorithm 2.
+struct SwingFirstOrder {
+    inner: Swing,
+    jac: Vec<[f64; 6]>,
+}
+
+impl suffice::control::HostHorizonProblem for SwingFirstOrder {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn stage_constraints(&self) -> usize {
+        1
+    }
+    fn final_constraints(&self) -> usize {
+        1
+    }
+    fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+        if self.jac.len() <= t {
+            self.jac.resize(t + 1, [0.0; 6]);
+        }
+        self.inner.model.linearize(t, s, a, next, &mut self.jac[t])
+    }
+    fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
+        let j = &self.jac[t];
+        for c in 0..2 {
+            gs[c] += j[c] * p[0] + j[3 + c] * p[1];
+        }
+        ga[0] += j[2] * p[0] + j[5] * p[1];
+        Ok(())
+    }
+    fn stage(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        lambda: &[f64],
+        g: &mut [f64],
+        gs: &mut [f64],
+        ga: &mut [f64],
+    ) -> Result<f64> {
+        let mut e = Expansion {
+            gradient: vec![0.0; 3],
+            hessian: vec![0.0; 9],
+            constraints: vec![0.0; 1],
+            jacobian: vec![0.0; 3],
+            ..Expansion::default()
+        };
+        self.inner.stage(t, s, a, lambda, &mut e)?;
+        g[0] = e.constraints[0];
+        for c in 0..2 {
+            gs[c] += e.gradient[c] + lambda[0] * e.jacobian[c];
+        }
+        ga[0] += e.gradient[2] + lambda[0] * e.jacobian[2];
+        Ok(e.cost)
+    }
+    fn terminal(&mut self, s: &[f64], mu: &[f64], g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
+        let mut e = Expansion {
+            gradient: vec![0.0; 2],
+            hessian: vec![0.0; 4],
+            constraints: vec![0.0; 1],
+            jacobian: vec![0.0; 2],
+            ..Expansion::default()
+        };
+        self.inner.terminal(s, mu, &mut e)?;
+        g[0] = e.constraints[0];
+        for c in 0..2 {
+            gs[c] += e.gradient[c] + mu[0] * e.jacobian[c];
+        }
+        Ok(e.cost)
+    }
+}
+
+/// The reference optimum of a nonlinear network problem: a long run of Algorithm 2 on
+/// the same model, stopped when its own KKT residual is within 1e-6. The second-order
+/// solver's cost is the same to 1e-6 (relative), in a few iterations instead of hundreds.
+#[test]
+fn a_network_problem_reaches_the_cost_of_a_long_kkt_checked_algorithm2_run() {
+    use suffice::control::{ActionStep, ControlConfig, HorizonPolicy};
+    let s0 = [0.8, 0.0];
+    let d = swing_policy()
+        .decide(&mut swing(Activation::Tanh), &s0, None)
+        .unwrap();
+    assert!(d.status.converged(), "{:?}", d.status);
+    let mut first = SwingFirstOrder {
+        inner: swing(Activation::Tanh),
+        jac: Vec::new(),
+    };
+    let mut long = HorizonPolicy::new(
+        ControlConfig {
+            step: ActionStep::Adam { lr: 0.05 },
+            dual_lr: 0.5,
+            iterations: 30_000,
+            stop_when_solved: true,
+            lower: vec![-1.0],
+            upper: vec![1.0],
+            ..ControlConfig::default()
+        },
+        20,
+    )
+    .unwrap();
+    let reference = long.decide_host(&mut first, &s0, None).unwrap();
+    assert!(reference.status.converged(), "{:?}", reference.status);
+    let rel = (d.cost - reference.cost).abs() / reference.cost.abs();
+    assert!(
+        rel <= 1e-6,
+        "SQP {} against {} (relative {rel:e})",
+        d.cost,
+        reference.cost
+    );
+    assert!(
+        d.iterations * 20 < reference.iterations,
+        "{} vs {}",
+        d.iterations,
+        reference.iterations
+    );
+}
