@@ -197,6 +197,35 @@ impl Linearization {
         lambda: &[f64],
         horizon: usize,
     ) -> Result<Self> {
+        let mut lin = Self::empty();
+        lin.refill(problem, s0, plan, lambda, horizon)?;
+        Ok(lin)
+    }
+
+    /// No rollout yet: buffers to [`refill`](Self::refill).
+    pub(super) fn empty() -> Self {
+        Linearization {
+            n: 0,
+            d: 0,
+            m_s: 0,
+            states: Vec::new(),
+            jac: Vec::new(),
+            stages: Vec::new(),
+            terminal: Expansion::default(),
+            cost: 0.0,
+            g: Vec::new(),
+        }
+    }
+
+    /// [`at`](Self::at) into this one's buffers (the line search's trial points).
+    pub(super) fn refill(
+        &mut self,
+        problem: &mut dyn SecondOrderHorizon,
+        s0: &[f64],
+        plan: &[f64],
+        lambda: &[f64],
+        horizon: usize,
+    ) -> Result<()> {
         let (n, m_s, m_f) = (
             problem.state_dim(),
             problem.stage_constraints(),
@@ -204,53 +233,61 @@ impl Linearization {
         );
         let d = plan.len() / horizon;
         let w = n + d;
-        let mut states = vec![0.0; (horizon + 1) * n];
-        states[..n].copy_from_slice(s0);
-        let mut jac = vec![vec![0.0; n * w]; horizon];
-        let mut stages = vec![Expansion::sized(w, m_s); horizon];
-        let mut terminal = Expansion::sized(n, m_f);
+        let fits = self.n == n
+            && self.d == d
+            && self.m_s == m_s
+            && self.stages.len() == horizon
+            && self.terminal.constraints.len() == m_f
+            && self.terminal.gradient.len() == n
+            && self
+                .stages
+                .iter()
+                .all(|e| e.gradient.len() == w && e.hessian.len() == w * w);
+        if !fits {
+            self.states = vec![0.0; (horizon + 1) * n];
+            self.jac = vec![vec![0.0; n * w]; horizon];
+            self.stages = vec![Expansion::sized(w, m_s); horizon];
+            self.terminal = Expansion::sized(n, m_f);
+            (self.n, self.d, self.m_s) = (n, d, m_s);
+        }
+        self.states[..n].copy_from_slice(s0);
         let mut cost = 0.0;
-        let mut g = Vec::with_capacity(horizon * m_s + m_f);
+        self.g.clear();
         for t in 0..horizon {
-            let (done, rest) = states.split_at_mut((t + 1) * n);
+            let (done, rest) = self.states.split_at_mut((t + 1) * n);
             let (s, a) = (&done[t * n..], &plan[t * d..(t + 1) * d]);
-            let e = &mut stages[t];
+            let e = &mut self.stages[t];
             e.clear();
             problem.stage(t, s, a, &lambda[t * m_s..(t + 1) * m_s], e)?;
             cost += e.cost;
-            g.extend_from_slice(&e.constraints);
-            problem.linearize(t, s, a, &mut rest[..n], &mut jac[t])?;
+            self.g.extend_from_slice(&e.constraints);
+            problem.linearize(t, s, a, &mut rest[..n], &mut self.jac[t])?;
         }
+        self.terminal.clear();
         problem.terminal(
-            &states[horizon * n..],
+            &self.states[horizon * n..],
             &lambda[horizon * m_s..],
-            &mut terminal,
+            &mut self.terminal,
         )?;
-        cost += terminal.cost;
-        g.extend_from_slice(&terminal.constraints);
-        let sizes_ok = stages
+        cost += self.terminal.cost;
+        self.g.extend_from_slice(&self.terminal.constraints);
+        let sizes_ok = self
+            .stages
             .iter()
-            .chain(std::iter::once(&terminal))
+            .chain(std::iter::once(&self.terminal))
             .zip(std::iter::repeat_n(w, horizon).chain([n]))
             .all(|(e, w)| e.gradient.len() == w && e.hessian.len() == w * w)
-            && g.len() == horizon * m_s + m_f;
+            && self.g.len() == horizon * m_s + m_f;
         if !sizes_ok {
+            // Rebuilt at the next call.
+            self.stages.clear();
             return Err(Error::Shape {
                 context: "SecondOrderHorizon".into(),
                 reason: "a stage or terminal expansion changed the length of its fields".into(),
             });
         }
-        Ok(Linearization {
-            n,
-            d,
-            m_s,
-            states,
-            jac,
-            stages,
-            terminal,
-            cost,
-            g,
-        })
+        self.cost = cost;
+        Ok(())
     }
 
     /// Whether the cost, constraints and states are finite.

@@ -161,6 +161,7 @@ impl SqpPolicy {
         let mut lam = lambda.unwrap_or_else(|| vec![0.0; m]);
         lam.iter_mut().for_each(|l| *l = l.max(0.0));
         let run = Run {
+            spare: None,
             problem,
             s0: state,
             horizon: self.warm.horizon,
@@ -182,6 +183,8 @@ impl SqpPolicy {
 }
 
 struct Run<'a> {
+    /// The last rejected or replaced rollout, its buffers reused by the next trial.
+    spare: Option<Linearization>,
     problem: &'a mut dyn SecondOrderHorizon,
     s0: &'a [f64],
     horizon: usize,
@@ -325,7 +328,7 @@ impl Run<'_> {
             let still = moved <= 1e-12 * (1.0 + plan.iter().fold(0.0f64, |m, v| m.max(v.abs())));
             *plan = trial;
             *lam = trial_lam;
-            lin = t_lin;
+            self.spare = Some(std::mem::replace(&mut lin, t_lin));
             taken = it + 1;
             if still {
                 hit_cap = false;
@@ -461,7 +464,13 @@ impl Run<'_> {
                     }
                 })
                 .collect();
-            let t_lin = self.at(&trial, &trial_lam)?;
+            let mut t_lin = match self.spare.take() {
+                Some(mut l) => {
+                    l.refill(self.problem, self.s0, &trial, &trial_lam, self.horizon)?;
+                    l
+                }
+                None => self.at(&trial, &trial_lam)?,
+            };
             if t_lin.finite() {
                 let t_merit = t_lin.cost + rho * viol(&t_lin.g);
                 let noise = 1e-13 * (1.0 + merit.abs());
@@ -472,6 +481,7 @@ impl Run<'_> {
                     return Ok(Some((trial, trial_lam, t_lin, alpha)));
                 }
             }
+            self.spare = Some(std::mem::replace(&mut t_lin, Linearization::empty()));
             alpha *= 0.5;
         }
         Ok(None)
