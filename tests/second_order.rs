@@ -815,3 +815,87 @@ fn a_network_problem_reaches_the_cost_of_a_long_kkt_checked_algorithm2_run() {
         reference.iterations
     );
 }
+
+/// [`Lq`] without its state constraint and with no bounds: nothing to be active, the
+/// optimum is one linear solve, and one SQP iteration reaches it.
+struct LqFree;
+
+impl SecondOrderHorizon for LqFree {
+    fn state_dim(&self) -> usize {
+        4
+    }
+    fn stage_constraints(&self) -> usize {
+        0
+    }
+    fn final_constraints(&self) -> usize {
+        0
+    }
+    fn linearize(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        u: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
+        Lq.linearize(t, s, u, next, jac)
+    }
+    fn stage(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        u: &[f64],
+        _: &[f64],
+        e: &mut Expansion,
+    ) -> Result<()> {
+        let mut full = Expansion {
+            gradient: vec![0.0; 6],
+            hessian: vec![0.0; 36],
+            constraints: vec![0.0; 1],
+            jacobian: vec![0.0; 6],
+            ..Expansion::default()
+        };
+        Lq.stage(t, s, u, &[0.0], &mut full)?;
+        e.cost = full.cost;
+        e.gradient.copy_from_slice(&full.gradient);
+        e.hessian.copy_from_slice(&full.hessian);
+        Ok(())
+    }
+    fn terminal(&mut self, s: &[f64], _: &[f64], e: &mut Expansion) -> Result<()> {
+        let mut full = Expansion {
+            gradient: vec![0.0; 4],
+            hessian: vec![0.0; 16],
+            constraints: vec![0.0; 1],
+            jacobian: vec![0.0; 4],
+            ..Expansion::default()
+        };
+        Lq.terminal(s, &[0.0], &mut full)?;
+        e.cost = full.cost;
+        e.gradient.copy_from_slice(&full.gradient);
+        e.hessian.copy_from_slice(&full.hessian);
+        Ok(())
+    }
+}
+
+#[test]
+fn an_unconstrained_unbounded_lq_problem_is_one_newton_step() {
+    let horizon = 10;
+    let s0 = [0.3, -0.2, 0.1, 0.0];
+    let mut policy = SqpPolicy::new(
+        SqpConfig {
+            lower: vec![f64::NEG_INFINITY; 2],
+            upper: vec![f64::INFINITY; 2],
+            ..SqpConfig::default()
+        },
+        horizon,
+    )
+    .unwrap();
+    let d = policy.decide(&mut LqFree, &s0, None).unwrap();
+    assert!(d.status.converged(), "{:?}", d.status);
+    assert_eq!(d.iterations, 1);
+    assert!(d.lambda.is_empty() && d.constraints.is_empty());
+    let (h, q, _, _) = condensed(&s0, horizon);
+    let exact = h.lu().solve(&(-q)).unwrap();
+    let gap = (DVector::from_column_slice(&d.plan) - exact).amax();
+    assert!(gap < 1e-9, "{gap:e}");
+}
