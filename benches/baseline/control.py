@@ -13,6 +13,7 @@ import math
 import os
 import statistics
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -77,11 +78,17 @@ def ipopt_solvers(run, horizon, u_max):
     base = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
             "ipopt.acceptable_iter": 0}
     solvers = {"interpreted": ca.nlpsol("s", "ipopt", nlp, base)}
+    # CasADi's shell compiler writes its C and object files into the working folder:
+    # compile in a temporary one, not in the checkout.
+    here = os.getcwd()
+    os.chdir(tempfile.mkdtemp(prefix="suffice-casadi-"))
     try:
         jit = dict(base, jit=True, compiler="shell", jit_options={"flags": ["-O2"], "verbose": False})
         solvers["jit"] = ca.nlpsol("sj", "ipopt", nlp, jit)
     except Exception as e:  # no C compiler: say so, keep the interpreted one
         print(f"  (CasADi JIT unavailable: {e})", file=sys.stderr)
+    finally:
+        os.chdir(here)
     return solvers
 
 
