@@ -207,11 +207,23 @@ impl Run<'_> {
     /// The KKT residual at `(plan, lam)`, over the constraints not in `skip`.
     fn kkt(&self, lin: &Linearization, plan: &[f64], lam: &[f64], skip: &[usize]) -> Kkt {
         let (_, grad) = lin.adjoint(lam);
+        self.kkt_at(lin, plan, lam, &grad, skip)
+    }
+
+    /// [`kkt`](Self::kkt) with the Lagrangian's gradient already at hand.
+    fn kkt_at(
+        &self,
+        lin: &Linearization,
+        plan: &[f64],
+        lam: &[f64],
+        grad: &[f64],
+        skip: &[usize],
+    ) -> Kkt {
         let mut g = lin.g.clone();
         for &k in skip {
             g[k] = g[k].min(0.0);
         }
-        Kkt::at(plan, self.bounds, &grad, &g, lam)
+        Kkt::at(plan, self.bounds, grad, &g, lam)
     }
 
     fn solve(mut self, plan: &mut Vec<f64>, lam: &mut Vec<f64>, c: &SqpConfig) -> Result<Solved> {
@@ -235,13 +247,15 @@ impl Run<'_> {
         let mut damping = 0.0;
         let (mut taken, mut hit_cap, mut cycle) = (0, true, Cycle::default());
         for it in 0..c.iterations {
-            let kkt = self.kkt(&lin, plan, lam, &unreachable);
+            // One adjoint pass: its gradient for the residual, its costates for the
+            // model's curvature.
+            let (p, grad) = lin.adjoint(lam);
+            let kkt = self.kkt_at(&lin, plan, lam, &grad, &unreachable);
             if kkt.max() <= self.tol {
                 hit_cap = false;
                 break;
             }
             cycle.push(plan, lam);
-            let (p, _) = lin.adjoint(lam);
             let (mut h, jac_g, grad_f) = lin.assemble(self.problem, &p)?;
             // A violated constraint no action moves is left out of the step.
             let row_scale = |k: usize| {
@@ -335,8 +349,9 @@ impl Run<'_> {
                 break;
             }
         }
-        let kkt_all = self.kkt(&lin, plan, lam, &[]);
-        let kkt_reached = self.kkt(&lin, plan, lam, &unreachable);
+        let (_, grad) = lin.adjoint(lam);
+        let kkt_all = self.kkt_at(&lin, plan, lam, &grad, &[]);
+        let kkt_reached = self.kkt_at(&lin, plan, lam, &grad, &unreachable);
         let mut out = outcome(
             &kkt_all,
             self.tol,
