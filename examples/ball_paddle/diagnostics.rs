@@ -145,11 +145,7 @@ pub fn roughness(
         &truth,
     ));
     for (name, t) in models {
-        rows.push(metrics(
-            name,
-            &model_paths(t.frozen()?.as_ref(), &lines)?,
-            &truth,
-        ));
+        rows.push(metrics(name, &model_paths(&t.frozen()?, &lines)?, &truth));
     }
     Ok(rows)
 }

@@ -6,7 +6,8 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::controller::{ACTION_DIM, control_config};
-use lab::ball_paddle::episodes::Runner;
+use lab::ball_paddle::episodes::{Controller, Runner};
+use lab::ball_paddle::model::PaddleModel;
 use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::Task;
 use lab::train::Recipe;
@@ -67,6 +68,9 @@ pub struct Settings {
     pub control_iterations: usize,
     /// Print training progress to stderr.
     pub progress: bool,
+    /// Evaluate with the second-order controller (SQP) instead of Algorithm 2; data
+    /// collection always runs Algorithm 2, so the trained models are the same either way.
+    pub sqp: bool,
 }
 
 /// The spec the example reads.
@@ -137,6 +141,7 @@ impl Settings {
             sweep_errors: x.sweep_errors,
             control_iterations: x.control_iterations,
             progress: false,
+            sqp: false,
         })
     }
 
@@ -157,9 +162,18 @@ impl Settings {
         })
     }
 
-    /// The controller's solver.
+    /// The controller's solver (Algorithm 2).
     pub fn solver(&self) -> Result<ActionSolver> {
         ActionSolver::new(control_config(self.control_iterations))
+    }
+
+    /// The controller the evaluations run: SQP, or `solver` (Algorithm 2).
+    pub fn controller<'a>(&self, solver: &'a ActionSolver) -> Controller<'a> {
+        if self.sqp {
+            Controller::Sqp
+        } else {
+            Controller::Algorithm2(solver)
+        }
     }
 }
 
@@ -189,10 +203,10 @@ pub fn collect(
     s: &Settings,
     mut progress: impl FnMut(f64),
 ) -> Result<Collected> {
-    let model = Analytic {
+    let model = PaddleModel::analytic(Analytic {
         alpha: physics.restitution,
         roll_error: s.roll_error,
-    };
+    });
     let solver = s.solver()?;
     let (mut seconds, mut round) = (0.0, 0u64);
     let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
@@ -203,7 +217,7 @@ pub fn collect(
         let tasks = Task::list(s.collect_batch, s.seed ^ (0x0C01_1EC7 + round));
         let runner = Runner {
             physics,
-            solver: &solver,
+            controller: Controller::Algorithm2(&solver),
             hits: s.hits,
             noise: Some(([0.15, 0.15, 0.2, 0.04, 0.04], s.seed + round)),
             trajectories: false,
@@ -382,7 +396,7 @@ pub fn train(
 
 impl Trained {
     /// The model with detached weights: for control, where weight gradients are waste.
-    pub fn frozen(&self) -> Result<Box<dyn Module>> {
+    pub fn frozen(&self) -> Result<PaddleModel> {
         let dev = Device::Cpu;
         let data = self
             .varmap
@@ -396,10 +410,10 @@ impl Trained {
         drop(data);
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
         let net = Mlp::new(&self.config, vb.pp("net"))?;
-        Ok(match self.kind {
-            Kind::Full => Box::new(net),
-            Kind::Residual => Box::new(Residual::new(self.base, net)),
-        })
+        match self.kind {
+            Kind::Full => PaddleModel::full(net),
+            Kind::Residual => PaddleModel::residual(self.base, net),
+        }
     }
 
     /// How much the first constraint acted: the share of steps that ended with λ > 0,
@@ -420,7 +434,7 @@ impl Trained {
 
     /// `(|f_j|, |φ_j − f_j|)` per sample and component of `data`, row-major.
     pub fn component_errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
-        crate::diagnostics::module_errors(self.frozen()?.as_ref(), data)
+        crate::diagnostics::module_errors(&self.frozen()?, data)
     }
 
     /// Each constraint of `problem` over the whole of `data`.

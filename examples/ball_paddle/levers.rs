@@ -11,7 +11,7 @@
 use crate::experiments::{self, Kind, Reading, Settings};
 use crate::table;
 use lab::ball_paddle::analytic::Analytic;
-use lab::ball_paddle::episodes::{Failure, Runner};
+use lab::ball_paddle::episodes::{Controller, Failure, Runner};
 use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::Task;
 use lab::table::{Spread, spread_cell};
@@ -158,7 +158,7 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
         let solver = suffice::control::ActionSolver::new(
             lab::ball_paddle::controller::control_config(lever.iterations),
         )?;
-        let runner = Runner::evaluation(&physics, &solver, s.hits);
+        let runner = Runner::evaluation(&physics, Controller::Algorithm2(&solver), s.hits);
         let set = match lever.data {
             Data::Half => &half,
             Data::Full => &train_set,
@@ -188,7 +188,7 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
             .copied()
             .unwrap_or(f64::NAN);
         let activity = (t.lambda_activity().0, value);
-        Ok((runner.run(t.frozen()?.as_ref(), &tasks)?, activity))
+        Ok((runner.run(&t.frozen()?, &tasks)?, activity))
     })?;
     for (lever, seeds) in all.iter().zip(runs.chunks(SEEDS)) {
         let (mut fail, mut err, mut causes) = (Vec::new(), Vec::new(), [0usize; 2]);

@@ -2,7 +2,9 @@
 //!
 //! `cargo run --release --example ball_paddle [-- --quick] [--out DIR] [--seeds N]`; then
 //! `-- --levers` tries the levers on validation tasks (`levers.rs`); `--iterations N`
-//! overrides the spec's controller iterations (collection and evaluation alike).
+//! overrides the spec's controller iterations (collection and evaluation alike);
+//! `--controller sqp` evaluates every model with the second-order solver instead of
+//! Algorithm 2 (collection, and so the trained models, stay the same).
 //!
 //! Settings come from `constraints/ball_paddle.toml` (the learning problem, the solver and
 //! an `[experiment]` table); `--quick` shrinks them for tests.
@@ -18,6 +20,7 @@
 //!    the simulator, and measures what the ball's spin explains of the model error;
 //! 6. writes CSV and Markdown tables and the figures (PNG and SVG) to one folder.
 
+pub mod compare;
 pub mod diagnostics;
 pub mod experiments;
 pub mod levers;
@@ -44,10 +47,30 @@ struct Args {
     /// evaluation alike).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     iterations: Option<u64>,
+    /// Who decides the paddle's actions in the evaluations: Algorithm 2 (the paper's) or
+    /// the second-order solver. Data collection runs Algorithm 2 either way.
+    #[arg(long, value_enum, default_value = "algorithm2")]
+    controller: ControllerArg,
+    /// Compare two finished runs' Table 1 episodes (output folders A and B), model by
+    /// model, paired on seeds and tasks, instead of running anything.
+    #[arg(long, num_args = 2, value_names = ["A", "B"])]
+    compare: Option<Vec<std::path::PathBuf>>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ControllerArg {
+    /// Algorithm 2, the spec's iterations per decision.
+    Algorithm2,
+    /// SQP to a KKT residual of 1e-6 through the models' `f64` jets.
+    Sqp,
 }
 
 fn main() -> suffice::Result<()> {
     let args = Args::parse();
+    if let Some([a, b]) = args.compare.as_deref() {
+        println!("{}", compare::run(a, b)?);
+        return Ok(());
+    }
     let out = args.common.out_or("ball_paddle");
     let settings = if args.common.quick {
         experiments::Settings::quick()
@@ -61,6 +84,7 @@ fn main() -> suffice::Result<()> {
             .iterations
             .map_or(settings.control_iterations, |n| n as usize),
         seeds: args.common.seeds_or(settings.seeds),
+        sqp: args.controller == ControllerArg::Sqp,
         ..settings
     };
     if args.levers {

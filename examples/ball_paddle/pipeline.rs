@@ -6,6 +6,7 @@ use crate::plots;
 use crate::table::{self, Comparison, ModelRow, Outcomes, Row};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::episodes::{Episode, Runner};
+use lab::ball_paddle::model::PaddleModel;
 use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::Task;
 use lab::stats::{self, Paired};
@@ -46,6 +47,8 @@ pub struct SweepPoint {
 
 /// What the pipeline measured.
 pub struct Summary {
+    /// Which solver decided, and how many of Table 1's decisions it solved.
+    pub controller: String,
     /// Table 1 rows (the analytic controller first).
     pub table: Vec<ModelRow>,
     /// Paired comparisons, constrained against unconstrained.
@@ -73,6 +76,7 @@ fn list(v: &[f64], precision: usize) -> String {
 
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.controller)?;
         f.write_str(&table::rows_markdown(&self.table))?;
         writeln!(f)?;
         f.write_str(&table::comparisons_markdown(&self.comparisons))?;
@@ -197,9 +201,9 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         roll_error: s.roll_error,
     };
     let tasks = Task::list(s.eval_tasks, s.seed ^ 0x7AB1E);
-    let runner = Runner::evaluation(&physics, &solver, s.hits);
+    let runner = Runner::evaluation(&physics, s.controller(&solver), s.hits);
     stage(verbose, &started, "Table 1: analytic controller");
-    let analytic_eps = runner.run(&base, &tasks)?;
+    let analytic_eps = runner.run(&PaddleModel::analytic(base), &tasks)?;
     let mut outcomes = vec![Outcomes {
         name: "analytic (roll off by 0.1 rad)".into(),
         per_seed: vec![analytic_eps],
@@ -227,7 +231,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         let name = format!("{}, {}", kind.name(), reading.name());
         let seed = experiments::training_seed(s, r);
         let t = experiments::train(&name, kind, reading.problem(s), base, &train_set, s, seed)?;
-        let episodes = runner.run(t.frozen()?.as_ref(), &tasks)?;
+        let episodes = runner.run(&t.frozen()?, &tasks)?;
         Ok((t, episodes))
     })?
     .into_iter();
@@ -269,7 +273,21 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         }
     }
     write_atomic(&out.join("table1.csv"), table::rows_csv(&table).as_bytes())?;
-    let mut md = table::rows_markdown(&table);
+    let (solved, decisions) = outcomes
+        .iter()
+        .flat_map(|o| o.per_seed.iter().flatten())
+        .fold((0, 0), |(s, n), e| {
+            (
+                s + e.solved.iter().filter(|x| **x).count(),
+                n + e.solved.len(),
+            )
+        });
+    let controller = format!(
+        "controller: {}; decisions solved (KKT residual ≤ 1e-6): {solved} of {decisions}\n\n",
+        runner.controller.name()
+    );
+    let mut md = controller.clone();
+    md.push_str(&table::rows_markdown(&table));
     md.push('\n');
     md.push_str(&table::comparisons_markdown(&comparisons));
     write_atomic(&out.join("table1.md"), md.as_bytes())?;
@@ -289,8 +307,8 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     };
     let one = &tasks[..1];
     let residual_components = &models[1][2][0];
-    let traj_analytic = traj_runner.run(&base, one)?;
-    let traj_residual = traj_runner.run(residual_components.frozen()?.as_ref(), one)?;
+    let traj_analytic = traj_runner.run(&PaddleModel::analytic(base), one)?;
+    let traj_residual = traj_runner.run(&residual_components.frozen()?, one)?;
 
     let sweep = sweep(s, &runner, &physics, &train_set, verbose, &started)?;
     let mut csv = String::from(
@@ -375,6 +393,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let seconds = started.elapsed().as_secs_f64();
     stage(verbose, &started, "done");
     Ok(Summary {
+        controller,
         table,
         comparisons,
         acting,
@@ -455,12 +474,12 @@ fn sweep(
             s,
             experiments::training_seed(s, r),
         )?;
-        runner.run(t.frozen()?.as_ref(), &sweep_tasks)
+        runner.run(&t.frozen()?, &sweep_tasks)
     })?
     .into_iter();
     let mut points = Vec::new();
     for &err in &s.sweep_errors {
-        let analytic_eps = runner.run(&base(err), &sweep_tasks)?;
+        let analytic_eps = runner.run(&PaddleModel::analytic(base(err)), &sweep_tasks)?;
         let mut pooled = Vec::new();
         let mut per_seed = Vec::new();
         let mut per_task: Vec<Vec<f64>> = vec![Vec::new(); sweep_tasks.len()];

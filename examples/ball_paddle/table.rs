@@ -135,6 +135,8 @@ pub struct FailureCauses {
     pub planned: usize,
     /// Failures per hit (0-based).
     pub by_hit: Vec<usize>,
+    /// Failures whose losing decision was not solved (its KKT residual above tolerance).
+    pub unsolved: usize,
     /// Mean ‖φ − f‖ of the model at the hit that lost the ball, m/s (`None`: no failure).
     pub error_at_failure: Option<f64>,
     /// Mean ‖φ − f‖ over every hit of the episodes that did not fail, m/s.
@@ -169,6 +171,7 @@ pub fn failures(
         if let Some(slot) = c.by_hit.get_mut(h) {
             *slot += 1;
         }
+        c.unsolved += usize::from(e.solved.get(h) == Some(&false));
         if let Some(x) = err(e, h) {
             at_fail += x;
             n_fail += 1;
@@ -263,14 +266,14 @@ pub fn failures_markdown(
     hits: usize,
 ) -> String {
     let mut s = String::from(
-        "| model | episodes | failed | weak rebound | out of reach, model predicted it in reach | out of reach as the model predicted | ‖φ − f‖ at the losing hit, m/s | ‖φ − f‖ at the hits of episodes kept, m/s | failures at hit 1, 2, … |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| model | episodes | failed | weak rebound | out of reach, model predicted it in reach | out of reach as the model predicted | ‖φ − f‖ at the losing hit, m/s | ‖φ − f‖ at the hits of episodes kept, m/s | losing decision not solved | failures at hit 1, 2, … |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for o in models {
         let c = failures(o, physics, hits);
         let hist: Vec<String> = c.by_hit.iter().map(usize::to_string).collect();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             o.name,
             c.episodes,
             c.weak + c.model_error + c.planned,
@@ -279,6 +282,7 @@ pub fn failures_markdown(
             c.planned,
             c.error_at_failure.map_or("—".into(), |x| format!("{x:.3}")),
             c.error_elsewhere.map_or("—".into(), |x| format!("{x:.3}")),
+            c.unsolved,
             hist.join(" ")
         );
     }
@@ -299,7 +303,7 @@ pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> String {
                 let _ = writeln!(
                     s,
                     "{},{r},{t},{},{cause},{hit},{},{},{}",
-                    o.name,
+                    field(&o.name),
                     e.failed,
                     e.mean_error(),
                     e.mean_error_over_time(Vector2::zeros(), task.goal),
@@ -309,6 +313,16 @@ pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> String {
         }
     }
     s
+}
+
+/// A CSV field: quoted (RFC 4180) where it holds a comma, a quote or a line break, as
+/// the model names do ("full, unconstrained").
+fn field(text: &str) -> String {
+    if text.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text.to_string()
+    }
 }
 
 /// Table 1 as CSV.
@@ -325,7 +339,7 @@ pub fn rows_csv(rows: &[ModelRow]) -> String {
         let _ = writeln!(
             s,
             "{},{},{failure},{range},{},{}",
-            r.name,
+            field(&r.name),
             r.seeds,
             f(r.landing_error),
             f(r.time_error)

@@ -251,6 +251,11 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         std::fs::read(again.join("episodes.csv")).unwrap(),
         "same seed, same episodes"
     );
+    // The episodes read back as CSV (model names hold commas), and a run compared with
+    // itself differs by nothing.
+    let cmp = crate::compare::run(&dir, &again).expect("episodes.csv parses");
+    assert_eq!(cmp.matches("| full, unconstrained |").count(), 1, "{cmp}");
+    assert!(cmp.contains("+0.0000 (+0.0000 to +0.0000)"), "{cmp}");
     let same = std::fs::read(dir.join("dataset.safetensors")).unwrap()
         == std::fs::read(again.join("dataset.safetensors")).unwrap();
     assert!(same, "same seed, same data set bytes");
@@ -435,7 +440,8 @@ fn the_papers_mean_error_averages_the_distance_over_time() {
 
 #[test]
 fn failures_are_classified_by_cause_and_hit() {
-    use lab::ball_paddle::episodes::{Failure, Runner};
+    use lab::ball_paddle::episodes::{Controller, Failure, Runner};
+    use lab::ball_paddle::model::PaddleModel;
     let physics = Physics::default();
     // The rule itself.
     let at = Vector2::zeros();
@@ -456,11 +462,10 @@ fn failures_are_classified_by_cause_and_hit() {
     // Through a whole run: an untrained network as the model loses balls both ways; every
     // lost ball has a cause and the hit it was lost at.
     let solver = ActionSolver::new(control_config(20)).unwrap();
-    let runner = Runner::evaluation(&physics, &solver, 6);
-    let (net, _) = f64_mlp(3);
-    let net = |x: &Tensor| -> candle_core::Result<Tensor> {
-        net.forward(&x.to_dtype(DType::F64)?)?.to_dtype(DType::F32)
-    };
+    let runner = Runner::evaluation(&physics, Controller::Algorithm2(&solver), 6);
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(8, 3), &vm, "net", 3, &Device::Cpu).unwrap();
+    let net = PaddleModel::full(net).unwrap();
     let eps = runner.run(&net, &Task::list(24, 8)).unwrap();
     assert!(eps.iter().any(|e| e.failed));
     for e in &eps {

@@ -2,12 +2,14 @@
 //! decision per hit.
 
 use super::controller::{ACTION_DIM, PaddleProblem, Situation};
+use super::model::PaddleModel;
+use super::second_order::{self, PaddleHorizon};
 use super::sim::{self, Physics};
 use super::tasks::Task;
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;
-use suffice::control::{ActionSolver, Decision};
+use suffice::control::{ActionSolver, SqpPolicy};
 use suffice::rng::Rng;
 
 /// Height above the hit plane from which each episode drops the ball, m.
@@ -85,6 +87,9 @@ pub struct Episode {
     pub errors: Vec<f64>,
     /// Every impact.
     pub samples: Vec<Sample>,
+    /// Per hit, whether its decision was solved (KKT residual within the solver's
+    /// tolerance).
+    pub solved: Vec<bool>,
     /// Simulated seconds of flight.
     pub seconds: f64,
     /// `(time, position)` along the flight, when asked for.
@@ -119,12 +124,32 @@ impl Episode {
     }
 }
 
+/// Which solver makes the decisions.
+#[derive(Clone, Copy, Debug)]
+pub enum Controller<'a> {
+    /// Algorithm 2, the paper's: primal–dual over the action, batched over the episodes.
+    Algorithm2(&'a ActionSolver),
+    /// SQP to a KKT residual of 1e-6 ([`second_order::sqp_policy`]), one decision at a
+    /// time, each episode warm-started from its last decision.
+    Sqp,
+}
+
+impl Controller<'_> {
+    /// A name for tables.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Controller::Algorithm2(_) => "Algorithm 2 (primal–dual)",
+            Controller::Sqp => "SQP (second order, KKT 1e-6)",
+        }
+    }
+}
+
 /// How to run a batch of episodes.
 pub struct Runner<'a> {
     /// The world.
     pub physics: &'a Physics,
     /// The controller's solver.
-    pub solver: &'a ActionSolver,
+    pub controller: Controller<'a>,
     /// Hits per episode.
     pub hits: usize,
     /// Gaussian exploration noise on the executed action (per component), for data collection.
@@ -136,6 +161,15 @@ pub struct Runner<'a> {
 /// Per-row values, as candle gives them.
 type Rows = Vec<Vec<f32>>;
 
+/// One batched decision: per row the action, what the model predicts of it and whether
+/// it was solved; Algorithm 2's multipliers for the next warm start.
+struct Decided {
+    actions: Vec<[f64; ACTION_DIM]>,
+    predicted: Rows,
+    solved: Vec<bool>,
+    lambda: Option<Tensor>,
+}
+
 struct Live {
     at: Vector2<f64>,
     v_in: Vector3<f64>,
@@ -146,10 +180,10 @@ struct Live {
 
 impl<'a> Runner<'a> {
     /// A runner for evaluation: no exploration noise, no trajectories.
-    pub fn evaluation(physics: &'a Physics, solver: &'a ActionSolver, hits: usize) -> Self {
+    pub fn evaluation(physics: &'a Physics, controller: Controller<'a>, hits: usize) -> Self {
         Runner {
             physics,
-            solver,
+            controller,
             hits,
             noise: None,
             trajectories: false,
@@ -157,44 +191,53 @@ impl<'a> Runner<'a> {
     }
 
     /// Runs one episode per task through `model`, all in lockstep.
-    pub fn run(&self, model: &dyn Module, tasks: &[Task]) -> Result<Vec<Episode>> {
+    pub fn run(&self, model: &PaddleModel, tasks: &[Task]) -> Result<Vec<Episode>> {
         let dev = Device::Cpu;
         let mut rng = self.noise.map(|(_, seed)| Rng::seed_from(seed));
         let (mut live, mut episodes) = self.start(tasks);
+        let mut policies = match self.controller {
+            Controller::Sqp => tasks
+                .iter()
+                .map(|_| second_order::sqp_policy())
+                .collect::<Result<Vec<SqpPolicy>>>()?,
+            Controller::Algorithm2(_) => Vec::new(),
+        };
         let mut lambda: Option<Tensor> = None;
         for hit in 0..self.hits {
             let idx: Vec<usize> = (0..tasks.len()).filter(|&i| live[i].is_some()).collect();
             if idx.is_empty() {
                 break;
             }
-            let (decision, actions, predicted) =
-                self.decide(model, tasks, &live, &idx, lambda.as_ref(), &dev)?;
+            let decided = match self.controller {
+                Controller::Algorithm2(solver) => {
+                    self.decide(solver, model, tasks, &live, &idx, lambda.as_ref(), &dev)?
+                }
+                Controller::Sqp => self.decide_sqp(model, tasks, &live, &idx, &mut policies)?,
+            };
             let mut keep = Vec::new();
             for (row, &i) in idx.iter().enumerate() {
                 let Some(l) = live[i].as_mut() else { continue };
-                let mut a: [f64; ACTION_DIM] = std::array::from_fn(|j| actions[row][j] as f64);
+                let mut a = decided.actions[row];
                 l.action = a;
+                episodes[i].solved.push(decided.solved[row]);
                 if let (Some(r), Some((sigma, _))) = (rng.as_mut(), self.noise) {
                     for j in 0..ACTION_DIM {
                         a[j] += sigma[j] * r.normal();
                     }
                 }
-                if self.advance(l, &mut episodes[i], &tasks[i], a, &predicted[row], hit) {
+                let q = &decided.predicted[row];
+                if self.advance(l, &mut episodes[i], &tasks[i], a, q, hit) {
                     keep.push(row as u32);
                 } else {
                     live[i] = None;
                 }
             }
             // Warm-start the multipliers of the episodes still running.
-            lambda = if keep.is_empty() {
-                None
-            } else {
-                let k = keep.len();
-                Some(
-                    decision
-                        .lambda
-                        .index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?,
-                )
+            lambda = match (decided.lambda, keep.len()) {
+                (Some(l), k) if k > 0 => {
+                    Some(l.index_select(&Tensor::from_vec(keep, k, &dev)?, 0)?)
+                }
+                _ => None,
             };
         }
         Ok(episodes)
@@ -237,17 +280,18 @@ impl<'a> Runner<'a> {
         (live, episodes)
     }
 
-    /// One batched decision for the episodes `idx`: the solver's decision, its actions,
-    /// and what the model expects of them (to tell model errors from plans).
+    /// One batched decision by Algorithm 2 for the episodes `idx`.
+    #[allow(clippy::too_many_arguments)]
     fn decide(
         &self,
-        model: &dyn Module,
+        solver: &ActionSolver,
+        model: &PaddleModel,
         tasks: &[Task],
         live: &[Option<Live>],
         idx: &[usize],
         lambda: Option<&Tensor>,
         dev: &Device,
-    ) -> Result<(Decision, Rows, Rows)> {
+    ) -> Result<Decided> {
         let situations: Vec<Situation> = idx
             .iter()
             .filter_map(|&i| {
@@ -265,25 +309,56 @@ impl<'a> Runner<'a> {
             .flat_map(|l| l.action.map(|v| v as f32))
             .collect();
         let start = Tensor::from_vec(start, (idx.len(), ACTION_DIM), dev)?;
-        let decision = self.solver.solve(
+        let decision = solver.solve(
             &problem,
             &start,
             lambda.filter(|l| l.dim(0).ok() == Some(idx.len())),
         )?;
-        let actions = decision.action.to_vec2::<f32>()?;
-        let v_in: Vec<f32> = situations
+        let actions: Vec<[f64; ACTION_DIM]> = decision
+            .action
+            .to_vec2::<f32>()?
             .iter()
-            .flat_map(|x| [x.v_in.x as f32, x.v_in.y as f32, x.v_in.z as f32])
+            .map(|a| std::array::from_fn(|j| a[j] as f64))
             .collect();
-        let input = Tensor::cat(
-            &[
-                Tensor::from_vec(v_in, (idx.len(), 3), dev)?,
-                decision.action.clone(),
-            ],
-            1,
-        )?;
-        let predicted = model.forward(&input)?.to_vec2::<f32>()?;
-        Ok((decision, actions, predicted))
+        Ok(Decided {
+            predicted: predictions(model, &situations, &actions)?,
+            actions,
+            solved: decision.status.iter().map(|s| s.converged()).collect(),
+            lambda: Some(decision.lambda),
+        })
+    }
+
+    /// The same decisions by SQP, one per episode, each from its episode's warm start.
+    fn decide_sqp(
+        &self,
+        model: &PaddleModel,
+        tasks: &[Task],
+        live: &[Option<Live>],
+        idx: &[usize],
+        policies: &mut [SqpPolicy],
+    ) -> Result<Decided> {
+        let (mut actions, mut solved, mut situations) = (vec![], vec![], vec![]);
+        for &i in idx {
+            let Some(l) = live[i].as_ref() else { continue };
+            let mut problem = PaddleHorizon::new(model.jet(), &tasks[i]);
+            let s = second_order::state(l.v_in.into(), l.at.into());
+            // The first decision of an episode starts where Algorithm 2's does.
+            let guess = policies[i].warm_start(3).is_none().then_some(&l.action[..]);
+            let d = policies[i].decide(&mut problem, &s, guess)?;
+            actions.push(std::array::from_fn(|j| d.action[j]));
+            solved.push(d.status.converged());
+            situations.push(Situation {
+                v_in: l.v_in,
+                at: l.at,
+                task: &tasks[i],
+            });
+        }
+        Ok(Decided {
+            predicted: predictions(model, &situations, &actions)?,
+            actions,
+            solved,
+            lambda: None,
+        })
     }
 
     /// Executes action `a` in episode `ep` (the model predicted `q`): the impact, the
@@ -338,4 +413,28 @@ impl<'a> Runner<'a> {
         l.time += t;
         true
     }
+}
+
+/// What `model` predicts of each row's action (the exact model, whichever solver chose).
+fn predictions(
+    model: &PaddleModel,
+    situations: &[Situation],
+    actions: &[[f64; ACTION_DIM]],
+) -> Result<Rows> {
+    let dev = Device::Cpu;
+    let input: Vec<f32> = situations
+        .iter()
+        .zip(actions)
+        .flat_map(|(s, a)| {
+            s.v_in
+                .iter()
+                .chain(a.iter())
+                .map(|v| *v as f32)
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let n = actions.len();
+    Ok(model
+        .forward(&Tensor::from_vec(input, (n, 3 + ACTION_DIM), &dev)?)?
+        .to_vec2::<f32>()?)
 }

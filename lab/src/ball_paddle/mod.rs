@@ -5,5 +5,7 @@ pub mod analytic;
 pub mod controller;
 pub mod dual;
 pub mod episodes;
+pub mod model;
+pub mod second_order;
 pub mod sim;
 pub mod tasks;
