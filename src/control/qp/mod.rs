@@ -16,6 +16,8 @@
 
 use crate::error::{Error, Result};
 
+mod polish;
+
 /// The subproblem's data, row-major.
 pub(super) struct Qp<'a> {
     /// `N × N`, positive semi-definite.
@@ -63,6 +65,12 @@ struct Residuals {
 }
 
 const MAX_ITERATIONS: usize = 100;
+
+/// The complementarity (relative to the problem's scale) below which the active set the
+/// interior point identifies is tried as the solution ([`polish`]), at every iteration
+/// from there on until one verifies: on the control bench's problems the first success
+/// comes several iterations before the residuals alone would stop.
+const POLISH_MU: f64 = 1e-3;
 
 /// Solves `qp` to relative tolerance `tol` on its residuals and complementarity,
 /// compiled for the widest vector unit present (the crate is built for baseline x86-64).
@@ -148,6 +156,11 @@ fn solve_body(qp: &Qp, tol: f64) -> Result<QpSolution> {
         // gradient reads, and √1e-16 is far inside the solver's 1e-6.
         if worst <= tol * scale && mu <= 1e-16 * scale {
             return Ok(done(p, qp));
+        }
+        if mu <= POLISH_MU * scale
+            && let Some(solution) = polish::polish(qp, &p, tol * scale)
+        {
+            return Ok(solution);
         }
         // The reduced matrix H + D_box + Gᵀ E⁻¹ G and its factor, shared by both solves.
         let e: Vec<f64> = (0..m).map(|i| p.t[i] / p.w[i] + p.s[i] / p.y[i]).collect();
