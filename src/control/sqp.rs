@@ -5,7 +5,7 @@
 //!
 //! Each iteration rolls the plan out ([`Linearization`]), assembles the Lagrangian's
 //! Hessian and the constraints' Jacobian in the actions, solves the elastic QP
-//! (`qp.rs`) for a step and new multipliers, and backtracks until the merit
+//! (`qp/`) for a step and new multipliers, and backtracks until the merit
 //! `cost + ρ Σ max(0, g)` falls by a fraction of what the QP predicts. It stops when the
 //! KKT residual at the current plan and multipliers — the same [`Kkt`] as Algorithm 2's
 //! status — is within `kkt_tol`; what it returns is that pair.
