@@ -547,9 +547,8 @@ mod tests {
     /// `min ½‖d − c‖²` over `d₀ + d₁ ≤ 1`, `0 ≤ d ≤ 2`: the projection of `c = (2, ½)`,
     /// worked by hand: `d = (1, 0)` with `y = 1` and the lower bound on `d₁` active
     /// (its multiplier ½).
-    #[test]
-    fn a_projection_worked_by_hand() {
-        let qp = Qp {
+    pub(super) fn projection() -> Qp<'static> {
+        Qp {
             h: &[1.0, 0.0, 0.0, 1.0],
             q: &[-2.0, -0.5],
             jac: &[1.0, 1.0],
@@ -557,8 +556,12 @@ mod tests {
             lo: &[0.0, 0.0],
             hi: &[2.0, 2.0],
             penalty: 100.0,
-        };
-        let s = solve(&qp, 1e-12).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_projection_worked_by_hand() {
+        let s = solve(&projection(), 1e-12).unwrap();
         assert!(
             (s.d[0] - 1.0).abs() < 1e-9 && s.d[1].abs() < 1e-9,
             "{:?}",

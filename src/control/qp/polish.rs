@@ -183,21 +183,8 @@ pub(super) fn polish(qp: &Qp, p: &Point, tol: f64) -> Option<QpSolution> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::projection;
     use super::*;
-
-    /// The projection of `c = (2, ½)` onto `d₀ + d₁ ≤ 1`, `0 ≤ d ≤ 2` (as `qp`'s own
-    /// test): its solution `d = (1, 0)`, `y = 1`, the lower bound on `d₁` active.
-    fn projection() -> Qp<'static> {
-        Qp {
-            h: &[1.0, 0.0, 0.0, 1.0],
-            q: &[-2.0, -0.5],
-            jac: &[1.0, 1.0],
-            g: &[-1.0],
-            lo: &[0.0, 0.0],
-            hi: &[2.0, 2.0],
-            penalty: 100.0,
-        }
-    }
 
     /// An interior point that names constraint 0 active or not, and each variable's
     /// lower bound active or not.
