@@ -212,7 +212,9 @@ impl<'a> Runner<'a> {
                 Controller::Algorithm2(solver) => {
                     self.decide(solver, model, tasks, &live, &idx, lambda.as_ref(), &dev)?
                 }
-                Controller::Sqp => self.decide_sqp(model, tasks, &live, &idx, &mut policies)?,
+                Controller::Sqp => {
+                    self.decide_sqp(model, tasks, &live, &idx, &mut policies, hit == 0)?
+                }
             };
             let mut keep = Vec::new();
             for (row, &i) in idx.iter().enumerate() {
@@ -336,6 +338,7 @@ impl<'a> Runner<'a> {
         live: &[Option<Live>],
         idx: &[usize],
         policies: &mut [SqpPolicy],
+        first: bool,
     ) -> Result<Decided> {
         let (mut actions, mut solved, mut situations) = (vec![], vec![], vec![]);
         for &i in idx {
@@ -343,7 +346,7 @@ impl<'a> Runner<'a> {
             let mut problem = PaddleHorizon::new(model.jet(), &tasks[i]);
             let s = second_order::state(l.v_in.into(), l.at.into());
             // The first decision of an episode starts where Algorithm 2's does.
-            let guess = policies[i].warm_start(3).is_none().then_some(&l.action[..]);
+            let guess = first.then_some(&l.action[..]);
             let d = policies[i].decide(&mut problem, &s, guess)?;
             actions.push(std::array::from_fn(|j| d.action[j]));
             solved.push(d.status.converged());

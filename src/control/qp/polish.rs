@@ -126,14 +126,10 @@ pub(super) fn polish(qp: &Qp, p: &Point, tol: f64) -> Option<QpSolution> {
     for (a, &i) in free.iter().enumerate() {
         x[i] = w[a];
     }
-    let mut y = vec![0.0; m];
-    for k in 0..m {
-        y[k] = match roles[k] {
-            Role::Elastic => rho,
-            Role::Inactive => 0.0,
-            Role::Active => 0.0,
-        };
-    }
+    let mut y: Vec<f64> = roles
+        .iter()
+        .map(|r| if *r == Role::Elastic { rho } else { 0.0 })
+        .collect();
     for (c, &k) in active.iter().enumerate() {
         if !(y_a[c] >= -tol && y_a[c] <= rho + tol) {
             return None;
