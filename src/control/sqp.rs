@@ -303,6 +303,7 @@ impl Run<'_> {
                     g: &g_step,
                     lo: &lo,
                     hi: &hi,
+                    lam,
                 };
                 let (sol, unmet) = sub.solve(&mut rho)?;
                 unmet_linearisation = unmet;
@@ -392,6 +393,8 @@ struct Sub<'a> {
     g: &'a [f64],
     lo: &'a [f64],
     hi: &'a [f64],
+    /// The current multipliers: their active set is the QP's first guess.
+    lam: &'a [f64],
 }
 
 impl Sub<'_> {
@@ -410,6 +413,7 @@ impl Sub<'_> {
                     penalty: *rho,
                 },
                 1e-11,
+                Some(self.lam),
             )?;
             let unmet = sol.t.iter().any(|t| *t > 1e-9);
             if unmet && *rho < MAX_PENALTY {

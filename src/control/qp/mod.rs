@@ -74,8 +74,14 @@ const POLISH_MU: f64 = 1e-3;
 
 /// Solves `qp` to relative tolerance `tol` on its residuals and complementarity,
 /// compiled for the widest vector unit present (the crate is built for baseline x86-64).
-pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
-    let mut k = SolveKernel { qp, tol, out: None };
+/// `warm`: the last outer iteration's multipliers, whose active set is tried first.
+pub(super) fn solve(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
+    let mut k = SolveKernel {
+        qp,
+        tol,
+        warm,
+        out: None,
+    };
     crate::kernels::dispatch(&mut k);
     k.out
         .unwrap_or_else(|| Err(Error::invalid("QP", "the solve did not run")))
@@ -84,18 +90,19 @@ pub(super) fn solve(qp: &Qp, tol: f64) -> Result<QpSolution> {
 struct SolveKernel<'a, 'b> {
     qp: &'a Qp<'b>,
     tol: f64,
+    warm: Option<&'a [f64]>,
     out: Option<Result<QpSolution>>,
 }
 
 impl crate::kernels::Kernel for &mut SolveKernel<'_, '_> {
     #[inline(always)]
     fn run(self) {
-        self.out = Some(solve_body(self.qp, self.tol));
+        self.out = Some(solve_body(self.qp, self.tol, self.warm));
     }
 }
 
 #[inline(always)]
-fn solve_body(qp: &Qp, tol: f64) -> Result<QpSolution> {
+fn solve_body(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
     let (n, m) = (qp.q.len(), qp.g.len());
     if qp.h.len() != n * n || qp.jac.len() != m * n || qp.lo.len() != n || qp.hi.len() != n {
         return Err(Error::Shape {
@@ -131,6 +138,12 @@ fn solve_body(qp: &Qp, tol: f64) -> Result<QpSolution> {
     let pairs =
         2 * m + has_lo.iter().filter(|b| **b).count() + has_hi.iter().filter(|b| **b).count();
     let scale = 1.0 + qp.q.iter().chain(qp.g).map(|v| v.abs()).fold(0.0, f64::max) + rho;
+    // Near the outer solution the active set stops changing: one solve, no iterations.
+    if let Some(y) = warm
+        && let Some(solution) = polish::polish(qp, &polish::ActiveSet::guessed(qp, y), tol * scale)
+    {
+        return Ok(solution);
+    }
     let mut chol = vec![0.0; n * n];
     let mut orig = vec![0.0; n * n];
     for _ in 0..MAX_ITERATIONS {
@@ -158,7 +171,7 @@ fn solve_body(qp: &Qp, tol: f64) -> Result<QpSolution> {
             return Ok(done(p, qp));
         }
         if mu <= POLISH_MU * scale
-            && let Some(solution) = polish::polish(qp, &p, tol * scale)
+            && let Some(solution) = polish::polish(qp, &polish::ActiveSet::of(qp, &p), tol * scale)
         {
             return Ok(solution);
         }
@@ -561,7 +574,7 @@ mod tests {
 
     #[test]
     fn a_projection_worked_by_hand() {
-        let s = solve(&projection(), 1e-12).unwrap();
+        let s = solve(&projection(), 1e-12, None).unwrap();
         assert!(
             (s.d[0] - 1.0).abs() < 1e-9 && s.d[1].abs() < 1e-9,
             "{:?}",
@@ -584,7 +597,7 @@ mod tests {
             hi: &[1.0],
             penalty: 10.0,
         };
-        let s = solve(&qp, 1e-12).unwrap();
+        let s = solve(&qp, 1e-12, None).unwrap();
         assert!((s.d[0] + 1.0).abs() < 1e-8, "{:?}", s.d);
         assert!((s.t[0] - 2.0).abs() < 1e-8 && (s.y[0] - 10.0).abs() < 1e-6);
     }

@@ -22,34 +22,90 @@ enum Role {
     Elastic,
 }
 
-/// The polished solution, or `None` where the identified active set does not verify
-/// within `tol` (or its system is singular).
+/// Where a variable sits.
+#[derive(Clone, Copy, PartialEq)]
+enum Bound {
+    Free,
+    Lower,
+    Upper,
+}
+
+/// A guess of which constraints and bounds hold with equality at the solution.
+pub(super) struct ActiveSet {
+    bounds: Vec<Bound>,
+    roles: Vec<Role>,
+}
+
+impl ActiveSet {
+    /// What an interior point identifies: a multiplier above its slack is active.
+    pub(super) fn of(qp: &Qp, p: &Point) -> Self {
+        let bounds = (0..qp.q.len())
+            .map(|i| {
+                if qp.lo[i].is_finite() && p.zl[i] > p.sl[i] {
+                    Bound::Lower
+                } else if qp.hi[i].is_finite() && p.zu[i] > p.su[i] {
+                    Bound::Upper
+                } else {
+                    Bound::Free
+                }
+            })
+            .collect();
+        let roles = (0..qp.g.len())
+            .map(|k| {
+                if p.t[k] > p.w[k] {
+                    Role::Elastic
+                } else if p.y[k] > p.s[k] {
+                    Role::Active
+                } else {
+                    Role::Inactive
+                }
+            })
+            .collect();
+        ActiveSet { bounds, roles }
+    }
+
+    /// The last outer iteration's: the constraints with positive multipliers `y` (at the
+    /// penalty: elastic), the bounds the current point sits on (`lo = 0` or `hi = 0`).
+    /// Near convergence of the outer iteration it is the solution's active set.
+    pub(super) fn guessed(qp: &Qp, y: &[f64]) -> Self {
+        let bounds = (0..qp.q.len())
+            .map(|i| {
+                if qp.lo[i] == 0.0 {
+                    Bound::Lower
+                } else if qp.hi[i] == 0.0 {
+                    Bound::Upper
+                } else {
+                    Bound::Free
+                }
+            })
+            .collect();
+        let roles = (0..qp.g.len())
+            .map(|k| match y.get(k) {
+                Some(&v) if v >= qp.penalty => Role::Elastic,
+                Some(&v) if v > 0.0 => Role::Active,
+                _ => Role::Inactive,
+            })
+            .collect();
+        ActiveSet { bounds, roles }
+    }
+}
+
+/// The solution with the constraints and bounds of `set` held as equalities, or `None`
+/// where it does not verify within `tol` (or its system is singular).
 #[inline(always)]
-pub(super) fn polish(qp: &Qp, p: &Point, tol: f64) -> Option<QpSolution> {
+pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
     let (n, m, rho) = (qp.q.len(), qp.g.len(), qp.penalty);
     // Fixed variables at their bound; the rest free.
     let mut x = vec![0.0; n];
     let mut free = Vec::with_capacity(n);
     for i in 0..n {
-        if qp.lo[i].is_finite() && p.zl[i] > p.sl[i] {
-            x[i] = qp.lo[i];
-        } else if qp.hi[i].is_finite() && p.zu[i] > p.su[i] {
-            x[i] = qp.hi[i];
-        } else {
-            free.push(i);
+        match set.bounds[i] {
+            Bound::Lower => x[i] = qp.lo[i],
+            Bound::Upper => x[i] = qp.hi[i],
+            Bound::Free => free.push(i),
         }
     }
-    let roles: Vec<Role> = (0..m)
-        .map(|k| {
-            if p.t[k] > p.w[k] {
-                Role::Elastic
-            } else if p.y[k] > p.s[k] {
-                Role::Active
-            } else {
-                Role::Inactive
-            }
-        })
-        .collect();
+    let roles = &set.roles;
     let active: Vec<usize> = (0..m).filter(|&k| roles[k] == Role::Active).collect();
     let (nf, na) = (free.len(), active.len());
     if na > nf {
@@ -166,7 +222,7 @@ pub(super) fn polish(qp: &Qp, p: &Point, tol: f64) -> Option<QpSolution> {
         for k in 0..m {
             grad += qp.jac[k * n + i] * y[k];
         }
-        let at_lower = x[i] == qp.lo[i];
+        let at_lower = set.bounds[i] == Bound::Lower;
         if (at_lower && grad < -tol) || (!at_lower && grad > tol) {
             return None;
         }
@@ -203,7 +259,12 @@ mod tests {
 
     #[test]
     fn the_right_active_set_gives_the_exact_solution() {
-        let s = polish(&projection(), &guess(true, [false, true]), 1e-12).unwrap();
+        let s = polish(
+            &projection(),
+            &ActiveSet::of(&projection(), &guess(true, [false, true])),
+            1e-12,
+        )
+        .unwrap();
         assert_eq!(s.d, vec![1.0, 0.0]);
         assert!((s.y[0] - 1.0).abs() < 1e-15 && s.t[0] == 0.0);
     }
@@ -212,10 +273,42 @@ mod tests {
     fn a_wrong_active_set_does_not_verify() {
         let qp = projection();
         // Nothing active: the unconstrained minimum (2, ½) breaks d₀ + d₁ ≤ 1.
-        assert!(polish(&qp, &guess(false, [false, false]), 1e-12).is_none());
+        assert!(
+            polish(
+                &qp,
+                &ActiveSet::of(&qp, &guess(false, [false, false])),
+                1e-12
+            )
+            .is_none()
+        );
         // d₀ held at 0: then d₁ = 1 and the constraint's multiplier would be −½.
-        assert!(polish(&qp, &guess(true, [true, false]), 1e-12).is_none());
+        assert!(polish(&qp, &ActiveSet::of(&qp, &guess(true, [true, false])), 1e-12).is_none());
         // The constraint active but d₁'s bound left free: d = (1.25, −0.25) leaves the box.
-        assert!(polish(&qp, &guess(true, [false, false]), 1e-12).is_none());
+        assert!(
+            polish(
+                &qp,
+                &ActiveSet::of(&qp, &guess(true, [false, false])),
+                1e-12
+            )
+            .is_none()
+        );
+    }
+
+    #[test]
+    fn the_last_iterations_multipliers_and_the_bounds_reached_guess_the_active_set() {
+        // d₀ may still move down, d₁ sits on its lower bound.
+        let qp = Qp {
+            lo: &[-1.0, 0.0],
+            ..projection()
+        };
+        let s = polish(&qp, &ActiveSet::guessed(&qp, &[1.0]), 1e-12).unwrap();
+        assert_eq!(s.d, vec![1.0, 0.0]);
+        // A stale guess (the constraint inactive) does not verify: the interior point runs.
+        assert!(polish(&qp, &ActiveSet::guessed(&qp, &[0.0]), 1e-12).is_none());
+        let cold = super::super::solve(&qp, 1e-12, None).unwrap();
+        let warm = super::super::solve(&qp, 1e-12, Some(&[0.0])).unwrap();
+        for (a, b) in cold.d.iter().zip(&warm.d) {
+            assert!((a - b).abs() < 1e-9, "{:?} vs {:?}", cold.d, warm.d);
+        }
     }
 }
