@@ -138,9 +138,10 @@ fn solve_body(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
     let pairs =
         2 * m + has_lo.iter().filter(|b| **b).count() + has_hi.iter().filter(|b| **b).count();
     let scale = 1.0 + qp.q.iter().chain(qp.g).map(|v| v.abs()).fold(0.0, f64::max) + rho;
+    let primal_scale = 1.0 + qp.g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     // Near the outer solution the active set stops changing: one solve, no iterations.
     if let Some(y) = warm
-        && let Some(solution) = polish::polish(qp, &polish::ActiveSet::guessed(qp, y), tol * scale)
+        && let Some(solution) = polish::polish(qp, &polish::ActiveSet::guessed(qp, y), tol)
     {
         return Ok(solution);
     }
@@ -153,11 +154,18 @@ fn solve_body(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
         } else {
             gap(&p, &has_lo, &has_hi) / pairs as f64
         };
-        let worst = [&r.r1, &r.r2, &r.r3, &r.r4, &r.r5]
-            .iter()
-            .flat_map(|v| v.iter())
-            .map(|v| v.abs())
-            .fold(0.0, f64::max);
+        let largest = |vs: &[&Vec<f64>]| {
+            vs.iter()
+                .flat_map(|v| v.iter())
+                .map(|v| v.abs())
+                .fold(0.0, f64::max)
+        };
+        // Primal residuals on the constraints' scale, dual ones on the gradient's and the
+        // penalty's: at a penalty of 1e8 a primal tolerance on the penalty's scale would
+        // pass a violation of 1e-3, worth 1e5 in the objective.
+        let met = largest(&[&r.r1, &r.r2]) <= tol * scale
+            && largest(&[&r.r3, &r.r4, &r.r5]) <= tol * primal_scale;
+        let worst = largest(&[&r.r1, &r.r2, &r.r3, &r.r4, &r.r5]);
         if !worst.is_finite() || !mu.is_finite() {
             return Err(Error::NonFinite {
                 step: 0,
@@ -167,11 +175,11 @@ fn solve_body(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
         // Complementarity well below the residuals: at a weakly active bound (multiplier
         // and slack both ~√μ) the plan's distance to the bound is what a projected
         // gradient reads, and √1e-16 is far inside the solver's 1e-6.
-        if worst <= tol * scale && mu <= 1e-16 * scale {
+        if met && mu <= 1e-16 * scale {
             return Ok(done(p, qp));
         }
         if mu <= POLISH_MU * scale
-            && let Some(solution) = polish::polish(qp, &polish::ActiveSet::of(qp, &p), tol * scale)
+            && let Some(solution) = polish::polish(qp, &polish::ActiveSet::of(qp, &p), tol)
         {
             return Ok(solution);
         }
@@ -205,7 +213,7 @@ fn solve_body(qp: &Qp, tol: f64, warm: Option<&[f64]>) -> Result<QpSolution> {
         // shift of the diagonal rescues the step.
         orig.copy_from_slice(&chol);
         if cholesky(&mut chol, n).is_err() {
-            if worst <= tol * scale {
+            if met {
                 return Ok(done(p, qp));
             }
             chol.copy_from_slice(&orig);

@@ -91,10 +91,14 @@ impl ActiveSet {
 }
 
 /// The solution with the constraints and bounds of `set` held as equalities, or `None`
-/// where it does not verify within `tol` (or its system is singular).
+/// where it does not verify to relative tolerance `tol` (or its system is singular).
+/// Primal conditions are relative to the constraints' size, dual ones to the gradient's
+/// and the multipliers': not to the penalty, which can be 1e8 where a linearisation is
+/// unmeetable, and would let an almost-met inactive constraint pass.
 #[inline(always)]
 pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
     let (n, m, rho) = (qp.q.len(), qp.g.len(), qp.penalty);
+    let primal_tol = tol * (1.0 + qp.g.iter().fold(0.0f64, |a, v| a.max(v.abs())));
     // Fixed variables at their bound; the rest free.
     let mut x = vec![0.0; n];
     let mut free = Vec::with_capacity(n);
@@ -186,8 +190,10 @@ pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
         .iter()
         .map(|r| if *r == Role::Elastic { rho } else { 0.0 })
         .collect();
+    let y_size = y.iter().chain(&y_a).fold(0.0f64, |a, v| a.max(v.abs()));
+    let dual_tol = tol * (1.0 + qp.q.iter().fold(y_size, |a, v| a.max(v.abs())));
     for (c, &k) in active.iter().enumerate() {
-        if !(y_a[c] >= -tol && y_a[c] <= rho + tol) {
+        if !(y_a[c] >= -dual_tol && y_a[c] <= rho + dual_tol) {
             return None;
         }
         y[k] = y_a[c].clamp(0.0, rho);
@@ -198,8 +204,8 @@ pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
     for k in 0..m {
         let value = qp.g[k] + dot(row(k), &x);
         match roles[k] {
-            Role::Inactive if value > tol => return None,
-            Role::Elastic if value < -tol => return None,
+            Role::Inactive if value > primal_tol => return None,
+            Role::Elastic if value < -primal_tol => return None,
             Role::Elastic => t[k] = value.max(0.0),
             _ => {}
         }
@@ -211,7 +217,7 @@ pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
     };
     for i in 0..n {
         if free_set[i] {
-            if x[i] < qp.lo[i] - tol || x[i] > qp.hi[i] + tol {
+            if x[i] < qp.lo[i] - primal_tol || x[i] > qp.hi[i] + primal_tol {
                 return None;
             }
             x[i] = x[i].clamp(qp.lo[i], qp.hi[i]);
@@ -223,7 +229,7 @@ pub(super) fn polish(qp: &Qp, set: &ActiveSet, tol: f64) -> Option<QpSolution> {
             grad += qp.jac[k * n + i] * y[k];
         }
         let at_lower = set.bounds[i] == Bound::Lower;
-        if (at_lower && grad < -tol) || (!at_lower && grad > tol) {
+        if (at_lower && grad < -dual_tol) || (!at_lower && grad > dual_tol) {
             return None;
         }
     }
