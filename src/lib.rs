@@ -1,5 +1,7 @@
 #![doc = include_str!("../README.md")]
 
+#[cfg(feature = "cli")]
+pub mod cli;
 pub mod control;
 pub mod data;
 pub mod device;
@@ -8,6 +10,7 @@ pub mod function;
 pub mod io;
 mod kernels;
 pub mod model;
+pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod prelude;
@@ -19,3 +22,4 @@ pub mod spec;
 mod transfer;
 
 pub use error::{Error, Result};
+pub use problem::evaluate;

@@ -12,9 +12,10 @@ const LAYERS: &[&[&str]] = &[
     &["data"],
     &["region", "function"],
     &["problem", "model"],
-    &["solver", "control"],
+    &["solver", "control", "nn"],
     &["spec", "plot"],
     &["prelude"],
+    &["cli"],
 ];
 
 fn layer(module: &str) -> Option<usize> {

@@ -118,10 +118,12 @@ fn train_writes_its_outputs_and_eval_reads_the_checkpoint() {
     let terms = v["terms"].as_array().unwrap();
     assert_eq!(terms.len(), 3);
     // The held-out constraint values equal what `train` reported for the held-out data.
-    let held = report["held_out"]["constraints"].as_array().unwrap();
-    for (k, h) in held.iter().enumerate() {
-        let a = terms[k + 1]["value"].as_f64().unwrap();
-        assert!((a - h.as_f64().unwrap()).abs() < 1e-9, "{a} vs {h}");
+    let held = report["held_out"]["terms"].as_array().unwrap();
+    assert_eq!(held.len(), terms.len());
+    for (h, t) in held.iter().zip(terms) {
+        assert_eq!(h["name"], t["name"]);
+        let (a, b) = (t["value"].as_f64().unwrap(), h["value"].as_f64().unwrap());
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -275,7 +277,7 @@ fn eval_gates_on_its_constraints_and_reads_the_specs_test_file() {
         String::from_utf8_lossy(&o.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["terms"][1]["satisfied"], false);
+    assert_eq!(v["terms"][1]["verdict"], "not_met");
     assert_eq!(v["all_met"], false);
     let _ = std::fs::remove_dir_all(&dir);
 }

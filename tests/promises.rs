@@ -51,9 +51,9 @@ fn a_pointwise_constraint_violated_everywhere_fails_train_and_eval() {
     let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(doc["all_met"], false);
     let terms = doc["terms"].as_array().unwrap();
-    let tight = terms.iter().find(|t| t["term"] == "tight").unwrap();
+    let tight = terms.iter().find(|t| t["name"] == "tight").unwrap();
     assert_eq!(tight["kind"], "pointwise");
-    assert_eq!(tight["satisfied"], false);
+    assert_eq!(tight["verdict"], "not_met");
     assert!(tight["violated"].as_u64().unwrap() > 0);
     let text = loud_eval(&s, &ck);
     let printed = String::from_utf8_lossy(&text.stdout);
@@ -219,7 +219,7 @@ fn eval_labels_a_rate_constraint_by_its_indicator() {
         .unwrap();
     let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let term = &doc["terms"][1];
-    assert_eq!(term["term"], "small_label_error");
+    assert_eq!(term["name"], "small_label_error");
     let f = term["function"].as_str().unwrap();
     assert!(f.starts_with("1[") && !f.contains("hinge"), "{f}");
     let share = term["value"].as_f64().unwrap();

@@ -3,7 +3,7 @@
 
 use super::Sense;
 use super::rate::{Exceeds, HingeAbove};
-use super::{ConstrainedProblem, Constraint, Estimator, Pointwise, Term};
+use super::{ConstrainedProblem, Constraint, Estimator, Feasibility, Pointwise, Term};
 use crate::error::{Error, Result};
 use crate::function::SampleFn;
 use crate::region::Region;
@@ -107,7 +107,32 @@ impl ProblemBuilder {
                 region,
             }),
             estimator: Some(Estimator::Conditional),
+            feasibility: None,
         });
+        self
+    }
+
+    /// When the constraint added last counts as met, if not by the run's tolerance: an
+    /// equality's target is reached only to the noise of the last steps, so it wants a
+    /// wider one than the inequalities. `Feasibility::check` errors come out of `build`.
+    pub fn met_within(mut self, feasibility: Feasibility) -> Self {
+        let at = self.constraints.len();
+        match (self.constraints.last_mut(), feasibility.check()) {
+            (Some(c), Ok(())) => c.feasibility = Some(feasibility),
+            (None, _) if self.invalid.is_none() => {
+                self.invalid = Some(Error::invalid(
+                    "met_within",
+                    "comes after the constraint it is for; no constraint is added yet",
+                ));
+            }
+            (Some(_), Err(e)) if self.invalid.is_none() => {
+                self.invalid = Some(Error::invalid(
+                    format!("constraints[{}].feasibility", at - 1),
+                    e.to_string(),
+                ));
+            }
+            _ => {}
+        }
         self
     }
 
@@ -172,6 +197,7 @@ impl Constraint {
             sense,
             exact: None,
             estimator: None,
+            feasibility: None,
         }
     }
 }

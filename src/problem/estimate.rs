@@ -100,10 +100,14 @@ impl ConstrainedProblem {
     pub fn evaluate(&self, prediction: &Tensor, batch: &Batch) -> Result<Evaluation> {
         let n = batch.len();
         // In this order: objective, constraints, exact terms, pointwise terms.
-        let terms: Vec<&Term> = std::iter::once(&self.objective)
-            .chain(self.constraints.iter().map(|k| &k.term))
-            .chain(self.constraints.iter().filter_map(|k| k.exact.as_ref()))
-            .chain(self.pointwise.iter().map(|p| &p.term))
+        let terms: Vec<(&str, &Term)> = std::iter::once(("objective", &self.objective))
+            .chain(self.constraints.iter().map(|k| (k.name.as_str(), &k.term)))
+            .chain(
+                self.constraints
+                    .iter()
+                    .filter_map(|k| k.exact.as_ref().map(|t| (k.name.as_str(), t))),
+            )
+            .chain(self.pointwise.iter().map(|p| (p.name.as_str(), &p.term)))
             .collect();
         let mut members = Term::memberships(&terms, batch)?.into_iter();
         let (s, c) = self
@@ -176,21 +180,22 @@ impl ConstrainedProblem {
         totals: &mut Totals,
     ) -> Result<()> {
         // The exact term where there is one: whole-data values are what the report judges.
-        let terms = std::iter::once(&self.objective).chain(
+        let terms = std::iter::once(("objective", &self.objective)).chain(
             self.constraints
                 .iter()
-                .map(|c| c.exact.as_ref().unwrap_or(&c.term)),
+                .map(|c| (c.name.as_str(), c.exact.as_ref().unwrap_or(&c.term))),
         );
         if totals.sums.is_empty() {
             totals.sums = vec![(0.0, 0.0); 1 + self.constraints.len()];
             totals.widths = vec![1; 1 + self.constraints.len()];
         }
         let scalar = |t: Tensor| crate::transfer::scalar(&t);
-        for ((term, acc), width) in terms
+        for (((name, term), acc), width) in terms
             .zip(totals.sums.iter_mut())
             .zip(totals.widths.iter_mut())
         {
-            let (inside, count) = term.inside(&prediction.detach(), batch)?;
+            let member = Term::memberships(&[(name, term)], batch)?.pop();
+            let (inside, count) = term.inside_with(&prediction.detach(), batch, member)?;
             if let Some((h, _)) = inside {
                 acc.0 += scalar(h.sum_all()?)?;
                 *width = if h.rank() == 2 { h.dim(1)? } else { 1 };
@@ -201,7 +206,8 @@ impl ConstrainedProblem {
             totals.pointwise = vec![PointwiseSummary::default(); self.pointwise.len()];
         }
         for (p, acc) in self.pointwise.iter().zip(totals.pointwise.iter_mut()) {
-            if let (Some(inside), _) = p.term.inside(&prediction.detach(), batch)? {
+            let member = Term::memberships(&[(p.name.as_str(), &p.term)], batch)?.pop();
+            if let (Some(inside), _) = p.term.inside_with(&prediction.detach(), batch, member)? {
                 let (h, _) = p.row_values(inside)?;
                 for v in crate::transfer::to_host(&h)? {
                     acc.in_region += 1;

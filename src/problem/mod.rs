@@ -10,14 +10,18 @@ use serde::{Deserialize, Serialize};
 
 mod builder;
 mod estimate;
+mod feasibility;
 mod rate;
+mod scores;
 mod sense;
 mod term;
 
 pub use builder::ProblemBuilder;
 pub(crate) use builder::{printable_name, shown};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
+pub use feasibility::{Feasibility, MetRule, sig};
 pub use rate::{Exceeds, HingeAbove};
+pub use scores::{Scores, TermKind, TermScore, Verdict, evaluate, scores};
 pub use sense::Sense;
 pub use term::{Inside, Term};
 
@@ -49,6 +53,8 @@ pub struct Constraint {
     /// How this constraint's expectation is estimated, if not as the problem's are
     /// (a rate `P(h > τ | K)` is conditional by definition).
     pub estimator: Option<Estimator>,
+    /// When it counts as met, if not by the run's tolerance.
+    pub feasibility: Option<Feasibility>,
 }
 
 /// A pointwise constraint `h(s, a) ≤ ε` for every sample in `K`, with one multiplier per

@@ -7,6 +7,13 @@ use crate::region::{Region, SharedRegion};
 use candle_core::Tensor;
 use std::sync::Arc;
 
+impl Membership {
+    /// Whether any row is inside.
+    pub(crate) fn holds_any(&self) -> bool {
+        !self.rows.is_empty()
+    }
+}
+
 /// `h` on the rows of a batch inside a region, and those rows' positions in the batch.
 pub type Inside = (Tensor, Vec<u32>);
 
@@ -45,17 +52,20 @@ impl Term {
     /// function on a row region counts every component of the rows inside. The values are
     /// then `(k,)` for a row function on a row region and `(k, width)` otherwise.
     pub fn inside(&self, prediction: &Tensor, batch: &Batch) -> Result<(Option<Inside>, Tensor)> {
-        let member = Self::memberships(&[self], batch)?.pop();
+        let member = Self::memberships(&[("term", self)], batch)?.pop();
         self.inside_with(prediction, batch, member)
     }
 
     /// Which rows of `batch` lie in each term's region, the masks of all of them read
     /// back in one transfer (`None` for a region holding every row: nothing to read).
-    pub(crate) fn memberships(terms: &[&Term], batch: &Batch) -> Result<Vec<Membership>> {
+    /// Each mask is checked: `(rows,)` or `(rows, target width)`, and 0 or 1 everywhere
+    /// (a soft or NaN mask would weight rows silently); errors name the term.
+    pub(crate) fn memberships(terms: &[(&str, &Term)], batch: &Batch) -> Result<Vec<Membership>> {
         let n = batch.len();
+        let width = batch.target().dims().get(1).copied().unwrap_or(1);
         let mut masks = Vec::with_capacity(terms.len());
         let mut flags = Vec::new();
-        for term in terms {
+        for &(name, term) in terms {
             if term.region.is_everywhere() && n > 0 {
                 masks.push(None);
                 continue;
@@ -63,35 +73,63 @@ impl Term {
             let mask = term.region.mask(batch)?;
             let rows = match mask.dims() {
                 [r] if *r == n => mask.clone(),
-                [r, _] if *r == n => mask.max(1)?,
-                got => return Err(term.shape_error("region mask", n, got)),
+                [r, w] if *r == n && *w == width => mask.max(1)?,
+                got => return Err(term.mask_error(name, n, width, &format!("has shape {got:?}"))),
             };
             flags.push(rows.ne(0.0)?);
-            masks.push(Some(mask));
+            // One more flag per mask: whether any entry is neither 0 nor 1.
+            let soft = mask.ne(0.0)?.mul(&mask.ne(1.0)?)?.flatten_all()?;
+            flags.push(match soft.dim(0)? {
+                0 => Tensor::zeros(1, candle_core::DType::U8, mask.device())?,
+                _ => soft.max_keepdim(0)?,
+            });
+            masks.push(Some((name, mask)));
         }
         let read = match flags.len() {
             0 => Vec::new(),
             _ => Tensor::cat(&flags, 0)?.to_vec1::<u8>()?,
         };
-        let mut chunks = read.chunks(n.max(1));
-        Ok(masks
-            .into_iter()
-            .map(|mask| {
-                let rows = match &mask {
-                    None => (0..n as u32).collect(),
-                    Some(_) if n == 0 => Vec::new(),
-                    Some(_) => chunks
-                        .next()
-                        .unwrap_or(&[])
+        let mut rest = read.as_slice();
+        let mut out = Vec::with_capacity(masks.len());
+        for (mask, &(_, term)) in masks.into_iter().zip(terms) {
+            let rows = match &mask {
+                None => (0..n as u32).collect(),
+                Some((name, _)) => {
+                    let (flags, tail) = rest.split_at(n.min(rest.len()));
+                    let (soft, tail) = tail.split_at(1.min(tail.len()));
+                    rest = tail;
+                    if soft.first() == Some(&1) {
+                        return Err(term.mask_error(
+                            name,
+                            n,
+                            width,
+                            "holds values other than 0 and 1 (a soft or NaN mask)",
+                        ));
+                    }
+                    flags
                         .iter()
                         .enumerate()
                         .filter(|&(_, &m)| m != 0)
                         .map(|(i, _)| i as u32)
-                        .collect(),
-                };
-                Membership { mask, rows }
-            })
-            .collect())
+                        .collect()
+                }
+            };
+            out.push(Membership {
+                mask: mask.map(|(_, m)| m),
+                rows,
+            });
+        }
+        Ok(out)
+    }
+
+    fn mask_error(&self, name: &str, rows: usize, width: usize, what: &str) -> Error {
+        Error::Shape {
+            context: format!("the region mask of `{name}` (`{}`)", self.region.describe()),
+            reason: format!(
+                "{what}; a region's mask is ({rows},) for a row region or ({rows}, {width}) for a \
+                 component region, with entries 0 or 1"
+            ),
+        }
     }
 
     /// [`inside`](Self::inside) with the membership already read.
@@ -171,7 +209,7 @@ impl Term {
     /// differentiable). For row terms the count is `Σ I_K`; for component terms it counts
     /// (row, component) pairs.
     pub fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<(Tensor, Tensor)> {
-        let member = Self::memberships(&[self], batch)?.pop();
+        let member = Self::memberships(&[("term", self)], batch)?.pop();
         self.sums_with(prediction, batch, member)
     }
 

@@ -1,12 +1,12 @@
 //! Running a solver on a problem: step limits, convergence, observers, the report.
 
-use super::feasibility::Feasibility;
 use super::observer::{Observer, RunInfo};
 use super::primal_dual::{PrimalDual, StepRecord};
 use super::problem::StochasticProblem;
 use super::report::{Report, StopReason};
 use crate::error::{Error, Result};
 use crate::problem::Sense;
+use crate::problem::{Feasibility, MetRule};
 
 /// The convergence rule: compare the mean objective over consecutive windows of steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -218,6 +218,8 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             ));
         }
         self.feasibility.check()?;
+        let rule = MetRule::new(self.feasibility, self.problem.feasibilities());
+        rule.check()?;
         self.solver.init(&*self.problem)?;
         let names = self.problem.constraint_names();
         let tolerances = self.problem.tolerances();
@@ -233,7 +235,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let judge = Judge {
             eps: &tolerances,
             senses: &senses,
-            feasibility: self.feasibility,
+            rule: &rule,
         };
         // The run's first step: before the earlier records of a resumed run, if it has them.
         let done = self.solver.steps();
@@ -290,15 +292,23 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             &tolerances,
             &senses,
             self.solver.lambda(),
-            self.feasibility,
+            &rule,
         );
+        for (c, &empty) in report
+            .constraints
+            .iter_mut()
+            .zip(&self.problem.empty_regions()?)
+        {
+            c.empty_region = empty;
+            c.satisfied &= !empty;
+        }
         report.seconds = seconds;
         report.samples_per_second = track
             .samples
             .filter(|_| seconds > 0.0)
             .map(|n| n as f64 / seconds);
         report.diagnose(&track.best, &track.lambda_mid);
-        self.complete(&mut report)?;
+        self.complete(&mut report, &rule)?;
         for o in self.observers.iter_mut() {
             o.finish(&report)?;
         }
@@ -354,7 +364,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
 
     /// The report's parts beyond the values: relaxations, the duality-gap estimate and
     /// the pointwise constraints.
-    fn complete(&mut self, report: &mut Report) -> Result<()> {
+    fn complete(&mut self, report: &mut Report, rule: &MetRule) -> Result<()> {
         for (c, u) in report.constraints.iter_mut().zip(self.solver.relaxations()) {
             c.relaxation = u;
         }
@@ -365,7 +375,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 self.solver,
                 self.gap_steps,
                 feasible,
-                self.feasibility,
+                rule,
             )?);
         }
         let summaries = self.problem.pointwise_full()?;
@@ -383,8 +393,8 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 max: sum.max,
                 active: mu.iter().filter(|&&m| m > 0.0).count(),
                 max_multiplier: mu.iter().copied().fold(0.0, f64::max),
-                satisfied: sum.in_region == 0
-                    || self.feasibility.met(Sense::AtMost, sum.max, epsilon),
+                satisfied: sum.in_region > 0
+                    && self.feasibility.met(Sense::AtMost, sum.max, epsilon),
             });
         }
         Ok(())
@@ -425,7 +435,7 @@ impl Track {
 struct Judge<'a> {
     eps: &'a [f64],
     senses: &'a [Sense],
-    feasibility: Feasibility,
+    rule: &'a MetRule,
 }
 
 impl Window {
@@ -452,7 +462,8 @@ impl Window {
             .constraints
             .iter()
             .zip(judge.eps.iter().zip(judge.senses))
-            .all(|(s, (e, sense))| judge.feasibility.met(*sense, s / n, *e));
+            .enumerate()
+            .all(|(i, (s, (e, sense)))| judge.rule.met(i, *sense, s / n, *e));
         let done = match self.previous {
             Some(p) => feasible && (mean - p).abs() <= c.tol * p.abs().max(1e-12),
             None => false,

@@ -1,18 +1,18 @@
 //! The duality-gap estimate: the best feasible primal value against `min_θ L(θ, λ)` at
 //! the final `λ`, approximated by more primal descent on a copy of `θ`.
 
-use super::feasibility::Feasibility;
 use super::optim::PrimalOptimizer;
 use super::primal_dual::PrimalDual;
 use super::problem::StochasticProblem;
 use super::report::GapEstimate;
 use crate::error::{Error, Result};
+use crate::problem::MetRule;
 
 /// `(objective, L)` on all the data at the current `θ`, and whether it is feasible.
 fn whole<P: StochasticProblem + ?Sized>(
     problem: &P,
     lambda: &[f64],
-    feasibility: Feasibility,
+    rule: &MetRule,
 ) -> Result<(f64, f64, bool)> {
     let (objective, values) = problem.evaluate_full()?;
     let eps = problem.tolerances();
@@ -23,10 +23,7 @@ fn whole<P: StochasticProblem + ?Sized>(
             .zip(values.iter().zip(&eps))
             .map(|(l, (v, e))| l * (v - e))
             .sum::<f64>();
-    let feasible = values
-        .iter()
-        .zip(eps.iter().zip(&senses))
-        .all(|(v, (e, s))| feasibility.met(*s, *v, *e));
+    let feasible = rule.all_met(&values, &eps, &senses);
     Ok((objective, l, feasible))
 }
 
@@ -37,7 +34,7 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
     solver: &PrimalDual,
     steps: u64,
     primal: Option<f64>,
-    feasibility: Feasibility,
+    rule: &MetRule,
 ) -> Result<GapEstimate> {
     let lambda = solver.lambda().to_vec();
     let config = solver
@@ -59,7 +56,7 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
         let mut at_late = None;
         for k in 0..steps {
             if k == late {
-                at_late = Some(whole(&*problem, &lambda, feasibility)?.1);
+                at_late = Some(whole(&*problem, &lambda, rule)?.1);
             }
             problem.draw()?;
             let eval = problem.evaluate()?;
@@ -71,7 +68,7 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
             }
             opt.step(&loss.backward()?)?;
         }
-        let (objective, dual, feasible) = whole(&*problem, &lambda, feasibility)?;
+        let (objective, dual, feasible) = whole(&*problem, &lambda, rule)?;
         if !dual.is_finite() {
             return Err(Error::NonFinite {
                 step: solver.steps(),

@@ -3,7 +3,7 @@
 //! Every type has one path, `suffice::solver::X`; the files hold one concept each:
 //! `problem.rs` (the [`StochasticProblem`] capability trait and [`ModelLearning`]),
 //! `primal_dual.rs` (the solver and its settings), `step.rs` (one step), `state.rs`
-//! ([`SolverState`]), `dual.rs` (dual rules), `feasibility.rs` (the tolerance of "met"),
+//! ([`SolverState`]), `dual.rs` (dual rules),
 //! `optim.rs` (Adam, SGD), `executor.rs` (the [`Trainer`]), `observer.rs`, `report.rs`
 //! (what a run tells you) and [`checkpoint`] (the state on disk).
 
@@ -11,7 +11,6 @@ mod adam;
 pub mod checkpoint;
 mod dual;
 mod executor;
-mod feasibility;
 mod gap;
 mod observer;
 mod optim;
@@ -21,15 +20,15 @@ mod report;
 mod state;
 mod step;
 
+pub use crate::problem::{Feasibility, MetRule, sig};
 pub use dual::{
     AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelaxationCost, Resilient,
 };
 pub use executor::{Convergence, Trainer};
-pub use feasibility::{Feasibility, sig};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{PrimalConfig, PrimalOptimizer};
 pub(crate) use primal_dual::default_pointwise_lr;
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
-pub use problem::{ModelLearning, StochasticProblem};
+pub use problem::{ModelLearning, ModelLearningBuilder, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
 pub use state::SolverState;

@@ -24,6 +24,17 @@ pub trait StochasticProblem {
         vec![crate::problem::Sense::AtMost; self.tolerances().len()]
     }
 
+    /// Each constraint's own tolerance of "met", where it has one (else the run's).
+    fn feasibilities(&self) -> Vec<Option<crate::problem::Feasibility>> {
+        Vec::new()
+    }
+
+    /// Per constraint, whether no sample of the data lies in its region (then nothing is
+    /// measured, and the report does not call it met). By default none is empty.
+    fn empty_regions(&self) -> Result<Vec<bool>> {
+        Ok(Vec::new())
+    }
+
     /// The primal variables `θ`.
     fn params(&self) -> Vec<Var>;
 
@@ -104,8 +115,73 @@ pub struct ModelLearning<M> {
 /// Rows per chunk when evaluating on a whole data set.
 const EVAL_CHUNK: usize = 8192;
 
+/// [`ModelLearning`]'s settings by name: `ModelLearning::builder(problem, model, params,
+/// data).batch_size(256).seed(7).build()?`.
+pub struct ModelLearningBuilder<M> {
+    problem: ConstrainedProblem,
+    model: M,
+    params: Vec<Var>,
+    data: Dataset,
+    batch_size: usize,
+    seed: u64,
+    device: Device,
+}
+
+impl<M: Module> ModelLearningBuilder<M> {
+    /// Rows per mini-batch (default 64).
+    pub fn batch_size(mut self, rows: usize) -> Self {
+        self.batch_size = rows;
+        self
+    }
+
+    /// The sampler's seed (default 0).
+    pub fn seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+
+    /// Where batches go (default the CPU).
+    pub fn device(mut self, device: &Device) -> Self {
+        self.device = device.clone();
+        self
+    }
+
+    /// Checks the settings and sets up training.
+    pub fn build(self) -> Result<ModelLearning<M>> {
+        ModelLearning::new(
+            self.problem,
+            self.model,
+            self.params,
+            self.data,
+            self.batch_size,
+            self.seed,
+            &self.device,
+        )
+    }
+}
+
 impl<M: Module> ModelLearning<M> {
-    /// Sets up training; batches of `batch_size` are drawn with `seed`.
+    /// Training `model` (its variables `params`) on `data` under `problem`, the other
+    /// settings by name.
+    pub fn builder(
+        problem: ConstrainedProblem,
+        model: M,
+        params: Vec<Var>,
+        data: Dataset,
+    ) -> ModelLearningBuilder<M> {
+        ModelLearningBuilder {
+            problem,
+            model,
+            params,
+            data,
+            batch_size: 64,
+            seed: 0,
+            device: Device::Cpu,
+        }
+    }
+
+    /// Sets up training; batches of `batch_size` are drawn with `seed`
+    /// ([`ModelLearning::builder`] names them).
     pub fn new(
         problem: ConstrainedProblem,
         model: M,
@@ -148,6 +224,16 @@ impl<M: Module> ModelLearning<M> {
     /// The model and the problem, giving up the rest.
     pub fn into_model(self) -> M {
         self.model
+    }
+
+    /// The current model scored on any data set: every term by name, its value, bound,
+    /// verdict and the share of the data in its region ([`crate::evaluate`]).
+    pub fn scores(
+        &self,
+        data: &Dataset,
+        rule: &crate::problem::MetRule,
+    ) -> Result<crate::problem::Scores> {
+        crate::problem::evaluate(&self.problem, &self.model, data, &self.device, rule)
     }
 
     /// `(objective, constraint values)` of the current model on any data set.
@@ -195,6 +281,33 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn senses(&self) -> Vec<crate::problem::Sense> {
         self.problem.constraints().iter().map(|c| c.sense).collect()
+    }
+
+    fn empty_regions(&self) -> Result<Vec<bool>> {
+        let mut seen = vec![false; self.problem.constraints().len()];
+        for batch in self.data.chunks(EVAL_CHUNK, &self.device) {
+            let batch = batch?;
+            for (s, c) in seen.iter_mut().zip(self.problem.constraints()) {
+                if !*s {
+                    let term = c.exact.as_ref().unwrap_or(&c.term);
+                    *s = crate::problem::Term::memberships(&[(&c.name, term)], &batch)?
+                        .pop()
+                        .is_some_and(|m| m.holds_any());
+                }
+            }
+            if seen.iter().all(|&s| s) {
+                break;
+            }
+        }
+        Ok(seen.into_iter().map(|s| !s).collect())
+    }
+
+    fn feasibilities(&self) -> Vec<Option<crate::problem::Feasibility>> {
+        self.problem
+            .constraints()
+            .iter()
+            .map(|c| c.feasibility)
+            .collect()
     }
 
     fn params(&self) -> Vec<Var> {

@@ -1,7 +1,7 @@
 //! The final report of a run.
 
-use super::feasibility::{Feasibility, sig};
 use crate::problem::Sense;
+use crate::problem::{MetRule, sig};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -40,6 +40,9 @@ pub struct ConstraintReport {
     /// How much the resilient rule relaxed ε (`None` for other rules).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub relaxation: Option<f64>,
+    /// No row of the data lies in its region: nothing was measured, and it is not met.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub empty_region: bool,
 }
 
 /// The duality gap, estimated: `P̂ − D̂`.
@@ -103,7 +106,8 @@ pub struct PointwiseReport {
     /// The largest multiplier.
     pub max_multiplier: f64,
     /// Whether every sample in the region meets `h ≤ ε` within the run's tolerance (its
-    /// largest `h` does): a pointwise constraint is met only where all its samples are.
+    /// largest `h` does): a pointwise constraint is met only where all its samples are,
+    /// and not at all over an empty region (nothing was measured).
     pub satisfied: bool,
 }
 
@@ -148,7 +152,7 @@ impl Report {
         self.constraints.iter().all(|c| c.satisfied) && self.pointwise.iter().all(|p| p.satisfied)
     }
 
-    /// Builds the report from whole-data estimates; "met" is judged by `feasibility`.
+    /// Builds the report from whole-data estimates; "met" is judged by `rule`.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         steps: u64,
@@ -159,23 +163,25 @@ impl Report {
         tolerances: &[f64],
         senses: &[Sense],
         lambda: &[f64],
-        feasibility: Feasibility,
+        rule: &MetRule,
     ) -> Self {
         let constraints: Vec<ConstraintReport> = names
             .iter()
             .zip(values)
             .zip(tolerances.iter().zip(lambda))
             .zip(senses)
+            .enumerate()
             .map(
-                |(((name, &value), (&epsilon, &lambda)), &sense)| ConstraintReport {
+                |(i, (((name, &value), (&epsilon, &lambda)), &sense))| ConstraintReport {
                     name: name.clone(),
                     value,
                     epsilon,
                     sense,
                     lambda,
-                    satisfied: feasibility.met(sense, value, epsilon),
-                    allowance: feasibility.allowance(epsilon),
+                    satisfied: rule.met(i, sense, value, epsilon),
+                    allowance: rule.of(i).allowance(epsilon),
                     relaxation: None,
+                    empty_region: false,
                 },
             )
             .collect();
@@ -281,6 +287,16 @@ impl fmt::Display for Report {
             )?;
         }
         for c in &self.constraints {
+            if c.empty_region {
+                writeln!(
+                    f,
+                    "constraint {:<16} — (no row in its region: not measured, not met) ε = {}  λ = {}",
+                    crate::problem::shown(&c.name),
+                    sig(c.epsilon),
+                    sig(c.lambda),
+                )?;
+                continue;
+            }
             let sign = if c.satisfied {
                 c.sense.symbol()
             } else {
@@ -318,7 +334,11 @@ impl fmt::Display for Report {
                 "pointwise  {:<16} max {max} ≤ {} {}, {} of {} samples above ε, {} active multipliers (max {})",
                 crate::problem::shown(&p.name),
                 sig(p.epsilon),
-                if p.satisfied { "met" } else { "NOT met" },
+                match (p.in_region, p.satisfied) {
+                    (0, _) => "not measured",
+                    (_, true) => "met",
+                    (_, false) => "NOT met",
+                },
                 p.violated,
                 p.in_region,
                 p.active,

@@ -91,6 +91,17 @@ impl Experiment {
             DataSpec::Safetensors { test: Some(t), .. } => {
                 Ok(Some(Dataset::from_safetensors(self.beside_spec(t))?.0))
             }
+            DataSpec::Generated {
+                generator,
+                test: Some(t),
+                ..
+            } => {
+                let g = self
+                    .registry
+                    .generator(generator)
+                    .map_err(|m| Error::invalid("data.generator", m))?;
+                g(t.samples, t.seed).map(Some)
+            }
             _ => Ok(None),
         }
     }

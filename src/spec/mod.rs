@@ -41,17 +41,17 @@ mod terms;
 pub mod guide {}
 
 pub use preflight::Preflight;
-pub use registry::{Base, Registry};
+pub use registry::{Base, ModelBuilder, ModelContext, Registry};
 pub use schema::Spec;
 
 use crate::data::Dataset;
 use crate::error::{Error, Result};
-use crate::model::{BoxModel, Mlp, MlpConfig, Residual};
+use crate::model::{Activation, BoxModel, Mlp, MlpConfig, Residual};
 use crate::problem::{ConstrainedProblem, Term};
 use crate::solver::PrimalDualConfig;
 use candle_core::Device;
 use candle_nn::VarMap;
-use schema::DataSpec;
+use schema::{DataSpec, ModelKind, ModelSpec};
 use std::path::{Path, PathBuf};
 use terms::{constraints_of, function, region};
 
@@ -141,20 +141,75 @@ fn check_names_and_shapes(spec: &Spec, reg: &Registry) -> Check<()> {
         DataSpec::Generated { samples: 0, .. } => {
             return Err(bad("data.samples", "expected at least 1 sample"));
         }
+        DataSpec::Generated {
+            seed,
+            test: Some(t),
+            ..
+        } if t.samples == 0 || t.seed == *seed => {
+            let (field, m) = match t.samples {
+                0 => ("data.test.samples", "expected at least 1 sample"),
+                _ => (
+                    "data.test.seed",
+                    "the test seed is the training data's: the test rows would be training rows",
+                ),
+            };
+            return Err(bad(field, m));
+        }
         DataSpec::Generated { generator, .. } => {
             reg.generator(generator)
                 .map_err(|m| bad("data.generator", m))?;
         }
         _ => {}
     }
-    if spec.model.hidden.is_empty() {
-        return Err(bad("model.hidden", "expected at least one hidden layer"));
-    }
-    if let Some(i) = spec.model.hidden.iter().position(|&w| w == 0) {
-        return Err(bad(
-            format!("model.hidden[{i}]"),
-            "expected a width of at least 1",
-        ));
+    check_model(&spec.model, reg)
+}
+
+/// The model section: an MLP's widths, or a registered builder's name.
+fn check_model(m: &ModelSpec, reg: &Registry) -> Check<()> {
+    match m.kind {
+        ModelKind::Mlp => {
+            if let Some(field) = [
+                ("model.name", m.name.is_some()),
+                ("model.options", !m.options.is_empty()),
+            ]
+            .iter()
+            .find_map(|&(f, given)| given.then_some(f))
+            {
+                return Err(bad(
+                    field,
+                    "is for `kind = \"custom\"` models; the MLP takes `hidden` and `activation`",
+                ));
+            }
+            if m.hidden.is_empty() {
+                return Err(bad("model.hidden", "expected at least one hidden layer"));
+            }
+            if let Some(i) = m.hidden.iter().position(|&w| w == 0) {
+                return Err(bad(
+                    format!("model.hidden[{i}]"),
+                    "expected a width of at least 1",
+                ));
+            }
+        }
+        ModelKind::Custom => {
+            if !m.hidden.is_empty() || m.activation != Activation::default() {
+                let field = if m.hidden.is_empty() {
+                    "model.activation"
+                } else {
+                    "model.hidden"
+                };
+                return Err(bad(
+                    field,
+                    "is for the MLP; give a custom model's settings in `model.options`",
+                ));
+            }
+            let Some(name) = &m.name else {
+                return Err(bad(
+                    "model.kind",
+                    "a custom model needs `name`, the name it is registered under",
+                ));
+            };
+            reg.model(name).map_err(|e| bad("model.name", e))?;
+        }
     }
     Ok(())
 }
@@ -385,6 +440,28 @@ impl Experiment {
         &self.problem
     }
 
+    /// When each constraint counts as met: its own `feasibility`, else `solver.feasibility`.
+    pub fn met_rule(&self) -> crate::problem::MetRule {
+        crate::problem::MetRule::new(
+            self.spec.solver.feasibility,
+            self.problem
+                .constraints()
+                .iter()
+                .map(|c| c.feasibility)
+                .collect(),
+        )
+    }
+
+    /// `model` scored on all of `data` under the spec's problem and tolerances.
+    pub fn evaluate<M: candle_nn::Module + ?Sized>(
+        &self,
+        model: &M,
+        data: &Dataset,
+        device: &Device,
+    ) -> Result<crate::problem::Scores> {
+        crate::problem::evaluate(&self.problem, model, data, device, &self.met_rule())
+    }
+
     /// The solver settings (already checked).
     pub fn solver(&self) -> &PrimalDualConfig {
         &self.solver
@@ -430,7 +507,9 @@ impl Experiment {
         }
     }
 
-    /// Builds the model for `data` with seeded weights in `varmap` (prefix `net`).
+    /// Builds the model for `data` with seeded weights in `varmap` (prefix `net`): the MLP,
+    /// or the registered builder of a `kind = "custom"` model, with the analytic base
+    /// under it when the spec names one.
     pub fn build_model(
         &self,
         data: &Dataset,
@@ -438,16 +517,45 @@ impl Experiment {
         device: &Device,
     ) -> Result<BoxModel> {
         self.check_memory(data, 0.0)?;
-        let net = Mlp::seeded(
-            &self.mlp_config(data),
-            varmap,
-            "net",
-            self.spec.solver.seed,
-            device,
-        )?;
+        let seed = self.spec.solver.seed;
+        let net: Box<dyn candle_nn::Module> = match (&self.spec.model.kind, &self.spec.model.name) {
+            (ModelKind::Custom, Some(name)) => {
+                let build = self
+                    .registry
+                    .model(name)
+                    .map_err(|m| self.located("model.name", m))?;
+                let vb =
+                    crate::model::seeded_var_builder(varmap, seed, candle_core::DType::F32, device);
+                let ctx = ModelContext {
+                    input: data.dim(crate::data::Block::Input),
+                    output: data.dim(crate::data::Block::Target),
+                    vb: vb.pp("net"),
+                    device,
+                    seed,
+                    options: &self.spec.model.options,
+                };
+                let model = build(&ctx).map_err(|e| {
+                    self.located("model", format!("the model builder `{name}` failed: {e}"))
+                })?;
+                if varmap.all_vars().is_empty() {
+                    return Err(self.located(
+                        "model.name",
+                        format!("the model builder `{name}` made no variables: build them from `ctx.vb`, or nothing trains"),
+                    ));
+                }
+                model
+            }
+            _ => Box::new(Mlp::seeded(
+                &self.mlp_config(data),
+                varmap,
+                "net",
+                seed,
+                device,
+            )?),
+        };
         Ok(BoxModel(match &self.base {
-            Some(base) => Box::new(Residual::new(base.clone(), net)),
-            None => Box::new(net),
+            Some(base) => Box::new(Residual::new(base.clone(), BoxModel(net))),
+            None => net,
         }))
     }
 }

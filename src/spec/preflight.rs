@@ -391,8 +391,11 @@ impl Experiment {
     /// The part of [`Experiment::fingerprint`] that evaluating a checkpoint depends on: the
     /// model and the data columns.
     pub fn model_fingerprint(&self, data: &Dataset) -> Result<Fingerprint> {
-        let config = toml::to_string(&self.mlp_config(data))
-            .map_err(|e| Error::invalid("model", e.to_string()))?;
+        let config = match self.spec.model.kind {
+            super::schema::ModelKind::Mlp => toml::to_string(&self.mlp_config(data)),
+            super::schema::ModelKind::Custom => toml::to_string(&self.spec.model),
+        }
+        .map_err(|e| Error::invalid("model", e.to_string()))?;
         let residual = self.spec.model.residual.as_deref().unwrap_or("none");
         let c = data.columns();
         Ok(Fingerprint::new()

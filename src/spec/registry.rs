@@ -1,7 +1,8 @@
-//! Names a spec can refer to: user regions, functions, analytic bases and data generators.
+//! Names a spec can refer to: user regions, functions, model builders, analytic bases and
+//! data generators.
 
 use crate::data::Dataset;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::function::{SampleFn, SharedFn};
 use crate::region::{Region, SharedRegion};
 use candle_core::Tensor;
@@ -11,6 +12,39 @@ use std::sync::Arc;
 
 /// A data generator: `(samples, seed) → data set`.
 pub type Generator = Arc<dyn Fn(usize, u64) -> Result<Dataset> + Send + Sync>;
+
+/// What a registered model builder is given: the data's widths, a seeded `VarBuilder`
+/// (prefix `net`) to make its variables with, the device and the spec's `model.options`.
+pub struct ModelContext<'a> {
+    /// Input width: state and action side by side.
+    pub input: usize,
+    /// Output width: the target's.
+    pub output: usize,
+    /// Builds the model's variables, drawn from the spec's seed by name.
+    pub vb: candle_nn::VarBuilder<'a>,
+    /// The device the model runs on.
+    pub device: &'a candle_core::Device,
+    /// `solver.seed`, for anything else the builder draws.
+    pub seed: u64,
+    pub(crate) options: &'a toml::Table,
+}
+
+impl ModelContext<'_> {
+    /// The spec's `model.options`, read into the builder's own settings type; an
+    /// unknown or ill-typed key is an error naming `model.options`.
+    pub fn options<T: serde::de::DeserializeOwned>(&self) -> Result<T> {
+        T::deserialize(toml::Value::Table(self.options.clone()))
+            .map_err(|e| Error::invalid("model.options", e.to_string()))
+    }
+
+    /// The raw `model.options` table.
+    pub fn options_table(&self) -> &toml::Table {
+        self.options
+    }
+}
+
+/// A model builder: [`ModelContext`] → the model.
+pub type ModelBuilder = Arc<dyn Fn(&ModelContext) -> Result<Box<dyn Module>> + Send + Sync>;
 
 /// An analytic model shared between specs.
 #[derive(Clone)]
@@ -22,12 +56,13 @@ impl Module for Base {
     }
 }
 
-/// What `kind = "custom"` regions and functions, `model.residual` and generated data
-/// refer to. [`Registry::default`] has the built-in generator `multiscale`.
+/// What `kind = "custom"` regions, functions and models, `model.residual` and generated
+/// data refer to. [`Registry::default`] has the built-in generator `multiscale`.
 #[derive(Clone)]
 pub struct Registry {
     regions: BTreeMap<String, SharedRegion>,
     functions: BTreeMap<String, SharedFn>,
+    models: BTreeMap<String, ModelBuilder>,
     bases: BTreeMap<String, Base>,
     generators: BTreeMap<String, Generator>,
 }
@@ -39,6 +74,40 @@ impl Default for Registry {
             crate::data::synthetic::multiscale(n, seed)
         });
         r
+    }
+}
+
+/// A registered region or function: described by its name where it has no description
+/// of its own (a closure), so reports say which one.
+struct Named<T> {
+    name: String,
+    inner: T,
+}
+
+impl<T: Region> Region for Named<T> {
+    fn mask(&self, batch: &crate::data::Batch) -> Result<Tensor> {
+        self.inner.mask(batch)
+    }
+    fn describe(&self) -> String {
+        match self.inner.describe() {
+            d if d == "custom region" => format!("`{}`", self.name),
+            d => d,
+        }
+    }
+    fn is_everywhere(&self) -> bool {
+        self.inner.is_everywhere()
+    }
+}
+
+impl<T: SampleFn> SampleFn for Named<T> {
+    fn eval(&self, prediction: &Tensor, batch: &crate::data::Batch) -> Result<Tensor> {
+        self.inner.eval(prediction, batch)
+    }
+    fn describe(&self) -> String {
+        match self.inner.describe() {
+            d if d == "custom function" => format!("`{}`", self.name),
+            d => d,
+        }
     }
 }
 
@@ -59,6 +128,7 @@ impl Registry {
         Registry {
             regions: BTreeMap::new(),
             functions: BTreeMap::new(),
+            models: BTreeMap::new(),
             bases: BTreeMap::new(),
             generators: BTreeMap::new(),
         }
@@ -70,7 +140,12 @@ impl Registry {
         name: impl Into<String>,
         region: impl Region + 'static,
     ) -> &mut Self {
-        self.regions.insert(name.into(), Arc::new(region));
+        let name = name.into();
+        let named = Named {
+            name: name.clone(),
+            inner: region,
+        };
+        self.regions.insert(name, Arc::new(named));
         self
     }
 
@@ -80,7 +155,26 @@ impl Registry {
         name: impl Into<String>,
         function: impl SampleFn + 'static,
     ) -> &mut Self {
-        self.functions.insert(name.into(), Arc::new(function));
+        let name = name.into();
+        let named = Named {
+            name: name.clone(),
+            inner: function,
+        };
+        self.functions.insert(name, Arc::new(named));
+        self
+    }
+
+    /// Registers a model builder under `name`, for `[model] kind = "custom"`. It builds
+    /// every variable from `ctx.vb` (so they are seeded, trained and checkpointed) and
+    /// returns the model; the crate's layers in [`crate::nn`] are the fast ones.
+    pub fn register_model<M, F>(&mut self, name: impl Into<String>, build: F) -> &mut Self
+    where
+        M: Module + 'static,
+        F: Fn(&ModelContext) -> Result<M> + Send + Sync + 'static,
+    {
+        let build: ModelBuilder =
+            Arc::new(move |ctx| build(ctx).map(|m| Box::new(m) as Box<dyn Module>));
+        self.models.insert(name.into(), build);
         self
     }
 
@@ -116,6 +210,13 @@ impl Registry {
             .get(name)
             .cloned()
             .ok_or_else(|| format!("no function named `{name}` ({})", names(&self.functions)))
+    }
+
+    pub(crate) fn model(&self, name: &str) -> std::result::Result<ModelBuilder, String> {
+        self.models
+            .get(name)
+            .cloned()
+            .ok_or_else(|| format!("no model named `{name}` ({})", names(&self.models)))
     }
 
     pub(crate) fn base(&self, name: &str) -> std::result::Result<Base, String> {

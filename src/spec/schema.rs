@@ -87,18 +87,56 @@ pub enum DataSpec {
         /// Fraction held out for evaluation.
         #[serde(default)]
         held_out: f64,
+        /// A test set from the same generator with its own seed.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        test: Option<GeneratedTest>,
     },
 }
 
-/// The model: an MLP, optionally a residual over a registered analytic base.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// A generated test set: `samples` rows drawn with `seed` (give it a seed other than the
+/// training data's, or the test rows are the training rows).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratedTest {
+    /// Number of samples.
+    pub samples: usize,
+    /// Seed of the generator.
+    pub seed: u64,
+}
+
+/// What builds the network: the crate's MLP or a model builder a program registered.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// [`crate::model::Mlp`] with `hidden` and `activation`.
+    #[default]
+    Mlp,
+    /// The builder registered under `name` ([`crate::spec::Registry::register_model`]),
+    /// given `options`.
+    Custom,
+}
+
+/// The model: an MLP or a registered one, optionally a residual over a registered
+/// analytic base.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
-    /// Hidden widths.
+    /// `"mlp"` (the default) or `"custom"`.
+    #[serde(default)]
+    pub kind: ModelKind,
+    /// Hidden widths (`kind = "mlp"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub hidden: Vec<usize>,
-    /// Hidden activation.
+    /// Hidden activation (`kind = "mlp"`).
     #[serde(default)]
     pub activation: Activation,
+    /// The registered model builder (`kind = "custom"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Settings handed to the builder as they are (`kind = "custom"`); it reads them with
+    /// [`crate::spec::ModelContext::options`].
+    #[serde(default, skip_serializing_if = "toml::Table::is_empty")]
+    pub options: toml::Table,
     /// Name of a registered analytic base: the network then learns the residual.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual: Option<String>,
@@ -260,6 +298,10 @@ pub struct ConstraintSpec {
     /// A dual rule for this constraint alone (instead of `solver.dual`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dual: Option<DualConfig>,
+    /// When this constraint counts as met, instead of `solver.feasibility` (an equality
+    /// reached to the noise of the last steps wants a wider one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feasibility: Option<Feasibility>,
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {

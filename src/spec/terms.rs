@@ -128,6 +128,12 @@ fn pointwise_fits(c: &schema::ConstraintSpec, at: &str) -> Check<()> {
             "a rate is an expectation: give it under `problem.constraints`",
         ));
     }
+    if c.feasibility.is_some() {
+        return Err(bad(
+            format!("{at}.feasibility"),
+            "a pointwise constraint is judged at every sample by `solver.feasibility`",
+        ));
+    }
     Ok(())
 }
 
@@ -201,7 +207,14 @@ pub(super) fn constraints_of(
                     .ok_or_else(|| bad(format!("{at}.rate"), "the rate was not built"))?
             }
         };
-        out.push(built);
+        if let Some(f) = c.feasibility {
+            f.check()
+                .map_err(|e| lib(&format!("{at}.feasibility"), e))?;
+        }
+        out.push(Constraint {
+            feasibility: c.feasibility,
+            ..built
+        });
     }
     Ok(out)
 }

@@ -72,6 +72,50 @@ impl Feasibility {
     }
 }
 
+/// The tolerance of "met" per constraint: its own where it has one, else the run's.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MetRule {
+    run: Feasibility,
+    own: Vec<Option<Feasibility>>,
+}
+
+impl MetRule {
+    /// The run's tolerance, and each constraint's own (missing entries: none).
+    pub fn new(run: Feasibility, own: Vec<Option<Feasibility>>) -> Self {
+        MetRule { run, own }
+    }
+
+    /// The tolerance that judges constraint `i`.
+    pub fn of(&self, i: usize) -> Feasibility {
+        self.own.get(i).copied().flatten().unwrap_or(self.run)
+    }
+
+    /// The run's tolerance.
+    pub fn run(&self) -> Feasibility {
+        self.run
+    }
+
+    /// Checks every tolerance.
+    pub fn check(&self) -> Result<()> {
+        self.run.check()?;
+        self.own.iter().flatten().try_for_each(Feasibility::check)
+    }
+
+    /// Whether constraint `i`'s `value` meets `sense ε`.
+    pub fn met(&self, i: usize, sense: Sense, value: f64, epsilon: f64) -> bool {
+        self.of(i).met(sense, value, epsilon)
+    }
+
+    /// Whether every constraint's value meets its bound.
+    pub fn all_met(&self, values: &[f64], eps: &[f64], senses: &[Sense]) -> bool {
+        values
+            .iter()
+            .zip(eps.iter().zip(senses))
+            .enumerate()
+            .all(|(i, (v, (e, s)))| self.met(i, *s, *v, *e))
+    }
+}
+
 /// A number as reports print it: six significant digits, so that a value and its
 /// tolerance are shown alike.
 pub fn sig(v: f64) -> String {

@@ -1,0 +1,282 @@
+//! The `suffice` command line as library functions: `check`, `train` and `eval` of TOML
+//! specs, with the names the specs use resolved through a [`Registry`] the program fills.
+//! A program with its own models, regions or functions is then a few lines:
+//!
+//! ```no_run
+//! use suffice::spec::Registry;
+//!
+//! fn main() -> std::process::ExitCode {
+//!     let mut registry = Registry::default();
+//!     // h = 2 |f̂ − f| per component, by the name a spec's `kind = "custom"` gives.
+//!     registry.register_function("twice_abs", |pred: &candle_core::Tensor, batch: &suffice::data::Batch| {
+//!         Ok(((pred - batch.target())?.abs()? * 2.0)?)
+//!     });
+//!     suffice::cli::main_with(registry)
+//! }
+//! ```
+
+mod eval;
+mod train;
+
+use crate::device::DeviceSpec;
+use crate::prelude::*;
+use crate::spec::{Experiment, Registry};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "suffice",
+    version,
+    about = "Sufficiently accurate model learning from TOML specs"
+)]
+pub(crate) struct Cli {
+    /// Print nothing but errors (and the JSON, with --json).
+    #[arg(long, global = true)]
+    pub(crate) quiet: bool,
+    /// Print results as JSON on stdout.
+    #[arg(long, global = true)]
+    pub(crate) json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate specs: schema, values, registered names.
+    Check {
+        /// Spec files.
+        #[arg(required = true)]
+        specs: Vec<PathBuf>,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
+    },
+    /// Train the spec's model on its data; write checkpoint, metrics, report and plot.
+    Train {
+        /// The spec.
+        spec: PathBuf,
+        /// Output folder (default: the spec's `outputs.dir/<name>`, relative to the spec).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the checkpoint every N steps (default: only at the end).
+        #[arg(long, value_name = "N")]
+        checkpoint_every: Option<u64>,
+        /// Continue from the output folder's checkpoint, if there is one.
+        #[arg(long)]
+        resume: bool,
+        /// With --resume: continue although this part of the run differs from the
+        /// checkpoint's (repeat for several). Bit-exact resumption no longer holds.
+        #[arg(long, value_enum, value_name = "SECTION", requires = "resume")]
+        allow_changed: Vec<Section>,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
+        /// Train here instead of on the spec's `device`: cpu, cuda:N or metal.
+        #[arg(long, value_name = "DEVICE")]
+        device: Option<DeviceSpec>,
+    },
+    /// Report errors per region of a trained model on the spec's data.
+    Eval {
+        /// The spec.
+        spec: PathBuf,
+        /// A checkpoint written by `suffice train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Read the data from this file instead of the spec's (outside its folder, too).
+        #[arg(long, value_name = "PATH")]
+        data: Option<PathBuf>,
+        /// Evaluate here instead of on the spec's `device`: cpu, cuda:N or metal.
+        #[arg(long, value_name = "DEVICE")]
+        device: Option<DeviceSpec>,
+    },
+}
+
+/// Writes to standard output; a closed pipe or a full disk is an error, not a panic.
+pub(crate) fn stdout(text: std::fmt::Arguments) -> Result<()> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    stdout
+        .write_fmt(text)
+        .and_then(|()| stdout.flush())
+        .map_err(|e| Error::io("<standard output>", e))
+}
+
+/// `println!` through [`stdout`].
+macro_rules! say {
+    ($($t:tt)*) => {
+        $crate::cli::stdout(format_args!("{}\n", format_args!($($t)*)))
+    };
+}
+pub(crate) use say;
+
+/// A part of a run that `--resume --allow-changed` may let differ from the checkpoint's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Section {
+    /// The problem: objective, constraints, tolerances, regions.
+    Problem,
+    /// The solver settings that shape the iterates (optimiser, dual rule, batch size, …).
+    Solver,
+    /// The training rows' content.
+    Data,
+    /// The held-out fraction and the seed of the split.
+    Split,
+    /// The device (another one computes other bits).
+    Device,
+}
+
+impl Section {
+    pub(crate) fn key(self) -> &'static str {
+        match self {
+            Section::Problem => "problem",
+            Section::Solver => "solver",
+            Section::Data => "data",
+            Section::Split => "split",
+            Section::Device => "device",
+        }
+    }
+}
+
+/// Runs the command line on this process's arguments with the names in `registry`;
+/// the exit code: 0 done (every constraint met), 1 a spec failed `check`, 2 an error,
+/// 3 trained or evaluated but a constraint is not met, 130 interrupted.
+pub fn main_with(registry: Registry) -> ExitCode {
+    run(registry, std::env::args_os())
+}
+
+/// [`main_with`] on the given arguments (the first is the program's name).
+pub fn run<I, T>(registry: Registry, args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version go to stdout with code 0; usage errors to stderr with 2.
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    let result = match &cli.command {
+        Command::Check { specs, data } => check(&cli, specs, data.as_deref(), &registry),
+        Command::Train {
+            spec,
+            out,
+            checkpoint_every,
+            resume,
+            allow_changed,
+            data,
+            device,
+        } => load(spec, data.as_deref(), *device, &registry).and_then(|(spec, exp)| {
+            let resume = resume.then_some(allow_changed.as_slice());
+            train::train(&cli, &spec, &exp, out.as_deref(), *checkpoint_every, resume)
+        }),
+        Command::Eval {
+            spec,
+            checkpoint,
+            data,
+            device,
+        } => load(spec, data.as_deref(), *device, &registry)
+            .and_then(|(spec, exp)| eval::eval(&cli, &spec, &exp, checkpoint)),
+    };
+    match result {
+        Ok(code) => code,
+        // A reader that stopped reading (`| head`): end quietly, as a Unix tool killed by
+        // SIGPIPE would (128 + 13).
+        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => {
+            ExitCode::from(141)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// A spec, with the data file the command line names instead of its own.
+fn load(
+    spec: &Path,
+    data: Option<&Path>,
+    device: Option<DeviceSpec>,
+    registry: &Registry,
+) -> Result<(PathBuf, Experiment)> {
+    let mut exp = Experiment::load(spec, registry)?;
+    if let Some(d) = data {
+        exp.set_data_path(d)?;
+    }
+    if let Some(d) = device {
+        exp.set_device(d);
+    }
+    Ok((spec.to_path_buf(), exp))
+}
+
+pub(crate) fn json(v: &serde_json::Value) -> Result<()> {
+    say!(
+        "{}",
+        serde_json::to_string_pretty(v).unwrap_or_else(|_| "null".into())
+    )
+}
+
+fn check(
+    cli: &Cli,
+    specs: &[PathBuf],
+    data: Option<&Path>,
+    registry: &Registry,
+) -> Result<ExitCode> {
+    let mut results = Vec::new();
+    let mut failed = 0;
+    for path in specs {
+        let checked = load(path, data, None, registry).and_then(|(_, exp)| {
+            exp.output_dir()?;
+            exp.device()?;
+            exp.preflight().map(|pre| (exp, pre))
+        });
+        match checked {
+            Ok((exp, pre)) => {
+                let p = exp.problem();
+                let found = pre.data_found;
+                let note = match (&pre.data_path, found) {
+                    (Some(d), false) => format!(
+                        "; data {} not found, columns and widths not checked",
+                        d.display()
+                    ),
+                    _ => format!("; {pre}"),
+                };
+                if !cli.quiet && !cli.json {
+                    say!(
+                        "ok    {} ({} constraints, {} pointwise{note})",
+                        path.display(),
+                        p.constraints().len(),
+                        p.pointwise().len()
+                    )?;
+                }
+                results.push(serde_json::json!({
+                    "spec": path,
+                    "ok": true,
+                    "data_found": found,
+                    "rows": pre.rows,
+                    "parameters": found.then_some(pre.parameters),
+                    "bytes": found.then_some(pre.bytes),
+                }));
+            }
+            Err(e) => {
+                failed += 1;
+                if !cli.json {
+                    eprintln!("error {e}");
+                }
+                results
+                    .push(serde_json::json!({"spec": path, "ok": false, "error": e.to_string()}));
+            }
+        }
+    }
+    if cli.json {
+        json(&serde_json::Value::Array(results))?;
+    }
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

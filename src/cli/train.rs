@@ -1,0 +1,230 @@
+//! `suffice train`: the run, its observers, its record.
+
+use super::{Cli, Section, json, say, stdout};
+use crate::prelude::*;
+use crate::solver::{CsvLog, RunInfo};
+use crate::spec::Experiment;
+use candle_nn::VarMap;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::Path;
+use std::process::ExitCode;
+
+/// A progress bar as an observer.
+struct Bar(Option<ProgressBar>);
+
+impl Observer for Bar {
+    fn start(&mut self, info: &RunInfo) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.set_length(info.max_steps);
+        }
+        Ok(())
+    }
+    fn observe(&mut self, r: &StepRecord) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.set_position(r.step);
+            if r.step.is_multiple_of(50) {
+                b.set_message(format!("objective {:.4e} λ {:.3?}", r.objective, r.lambda));
+            }
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _: &Report) -> Result<()> {
+        if let Some(b) = &self.0 {
+            b.finish_and_clear();
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn train(
+    cli: &Cli,
+    spec: &Path,
+    exp: &Experiment,
+    out: Option<&Path>,
+    checkpoint_every: Option<u64>,
+    resume: Option<&[Section]>,
+) -> Result<ExitCode> {
+    let s = exp.spec();
+    let out = match out {
+        Some(o) => o.to_path_buf(),
+        None => exp.output_dir()?,
+    };
+    // Before any training: the device opens (before anything is written), the folder is
+    // writable and no other run holds it, the spec fits its data and this machine's memory.
+    let dev = exp.device()?;
+    let folder = crate::io::RunFolder::lock(&out)?;
+    catch_signals()?;
+    folder.check_outputs(
+        &[
+            "checkpoint.safetensors",
+            "metrics.csv",
+            "report.json",
+            "report.txt",
+            "training.png",
+        ],
+        &["checkpoint.safetensors", "metrics.csv"],
+    )?;
+    let (train_set, held_out) = exp.load_checked()?;
+    // The test file is read before training, so a bad one fails before any work.
+    let test_set = exp.load_test()?;
+    let fingerprint = exp.fingerprint(&train_set)?;
+    let varmap = VarMap::new();
+    let model = exp.build_model(&train_set, &varmap, &dev)?;
+    let mut learning = ModelLearning::new(
+        exp.problem().clone(),
+        model,
+        varmap.all_vars(),
+        train_set,
+        s.solver.batch_size,
+        s.solver.seed,
+        &dev,
+    )?;
+    let mut solver = exp.solver().build()?;
+    let checkpoint = folder.join("checkpoint.safetensors");
+    let resumed = resume.is_some() && checkpoint.exists();
+    if let Some(allowed) = resume.filter(|_| resumed) {
+        let expected = allowed
+            .iter()
+            .fold(fingerprint.clone(), |fp, s| fp.without(s.key()));
+        crate::solver::checkpoint::resume(
+            &checkpoint,
+            &varmap,
+            &mut solver,
+            &mut learning,
+            &expected,
+        )?;
+    }
+    let mut history = History::default();
+    // The log is rewritten with every checkpoint (and before it), so a resumed run finds
+    // every row up to its checkpoint.
+    let mut metrics =
+        CsvLog::new(folder.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
+    if resumed && s.outputs.metrics {
+        // The steps before the checkpoint, from the log: the plot and the diagnosis of
+        // the resumed run cover the whole run, as an uninterrupted one's do.
+        metrics = metrics.resume_from(solver.steps())?;
+        history.records = metrics.records().to_vec();
+    }
+    let earlier = history.records.clone();
+    let mut bar = progress_bar(cli);
+    let mut trainer = Trainer::new(&mut learning, &mut solver)
+        .earlier(earlier)
+        .fingerprint(fingerprint)
+        .feasibility(s.solver.feasibility)
+        .duality_gap(s.solver.gap_steps)
+        .observe(&mut history)
+        .observe(&mut bar);
+    if s.outputs.metrics {
+        trainer = trainer.observe(&mut metrics);
+    }
+    if s.outputs.checkpoint {
+        trainer =
+            trainer.checkpoint_every(checkpoint_every.unwrap_or(u64::MAX), &checkpoint, &varmap);
+    }
+    trainer = match (s.solver.steps, s.solver.epochs) {
+        (Some(n), _) => trainer.max_steps(n),
+        (None, Some(e)) => trainer.max_epochs(e),
+        (None, None) => trainer.max_steps(1),
+    };
+    let report = trainer.stop_when(&STOP).run()?;
+    let scored = |data: &Dataset| exp.evaluate(learning.model(), data, &dev);
+    let held = (!held_out.is_empty())
+        .then(|| scored(&held_out))
+        .transpose()?;
+    let test = test_set.as_ref().map(scored).transpose()?;
+    let mut doc = serde_json::json!({ "spec": spec, "out": out, "report": report });
+    let mut text = report.to_string();
+    for (key, title, scores) in [("held_out", "held-out", &held), ("test", "test", &test)] {
+        if let Some(scores) = scores {
+            doc[key] = serde_json::json!({
+                "rows": scores.rows,
+                "all_met": scores.all_met(),
+                "unmeasured": scores.unmeasured(),
+                "terms": scores.terms,
+            });
+            text.push_str(&format!("\n{title} rows ({}):\n{scores}", scores.rows));
+        }
+    }
+    write_record(&folder, &doc, &text, s.outputs.plot.then_some(&history))?;
+    if cli.json {
+        json(&doc)?;
+    } else if !cli.quiet {
+        stdout(format_args!("{text}"))?;
+        say!("outputs in {}", out.display())?;
+    }
+    if report.stop == crate::solver::StopReason::Interrupted {
+        eprintln!(
+            "interrupted at step {}: {} the log and the report are written; `--resume` continues the run",
+            report.steps,
+            if s.outputs.checkpoint {
+                "the checkpoint,"
+            } else {
+                "(no checkpoint: outputs.checkpoint is off)"
+            }
+        );
+        return Ok(ExitCode::from(130));
+    }
+    Ok(if report.feasible() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+/// Set by SIGINT, SIGTERM or SIGHUP: the run stops before its next step and writes its
+/// last checkpoint and record. A second signal ends the process at once.
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Installs the handler once per process (a program may train several specs).
+fn catch_signals() -> Result<()> {
+    static INSTALLED: std::sync::OnceLock<std::result::Result<(), String>> =
+        std::sync::OnceLock::new();
+    STOP.store(false, std::sync::atomic::Ordering::SeqCst);
+    INSTALLED
+        .get_or_init(|| {
+            ctrlc::set_handler(|| {
+                if STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    std::process::exit(130);
+                }
+            })
+            .map_err(|e| e.to_string())
+        })
+        .clone()
+        .map_err(|e| Error::invalid("signals", e))
+}
+
+/// The progress bar of a run, unless the output is quiet or JSON.
+fn progress_bar(cli: &Cli) -> Bar {
+    Bar((!cli.quiet && !cli.json).then(|| {
+        let b = ProgressBar::new(0);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} steps  {elapsed_precise} eta {eta}  {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    }))
+}
+
+/// The run's record in its folder: `report.json`, `report.txt` (the report, then the
+/// held-out and test scores) and the training plot.
+fn write_record(
+    folder: &crate::io::RunFolder,
+    doc: &serde_json::Value,
+    text: &str,
+    history: Option<&History>,
+) -> Result<()> {
+    let json =
+        serde_json::to_string_pretty(doc).map_err(|e| Error::invalid("report", e.to_string()))?;
+    crate::io::write_atomic(&folder.join("report.json"), json.as_bytes())?;
+    crate::io::write_atomic(&folder.join("report.txt"), text.as_bytes())?;
+    if let Some(history) = history {
+        crate::plot::training_curve(
+            &folder.join("training.png"),
+            history,
+            crate::plot::Style::Panels,
+        )?;
+    }
+    Ok(())
+}

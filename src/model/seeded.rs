@@ -1,0 +1,122 @@
+//! A `VarBuilder` whose new variables are drawn from the crate's seeded generator, so a
+//! user's model built the candle-nn way (`candle_nn::linear(…, vb.pp("l1"))`) starts from
+//! the same weights on every run. candle's own `VarMap` draws from an unseedable source.
+//!
+//! Each variable's stream is forked from the seed by its full name, so the weights do not
+//! depend on the order in which layers are built.
+
+use crate::rng::Rng;
+use candle_core::{DType, Device, Shape, Tensor, Var};
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder, VarMap};
+
+/// The backend: a `VarMap` that new variables go into, and the seed they are drawn with.
+struct Seeded {
+    varmap: VarMap,
+    seed: u64,
+}
+
+/// FNV-1a: a stable hash of a variable's name (std's hasher may change between releases).
+fn name_stream(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+fn draw(init: Init, shape: &Shape, rng: &mut Rng) -> Vec<f64> {
+    let n = shape.elem_count();
+    match init {
+        Init::Const(c) => vec![c; n],
+        Init::Uniform { lo, up } => (0..n).map(|_| rng.uniform(lo, up)).collect(),
+        Init::Randn { mean, stdev } => (0..n).map(|_| mean + stdev * rng.normal()).collect(),
+        Init::Kaiming {
+            dist,
+            fan,
+            non_linearity,
+        } => {
+            let std = non_linearity.gain() / (fan.for_shape(shape).max(1) as f64).sqrt();
+            match dist {
+                candle_nn::init::NormalOrUniform::Uniform => {
+                    let bound = 3f64.sqrt() * std;
+                    (0..n).map(|_| rng.uniform(-bound, bound)).collect()
+                }
+                candle_nn::init::NormalOrUniform::Normal => {
+                    (0..n).map(|_| std * rng.normal()).collect()
+                }
+            }
+        }
+    }
+}
+
+impl SimpleBackend for Seeded {
+    fn get(
+        &self,
+        shape: Shape,
+        name: &str,
+        init: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        let mut vars = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("the VarMap's lock is poisoned".into()))?;
+        if let Some(v) = vars.get(name) {
+            if v.shape() != &shape {
+                candle_core::bail!(
+                    "variable `{name}` exists with shape {:?}, asked for {shape:?}",
+                    v.shape()
+                );
+            }
+            return Ok(v.as_tensor().clone());
+        }
+        let mut rng = Rng::seed_from(self.seed).fork(name_stream(name));
+        let values = draw(init, &shape, &mut rng);
+        let t = Tensor::from_vec(values, shape, dev)?.to_dtype(dtype)?;
+        let var = Var::from_tensor(&t)?;
+        let out = var.as_tensor().clone();
+        vars.insert(name.to_string(), var);
+        Ok(out)
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("`{name}`: a seeded VarBuilder creates variables, use `get`")
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.varmap
+            .data()
+            .lock()
+            .map(|v| v.contains_key(name))
+            .unwrap_or(false)
+    }
+}
+
+/// A `VarBuilder` that puts every variable it is asked for into `varmap` (a clone shares
+/// the variables), drawn from `seed` by the variable's name; variables already there are
+/// returned as they are. `DType::F32` is what the crate's fast paths take.
+pub fn seeded_var_builder(
+    varmap: &VarMap,
+    seed: u64,
+    dtype: DType,
+    device: &Device,
+) -> VarBuilder<'static> {
+    let backend: Box<dyn SimpleBackend> = Box::new(Seeded {
+        varmap: varmap.clone(),
+        seed,
+    });
+    VarBuilder::from_backend(backend, dtype, device.clone())
+}
+
+/// The variables of `varmap` in the order of their names: `VarMap::all_vars` follows a
+/// hash map's order, which changes between runs, and a sum over variables (a gradient
+/// norm) in a changing order changes its last bits.
+pub fn vars_by_name(varmap: &VarMap) -> Vec<Var> {
+    let Ok(vars) = varmap.data().lock() else {
+        return Vec::new();
+    };
+    let mut named: Vec<(&String, &Var)> = vars.iter().collect();
+    named.sort_by(|a, b| a.0.cmp(b.0));
+    named.into_iter().map(|(_, v)| v.clone()).collect()
+}

@@ -1,0 +1,300 @@
+//! A model scored on a whole data set: every term of the problem by name, with its value,
+//! its bound, whether it is met and how much of the data its region holds.
+
+use super::{ConstrainedProblem, MetRule, Sense, Totals};
+use crate::data::Dataset;
+use crate::error::{Error, Result};
+use candle_core::Device;
+use candle_nn::Module;
+use serde::Serialize;
+
+/// Rows per chunk of a whole-data evaluation.
+const CHUNK: usize = 8192;
+
+/// What a term is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TermKind {
+    /// `E[l · I_K0]`.
+    Objective,
+    /// `E[h · I_K] ≤ ε` (or `= ε`); a rate constraint by its indicator.
+    Expectation,
+    /// `h ≤ ε` at every sample of `K`.
+    Pointwise,
+}
+
+/// Whether a constraint holds on the data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Within its tolerance of "met".
+    Met,
+    /// Beyond it.
+    NotMet,
+    /// No row (or pair) of the data lies in its region: nothing was measured.
+    EmptyRegion,
+}
+
+/// One term of the problem on the data.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TermScore {
+    /// The constraint's name, or `objective`.
+    pub name: String,
+    /// Objective, expectation or pointwise.
+    pub kind: TermKind,
+    /// Its function, described.
+    pub function: String,
+    /// Its region, described.
+    pub region: String,
+    /// Rows (or row–component pairs, for a component term) in the region.
+    pub in_region: f64,
+    /// Their share of all rows (or pairs).
+    pub share: f64,
+    /// The mean of `h` over the region; `None` where it is empty or for a pointwise term.
+    pub mean_in_region: Option<f64>,
+    /// The estimate the bound is on (the largest `h` for a pointwise term); `None` where
+    /// the region is empty.
+    pub value: Option<f64>,
+    /// The bound, for a constraint.
+    pub epsilon: Option<f64>,
+    /// `≤` or `=`, for a constraint.
+    pub sense: Option<Sense>,
+    /// Met, not met or not measured, for a constraint.
+    pub verdict: Option<Verdict>,
+    /// For a pointwise term, the samples above `ε`.
+    pub violated: Option<usize>,
+}
+
+/// A model's scores on a data set: the objective first, then each expectation
+/// constraint, then each pointwise constraint.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Scores {
+    /// Rows evaluated.
+    pub rows: usize,
+    /// Every term.
+    pub terms: Vec<TermScore>,
+}
+
+impl Scores {
+    /// The objective's value (`None` when its region is empty).
+    pub fn objective(&self) -> Option<f64> {
+        self.terms.first().and_then(|t| t.value)
+    }
+
+    /// The constraints (every term but the objective).
+    pub fn constraints(&self) -> &[TermScore] {
+        self.terms.get(1..).unwrap_or(&[])
+    }
+
+    /// The term named `name`.
+    pub fn get(&self, name: &str) -> Option<&TermScore> {
+        self.terms.iter().find(|t| t.name == name)
+    }
+
+    /// Whether every constraint was measured and met: a constraint over an empty region
+    /// is not counted as met.
+    pub fn all_met(&self) -> bool {
+        self.constraints()
+            .iter()
+            .all(|t| t.verdict == Some(Verdict::Met))
+    }
+
+    /// The constraints whose region is empty on this data.
+    pub fn unmeasured(&self) -> Vec<&str> {
+        self.constraints()
+            .iter()
+            .filter(|t| t.verdict == Some(Verdict::EmptyRegion))
+            .map(|t| t.name.as_str())
+            .collect()
+    }
+}
+
+/// Scores `model` on all of `data` under `problem`, "met" judged by `rule` (the run's
+/// tolerance and each constraint's own). A non-finite value is an error naming the term.
+pub fn evaluate<M: Module + ?Sized>(
+    problem: &ConstrainedProblem,
+    model: &M,
+    data: &Dataset,
+    device: &Device,
+    rule: &MetRule,
+) -> Result<Scores> {
+    let mut totals = Totals::default();
+    for batch in data.chunks(CHUNK, device) {
+        let batch = batch?;
+        let pred = model.forward(batch.input())?;
+        problem.accumulate(&pred, &batch, &mut totals)?;
+    }
+    scores(problem, &totals, data, rule)
+}
+
+/// The scores from whole-data totals.
+pub fn scores(
+    problem: &ConstrainedProblem,
+    totals: &Totals,
+    data: &Dataset,
+    rule: &MetRule,
+) -> Result<Scores> {
+    let (objective, values) = problem.finish(totals);
+    let shares = totals.fractions_in_region();
+    let non_finite = |name: &str, v: f64| {
+        Error::invalid(
+            name,
+            format!(
+                "the model gives a non-finite value ({v}) on {} rows of {}",
+                data.len(),
+                data.origin()
+            ),
+        )
+    };
+    let mut terms = Vec::new();
+    let expectations = std::iter::once(("objective".to_string(), problem.objective(), None)).chain(
+        problem.constraints().iter().enumerate().map(|(i, c)| {
+            let shown = c.exact.as_ref().unwrap_or(&c.term);
+            (c.name.clone(), shown, Some((i, c.epsilon, c.sense)))
+        }),
+    );
+    let values = std::iter::once(objective).chain(values);
+    for (k, (((name, term, bound), value), &(sum, count))) in
+        expectations.zip(values).zip(totals.sums()).enumerate()
+    {
+        let empty = count <= 0.0;
+        let mean = (!empty).then(|| sum / count);
+        if !value.is_finite() || mean.is_some_and(|m| !m.is_finite()) {
+            return Err(non_finite(&name, value));
+        }
+        let verdict = bound.map(
+            |(i, e, sense)| match (empty, rule.met(i, sense, value, e)) {
+                (true, _) => Verdict::EmptyRegion,
+                (false, true) => Verdict::Met,
+                (false, false) => Verdict::NotMet,
+            },
+        );
+        terms.push(TermScore {
+            name,
+            kind: if k == 0 {
+                TermKind::Objective
+            } else {
+                TermKind::Expectation
+            },
+            function: term.function.describe(),
+            region: term.region.describe(),
+            in_region: count,
+            share: shares.get(k).copied().unwrap_or(0.0),
+            mean_in_region: mean,
+            value: (!empty).then_some(value),
+            epsilon: bound.map(|b| b.1),
+            sense: bound.map(|b| b.2),
+            verdict,
+            violated: None,
+        });
+    }
+    for (p, sum) in problem.pointwise().iter().zip(totals.pointwise()) {
+        let max = (sum.in_region > 0).then_some(sum.max);
+        if let Some(m) = max.filter(|m| !m.is_finite()) {
+            return Err(non_finite(&p.name, m));
+        }
+        let verdict = match max {
+            None => Verdict::EmptyRegion,
+            Some(m) if rule.run().met(Sense::AtMost, m, p.epsilon) => Verdict::Met,
+            Some(_) => Verdict::NotMet,
+        };
+        terms.push(TermScore {
+            name: p.name.clone(),
+            kind: TermKind::Pointwise,
+            function: p.term.function.describe(),
+            region: p.term.region.describe(),
+            in_region: sum.in_region as f64,
+            share: sum.in_region as f64 / totals.rows().max(1) as f64,
+            mean_in_region: None,
+            value: max,
+            epsilon: Some(p.epsilon),
+            sense: Some(Sense::AtMost),
+            verdict: Some(verdict),
+            violated: Some(sum.violated),
+        });
+    }
+    Ok(Scores {
+        rows: totals.rows(),
+        terms,
+    })
+}
+
+impl std::fmt::Display for Scores {
+    /// A table, each column as wide as its widest cell; `—` where nothing was measured.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let sig = super::sig;
+        let cells: Vec<[String; 7]> = self
+            .terms
+            .iter()
+            .map(|t| {
+                let bound = match (t.epsilon, t.sense, t.verdict) {
+                    (Some(e), Some(sense), Some(v)) => {
+                        let every = match (t.kind, t.violated) {
+                            (TermKind::Pointwise, Some(n)) => {
+                                format!(" at every sample ({n} of {} above)", t.in_region)
+                            }
+                            _ => String::new(),
+                        };
+                        let verdict = match v {
+                            Verdict::Met => "met",
+                            Verdict::NotMet => "NOT met",
+                            Verdict::EmptyRegion => "not measured: empty region",
+                        };
+                        format!("{} {}{every}  {verdict}", sense.symbol(), sig(e))
+                    }
+                    _ => String::new(),
+                };
+                [
+                    t.name.clone(),
+                    t.function.clone(),
+                    t.region.clone(),
+                    format!("{:.1}%", 100.0 * t.share),
+                    t.mean_in_region.map_or_else(|| "—".into(), sig),
+                    t.value.map_or_else(|| "—".into(), sig),
+                    bound,
+                ]
+            })
+            .collect();
+        let head = [
+            "term",
+            "function",
+            "region",
+            "in region",
+            "mean there",
+            "value",
+            "ε",
+        ];
+        let widths: Vec<usize> = (0..head.len())
+            .map(|j| {
+                cells
+                    .iter()
+                    .map(|c| c[j].chars().count())
+                    .chain(std::iter::once(head[j].chars().count()))
+                    .max()
+                    .unwrap_or(0)
+            })
+            .collect();
+        let line = |f: &mut std::fmt::Formatter<'_>, c: &[String]| {
+            let parts: Vec<String> = c
+                .iter()
+                .zip(&widths)
+                .enumerate()
+                .map(|(j, (v, w))| {
+                    let pad = " ".repeat(w.saturating_sub(v.chars().count()));
+                    // Numbers to the right, words to the left.
+                    if (3..6).contains(&j) {
+                        format!("{pad}{v}")
+                    } else {
+                        format!("{v}{pad}")
+                    }
+                })
+                .collect();
+            writeln!(f, "{}", parts.join("  ").trim_end())
+        };
+        line(f, &head.map(String::from))?;
+        for c in &cells {
+            line(f, c)?;
+        }
+        Ok(())
+    }
+}
