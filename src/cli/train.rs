@@ -2,7 +2,7 @@
 
 use super::{Cli, Section, json, say, stdout};
 use crate::prelude::*;
-use crate::solver::{CsvLog, RunInfo};
+use crate::solver::{CsvLog, RunInfo, Validation};
 use crate::spec::Experiment;
 use candle_nn::VarMap;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -61,8 +61,14 @@ pub(crate) fn train(
             "report.json",
             "report.txt",
             "training.png",
+            "best.safetensors",
+            "checkpoint.safetensors.validation.toml",
         ],
-        &["checkpoint.safetensors", "metrics.csv"],
+        &[
+            "checkpoint.safetensors",
+            "metrics.csv",
+            "checkpoint.safetensors.validation.toml",
+        ],
     )?;
     let (train_set, held_out) = exp.load_checked()?;
     // The test file is read before training, so a bad one fails before any work.
@@ -70,15 +76,14 @@ pub(crate) fn train(
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
     let model = exp.build_model(&train_set, &varmap, &dev)?;
-    let mut learning = ModelLearning::new(
-        exp.problem().clone(),
-        model,
-        varmap.all_vars(),
-        train_set,
-        s.solver.batch_size,
-        s.solver.seed,
-        &dev,
-    )?;
+    let mut learning = ModelLearning::from_varmap(exp.problem().clone(), model, &varmap, train_set)
+        .batch_size(s.solver.batch_size)
+        .seed(s.solver.seed)
+        .device(&dev);
+    if s.solver.validation.is_some() {
+        learning = learning.validation(held_out.clone());
+    }
+    let mut learning = learning.build()?;
     let mut solver = exp.solver().build()?;
     let checkpoint = folder.join("checkpoint.safetensors");
     let resumed = resume.is_some() && checkpoint.exists();
@@ -106,6 +111,34 @@ pub(crate) fn train(
         history.records = metrics.records().to_vec();
     }
     let earlier = history.records.clone();
+    let best = folder.join("best.safetensors");
+    if !resumed {
+        // A fresh run: an earlier run's best model would pass for this one's.
+        for stale in [best.clone(), crate::solver::validation_state_path(&checkpoint)] {
+            if stale.exists() {
+                std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
+            }
+        }
+    }
+    let validation = match &s.solver.validation {
+        Some(v) => {
+            let mut plan = Validation::every(v.every);
+            if let Some(p) = v.patience {
+                plan = plan.patience(p);
+            }
+            if v.keep_best {
+                plan = plan.keep_best(&best, &varmap);
+            }
+            if resumed
+                && let Some(state) =
+                    crate::solver::load_validation_state(&checkpoint, solver.steps())?
+            {
+                plan = plan.resume(state);
+            }
+            Some(plan)
+        }
+        None => None,
+    };
     let mut bar = progress_bar(cli);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
         .earlier(earlier)
@@ -116,6 +149,9 @@ pub(crate) fn train(
         .observe(&mut bar);
     if s.outputs.metrics {
         trainer = trainer.observe(&mut metrics);
+    }
+    if let Some(plan) = validation {
+        trainer = trainer.validate(plan);
     }
     if s.outputs.checkpoint {
         trainer =

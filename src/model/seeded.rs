@@ -113,10 +113,18 @@ pub fn seeded_var_builder(
 /// hash map's order, which changes between runs, and a sum over variables (a gradient
 /// norm) in a changing order changes its last bits.
 pub fn vars_by_name(varmap: &VarMap) -> Vec<Var> {
+    vars_by_name_with_names(varmap)
+        .into_iter()
+        .map(|(_, v)| v)
+        .collect()
+}
+
+/// [`vars_by_name`] with the names.
+pub fn vars_by_name_with_names(varmap: &VarMap) -> Vec<(String, Var)> {
     let Ok(vars) = varmap.data().lock() else {
         return Vec::new();
     };
-    let mut named: Vec<(&String, &Var)> = vars.iter().collect();
-    named.sort_by(|a, b| a.0.cmp(b.0));
-    named.into_iter().map(|(_, v)| v.clone()).collect()
+    let mut named: Vec<(String, Var)> = vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named
 }

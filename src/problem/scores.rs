@@ -6,13 +6,13 @@ use crate::data::Dataset;
 use crate::error::{Error, Result};
 use candle_core::Device;
 use candle_nn::Module;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Rows per chunk of a whole-data evaluation.
 const CHUNK: usize = 8192;
 
 /// What a term is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TermKind {
     /// `E[l · I_K0]`.
@@ -24,7 +24,7 @@ pub enum TermKind {
 }
 
 /// Whether a constraint holds on the data.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// Within its tolerance of "met".
@@ -36,7 +36,7 @@ pub enum Verdict {
 }
 
 /// One term of the problem on the data.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TermScore {
     /// The constraint's name, or `objective`.
     pub name: String,
@@ -67,7 +67,7 @@ pub struct TermScore {
 
 /// A model's scores on a data set: the objective first, then each expectation
 /// constraint, then each pointwise constraint.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
     /// Rows evaluated.
     pub rows: usize,

@@ -61,6 +61,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     gap_steps: u64,
     earlier: Vec<super::StepRecord>,
     stop: Option<&'a std::sync::atomic::AtomicBool>,
+    validation: Option<super::Validation<'a>>,
 }
 
 #[derive(Default)]
@@ -87,6 +88,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             gap_steps: 0,
             earlier: Vec::new(),
             stop: None,
+            validation: None,
         }
     }
 
@@ -163,6 +165,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         self
     }
 
+    /// Scores the model on held-out rows during the run
+    /// ([`StochasticProblem::validate`]): early stopping and the best feasible model kept.
+    pub fn validate(mut self, validation: super::Validation<'a>) -> Self {
+        self.validation = Some(validation);
+        self
+    }
+
     /// Adds an observer.
     pub fn observe(mut self, observer: &'a mut dyn Observer) -> Self {
         self.observers.push(observer);
@@ -195,13 +204,19 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
         }
         match &self.checkpoint {
-            Some((_, path, varmap)) => super::checkpoint::save(
-                path,
-                varmap,
-                self.solver,
-                self.problem.sampler(),
-                &self.fingerprint,
-            ),
+            Some((_, path, varmap)) => {
+                super::checkpoint::save(
+                    path,
+                    varmap,
+                    self.solver,
+                    self.problem.sampler(),
+                    &self.fingerprint,
+                )?;
+                match &self.validation {
+                    Some(v) => super::validation::save_state(path, self.solver.steps(), v.state()),
+                    None => Ok(()),
+                }
+            }
             None => Ok(()),
         }
     }
@@ -254,6 +269,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
         let mut window = Window::default();
         let mut stop = StopReason::MaxSteps;
+        let mut last_scores = None;
         let started = std::time::Instant::now();
         while self.solver.steps() < max_steps {
             if self
@@ -279,6 +295,33 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 stop = StopReason::Converged;
                 break;
             }
+            if let Some(v) = self.validation.as_mut()
+                && record.step.is_multiple_of(v.every)
+            {
+                let scores = self.problem.validate(&rule)?.ok_or_else(|| {
+                    Error::invalid(
+                        "validation",
+                        "this problem has no validation rows (ModelLearning::builder(..).validation(data))",
+                    )
+                })?;
+                let outcome = v.consider(record.step, &scores);
+                if outcome.keep
+                    && let Some((path, varmap)) = &v.keep
+                {
+                    super::checkpoint::save(
+                        path,
+                        varmap,
+                        self.solver,
+                        self.problem.sampler(),
+                        &self.fingerprint,
+                    )?;
+                }
+                last_scores = Some(scores);
+                if outcome.stop {
+                    stop = StopReason::EarlyStopped;
+                    break;
+                }
+            }
         }
         let seconds = started.elapsed().as_secs_f64();
         let (objective, values) = self.final_values(&names)?;
@@ -302,6 +345,10 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             c.empty_region = empty;
             c.satisfied &= !empty;
         }
+        report.validation = self
+            .validation
+            .as_ref()
+            .map(|v| v.report(stop == StopReason::EarlyStopped, last_scores));
         report.seconds = seconds;
         report.samples_per_second = track
             .samples

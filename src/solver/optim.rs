@@ -16,10 +16,14 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PrimalConfig {
-    /// Adam (Kingma & Ba) without weight decay.
+    /// Adam (Kingma & Ba); with `weight_decay`, AdamW (Loshchilov & Hutter): the decay
+    /// decoupled from the moments, `θ ← θ (1 − lr·wd)` before each step.
     Adam {
         /// Learning rate.
         lr: f64,
+        /// Decoupled weight decay (0: plain Adam).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        weight_decay: f64,
         /// First-moment decay.
         #[serde(default = "beta1")]
         beta1: f64,
@@ -34,7 +38,14 @@ pub enum PrimalConfig {
     Sgd {
         /// Learning rate.
         lr: f64,
+        /// Weight decay: `θ ← θ (1 − lr·wd)` before each step (L2 regularisation).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        weight_decay: f64,
     },
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn beta1() -> f64 {
@@ -52,15 +63,51 @@ impl PrimalConfig {
     pub fn adam(lr: f64) -> Self {
         PrimalConfig::Adam {
             lr,
+            weight_decay: 0.0,
             beta1: beta1(),
             beta2: beta2(),
             eps: adam_eps(),
         }
     }
 
+    /// AdamW: Adam with decoupled weight decay `wd`.
+    pub fn adam_w(lr: f64, wd: f64) -> Self {
+        match Self::adam(lr) {
+            PrimalConfig::Adam {
+                beta1, beta2, eps, ..
+            } => PrimalConfig::Adam {
+                lr,
+                weight_decay: wd,
+                beta1,
+                beta2,
+                eps,
+            },
+            other => other,
+        }
+    }
+
     /// SGD.
     pub fn sgd(lr: f64) -> Self {
-        PrimalConfig::Sgd { lr }
+        PrimalConfig::Sgd {
+            lr,
+            weight_decay: 0.0,
+        }
+    }
+
+    /// The learning rate.
+    pub fn lr(&self) -> f64 {
+        match *self {
+            PrimalConfig::Adam { lr, .. } | PrimalConfig::Sgd { lr, .. } => lr,
+        }
+    }
+
+    /// The weight decay.
+    pub fn weight_decay(&self) -> f64 {
+        match *self {
+            PrimalConfig::Adam { weight_decay, .. } | PrimalConfig::Sgd { weight_decay, .. } => {
+                weight_decay
+            }
+        }
     }
 
     /// Checks the parameters.
@@ -75,12 +122,20 @@ impl PrimalConfig {
                 ))
             }
         };
+        let wd = self.weight_decay();
+        if !(wd.is_finite() && wd >= 0.0) {
+            return Err(Error::invalid(
+                "primal.weight_decay",
+                format!("must be finite and ≥ 0, got {wd}"),
+            ));
+        }
         match *self {
             PrimalConfig::Adam {
                 lr,
                 beta1,
                 beta2,
                 eps,
+                ..
             } => {
                 pos("primal.lr", lr)?;
                 pos("primal.eps", eps)?;
@@ -91,17 +146,31 @@ impl PrimalConfig {
                 }
                 Ok(())
             }
-            PrimalConfig::Sgd { lr } => pos("primal.lr", lr),
+            PrimalConfig::Sgd { lr, .. } => pos("primal.lr", lr),
         }
     }
+}
+
+/// What shapes a primal step beyond the optimiser: the rate's schedule, the clipping of
+/// the gradient's norm, and per parameter a multiplier of the rate and a weight decay.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Controls {
+    /// The rate over the run.
+    pub schedule: super::Schedule,
+    /// Scale the gradient down to this global L2 norm where it is longer.
+    pub clip_grad_norm: Option<f64>,
+    /// Per parameter `(rate multiplier, weight decay)`; empty: `(1, the optimiser's)`.
+    pub per_param: Vec<(f64, f64)>,
 }
 
 /// The optimiser's running state.
 pub struct PrimalOptimizer {
     config: PrimalConfig,
+    controls: Controls,
     vars: Vec<Var>,
     moments: Vec<(Tensor, Tensor)>,
     t: u64,
+    last_norm: Option<f64>,
 }
 
 impl PrimalOptimizer {
@@ -117,35 +186,101 @@ impl PrimalOptimizer {
         };
         Ok(PrimalOptimizer {
             config,
+            controls: Controls::default(),
             vars,
             moments,
             t: 0,
+            last_norm: None,
         })
+    }
+
+    /// The same optimiser under `controls` (checked).
+    pub fn with_controls(mut self, controls: Controls) -> Result<Self> {
+        controls.schedule.check()?;
+        if let Some(c) = controls.clip_grad_norm.filter(|c| !(c.is_finite() && *c > 0.0)) {
+            return Err(Error::invalid(
+                "clip_grad_norm",
+                format!("must be finite and > 0, got {c}"),
+            ));
+        }
+        if !controls.per_param.is_empty() && controls.per_param.len() != self.vars.len() {
+            return Err(Error::invalid(
+                "groups",
+                format!(
+                    "{} per-parameter settings for {} parameters",
+                    controls.per_param.len(),
+                    self.vars.len()
+                ),
+            ));
+        }
+        self.controls = controls;
+        Ok(self)
+    }
+
+    /// The gradient's global L2 norm at the last step, where clipping measured it.
+    pub fn last_grad_norm(&self) -> Option<f64> {
+        self.last_norm
+    }
+
+    /// The factor clipping puts on this step's gradient (1 when it is short enough).
+    /// The norm sums the variables' squares in f64 in a fixed order (sorted), so it does
+    /// not depend on the order of the variables.
+    fn clip_factor(&mut self, grads: &GradStore) -> Result<f64> {
+        let Some(max) = self.controls.clip_grad_norm else {
+            return Ok(1.0);
+        };
+        let mut squares = Vec::with_capacity(self.vars.len());
+        for v in &self.vars {
+            if let Some(g) = grads.get(v.as_tensor()) {
+                let sq = g.to_dtype(candle_core::DType::F64)?.sqr()?.sum_all()?;
+                squares.push(crate::transfer::scalar(&sq)?);
+            }
+        }
+        squares.sort_by(f64::total_cmp);
+        let norm = squares.iter().sum::<f64>().sqrt();
+        self.last_norm = Some(norm);
+        if !norm.is_finite() {
+            return Err(Error::NonFinite {
+                step: self.t,
+                quantity: "gradient norm".into(),
+            });
+        }
+        Ok(if norm > max { max / norm } else { 1.0 })
     }
 
     /// One step along the gradients in `grads`; variables without a gradient stay.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.t += 1;
-        match self.config {
-            PrimalConfig::Sgd { lr } => {
-                for v in &self.vars {
-                    if let Some(g) = grads.get(v.as_tensor()) {
-                        v.set(&v.as_tensor().sub(&g.affine(lr, 0.0)?)?)?;
-                    }
-                }
+        let clip = self.clip_factor(grads)?;
+        let rate = self.config.lr() * self.controls.schedule.factor(self.t);
+        let decay = self.config.weight_decay();
+        let t = self.t.min(i32::MAX as u64) as i32;
+        for (i, v) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(v.as_tensor()) else {
+                continue;
+            };
+            let (scale, wd) = self.controls.per_param.get(i).copied().unwrap_or((1.0, decay));
+            let lr = rate * scale;
+            let clipped;
+            let g = if clip < 1.0 {
+                clipped = g.affine(clip, 0.0)?;
+                &clipped
+            } else {
+                g
+            };
+            if wd > 0.0 {
+                v.set(&v.as_tensor().affine(1.0 - lr * wd, 0.0)?)?;
             }
-            PrimalConfig::Adam {
-                lr,
-                beta1,
-                beta2,
-                eps,
-            } => {
-                let c1 = 1.0 / (1.0 - beta1.powi(self.t.min(i32::MAX as u64) as i32));
-                let c2 = 1.0 / (1.0 - beta2.powi(self.t.min(i32::MAX as u64) as i32));
-                for (v, (m, s)) in self.vars.iter().zip(self.moments.iter_mut()) {
-                    let Some(g) = grads.get(v.as_tensor()) else {
-                        continue;
-                    };
+            match self.config {
+                PrimalConfig::Sgd { .. } => {
+                    v.set(&v.as_tensor().sub(&g.affine(lr, 0.0)?)?)?;
+                }
+                PrimalConfig::Adam {
+                    beta1, beta2, eps, ..
+                } => {
+                    let c1 = 1.0 / (1.0 - beta1.powi(t));
+                    let c2 = 1.0 / (1.0 - beta2.powi(t));
+                    let (m, s) = &mut self.moments[i];
                     let (betas, corrections) = ((beta1, beta2), (c1, c2));
                     if super::adam::try_step(v.as_tensor(), m, s, g, betas, corrections, lr, eps)? {
                         continue;

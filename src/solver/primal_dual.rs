@@ -54,6 +54,19 @@ pub struct PrimalDualConfig {
     /// own, say, for a constraint on another scale).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub per_constraint: BTreeMap<String, DualConfig>,
+    /// The primal rate over the run (default: constant).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub schedule: super::Schedule,
+    /// Scale the primal gradient down to this global L2 norm where it is longer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_grad_norm: Option<f64>,
+    /// Parameters with a rate (and weight decay) of their own, by name prefix.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<super::ParamGroup>,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 /// The default step of the per-sample multipliers (also the spec's).
@@ -71,6 +84,9 @@ impl Default for PrimalDualConfig {
             order: UpdateOrder::Simultaneous,
             pointwise_lr: default_pointwise_lr(),
             per_constraint: BTreeMap::new(),
+            schedule: super::Schedule::default(),
+            clip_grad_norm: None,
+            groups: Vec::new(),
         }
     }
 }
@@ -91,6 +107,14 @@ impl PrimalDualConfig {
                 format!("must be finite and ≥ 0, got {}", self.pointwise_lr),
             ));
         }
+        self.schedule.check()?;
+        if let Some(c) = self.clip_grad_norm.filter(|c| !(c.is_finite() && *c > 0.0)) {
+            return Err(Error::invalid(
+                "clip_grad_norm",
+                format!("must be finite and > 0, got {c}"),
+            ));
+        }
+        super::schedule::check_groups(&self.groups)?;
         let mut overrides = Vec::with_capacity(self.per_constraint.len());
         for (name, config) in &self.per_constraint {
             let rule = config.build().map_err(|e| match e {
@@ -105,6 +129,9 @@ impl PrimalDualConfig {
             pointwise_lr: self.pointwise_lr,
             mu: Vec::new(),
             primal: self.primal.clone(),
+            schedule: self.schedule,
+            clip_grad_norm: self.clip_grad_norm,
+            param_groups: self.groups.clone(),
             main: Some(self.dual.build()?),
             overrides,
             groups: Vec::new(),
@@ -147,6 +174,9 @@ pub struct PrimalDual {
     pub(super) pointwise_lr: f64,
     pub(super) mu: Vec<Vec<f64>>,
     primal: PrimalConfig,
+    schedule: super::Schedule,
+    clip_grad_norm: Option<f64>,
+    param_groups: Vec<super::ParamGroup>,
     /// The rule for constraints without one of their own, until `init` groups them.
     main: Option<Box<dyn DualRule>>,
     overrides: Vec<(String, Box<dyn DualRule>)>,
@@ -241,7 +271,24 @@ impl PrimalDual {
                 "extragradient does not take pointwise constraints; use `simultaneous` or `alternating`",
             ));
         }
-        self.optimizer = Some(PrimalOptimizer::new(self.primal.clone(), problem.params())?);
+        let params = problem.params();
+        let per_param = super::schedule::resolve_groups(
+            &self.param_groups,
+            &problem.param_names(),
+            params.len(),
+            self.primal.weight_decay(),
+        )?;
+        let controls = super::Controls {
+            schedule: self.schedule,
+            clip_grad_norm: self.clip_grad_norm,
+            per_param: if self.param_groups.is_empty() {
+                Vec::new()
+            } else {
+                per_param
+            },
+        };
+        self.optimizer =
+            Some(PrimalOptimizer::new(self.primal.clone(), params)?.with_controls(controls)?);
         if self.lambda.len() != m {
             self.lambda = vec![self.lambda0; m];
         }

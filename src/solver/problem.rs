@@ -38,6 +38,18 @@ pub trait StochasticProblem {
     /// The primal variables `θ`.
     fn params(&self) -> Vec<Var>;
 
+    /// The model scored on rows it does not train on, where the problem has them
+    /// ([`super::Trainer::validate`] calls it). By default none.
+    fn validate(&self, _rule: &crate::problem::MetRule) -> Result<Option<crate::problem::Scores>> {
+        Ok(None)
+    }
+
+    /// The names of [`params`](Self::params), in the same order, where they have names
+    /// (parameter groups select by them). By default none.
+    fn param_names(&self) -> Vec<String> {
+        Vec::new()
+    }
+
     /// Draws the data for the next step (a new mini-batch).
     fn draw(&mut self) -> Result<()>;
 
@@ -110,6 +122,8 @@ pub struct ModelLearning<M> {
     sampler: Sampler,
     device: Device,
     batch: Option<Batch>,
+    names: Vec<String>,
+    validation: Option<Dataset>,
 }
 
 /// Rows per chunk when evaluating on a whole data set.
@@ -125,9 +139,25 @@ pub struct ModelLearningBuilder<M> {
     batch_size: usize,
     seed: u64,
     device: Device,
+    names: Vec<String>,
+    validation: Option<Dataset>,
 }
 
 impl<M: Module> ModelLearningBuilder<M> {
+    /// The parameters' names, in the order of `params` (parameter groups select by
+    /// them; [`ModelLearning::from_varmap`] sets them).
+    pub fn names(mut self, names: Vec<String>) -> Self {
+        self.names = names;
+        self
+    }
+
+    /// Rows to score the model on during the run ([`super::Trainer::validate`]), never
+    /// trained on.
+    pub fn validation(mut self, data: Dataset) -> Self {
+        self.validation = Some(data);
+        self
+    }
+
     /// Rows per mini-batch (default 64).
     pub fn batch_size(mut self, rows: usize) -> Self {
         self.batch_size = rows;
@@ -148,7 +178,16 @@ impl<M: Module> ModelLearningBuilder<M> {
 
     /// Checks the settings and sets up training.
     pub fn build(self) -> Result<ModelLearning<M>> {
-        ModelLearning::new(
+        if !self.names.is_empty() && self.names.len() != self.params.len() {
+            return Err(Error::invalid(
+                "names",
+                format!("{} names for {} parameters", self.names.len(), self.params.len()),
+            ));
+        }
+        if self.validation.as_ref().is_some_and(Dataset::is_empty) {
+            return Err(Error::invalid("validation", "the validation set has no rows"));
+        }
+        let mut learning = ModelLearning::new(
             self.problem,
             self.model,
             self.params,
@@ -156,7 +195,10 @@ impl<M: Module> ModelLearningBuilder<M> {
             self.batch_size,
             self.seed,
             &self.device,
-        )
+        )?;
+        learning.names = self.names;
+        learning.validation = self.validation;
+        Ok(learning)
     }
 }
 
@@ -177,7 +219,22 @@ impl<M: Module> ModelLearning<M> {
             batch_size: 64,
             seed: 0,
             device: Device::Cpu,
+            names: Vec::new(),
+            validation: None,
         }
+    }
+
+    /// [`ModelLearning::builder`] over every variable of `varmap`, in the order of their
+    /// names and named (so parameter groups can select them).
+    pub fn from_varmap(
+        problem: ConstrainedProblem,
+        model: M,
+        varmap: &candle_nn::VarMap,
+        data: Dataset,
+    ) -> ModelLearningBuilder<M> {
+        let named = crate::model::vars_by_name_with_names(varmap);
+        let (names, params) = named.into_iter().unzip();
+        Self::builder(problem, model, params, data).names(names)
     }
 
     /// Sets up training; batches of `batch_size` are drawn with `seed`
@@ -203,6 +260,8 @@ impl<M: Module> ModelLearning<M> {
             sampler,
             device: device.clone(),
             batch: None,
+            names: Vec::new(),
+            validation: None,
         })
     }
 
@@ -300,6 +359,17 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
             }
         }
         Ok(seen.into_iter().map(|s| !s).collect())
+    }
+
+    fn validate(&self, rule: &crate::problem::MetRule) -> Result<Option<crate::problem::Scores>> {
+        self.validation
+            .as_ref()
+            .map(|data| self.scores(data, rule))
+            .transpose()
+    }
+
+    fn param_names(&self) -> Vec<String> {
+        self.names.clone()
     }
 
     fn feasibilities(&self) -> Vec<Option<crate::problem::Feasibility>> {

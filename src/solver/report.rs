@@ -16,6 +16,8 @@ pub enum StopReason {
     /// Stopped on request ([`super::Trainer::stop_when`], a signal in the CLI) before its
     /// limit: the checkpoint and the record hold the last step, ready to resume.
     Interrupted,
+    /// Validation found no better model in `patience` scorings in a row.
+    EarlyStopped,
 }
 
 /// One constraint at the end of a run, evaluated on all the data.
@@ -143,6 +145,9 @@ pub struct Report {
     /// Pointwise constraints.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub pointwise: Vec<PointwiseReport>,
+    /// What scoring on held-out rows during the run found.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<super::ValidationReport>,
 }
 
 impl Report {
@@ -201,6 +206,7 @@ impl Report {
             constraints,
             infeasible: Vec::new(),
             pointwise: Vec::new(),
+            validation: None,
         }
     }
 
@@ -347,6 +353,28 @@ impl fmt::Display for Report {
         }
         for d in &self.infeasible {
             writeln!(f, "infeasible: {}", d.suggestion)?;
+        }
+        if let Some(v) = &self.validation {
+            let best = match &v.best {
+                Some(b) if b.feasible => format!(
+                    "best feasible at step {}: objective {}{}",
+                    b.step,
+                    b.objective.map_or_else(|| "—".into(), sig),
+                    v.kept
+                        .as_ref()
+                        .map_or_else(String::new, |p| format!(", kept in {}", p.display()))
+                ),
+                Some(b) => format!(
+                    "none feasible; the closest at step {} (relative violation {})",
+                    b.step,
+                    sig(b.violation)
+                ),
+                None => "none made".into(),
+            };
+            writeln!(f, "validation  {} scorings; {best}", v.scorings)?;
+            if v.stopped_early {
+                writeln!(f, "            stopped early: no better scoring within the patience")?;
+            }
         }
         Ok(())
     }

@@ -263,6 +263,20 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
     if s.batch_size == 0 {
         return Err(bad("solver.batch_size", "expected at least 1"));
     }
+    if let Some(v) = &s.validation {
+        if v.every == 0 {
+            return Err(bad("solver.validation.every", "expected at least 1"));
+        }
+        if v.patience == Some(0) {
+            return Err(bad("solver.validation.patience", "expected at least 1"));
+        }
+        if data::held_out(&spec.data) == 0.0 {
+            return Err(bad(
+                "solver.validation",
+                "scores the held-out rows: set `data.held_out` (a fraction in (0, 1))",
+            ));
+        }
+    }
     match (s.steps, s.epochs) {
         (None, None) => return Err(bad("solver.steps", "expected `steps` or `epochs`")),
         (Some(_), Some(_)) => {

@@ -369,6 +369,9 @@ impl Experiment {
             batch_size: s.batch_size,
             feasibility: s.feasibility,
             gap_steps: s.gap_steps,
+            schedule: s.schedule,
+            clip_grad_norm: s.clip_grad_norm,
+            groups: &s.groups,
         };
         let device = format!("{:?}", self.device_override.unwrap_or(self.spec.device));
         Ok(flatten_into(fp, "solver", &shaping)?.with("device", device))
@@ -422,6 +425,17 @@ struct SolverShape<'a> {
     // Not the iterates, but what the report judges them by.
     feasibility: crate::solver::Feasibility,
     gap_steps: u64,
+    // Defaults leave no entry: checkpoints from before these settings still match.
+    #[serde(skip_serializing_if = "is_constant")]
+    schedule: crate::solver::Schedule,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    clip_grad_norm: Option<f64>,
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    groups: &'a [crate::solver::ParamGroup],
+}
+
+fn is_constant(s: &crate::solver::Schedule) -> bool {
+    *s == crate::solver::Schedule::default()
 }
 
 /// `value`'s fields as fingerprint entries, one per leaf: `problem.constraints[2].epsilon`.

@@ -7,7 +7,9 @@ use crate::data::Block;
 use crate::model::Activation;
 use crate::problem::Estimator;
 use crate::problem::Sense;
-use crate::solver::{DualConfig, Feasibility, PrimalConfig, PrimalDualConfig, UpdateOrder};
+use crate::solver::{
+    DualConfig, Feasibility, ParamGroup, PrimalConfig, PrimalDualConfig, Schedule, UpdateOrder,
+};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -375,6 +377,37 @@ pub struct SolverSpec {
     /// Steps of primal descent at the final λ for the duality-gap estimate (0: none).
     #[serde(default, skip_serializing_if = "is_default")]
     pub gap_steps: u64,
+    /// The primal rate over the run: `{ kind = "cosine", steps = …, floor = …, warmup = … }`,
+    /// `"step"` or `"constant"` (the default).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub schedule: Schedule,
+    /// Scale the primal gradient down to this global L2 norm where it is longer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_grad_norm: Option<f64>,
+    /// Parameters with a rate (and weight decay) of their own, by name prefix.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<ParamGroup>,
+    /// Scoring on the held-out rows during the run: early stopping and the best
+    /// feasible checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationSpec>,
+}
+
+/// `[solver.validation]`: every `every` steps the model is scored on all the held-out
+/// rows; the best feasible one (every constraint met there, lowest objective) is written
+/// to `best.safetensors` when `keep_best`, and the run stops after `patience` scorings
+/// without a better one, when given.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationSpec {
+    /// Steps between scorings.
+    pub every: u64,
+    /// Scorings without improvement before the run stops (none: it never stops early).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patience: Option<u64>,
+    /// Write the best feasible model to `best.safetensors` (default true).
+    #[serde(default = "yes")]
+    pub keep_best: bool,
 }
 
 impl SolverSpec {
@@ -390,6 +423,9 @@ impl SolverSpec {
                 .iter()
                 .filter_map(|c| c.dual.clone().map(|d| (c.name.clone(), d)))
                 .collect(),
+            schedule: self.schedule,
+            clip_grad_norm: self.clip_grad_norm,
+            groups: self.groups.clone(),
         }
     }
 }

@@ -1,0 +1,218 @@
+//! Scoring during a run on rows the solver does not train on: early stopping, and the
+//! best feasible model kept as a checkpoint of its own.
+//!
+//! "Best" ranks a scoring that meets every constraint (all measured, all met) above one
+//! that does not; among feasible ones the lower objective wins, among the others the
+//! smaller total relative violation. The run stops after `patience` scorings that are
+//! not better than the best so far.
+
+use crate::error::{Error, Result};
+use crate::problem::{Scores, Verdict};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The validation plan of a [`super::Trainer`]; see the module docs.
+pub struct Validation<'a> {
+    pub(super) every: u64,
+    patience: Option<u64>,
+    pub(super) keep: Option<(PathBuf, &'a candle_nn::VarMap)>,
+    pub(super) state: ValidationState,
+}
+
+/// Where validation stands: what a checkpoint keeps so that a resumed run stops and
+/// keeps as an uninterrupted one would.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ValidationState {
+    /// Scorings so far.
+    pub scorings: u64,
+    /// Scorings since the best.
+    pub since_best: u64,
+    /// The best scoring: its step, whether it was feasible, its objective and violation.
+    pub best: Option<Best>,
+}
+
+/// The best scoring so far.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Best {
+    /// The step it was taken at.
+    pub step: u64,
+    /// Every constraint measured and met on the validation rows.
+    pub feasible: bool,
+    /// The objective there (`None` when its region is empty).
+    pub objective: Option<f64>,
+    /// Σ over constraints not met of `violation / max(|ε|, 1e-12)` (∞ for one not
+    /// measured).
+    pub violation: f64,
+}
+
+impl Best {
+    fn of(step: u64, s: &Scores) -> Self {
+        let violation = s
+            .constraints()
+            .iter()
+            .map(|t| match (t.verdict, t.value, t.epsilon, t.sense) {
+                (Some(Verdict::Met), ..) | (None, ..) => 0.0,
+                (Some(Verdict::NotMet), Some(v), Some(e), Some(sense)) => {
+                    sense.violation(v, e) / e.abs().max(1e-12)
+                }
+                _ => f64::INFINITY,
+            })
+            .sum();
+        Best {
+            step,
+            feasible: s.all_met(),
+            objective: s.objective(),
+            violation,
+        }
+    }
+
+    /// Whether `self` ranks strictly above `other`.
+    fn beats(&self, other: &Best) -> bool {
+        match (self.feasible, other.feasible) {
+            (true, false) => true,
+            (false, true) => false,
+            (true, true) => self.objective.unwrap_or(f64::INFINITY) < other.objective.unwrap_or(f64::INFINITY),
+            (false, false) => self.violation < other.violation,
+        }
+    }
+}
+
+/// What validation did over a run, for the report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValidationReport {
+    /// Scorings made (a resumed run counts those before it).
+    pub scorings: u64,
+    /// The best scoring.
+    pub best: Option<Best>,
+    /// Where the best feasible model was written, if it was kept and one was feasible.
+    pub kept: Option<PathBuf>,
+    /// The run stopped because `patience` scorings in a row were not better.
+    pub stopped_early: bool,
+    /// The last scoring in full.
+    pub last: Option<Scores>,
+}
+
+/// What one scoring means for the run.
+pub(super) struct Outcome {
+    /// A new best that is feasible: write it.
+    pub keep: bool,
+    /// Stop the run.
+    pub stop: bool,
+}
+
+impl<'a> Validation<'a> {
+    /// Scores every `every` steps (at least 1).
+    pub fn every(every: u64) -> Self {
+        Validation {
+            every: every.max(1),
+            patience: None,
+            keep: None,
+            state: ValidationState::default(),
+        }
+    }
+
+    /// Stops the run after `n` scorings (at least 1) that are not better than the best.
+    pub fn patience(mut self, n: u64) -> Self {
+        self.patience = Some(n.max(1));
+        self
+    }
+
+    /// Writes the best feasible model (the variables of `varmap`, with the solver's
+    /// state, as [`super::checkpoint::save`] does) to `path` whenever one is found.
+    pub fn keep_best(mut self, path: impl Into<PathBuf>, varmap: &'a candle_nn::VarMap) -> Self {
+        self.keep = Some((path.into(), varmap));
+        self
+    }
+
+    /// Continues from the state a checkpoint kept ([`super::Trainer`] writes it beside
+    /// the checkpoint as `<checkpoint>.validation.toml`).
+    pub fn resume(mut self, state: ValidationState) -> Self {
+        self.state = state;
+        self
+    }
+
+    /// The state as it stands.
+    pub fn state(&self) -> &ValidationState {
+        &self.state
+    }
+
+    /// Takes in a scoring at `step`.
+    pub(super) fn consider(&mut self, step: u64, scores: &Scores) -> Outcome {
+        let now = Best::of(step, scores);
+        self.state.scorings += 1;
+        let better = self.state.best.as_ref().is_none_or(|b| now.beats(b));
+        let keep = better && now.feasible && self.keep.is_some();
+        if better {
+            self.state.best = Some(now);
+            self.state.since_best = 0;
+        } else {
+            self.state.since_best += 1;
+        }
+        Outcome {
+            keep,
+            stop: self.patience.is_some_and(|p| self.state.since_best >= p),
+        }
+    }
+
+    pub(super) fn report(&self, stopped_early: bool, last: Option<Scores>) -> ValidationReport {
+        let best = self.state.best.clone();
+        ValidationReport {
+            scorings: self.state.scorings,
+            kept: self
+                .keep
+                .as_ref()
+                .filter(|_| best.as_ref().is_some_and(|b| b.feasible))
+                .map(|(p, _)| p.clone()),
+            best,
+            stopped_early,
+            last,
+        }
+    }
+}
+
+/// The side file of a checkpoint that holds the validation state at its step.
+pub fn state_path(checkpoint: &std::path::Path) -> PathBuf {
+    let mut name = checkpoint.as_os_str().to_owned();
+    name.push(".validation.toml");
+    PathBuf::from(name)
+}
+
+#[derive(Serialize, Deserialize)]
+struct Saved {
+    step: u64,
+    state: ValidationState,
+}
+
+/// Writes the validation state as of the checkpoint at `step`.
+pub(super) fn save_state(checkpoint: &std::path::Path, step: u64, state: &ValidationState) -> Result<()> {
+    let text = toml::to_string(&Saved {
+        step,
+        state: state.clone(),
+    })
+    .map_err(|e| Error::invalid("validation", e.to_string()))?;
+    crate::io::write_atomic(&state_path(checkpoint), text.as_bytes())
+}
+
+/// The validation state kept beside `checkpoint`, which must be of the step the
+/// checkpoint holds (`None` when there is no such file).
+pub fn load_state(checkpoint: &std::path::Path, step: u64) -> Result<Option<ValidationState>> {
+    let path = state_path(checkpoint);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = crate::io::read_text(&path)?;
+    let saved: Saved = toml::from_str(&text).map_err(|e| Error::Checkpoint {
+        path: path.clone(),
+        reason: format!("not a validation state: {e}"),
+    })?;
+    if saved.step != step {
+        return Err(Error::Checkpoint {
+            path,
+            reason: format!(
+                "holds the validation state of step {}, the checkpoint is of step {step}",
+                saved.step
+            ),
+        });
+    }
+    Ok(Some(saved.state))
+}
