@@ -17,10 +17,21 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn check_accepts_the_shipped_specs_and_rejects_a_bad_one() {
+    // cartpole.toml names a user's model, function and generator: only the program that
+    // registers them (examples/custom_model, tested there) takes it; this binary refuses
+    // it at the key, naming what is registered.
+    let user = PathBuf::from("constraints/cartpole.toml");
+    let o = suffice().arg("check").arg(&user).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cartpole.toml:8:1: `data.generator`: no data generator named `cartpole` (registered: multiscale)"),
+        "{err}"
+    );
     let specs: Vec<PathBuf> = std::fs::read_dir("constraints")
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml") && *p != user)
         .collect();
     let out = suffice().arg("check").args(&specs).output().unwrap();
     assert!(

@@ -45,17 +45,32 @@ fn parse(text: &str) -> Result<Experiment> {
     Experiment::parse(text, Path::new("spec.toml"), &Registry::default())
 }
 
+/// The default names, and stand-ins for those of `examples/custom_model` (the shipped
+/// `cartpole.toml` uses them; the example's own tests run it with the real ones).
+fn shipped_names() -> Registry {
+    let mut r = Registry::default();
+    r.register_generator("cartpole", |n, seed| {
+        let d = suffice::data::synthetic::multiscale(n, seed)?;
+        Ok(d)
+    })
+    .register_function("angle_weighted", SquaredError)
+    .register_region("near_goal", everywhere())
+    .register_model("skip_net", |ctx| {
+        candle_nn::linear(ctx.input, ctx.output, ctx.vb.pp("l")).map_err(Error::from)
+    });
+    r
+}
+
 #[test]
 fn every_shipped_spec_validates_and_round_trips() {
     let mut seen = 0;
+    let registry = shipped_names();
     for entry in std::fs::read_dir("constraints").unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            let exp =
-                Experiment::load(&path, &Registry::default()).unwrap_or_else(|e| panic!("{e}"));
+            let exp = Experiment::load(&path, &registry).unwrap_or_else(|e| panic!("{e}"));
             // spec → types → spec: the checked experiment writes back the same spec.
-            let again =
-                Experiment::parse(&exp.to_toml().unwrap(), &path, &Registry::default()).unwrap();
+            let again = Experiment::parse(&exp.to_toml().unwrap(), &path, &registry).unwrap();
             assert_eq!(again.spec(), exp.spec(), "{}", path.display());
             seen += 1;
         }

@@ -114,7 +114,10 @@ pub(crate) fn train(
     let best = folder.join("best.safetensors");
     if !resumed {
         // A fresh run: an earlier run's best model would pass for this one's.
-        for stale in [best.clone(), crate::solver::validation_state_path(&checkpoint)] {
+        for stale in [
+            best.clone(),
+            crate::solver::validation_state_path(&checkpoint),
+        ] {
             if stale.exists() {
                 std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
             }

@@ -29,11 +29,11 @@ pub use dual::{
 pub use executor::{Convergence, Trainer};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};
 pub use optim::{Controls, PrimalConfig, PrimalOptimizer};
-pub use schedule::{ParamGroup, Schedule};
 pub(crate) use primal_dual::default_pointwise_lr;
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
 pub use problem::{ModelLearning, ModelLearningBuilder, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
+pub use schedule::{ParamGroup, Schedule};
 pub use state::SolverState;
 pub use validation::{
     Best, Validation, ValidationReport, ValidationState, load_state as load_validation_state,

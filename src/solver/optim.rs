@@ -197,7 +197,10 @@ impl PrimalOptimizer {
     /// The same optimiser under `controls` (checked).
     pub fn with_controls(mut self, controls: Controls) -> Result<Self> {
         controls.schedule.check()?;
-        if let Some(c) = controls.clip_grad_norm.filter(|c| !(c.is_finite() && *c > 0.0)) {
+        if let Some(c) = controls
+            .clip_grad_norm
+            .filter(|c| !(c.is_finite() && *c > 0.0))
+        {
             return Err(Error::invalid(
                 "clip_grad_norm",
                 format!("must be finite and > 0, got {c}"),
@@ -259,7 +262,12 @@ impl PrimalOptimizer {
             let Some(g) = grads.get(v.as_tensor()) else {
                 continue;
             };
-            let (scale, wd) = self.controls.per_param.get(i).copied().unwrap_or((1.0, decay));
+            let (scale, wd) = self
+                .controls
+                .per_param
+                .get(i)
+                .copied()
+                .unwrap_or((1.0, decay));
             let lr = rate * scale;
             let clipped;
             let g = if clip < 1.0 {

@@ -181,11 +181,18 @@ impl<M: Module> ModelLearningBuilder<M> {
         if !self.names.is_empty() && self.names.len() != self.params.len() {
             return Err(Error::invalid(
                 "names",
-                format!("{} names for {} parameters", self.names.len(), self.params.len()),
+                format!(
+                    "{} names for {} parameters",
+                    self.names.len(),
+                    self.params.len()
+                ),
             ));
         }
         if self.validation.as_ref().is_some_and(Dataset::is_empty) {
-            return Err(Error::invalid("validation", "the validation set has no rows"));
+            return Err(Error::invalid(
+                "validation",
+                "the validation set has no rows",
+            ));
         }
         let mut learning = ModelLearning::new(
             self.problem,

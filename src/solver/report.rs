@@ -373,7 +373,10 @@ impl fmt::Display for Report {
             };
             writeln!(f, "validation  {} scorings; {best}", v.scorings)?;
             if v.stopped_early {
-                writeln!(f, "            stopped early: no better scoring within the patience")?;
+                writeln!(
+                    f,
+                    "            stopped early: no better scoring within the patience"
+                )?;
             }
         }
         Ok(())

@@ -226,7 +226,9 @@ mod tests {
         let r = resolve_groups(&[g("net.b")], &names, 2, 0.0).unwrap();
         assert_eq!(r, [(1.0, 0.0), (0.1, 0.5)]);
         let e = resolve_groups(&[g("net.c")], &names, 2, 0.0).unwrap_err();
-        assert!(e.to_string().contains("groups[0].prefix") && e.to_string().contains("net.a.weight"));
+        assert!(
+            e.to_string().contains("groups[0].prefix") && e.to_string().contains("net.a.weight")
+        );
         assert!(resolve_groups(&[g("net")], &[], 2, 0.0).is_err());
     }
 }

@@ -71,7 +71,9 @@ impl Best {
         match (self.feasible, other.feasible) {
             (true, false) => true,
             (false, true) => false,
-            (true, true) => self.objective.unwrap_or(f64::INFINITY) < other.objective.unwrap_or(f64::INFINITY),
+            (true, true) => {
+                self.objective.unwrap_or(f64::INFINITY) < other.objective.unwrap_or(f64::INFINITY)
+            }
             (false, false) => self.violation < other.violation,
         }
     }
@@ -184,7 +186,11 @@ struct Saved {
 }
 
 /// Writes the validation state as of the checkpoint at `step`.
-pub(super) fn save_state(checkpoint: &std::path::Path, step: u64, state: &ValidationState) -> Result<()> {
+pub(super) fn save_state(
+    checkpoint: &std::path::Path,
+    step: u64,
+    state: &ValidationState,
+) -> Result<()> {
     let text = toml::to_string(&Saved {
         step,
         state: state.clone(),
