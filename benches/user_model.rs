@@ -83,7 +83,9 @@ fn train_rate<M: Module>(model: M, vm: &VarMap, steps: u64) -> Result<f64> {
         .seed(2)
         .build()?;
     let mut solver = PrimalDualConfig::default().build()?;
-    Trainer::new(&mut learning, &mut solver).max_steps(20).run()?;
+    Trainer::new(&mut learning, &mut solver)
+        .max_steps(20)
+        .run()?;
     let t = Instant::now();
     Trainer::new(&mut learning, &mut solver)
         .max_steps(20 + steps)
@@ -103,8 +105,14 @@ impl<M: Module> ActionProblem for Reach<'_, M> {
         1
     }
     fn evaluate(&self, action: &Tensor) -> Result<(Tensor, Tensor)> {
-        let y = self.model.forward(&Tensor::cat(&[&self.state, action], 1)?)?;
-        let cost = y.narrow(1, 0, 2)?.broadcast_sub(&self.goal)?.sqr()?.sum(1)?;
+        let y = self
+            .model
+            .forward(&Tensor::cat(&[&self.state, action], 1)?)?;
+        let cost = y
+            .narrow(1, 0, 2)?
+            .broadcast_sub(&self.goal)?
+            .sqr()?
+            .sum(1)?;
         let g = (y.narrow(1, 2, 1)? - 0.5)?;
         Ok((cost, g))
     }
