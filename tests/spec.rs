@@ -209,7 +209,98 @@ const MALFORMED: &[(&str, &str, &str, usize)] = &[
     ("steps = 5\n", "", "solver.steps", 26),
     ("[solver]", "[solvers]", "solvers", 26),
     ("lr = 1e-3 }", "lr = 1e-3", "kind", 28), // where the parser notices the missing brace
+    // The training controls (#22).
+    (
+        "steps = 5\n",
+        "steps = 5\nschedule = { kind = \"step\", every = 10, factor = 2.0 }\n",
+        "solver.schedule.factor",
+        31,
+    ),
+    (
+        "steps = 5\n",
+        "steps = 5\nschedule = { kind = \"cosine\", steps = 0 }\n",
+        "solver.schedule.steps",
+        31,
+    ),
+    (
+        "steps = 5\n",
+        "steps = 5\nclip_grad_norm = -1.0\n",
+        "solver.clip_grad_norm",
+        31,
+    ),
+    (
+        "steps = 5\n",
+        "steps = 5\ngroups = [{ prefix = \"net.l0\", lr_scale = 0 }]\n",
+        "solver.groups[0].lr_scale",
+        31,
+    ),
+    (
+        "steps = 5\n",
+        "steps = 5\nvalidation = { every = 0 }\n",
+        "solver.validation.every",
+        31,
+    ),
+    (
+        "kind = \"adam\", lr = 1e-3",
+        "kind = \"adam\", lr = 1e-3, weight_decay = -0.1",
+        "solver.primal.weight_decay",
+        27,
+    ),
+    (
+        "epsilon = 0.1",
+        "epsilon = 0.1\nfeasibility = { atol = -1.0, rtol = 0.0 }",
+        "problem.constraints[0].feasibility",
+        25,
+    ),
+    ("hidden = [8, 8]", "kind = \"custom\"", "model.kind", 10),
+    (
+        "activation = \"prelu\"",
+        "activation = \"prelu\"\nname = \"mine\"",
+        "model.name",
+        12,
+    ),
+    (
+        "hidden = [8, 8]\nactivation = \"prelu\"",
+        "kind = \"custom\"\nname = \"mine\"",
+        "model.name",
+        11,
+    ),
 ];
+
+#[test]
+fn the_training_controls_parse_round_trip_and_reach_the_solver() {
+    let text = BASE.replacen(
+        "steps = 5\n",
+        "steps = 5\nschedule = { kind = \"cosine\", steps = 100, floor = 0.1, warmup = 5 }\n\
+         clip_grad_norm = 2.0\ngroups = [{ prefix = \"net.l0\", lr_scale = 0.5 }]\n\
+         validation = { every = 2, patience = 3 }\n",
+        1,
+    );
+    let exp = parse(&text).unwrap();
+    let s = &exp.spec().solver;
+    assert_eq!(
+        s.schedule,
+        suffice::solver::Schedule::Cosine {
+            steps: 100,
+            floor: 0.1,
+            warmup: 5
+        }
+    );
+    let v = s.validation.as_ref().unwrap();
+    assert_eq!((v.every, v.patience, v.keep_best), (2, Some(3), true));
+    let c = exp.solver();
+    assert_eq!((c.clip_grad_norm, c.groups.len()), (Some(2.0), 1));
+    let again = parse(&exp.to_toml().unwrap()).unwrap();
+    assert_eq!(again.spec(), exp.spec());
+    // Validation scores the held-out rows: without any it is refused at its key.
+    let e = parse(&text.replacen("held_out = 0.25\n", "", 1))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`solver.validation`") && e.contains("data.held_out"),
+        "{e}"
+    );
+}
 
 #[test]
 fn malformed_specs_fail_with_their_location() {

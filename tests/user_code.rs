@@ -496,11 +496,16 @@ fn validation_stops_early_and_keeps_the_best_feasible_model() {
     .build()
     .unwrap();
     let best = dir.join("best.safetensors");
+    let mut history = History::default();
     let report = Trainer::new(&mut learning, &mut solver)
         .max_steps(20_000)
         .validate(Validation::every(10).patience(5).keep_best(&best, &vm))
+        .observe(&mut history)
         .run()
         .unwrap();
+    // Observers see every scoring.
+    assert_eq!(history.validation.len() as u64, report.steps / 10);
+    assert_eq!(history.validation[0].0, 10);
     assert_eq!(report.stop, StopReason::EarlyStopped);
     assert!(report.steps < 20_000);
     let v = report.validation.clone().unwrap();

@@ -305,6 +305,9 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                     )
                 })?;
                 let outcome = v.consider(record.step, &scores);
+                for o in self.observers.iter_mut() {
+                    o.validated(record.step, &scores)?;
+                }
                 if outcome.keep
                     && let Some((path, varmap)) = &v.keep
                 {

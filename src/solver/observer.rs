@@ -30,6 +30,10 @@ pub trait Observer {
     fn checkpoint(&mut self) -> Result<()> {
         Ok(())
     }
+    /// Called after each validation scoring ([`super::Trainer::validate`]) at `step`.
+    fn validated(&mut self, _step: u64, _scores: &crate::problem::Scores) -> Result<()> {
+        Ok(())
+    }
     /// Called once with the final report.
     fn finish(&mut self, _report: &Report) -> Result<()> {
         Ok(())
@@ -49,9 +53,16 @@ pub struct History {
     pub constraints: Vec<String>,
     /// One record per step.
     pub records: Vec<StepRecord>,
+    /// Each validation scoring: its step, objective and whether every constraint was met.
+    pub validation: Vec<(u64, Option<f64>, bool)>,
 }
 
 impl Observer for History {
+    fn validated(&mut self, step: u64, scores: &crate::problem::Scores) -> Result<()> {
+        self.validation
+            .push((step, scores.objective(), scores.all_met()));
+        Ok(())
+    }
     fn start(&mut self, info: &RunInfo) -> Result<()> {
         self.constraints = info.constraints.clone();
         Ok(())

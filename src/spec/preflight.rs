@@ -95,6 +95,9 @@ pub struct Preflight {
     pub parameters: f64,
     /// Memory training needs, estimated (bytes).
     pub bytes: f64,
+    /// Whether the estimate counts the activations: a custom model's are unknown before
+    /// it runs, so only its weights, their optimiser state and the data are counted.
+    pub activations_counted: bool,
     /// Memory available on this machine (bytes), where the system says.
     pub available: Option<f64>,
 }
@@ -107,6 +110,12 @@ impl std::fmt::Display for Preflight {
             None => write!(f, ", data not found")?,
         }
         write!(f, ", about {} of tensors to train", bytes(self.bytes))?;
+        if !self.activations_counted {
+            write!(
+                f,
+                " (weights and data; the custom model's activations not counted)"
+            )?;
+        }
         if let Some(a) = self.available {
             write!(f, " ({} available)", bytes(a))?;
         }
@@ -216,6 +225,7 @@ impl Experiment {
                 rows: None,
                 parameters: f64::NAN,
                 bytes: f64::NAN,
+                activations_counted: true,
                 available: available_memory(),
             });
         }
@@ -227,16 +237,26 @@ impl Experiment {
             (DataSpec::Generated { samples, .. }, _) => *samples as f64,
             _ => sample.len() as f64,
         };
-        let (parameters, need, available) = self.check_memory(&sample, rows)?;
+        let (estimated, mut need, available) = self.check_memory(&sample, rows)?;
         self.check_split(rows as usize)?;
-        self.dry_run(&sample)?;
+        let counted = self.dry_run(&sample)?;
         self.check_test(&sample)?;
+        let custom = self.spec.model.kind == super::schema::ModelKind::Custom;
+        // A custom model's size is known once built: weights, gradients and Adam's two
+        // moments, 16 bytes per parameter, in place of the MLP formula's.
+        let parameters = if custom {
+            need += 16.0 * (counted - estimated);
+            counted
+        } else {
+            estimated
+        };
         Ok(Preflight {
             data_path: path,
             data_found: true,
             rows: Some(rows as u64),
             parameters,
             bytes: need,
+            activations_counted: !custom,
             available,
         })
     }
@@ -318,7 +338,8 @@ impl Experiment {
     }
 
     /// Evaluates every term on `sample` with the untrained model; an error names the term.
-    fn dry_run(&self, sample: &Dataset) -> Result<()> {
+    /// The model's parameters, counted.
+    fn dry_run(&self, sample: &Dataset) -> Result<f64> {
         let varmap = candle_nn::VarMap::new();
         let dev = Device::Cpu;
         let model = self.build_model(sample, &varmap, &dev)?;
@@ -347,7 +368,11 @@ impl Experiment {
                 self.located(&field, format!("does not fit the data's widths: {e}"))
             })?;
         }
-        Ok(())
+        Ok(varmap
+            .all_vars()
+            .iter()
+            .map(|v| v.elem_count() as f64)
+            .sum())
     }
 
     /// What a resumed run must share with the checkpoint's: the model and columns
