@@ -49,9 +49,9 @@ pub struct Convergence {
 /// # Ok::<(), suffice::Error>(())
 /// ```
 pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
-    problem: &'a mut P,
-    solver: &'a mut PrimalDual,
-    observers: Vec<&'a mut dyn Observer>,
+    pub(super) problem: &'a mut P,
+    pub(super) solver: &'a mut PrimalDual,
+    pub(super) observers: Vec<&'a mut dyn Observer>,
     max_steps: Option<u64>,
     max_epochs: Option<u64>,
     convergence: Option<Convergence>,
@@ -61,7 +61,7 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     gap_steps: u64,
     earlier: Vec<super::StepRecord>,
     stop: Option<&'a std::sync::atomic::AtomicBool>,
-    validation: Option<super::Validation<'a>>,
+    pub(super) validation: Option<super::Validation<'a>>,
 }
 
 #[derive(Default)]
@@ -205,13 +205,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
         match &self.checkpoint {
             Some((_, path, varmap)) => {
-                super::checkpoint::save(
-                    path,
-                    varmap,
-                    self.solver,
-                    self.problem.sampler(),
-                    &self.fingerprint,
-                )?;
+                self.write(path, varmap)?;
                 match &self.validation {
                     Some(v) => super::validation::save_state(path, self.solver.steps(), v.state()),
                     None => Ok(()),
@@ -219,6 +213,17 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
             None => Ok(()),
         }
+    }
+
+    /// The model in `varmap` and the solver's state, as a checkpoint at `path`.
+    pub(super) fn write(&self, path: &std::path::Path, varmap: &candle_nn::VarMap) -> Result<()> {
+        super::checkpoint::save(
+            path,
+            varmap,
+            self.solver,
+            self.problem.sampler(),
+            &self.fingerprint,
+        )
     }
 
     /// Runs to the step limit or convergence and reports on all the data.
@@ -295,32 +300,10 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
                 stop = StopReason::Converged;
                 break;
             }
-            if let Some(v) = self.validation.as_mut()
-                && record.step.is_multiple_of(v.every)
-            {
-                let scores = self.problem.validate(&rule)?.ok_or_else(|| {
-                    Error::invalid(
-                        "validation",
-                        "this problem has no validation rows (ModelLearning::builder(..).validation(data))",
-                    )
-                })?;
-                let outcome = v.consider(record.step, &scores);
-                for o in self.observers.iter_mut() {
-                    o.validated(record.step, &scores)?;
-                }
-                if outcome.keep
-                    && let Some((path, varmap)) = &v.keep
-                {
-                    super::checkpoint::save(
-                        path,
-                        varmap,
-                        self.solver,
-                        self.problem.sampler(),
-                        &self.fingerprint,
-                    )?;
-                }
-                last_scores = Some(scores);
-                if outcome.stop {
+            if let Some(scores) = self.score(record.step, &rule)? {
+                let stops = scores.1;
+                last_scores = Some(scores.0);
+                if stops {
                     stop = StopReason::EarlyStopped;
                     break;
                 }

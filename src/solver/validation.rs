@@ -172,6 +172,42 @@ impl<'a> Validation<'a> {
     }
 }
 
+impl<P: super::StochasticProblem + ?Sized> super::Trainer<'_, P> {
+    /// Scores the model if `step` is a validation step: the scores and whether the run
+    /// stops; the best feasible model written when there is a new one.
+    pub(super) fn score(
+        &mut self,
+        step: u64,
+        rule: &crate::problem::MetRule,
+    ) -> Result<Option<(Scores, bool)>> {
+        let Some(every) = self.validation.as_ref().map(|v| v.every) else {
+            return Ok(None);
+        };
+        if !step.is_multiple_of(every) {
+            return Ok(None);
+        }
+        let scores = self.problem.validate(rule)?.ok_or_else(|| {
+            Error::invalid(
+                "validation",
+                "this problem has no validation rows (ModelLearning::builder(..).validation(data))",
+            )
+        })?;
+        for o in self.observers.iter_mut() {
+            o.validated(step, &scores)?;
+        }
+        let Some(v) = self.validation.as_mut() else {
+            return Ok(None);
+        };
+        let outcome = v.consider(step, &scores);
+        if outcome.keep
+            && let Some((path, varmap)) = v.keep.clone()
+        {
+            self.write(&path, varmap)?;
+        }
+        Ok(Some((scores, outcome.stop)))
+    }
+}
+
 /// The side file of a checkpoint that holds the validation state at its step.
 pub fn state_path(checkpoint: &std::path::Path) -> PathBuf {
     let mut name = checkpoint.as_os_str().to_owned();
