@@ -552,3 +552,134 @@ fn validation_stops_early_and_keeps_the_best_feasible_model() {
     assert!(e.to_string().contains("no validation rows"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A run that validates and checkpoints every 10 steps, to `steps`; an observer that
+/// fails at step `fail` stops it as a crash would (the last checkpoint kept).
+fn validated_run(
+    dir: &std::path::Path,
+    steps: u64,
+    fail: Option<u64>,
+    resume: bool,
+) -> Result<Report> {
+    let (train, held) = data(400, 6).split(0.25, 6)?;
+    let problem = ConstrainedProblem::builder()
+        .objective(SquaredError, everywhere())
+        .constraint("tight", ErrorNorm, everywhere(), 0.05)
+        .build()?;
+    let vm = VarMap::new();
+    let net = Mlp::seeded(&MlpConfig::paper(3, 3), &vm, "net", 0, &Device::Cpu)?;
+    let mut learning = ModelLearning::from_varmap(problem, net, &vm, train)
+        .validation(held)
+        .batch_size(32)
+        .build()?;
+    let mut solver = PrimalDualConfig {
+        primal: PrimalConfig::adam(0.02),
+        ..Default::default()
+    }
+    .build()?;
+    let ck = dir.join("checkpoint.safetensors");
+    let mut plan = Validation::every(10)
+        .patience(1000)
+        .keep_best(dir.join("best.safetensors"), &vm);
+    if resume {
+        suffice::solver::checkpoint::resume(
+            &ck,
+            &vm,
+            &mut solver,
+            &mut learning,
+            &Default::default(),
+        )?;
+        if let Some(state) =
+            suffice::solver::checkpoint::stored_validation(&ck, &Default::default())?
+        {
+            plan = plan.resume(state);
+        }
+    }
+    let mut crash = |r: &StepRecord| match fail {
+        Some(f) if r.step == f => Err(Error::invalid("crash", "on purpose")),
+        _ => Ok(()),
+    };
+    Trainer::new(&mut learning, &mut solver)
+        .max_steps(steps)
+        .checkpoint_every(10, &ck, &vm)
+        .validate(plan)
+        .observe(&mut crash)
+        .run()
+}
+
+#[test]
+fn a_validated_run_killed_after_a_checkpoint_resumes_as_if_uninterrupted() {
+    let (whole, cut) = (tmp("whole"), tmp("cut"));
+    let a = validated_run(&whole, 60, None, false).unwrap();
+    // Killed at step 31: the checkpoint of step 30 (a scoring step too) is the last.
+    assert!(validated_run(&cut, 60, Some(31), false).is_err());
+    let b = validated_run(&cut, 60, None, true).unwrap();
+    let (va, vb) = (a.validation.unwrap(), b.validation.unwrap());
+    assert_eq!((va.scorings, &va.best), (vb.scorings, &vb.best));
+    assert_eq!(va.scorings, 6);
+    assert_eq!(
+        std::fs::read(whole.join("best.safetensors")).ok(),
+        std::fs::read(cut.join("best.safetensors")).ok()
+    );
+    assert_eq!(a.objective.to_bits(), b.objective.to_bits());
+    for d in [whole, cut] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn no_rows_and_nan_are_errors_not_scores() {
+    // The objective does not read the prediction: only the pointwise term sees the NaN.
+    let labels = |_: &Tensor, b: &Batch| Ok(b.target().sqr()?.sum(1)?);
+    let problem = ConstrainedProblem::builder()
+        .objective(labels, everywhere())
+        .pointwise("every", ErrorNorm, everywhere(), 1.0)
+        .build()
+        .unwrap();
+    let d = data(32, 7);
+    let (_, none) = d.split(0.0, 1).unwrap();
+    let model = |x: &Tensor| x.narrow(1, 0, 3);
+    let e =
+        suffice::evaluate(&problem, &model, &none, &Device::Cpu, &MetRule::default()).unwrap_err();
+    assert!(e.to_string().contains("no rows"), "{e}");
+    // One NaN prediction: the pointwise maximum is NaN, an error naming the term.
+    let nan = |x: &Tensor| -> candle_core::Result<Tensor> {
+        let y = x.narrow(1, 0, 3)?;
+        let mask = Tensor::from_vec(
+            (0..y.elem_count())
+                .map(|i| if i == 4 { f32::NAN } else { 0.0 })
+                .collect::<Vec<f32>>(),
+            y.shape(),
+            y.device(),
+        )?;
+        y + mask
+    };
+    let e = suffice::evaluate(&problem, &nan, &d, &Device::Cpu, &MetRule::default()).unwrap_err();
+    assert!(
+        e.to_string().contains("every") && e.to_string().contains("non-finite"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_schedule_reads_the_step_it_is_told() {
+    // SGD at rate 1 under a step schedule halving every step: at step 3 the rate is 1/4.
+    let theta =
+        candle_core::Var::from_tensor(&Tensor::new(&[0.0f64], &Device::Cpu).unwrap()).unwrap();
+    let mut opt =
+        suffice::solver::PrimalOptimizer::new(PrimalConfig::sgd(1.0), vec![theta.clone()])
+            .unwrap()
+            .with_controls(suffice::solver::Controls {
+                schedule: Schedule::Step {
+                    every: 1,
+                    factor: 0.5,
+                    warmup: 0,
+                },
+                ..Default::default()
+            })
+            .unwrap();
+    opt.schedule_at(3);
+    let loss = theta.as_tensor().sum_all().unwrap();
+    opt.step(&loss.backward().unwrap()).unwrap();
+    assert_eq!(theta.as_tensor().to_vec1::<f64>().unwrap(), [-0.25]);
+}

@@ -62,13 +62,8 @@ pub(crate) fn train(
             "report.txt",
             "training.png",
             "best.safetensors",
-            "checkpoint.safetensors.validation.toml",
         ],
-        &[
-            "checkpoint.safetensors",
-            "metrics.csv",
-            "checkpoint.safetensors.validation.toml",
-        ],
+        &["checkpoint.safetensors", "metrics.csv"],
     )?;
     let (train_set, held_out) = exp.load_checked()?;
     // The test file is read before training, so a bad one fails before any work.
@@ -87,6 +82,7 @@ pub(crate) fn train(
     let mut solver = exp.solver().build()?;
     let checkpoint = folder.join("checkpoint.safetensors");
     let resumed = resume.is_some() && checkpoint.exists();
+    let mut stored_validation = None;
     if let Some(allowed) = resume.filter(|_| resumed) {
         let expected = allowed
             .iter()
@@ -98,6 +94,7 @@ pub(crate) fn train(
             &mut learning,
             &expected,
         )?;
+        stored_validation = crate::solver::checkpoint::stored_validation(&checkpoint, &expected)?;
     }
     let mut history = History::default();
     // The log is rewritten with every checkpoint (and before it), so a resumed run finds
@@ -114,13 +111,8 @@ pub(crate) fn train(
     let best = folder.join("best.safetensors");
     if !resumed {
         // A fresh run: an earlier run's best model would pass for this one's.
-        for stale in [
-            best.clone(),
-            crate::solver::validation_state_path(&checkpoint),
-        ] {
-            if stale.exists() {
-                std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
-            }
+        if best.exists() {
+            std::fs::remove_file(&best).map_err(|e| Error::io(&best, e))?;
         }
     }
     let validation = match &s.solver.validation {
@@ -132,11 +124,13 @@ pub(crate) fn train(
             if v.keep_best {
                 plan = plan.keep_best(&best, &varmap);
             }
-            if resumed
-                && let Some(state) =
-                    crate::solver::load_validation_state(&checkpoint, solver.steps())?
-            {
-                plan = plan.resume(state);
+            match stored_validation {
+                Some(state) => plan = plan.resume(state),
+                None if resumed && !cli.quiet => eprintln!(
+                    "note: the checkpoint's run did not validate; validation starts at step {}",
+                    solver.steps()
+                ),
+                None => {}
             }
             Some(plan)
         }

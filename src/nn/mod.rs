@@ -51,7 +51,8 @@ impl Module for Linear {
     }
 }
 
-/// The weights' and bias's initialisation: candle-nn's (and PyTorch's) for `nn.Linear`.
+/// The weights' and bias's initialisation: candle-nn's (Kaiming-normal weights, a
+/// uniform bias of ±1/√in).
 fn linear_vars(
     input: usize,
     output: usize,

@@ -211,7 +211,12 @@ impl ConstrainedProblem {
                 let (h, _) = p.row_values(inside)?;
                 for v in crate::transfer::to_host(&h)? {
                     acc.in_region += 1;
-                    acc.max = acc.max.max(v);
+                    // A NaN stays NaN (f64::max would drop it), so no reader takes it for met.
+                    acc.max = if v.is_nan() || acc.max.is_nan() {
+                        f64::NAN
+                    } else {
+                        acc.max.max(v)
+                    };
                     acc.violated += (v > p.epsilon) as usize;
                 }
             }

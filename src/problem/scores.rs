@@ -134,6 +134,12 @@ pub fn scores(
     data: &Dataset,
     rule: &MetRule,
 ) -> Result<Scores> {
+    if totals.rows() == 0 {
+        return Err(Error::invalid(
+            "data",
+            format!("{} has no rows to score the model on", data.origin()),
+        ));
+    }
     let (objective, values) = problem.finish(totals);
     let shares = totals.fractions_in_region();
     let non_finite = |name: &str, v: f64| {

@@ -118,6 +118,9 @@ struct Header {
     sampler: Option<SamplerState>,
     pointwise: usize,
     fingerprint: Fingerprint,
+    /// Where validation stood at this step, for a run that validates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    validation: Option<super::ValidationState>,
 }
 
 fn lock_err() -> Error {
@@ -166,6 +169,19 @@ pub fn save(
     sampler: Option<&Sampler>,
     fingerprint: &Fingerprint,
 ) -> Result<()> {
+    save_with(path, varmap, solver, sampler, fingerprint, None)
+}
+
+/// [`save`], with where validation stands in the same file (one write: the two cannot
+/// come apart).
+pub fn save_with(
+    path: &Path,
+    varmap: &VarMap,
+    solver: &PrimalDual,
+    sampler: Option<&Sampler>,
+    fingerprint: &Fingerprint,
+    validation: Option<&super::ValidationState>,
+) -> Result<()> {
     let vars = variables(varmap)?;
     let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
     for (name, var) in &vars {
@@ -212,6 +228,7 @@ pub fn save(
         sampler: sampler_state.map(|(s, _)| s),
         pointwise: state.pointwise.len(),
         fingerprint: fingerprint.clone(),
+        validation: validation.cloned(),
     };
     let text = toml::to_string(&header).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
     let crc = checksum(&text, tensors.iter().map(|(k, t)| (k.as_str(), t)));
@@ -351,6 +368,15 @@ pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Res
     let loaded = read(path, expected)?;
     set_weights(checked_weights(&loaded, varmap, path)?)?;
     Ok(loaded.header.fingerprint)
+}
+
+/// The validation state a checkpoint keeps (`None` for a run that did not validate),
+/// read and checked as [`load`] reads the rest.
+pub fn stored_validation(
+    path: &Path,
+    expected: &Fingerprint,
+) -> Result<Option<super::ValidationState>> {
+    Ok(read(path, expected)?.header.validation)
 }
 
 /// Reads a checkpoint: sets every variable of `varmap` (build the model first), restores

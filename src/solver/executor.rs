@@ -204,25 +204,21 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             }
         }
         match &self.checkpoint {
-            Some((_, path, varmap)) => {
-                self.write(path, varmap)?;
-                match &self.validation {
-                    Some(v) => super::validation::save_state(path, self.solver.steps(), v.state()),
-                    None => Ok(()),
-                }
-            }
+            Some((_, path, varmap)) => self.write(path, varmap),
             None => Ok(()),
         }
     }
 
-    /// The model in `varmap` and the solver's state, as a checkpoint at `path`.
+    /// The model in `varmap` and the solver's state (and validation's), as a checkpoint
+    /// at `path`.
     pub(super) fn write(&self, path: &std::path::Path, varmap: &candle_nn::VarMap) -> Result<()> {
-        super::checkpoint::save(
+        super::checkpoint::save_with(
             path,
             varmap,
             self.solver,
             self.problem.sampler(),
             &self.fingerprint,
+            self.validation.as_ref().map(|v| v.state()),
         )
     }
 
@@ -289,6 +285,16 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             for o in self.observers.iter_mut() {
                 o.observe(&record)?;
             }
+            // Validation first: a checkpoint at this step then holds this scoring.
+            let mut stops = false;
+            if let Some((scores, stop_here)) = self.score(record.step, &rule)? {
+                last_scores = Some(scores);
+                stops = stop_here;
+            }
+            if stops {
+                stop = StopReason::EarlyStopped;
+                break;
+            }
             if let Some((every, _, _)) = &self.checkpoint
                 && record.step.is_multiple_of(*every)
             {
@@ -299,14 +305,6 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             {
                 stop = StopReason::Converged;
                 break;
-            }
-            if let Some(scores) = self.score(record.step, &rule)? {
-                let stops = scores.1;
-                last_scores = Some(scores.0);
-                if stops {
-                    stop = StopReason::EarlyStopped;
-                    break;
-                }
             }
         }
         let seconds = started.elapsed().as_secs_f64();
@@ -412,6 +410,19 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             )?);
         }
         let summaries = self.problem.pointwise_full()?;
+        if let Some((name, _)) = self
+            .problem
+            .pointwise()
+            .iter()
+            .zip(&summaries)
+            .map(|(p, s)| (&p.0, s))
+            .find(|(_, s)| s.in_region > 0 && !s.max.is_finite())
+        {
+            return Err(Error::NonFinite {
+                step: self.solver.steps(),
+                quantity: format!("pointwise constraint `{name}` on all the data"),
+            });
+        }
         for ((name, epsilon, _), (sum, mu)) in self
             .problem
             .pointwise()

@@ -13,6 +13,7 @@ fn whole<P: StochasticProblem + ?Sized>(
     problem: &P,
     lambda: &[f64],
     rule: &MetRule,
+    empty: &[bool],
 ) -> Result<(f64, f64, bool)> {
     let (objective, values) = problem.evaluate_full()?;
     let eps = problem.tolerances();
@@ -23,7 +24,8 @@ fn whole<P: StochasticProblem + ?Sized>(
             .zip(values.iter().zip(&eps))
             .map(|(l, (v, e))| l * (v - e))
             .sum::<f64>();
-    let feasible = rule.all_met(&values, &eps, &senses);
+    // A constraint over an empty region measured nothing: not feasible.
+    let feasible = rule.all_met(&values, &eps, &senses) && !empty.iter().any(|&e| e);
     Ok((objective, l, feasible))
 }
 
@@ -37,11 +39,23 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
     rule: &MetRule,
 ) -> Result<GapEstimate> {
     let lambda = solver.lambda().to_vec();
-    let config = solver
+    let run = solver
         .optimizer()
-        .ok_or_else(|| Error::invalid("solver", "not initialised"))?
-        .config()
-        .clone();
+        .ok_or_else(|| Error::invalid("solver", "not initialised"))?;
+    // The descent minimises L itself: the run's clipping and group rates, no weight decay
+    // (it is not part of L), a constant rate.
+    let config = run.config().without_weight_decay();
+    let controls = super::Controls {
+        schedule: super::Schedule::default(),
+        clip_grad_norm: run.controls().clip_grad_norm,
+        per_param: run
+            .controls()
+            .per_param
+            .iter()
+            .map(|&(scale, _)| (scale, 0.0))
+            .collect(),
+    };
+    let empty = problem.empty_regions()?;
     let params = problem.params();
     let saved = params
         .iter()
@@ -50,13 +64,13 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
     let sampler = problem.sampler().cloned();
     let mut best = primal;
     let result = (|| {
-        let mut opt = PrimalOptimizer::new(config, params.clone())?;
+        let mut opt = PrimalOptimizer::new(config, params.clone())?.with_controls(controls)?;
         let eps = problem.tolerances();
         let late = steps - steps / 10;
         let mut at_late = None;
         for k in 0..steps {
             if k == late {
-                at_late = Some(whole(&*problem, &lambda, rule)?.1);
+                at_late = Some(whole(&*problem, &lambda, rule, &empty)?.1);
             }
             problem.draw()?;
             let eval = problem.evaluate()?;
@@ -68,7 +82,7 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
             }
             opt.step(&loss.backward()?)?;
         }
-        let (objective, dual, feasible) = whole(&*problem, &lambda, rule)?;
+        let (objective, dual, feasible) = whole(&*problem, &lambda, rule, &empty)?;
         if !dual.is_finite() {
             return Err(Error::NonFinite {
                 step: solver.steps(),

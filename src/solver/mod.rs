@@ -35,7 +35,4 @@ pub use problem::{ModelLearning, ModelLearningBuilder, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
 pub use schedule::{ParamGroup, Schedule};
 pub use state::SolverState;
-pub use validation::{
-    Best, Validation, ValidationReport, ValidationState, load_state as load_validation_state,
-    state_path as validation_state_path,
-};
+pub use validation::{Best, Validation, ValidationReport, ValidationState};

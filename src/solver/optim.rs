@@ -94,6 +94,17 @@ impl PrimalConfig {
         }
     }
 
+    /// The same optimiser without weight decay.
+    pub fn without_weight_decay(&self) -> Self {
+        let mut c = self.clone();
+        match &mut c {
+            PrimalConfig::Adam { weight_decay, .. } | PrimalConfig::Sgd { weight_decay, .. } => {
+                *weight_decay = 0.0
+            }
+        }
+        c
+    }
+
     /// The learning rate.
     pub fn lr(&self) -> f64 {
         match *self {
@@ -171,6 +182,7 @@ pub struct PrimalOptimizer {
     moments: Vec<(Tensor, Tensor)>,
     t: u64,
     last_norm: Option<f64>,
+    schedule_step: Option<u64>,
 }
 
 impl PrimalOptimizer {
@@ -191,6 +203,7 @@ impl PrimalOptimizer {
             moments,
             t: 0,
             last_norm: None,
+            schedule_step: None,
         })
     }
 
@@ -218,6 +231,17 @@ impl PrimalOptimizer {
         }
         self.controls = controls;
         Ok(self)
+    }
+
+    /// The controls it runs under.
+    pub fn controls(&self) -> &Controls {
+        &self.controls
+    }
+
+    /// Reads the schedule at step `k` from now on (the solver's step count), instead of
+    /// the optimiser's own count.
+    pub fn schedule_at(&mut self, k: u64) {
+        self.schedule_step = Some(k);
     }
 
     /// The gradient's global L2 norm at the last step, where clipping measured it.
@@ -255,7 +279,8 @@ impl PrimalOptimizer {
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.t += 1;
         let clip = self.clip_factor(grads)?;
-        let rate = self.config.lr() * self.controls.schedule.factor(self.t);
+        let at = self.schedule_step.unwrap_or(self.t);
+        let rate = self.config.lr() * self.controls.schedule.factor(at);
         let decay = self.config.weight_decay();
         let t = self.t.min(i32::MAX as u64) as i32;
         for (i, v) in self.vars.iter().enumerate() {

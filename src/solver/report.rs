@@ -365,9 +365,13 @@ impl fmt::Display for Report {
                         .map_or_else(String::new, |p| format!(", kept in {}", p.display()))
                 ),
                 Some(b) => format!(
-                    "none feasible; the closest at step {} (relative violation {})",
+                    "none feasible; the closest at step {} (relative violation {}{})",
                     b.step,
-                    sig(b.violation)
+                    sig(b.violation),
+                    match b.unmeasured {
+                        0 => String::new(),
+                        n => format!("; {n} constraints with no validation row in their region"),
+                    }
                 ),
                 None => "none made".into(),
             };

@@ -163,6 +163,11 @@ impl PrimalDual {
                 format!("{} multipliers for {m} constraints", self.lambda.len()),
             ));
         }
+        // The rate's schedule follows the solver's steps, not the optimiser's (which
+        // extragradient advances twice a step).
+        if let Some(opt) = self.optimizer.as_mut() {
+            opt.schedule_at(step);
+        }
         problem.draw()?;
         let eval = problem.evaluate()?;
         // The names are the ones `init` read: building them every step (a string per

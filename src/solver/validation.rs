@@ -40,9 +40,11 @@ pub struct Best {
     pub feasible: bool,
     /// The objective there (`None` when its region is empty).
     pub objective: Option<f64>,
-    /// Σ over constraints not met of `violation / max(|ε|, 1e-12)` (∞ for one not
-    /// measured).
+    /// Σ over the measured constraints not met of `violation / max(|ε|, 1e-12)`.
     pub violation: f64,
+    /// Constraints whose region held no validation row.
+    #[serde(default)]
+    pub unmeasured: usize,
 }
 
 impl Best {
@@ -51,11 +53,10 @@ impl Best {
             .constraints()
             .iter()
             .map(|t| match (t.verdict, t.value, t.epsilon, t.sense) {
-                (Some(Verdict::Met), ..) | (None, ..) => 0.0,
                 (Some(Verdict::NotMet), Some(v), Some(e), Some(sense)) => {
                     sense.violation(v, e) / e.abs().max(1e-12)
                 }
-                _ => f64::INFINITY,
+                _ => 0.0,
             })
             .sum();
         Best {
@@ -63,6 +64,7 @@ impl Best {
             feasible: s.all_met(),
             objective: s.objective(),
             violation,
+            unmeasured: s.unmeasured().len(),
         }
     }
 
@@ -74,7 +76,10 @@ impl Best {
             (true, true) => {
                 self.objective.unwrap_or(f64::INFINITY) < other.objective.unwrap_or(f64::INFINITY)
             }
-            (false, false) => self.violation < other.violation,
+            // Fewer constraints unmeasured first, then the smaller violation.
+            (false, false) => {
+                (self.unmeasured, self.violation) < (other.unmeasured, other.violation)
+            }
         }
     }
 }
@@ -126,8 +131,8 @@ impl<'a> Validation<'a> {
         self
     }
 
-    /// Continues from the state a checkpoint kept ([`super::Trainer`] writes it beside
-    /// the checkpoint as `<checkpoint>.validation.toml`).
+    /// Continues from the state a checkpoint kept ([`super::Trainer`] writes it into
+    /// each checkpoint; [`super::checkpoint::stored_validation`] reads it).
     pub fn resume(mut self, state: ValidationState) -> Self {
         self.state = state;
         self
@@ -206,55 +211,4 @@ impl<P: super::StochasticProblem + ?Sized> super::Trainer<'_, P> {
         }
         Ok(Some((scores, outcome.stop)))
     }
-}
-
-/// The side file of a checkpoint that holds the validation state at its step.
-pub fn state_path(checkpoint: &std::path::Path) -> PathBuf {
-    let mut name = checkpoint.as_os_str().to_owned();
-    name.push(".validation.toml");
-    PathBuf::from(name)
-}
-
-#[derive(Serialize, Deserialize)]
-struct Saved {
-    step: u64,
-    state: ValidationState,
-}
-
-/// Writes the validation state as of the checkpoint at `step`.
-pub(super) fn save_state(
-    checkpoint: &std::path::Path,
-    step: u64,
-    state: &ValidationState,
-) -> Result<()> {
-    let text = toml::to_string(&Saved {
-        step,
-        state: state.clone(),
-    })
-    .map_err(|e| Error::invalid("validation", e.to_string()))?;
-    crate::io::write_atomic(&state_path(checkpoint), text.as_bytes())
-}
-
-/// The validation state kept beside `checkpoint`, which must be of the step the
-/// checkpoint holds (`None` when there is no such file).
-pub fn load_state(checkpoint: &std::path::Path, step: u64) -> Result<Option<ValidationState>> {
-    let path = state_path(checkpoint);
-    if !path.exists() {
-        return Ok(None);
-    }
-    let text = crate::io::read_text(&path)?;
-    let saved: Saved = toml::from_str(&text).map_err(|e| Error::Checkpoint {
-        path: path.clone(),
-        reason: format!("not a validation state: {e}"),
-    })?;
-    if saved.step != step {
-        return Err(Error::Checkpoint {
-            path,
-            reason: format!(
-                "holds the validation state of step {}, the checkpoint is of step {step}",
-                saved.step
-            ),
-        });
-    }
-    Ok(Some(saved.state))
 }
