@@ -83,6 +83,12 @@ pub struct Comparison {
     /// Per task, the landing error difference averaged over the seeds where both
     /// succeeded, m.
     pub error: Option<Paired>,
+    /// The failure difference with the training seed as the unit (seed `r` of one
+    /// against seed `r` of the other, each seed's mean over tasks), pp.
+    pub failure_seeds: Option<stats::OverSeeds>,
+    /// The landing-error difference with the seed as the unit (each seed's mean over the
+    /// tasks where both succeeded), m.
+    pub error_seeds: Option<stats::OverSeeds>,
 }
 
 /// The paired comparison of `b` against `a` (differences are `b − a`).
@@ -106,6 +112,20 @@ pub fn compare(a: &Outcomes, b: &Outcomes, seed: u64) -> Comparison {
             err_d.push(e / k as f64);
         }
     }
+    let by_seed = |f: &dyn Fn(&Episode, &Episode) -> Option<f64>| -> Vec<Vec<f64>> {
+        (0..seeds)
+            .map(|r| {
+                a.per_seed[r]
+                    .iter()
+                    .zip(&b.per_seed[r])
+                    .filter_map(|(x, y)| f(x, y))
+                    .collect()
+            })
+            .collect()
+    };
+    let fail_seeds = by_seed(&|x, y| Some((y.failed as u8 as f64 - x.failed as u8 as f64) * 100.0));
+    let err_seeds =
+        by_seed(&|x, y| (!x.failed && !y.failed).then(|| y.mean_error() - x.mean_error()));
     let mcnemar = (0..seeds)
         .map(|r| {
             let pairs = a.per_seed[r].iter().zip(&b.per_seed[r]);
@@ -119,6 +139,8 @@ pub fn compare(a: &Outcomes, b: &Outcomes, seed: u64) -> Comparison {
         failure: stats::paired(&fail_d, seed),
         mcnemar,
         error: stats::paired(&err_d, seed ^ 0xE),
+        failure_seeds: stats::over_seeds(&fail_seeds, seed ^ 0x5),
+        error_seeds: stats::over_seeds(&err_seeds, seed ^ 0x5E),
     }
 }
 
@@ -229,6 +251,15 @@ fn paired_cell(p: Option<Paired>, precision: usize) -> String {
     })
 }
 
+fn seeds_cell(o: Option<stats::OverSeeds>, precision: usize) -> String {
+    o.map_or("—".into(), |o| {
+        format!(
+            "{:+.precision$} (t {:+.precision$} to {:+.precision$}; seed × task {:+.precision$} to {:+.precision$}), p = {:.3}",
+            o.mean, o.t_ci.0, o.t_ci.1, o.boot_ci.0, o.boot_ci.1, o.p
+        )
+    })
+}
+
 /// Whether an interval excludes zero at p < 0.05.
 pub fn verdict(p: Option<Paired>) -> &'static str {
     match p {
@@ -238,22 +269,45 @@ pub fn verdict(p: Option<Paired>) -> &'static str {
     }
 }
 
+/// Whether a seed-level comparison excludes zero: "real" when both intervals are clear of
+/// it and the exact p is below 0.05; "every seed agrees" when the intervals are clear and
+/// p is the smallest `n` seeds allow (2/2ⁿ, 0.0625 for five: too few seeds for 0.05);
+/// else "noise".
+pub fn seeds_verdict(o: Option<stats::OverSeeds>) -> &'static str {
+    let clear = |(lo, hi): (f64, f64)| lo > 0.0 || hi < 0.0;
+    match o {
+        Some(o) if clear(o.t_ci) && clear(o.boot_ci) && o.p < 0.05 => "real",
+        Some(o)
+            if clear(o.t_ci)
+                && clear(o.boot_ci)
+                && o.p <= 2.0 / (1u64 << o.seeds) as f64 + 1e-12 =>
+        {
+            "every seed agrees"
+        }
+        Some(_) => "noise",
+        None => "—",
+    }
+}
+
 /// The paired comparisons as Markdown.
 pub fn comparisons_markdown(c: &[Comparison]) -> String {
     let mut s = String::from(
-        "| comparison (b vs a: b − a) | failure, pp (95 % CI), sign-flip p | | McNemar p per seed | landing error, m (95 % CI), p | |\n|---|---|---|---|---|---|\n",
+        "| comparison (b vs a: b − a) | failure, pp, over tasks (95 % CI), sign-flip p | | McNemar p per seed | failure, pp, over seeds (95 % t and seed × task bootstrap CI), exact sign-flip p | landing error, m, over tasks (95 % CI), p | | landing error, m, over seeds | |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for x in c {
         let mc: Vec<String> = x.mcnemar.iter().map(|p| format!("{p:.2}")).collect();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             x.name,
             paired_cell(x.failure, 1),
             verdict(x.failure),
             mc.join(", "),
+            seeds_cell(x.failure_seeds, 1),
             paired_cell(x.error, 4),
-            verdict(x.error)
+            verdict(x.error),
+            seeds_cell(x.error_seeds, 4),
+            seeds_verdict(x.error_seeds)
         );
     }
     s

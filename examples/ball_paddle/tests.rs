@@ -479,3 +479,18 @@ fn failures_are_classified_by_cause_and_hit() {
         }
     }
 }
+
+#[test]
+fn seed_level_verdicts_say_when_seeds_are_too_few() {
+    use crate::table::seeds_verdict;
+    use lab::stats::over_seeds;
+    // Five seeds all shifted the same way: the intervals clear 0, the exact p is 2/32.
+    let five: Vec<Vec<f64>> = (1..=5).map(|k| vec![0.01 * k as f64; 20]).collect();
+    assert_eq!(seeds_verdict(over_seeds(&five, 1)), "every seed agrees");
+    // Ten such seeds reach p = 2/1024.
+    let ten: Vec<Vec<f64>> = (1..=10).map(|k| vec![0.01 * k as f64; 20]).collect();
+    assert_eq!(seeds_verdict(over_seeds(&ten, 1)), "real");
+    // Signs that disagree.
+    let mixed: Vec<Vec<f64>> = [0.2, -0.1, 0.3, -0.2, 0.1].map(|v| vec![v; 20]).into();
+    assert_eq!(seeds_verdict(over_seeds(&mixed, 1)), "noise");
+}

@@ -509,8 +509,12 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
             n_left as f64 / all.len().max(1) as f64
         );
     }
-    t += "\nPaired over tasks (each constrained kind − unconstrained, each task's mean over \
-          seeds; 95 % bootstrap interval, sign-flip p):\n\n";
+    t += "\nPaired comparisons, each constrained kind − unconstrained. First over tasks (each \
+          task's mean over seeds; 95 % bootstrap interval, sign-flip p), which treats the \
+          tasks as independent; then with the training seed as the unit (each seed's mean \
+          over tasks, the two models of a seed paired; 95 % t-interval over seeds, a \
+          seed × task bootstrap interval, the exact sign-flip p over seeds), which is the \
+          one a claim about the training method rests on:\n\n";
     let success = |e: &Episode| f64::from(u8::from(e.success));
     let cost = |e: &Episode| e.cost;
     let measures: [Measure; 2] = [("success", &success), ("cost", &cost)];
@@ -521,10 +525,27 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
     {
         let (u, c) = (per_task(Kind::Unconstrained, f), per_task(kind, f));
         let d: Vec<f64> = c.iter().zip(&u).map(|(c, u)| c - u).collect();
+        let by_seed: Vec<Vec<f64>> = of(kind)
+            .zip(of(Kind::Unconstrained))
+            .map(|(c, u)| {
+                c.episodes
+                    .iter()
+                    .zip(&u.episodes)
+                    .map(|(c, u)| f(c) - f(u))
+                    .collect()
+            })
+            .collect();
+        let seeds = match lab::stats::over_seeds(&by_seed, 12) {
+            Some(o) => format!(
+                "; over seeds {:+.4}, t [{:+.4}, {:+.4}], seed × task bootstrap [{:+.4}, {:+.4}], exact sign-flip p = {:.3} ({} seeds)",
+                o.mean, o.t_ci.0, o.t_ci.1, o.boot_ci.0, o.boot_ci.1, o.p, o.seeds
+            ),
+            None => "; over seeds: fewer than two seeds".into(),
+        };
         t += &match paired(&d, 11) {
             // The permutation test's smallest p is 1 / 10 001: below 0.001 says so.
             Some(p) => format!(
-                "- {}, {what}: {:+.4} [{:+.4}, {:+.4}], {} ({} tasks)\n",
+                "- {}, {what}: over tasks {:+.4} [{:+.4}, {:+.4}], {} ({} tasks){seeds}\n",
                 kind.name(),
                 p.mean,
                 p.ci.0,

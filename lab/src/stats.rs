@@ -106,6 +106,65 @@ pub fn paired(d: &[f64], seed: u64) -> Option<Paired> {
     })
 }
 
+/// A paired comparison with the training seed as the unit: `d[s][t]` is the difference
+/// on task `t` between two models trained with seed `s` (tasks within a seed are not
+/// independent, so they are never counted as replicates).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OverSeeds {
+    /// Mean over seeds of each seed's mean over tasks.
+    pub mean: f64,
+    /// 95 % t-interval over the seed means (`n − 1` degrees of freedom).
+    pub t_ci: (f64, f64),
+    /// 95 % percentile interval of a two-level bootstrap: seeds resampled, then tasks
+    /// within each drawn seed.
+    pub boot_ci: (f64, f64),
+    /// Two-sided p of the exact sign-flip test over the seed means (all `2^n` signs).
+    pub p: f64,
+    /// Seeds compared.
+    pub seeds: usize,
+}
+
+/// [`OverSeeds`] of `d` (seeds × tasks), seeded; `None` for fewer than two seeds, a seed
+/// without tasks, or more than 20 seeds (the exact test enumerates every sign).
+pub fn over_seeds(d: &[Vec<f64>], seed: u64) -> Option<OverSeeds> {
+    let n = d.len();
+    if !(2..=20).contains(&n) || d.iter().any(Vec::is_empty) {
+        return None;
+    }
+    let per_seed: Vec<f64> = d.iter().map(|v| mean(v).unwrap_or(0.0)).collect();
+    let (m, h) = t_interval(&per_seed)?;
+    let mut extreme = 0usize;
+    for signs in 0u32..(1 << n) {
+        let s: f64 = per_seed
+            .iter()
+            .enumerate()
+            .map(|(i, x)| if signs >> i & 1 == 1 { -x } else { *x })
+            .sum();
+        extreme += ((s / n as f64).abs() >= m.abs() - 1e-15) as usize;
+    }
+    let mut rng = Rng::seed_from(seed);
+    let mut means = Vec::with_capacity(RESAMPLES);
+    for _ in 0..RESAMPLES {
+        let total: f64 = (0..n)
+            .map(|_| {
+                let tasks = &d[rng.below(n)];
+                let k = tasks.len();
+                (0..k).map(|_| tasks[rng.below(k)]).sum::<f64>() / k as f64
+            })
+            .sum();
+        means.push(total / n as f64);
+    }
+    means.sort_by(f64::total_cmp);
+    let at = |q: f64| means[((RESAMPLES as f64 * q) as usize).min(RESAMPLES - 1)];
+    Some(OverSeeds {
+        mean: m,
+        t_ci: (m - h, m + h),
+        boot_ci: (at(0.025), at(0.975)),
+        p: extreme as f64 / (1u64 << n) as f64,
+        seeds: n,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,6 +184,26 @@ mod tests {
         assert!(t_interval(&[1.0]).is_none());
         let (lo, hi) = wilson(0, 100);
         assert!(lo == 0.0 && (hi - 0.037).abs() < 1e-3);
+    }
+
+    #[test]
+    fn over_seeds_counts_seeds_not_tasks() {
+        // Five seeds, each a constant shift of its own across 200 tasks: a task-level
+        // test sees 1 000 "replicates"; with the seed as the unit the five means decide.
+        let shifts = [0.3, -0.1, 0.4, 0.2, -0.2];
+        let d: Vec<Vec<f64>> = shifts.iter().map(|&s| vec![s; 200]).collect();
+        let o = over_seeds(&d, 1).expect("five seeds");
+        assert!((o.mean - 0.12).abs() < 1e-12);
+        assert!(o.t_ci.0 < 0.0 && o.t_ci.1 > 0.0, "{o:?}");
+        assert!(o.boot_ci.0 < 0.0 && o.boot_ci.1 > 0.0, "{o:?}");
+        assert!(o.p > 0.05, "{o:?}");
+        let flat: Vec<f64> = d.concat();
+        assert!(paired(&flat, 1).expect("tasks").p < 0.001);
+        // Every seed positive: the exact sign-flip p is 2/2⁵.
+        let up: Vec<Vec<f64>> = (1..=5).map(|k| vec![k as f64; 3]).collect();
+        let o = over_seeds(&up, 1).expect("five seeds");
+        assert!((o.p - 2.0 / 32.0).abs() < 1e-12 && o.t_ci.0 > 0.0, "{o:?}");
+        assert!(over_seeds(&up[..1], 1).is_none());
     }
 
     #[test]
