@@ -6,6 +6,7 @@
 
 mod batch;
 mod csv;
+pub mod episodes;
 mod safetensors_io;
 pub mod synthetic;
 

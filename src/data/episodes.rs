@@ -1,0 +1,286 @@
+//! Episodes to transitions: logs of states and actions over time, made into `(s, a, f)`
+//! rows whose label is the next state or the change of state, never across an
+//! episode's end.
+//!
+//! Within an episode the rows are taken in the order of the `order` column (a frame
+//! index) or of the file. A row pairs with the one `horizon` steps later in the same
+//! episode, unless one of the rows from it up to the one before has `done` set: a done
+//! flag means the step it starts is the episode's last, so nothing after it follows from
+//! it. With `horizon` k > 1 the action of a row is the k actions from it on, side by side.
+
+use super::csv::Columns;
+use super::{Dataset, Table};
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What a transition's label is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Label {
+    /// `s_{t+k} − s_t`.
+    #[default]
+    Delta,
+    /// `s_{t+k}`.
+    NextState,
+}
+
+/// The columns of an episode log.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeColumns {
+    /// State columns.
+    pub state: Vec<String>,
+    /// Action columns.
+    #[serde(default)]
+    pub action: Vec<String>,
+    /// The episode's id (integer-valued).
+    pub episode: String,
+    /// The order within an episode (a frame index; integer-valued, no repeats); the file's
+    /// order when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub order: Option<String>,
+    /// 1 where the step the row starts ends the episode, else 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub done: Option<String>,
+}
+
+/// What [`transitions`] built.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeSummary {
+    /// Episodes in the log.
+    pub episodes: usize,
+    /// Rows in the log.
+    pub rows: usize,
+    /// Transitions formed.
+    pub transitions: usize,
+    /// Rows without `horizon` more rows in their episode.
+    pub at_episode_end: usize,
+    /// Rows whose next `horizon` steps cross a done flag.
+    pub across_done: usize,
+}
+
+impl std::fmt::Display for EpisodeSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} episodes, {} rows → {} transitions ({} rows at an episode's end, {} before a done flag, not formed)",
+            self.episodes, self.rows, self.transitions, self.at_episode_end, self.across_done
+        )
+    }
+}
+
+/// Transitions and, per transition, the index of its episode (in the order of the ids).
+#[derive(Clone, Debug)]
+pub struct Transitions {
+    /// The `(s, a, f)` rows.
+    pub data: Dataset,
+    /// Per row of `data`, its episode (0 for the smallest id).
+    pub episode_of: Vec<usize>,
+    /// What was built.
+    pub summary: EpisodeSummary,
+}
+
+/// An integer-valued column entry, or an error naming the row (1-based, header = 1).
+fn whole(v: f32, row: usize, column: &str, origin: &str) -> Result<i64> {
+    if v.fract() != 0.0 || v.abs() > 1.6e7 {
+        return Err(Error::Data {
+            origin: origin.to_string(),
+            row,
+            column: column.to_string(),
+            reason: format!(
+                "expected a whole number (an id or index exactly representable), got {v}"
+            ),
+        });
+    }
+    Ok(v as i64)
+}
+
+/// Builds transitions from a log's tables: `states` and `actions` per row, the episode
+/// id, the order and the done flag per row. `origin` names the log in errors, whose rows
+/// count from 2 (a header line first).
+#[allow(clippy::too_many_arguments)]
+pub fn transitions(
+    states: &Table,
+    actions: &Table,
+    episode: &[f32],
+    order: Option<&[f32]>,
+    done: Option<&[f32]>,
+    columns: &EpisodeColumns,
+    label: Label,
+    horizon: usize,
+    origin: &str,
+) -> Result<Transitions> {
+    if horizon == 0 {
+        return Err(Error::invalid("horizon", "must be at least 1"));
+    }
+    let n = episode.len();
+    let mut by_episode: BTreeMap<i64, Vec<(i64, usize)>> = BTreeMap::new();
+    for (i, &e) in episode.iter().enumerate() {
+        let id = whole(e, i + 2, &columns.episode, origin)?;
+        let at = match (order, &columns.order) {
+            (Some(o), Some(name)) => whole(o[i], i + 2, name, origin)?,
+            _ => i as i64,
+        };
+        by_episode.entry(id).or_default().push((at, i));
+    }
+    let flagged = |i: usize| -> Result<bool> {
+        match (done, &columns.done) {
+            (Some(d), Some(name)) => match d[i] {
+                0.0 => Ok(false),
+                1.0 => Ok(true),
+                v => Err(Error::Data {
+                    origin: origin.to_string(),
+                    row: i + 2,
+                    column: name.clone(),
+                    reason: format!("a done flag is 0 or 1, got {v}"),
+                }),
+            },
+            _ => Ok(false),
+        }
+    };
+    let (mut s, mut a, mut f, mut episode_of) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut summary = EpisodeSummary {
+        episodes: by_episode.len(),
+        rows: n,
+        ..Default::default()
+    };
+    for (k, rows) in by_episode.values_mut().enumerate() {
+        rows.sort_by_key(|&(at, _)| at);
+        if let Some(w) = rows.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(Error::Data {
+                origin: origin.to_string(),
+                row: w[1].1 + 2,
+                column: columns.order.clone().unwrap_or_default(),
+                reason: format!(
+                    "frame {} of this episode appears twice (also row {})",
+                    w[1].0,
+                    w[0].1 + 2
+                ),
+            });
+        }
+        let dones = rows
+            .iter()
+            .map(|&(_, i)| flagged(i))
+            .collect::<Result<Vec<bool>>>()?;
+        for p in 0..rows.len() {
+            if p + horizon >= rows.len() {
+                summary.at_episode_end += 1;
+                continue;
+            }
+            if dones[p..p + horizon].iter().any(|&d| d) {
+                summary.across_done += 1;
+                continue;
+            }
+            let (now, then) = (rows[p].1, rows[p + horizon].1);
+            let (x, y) = (states.row(now), states.row(then));
+            s.extend_from_slice(x);
+            for q in p..p + horizon {
+                a.extend_from_slice(actions.row(rows[q].1));
+            }
+            match label {
+                Label::NextState => f.extend_from_slice(y),
+                Label::Delta => f.extend(y.iter().zip(x).map(|(y, x)| y - x)),
+            }
+            episode_of.push(k);
+        }
+    }
+    summary.transitions = episode_of.len();
+    let suffix = |name: &str, q: usize| match horizon {
+        1 => name.to_string(),
+        _ => format!("{name}@{q}"),
+    };
+    let action_names = (0..horizon)
+        .flat_map(|q| actions.names().iter().map(move |n| suffix(n, q)))
+        .collect();
+    let target_names = states
+        .names()
+        .iter()
+        .map(|n| match (label, horizon) {
+            (Label::Delta, 1) => format!("d_{n}"),
+            (Label::Delta, k) => format!("d{k}_{n}"),
+            (Label::NextState, k) => format!("{n}@+{k}"),
+        })
+        .collect();
+    let data = Dataset::with_origin(
+        Table::new(states.names().to_vec(), s)?,
+        Table::new(action_names, a)?,
+        Table::new(target_names, f)?,
+        origin.to_string(),
+    )?;
+    Ok(Transitions {
+        data,
+        episode_of,
+        summary,
+    })
+}
+
+impl Transitions {
+    /// Reads an episode log from a CSV file and builds its transitions; errors name the
+    /// file, row and column.
+    pub fn from_csv(
+        path: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        let extra: Vec<String> = std::iter::once(columns.episode.clone())
+            .chain(columns.order.clone())
+            .chain(columns.done.clone())
+            .collect();
+        let read = Dataset::from_csv(
+            path,
+            &Columns {
+                state: columns.state.clone(),
+                action: columns.action.clone(),
+                target: extra,
+            },
+        )?;
+        let meta = read.table(super::Block::Target);
+        let col = |j: usize| -> Vec<f32> { (0..read.len()).map(|i| meta.row(i)[j]).collect() };
+        let episode = col(0);
+        let mut j = 1;
+        let order = columns.order.as_ref().map(|_| {
+            j += 1;
+            col(j - 1)
+        });
+        let done = columns.done.as_ref().map(|_| col(j));
+        transitions(
+            read.table(super::Block::State),
+            read.table(super::Block::Action),
+            &episode,
+            order.as_deref(),
+            done.as_deref(),
+            columns,
+            label,
+            horizon,
+            &path.display().to_string(),
+        )
+    }
+
+    /// Splits whole episodes off for evaluation: a share `fraction` of the episodes,
+    /// drawn with `seed` (transitions of one episode are never on both sides).
+    pub fn split_by_episode(&self, fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {
+        if !(0.0..1.0).contains(&fraction) {
+            return Err(Error::invalid(
+                "held_out",
+                format!("expected a fraction in [0, 1), got {fraction}"),
+            ));
+        }
+        let episodes = self.summary.episodes;
+        let mut ids: Vec<usize> = (0..episodes).collect();
+        crate::rng::Rng::seed_from(seed).shuffle(&mut ids);
+        let held = (fraction * episodes as f64).round() as usize;
+        let mut out = vec![false; episodes];
+        for &e in &ids[..held.min(episodes)] {
+            out[e] = true;
+        }
+        let (mut train, mut test) = (Vec::new(), Vec::new());
+        for (i, &e) in self.episode_of.iter().enumerate() {
+            if out[e] { test.push(i) } else { train.push(i) }
+        }
+        Ok((self.data.subset(&train)?, self.data.subset(&test)?))
+    }
+}

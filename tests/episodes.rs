@@ -1,0 +1,150 @@
+//! Episode logs to transitions: labels, horizons, boundaries and done flags never
+//! crossed, whole episodes held out, and located errors.
+
+#![allow(clippy::unwrap_used)]
+
+use suffice::data::episodes::{EpisodeColumns, Label, Transitions};
+use suffice::prelude::*;
+
+fn cols(order: bool, done: bool) -> EpisodeColumns {
+    EpisodeColumns {
+        state: vec!["x".into(), "v".into()],
+        action: vec!["u".into()],
+        episode: "episode_index".into(),
+        order: order.then(|| "frame_index".into()),
+        done: done.then(|| "next.done".into()),
+    }
+}
+
+fn write(name: &str, text: &str) -> std::path::PathBuf {
+    let p = std::env::temp_dir().join(format!(
+        "suffice-episodes-{}-{name}.csv",
+        std::process::id()
+    ));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Two episodes, the second's rows shuffled in the file, one done flag in the first.
+const LOG: &str = "\
+episode_index,frame_index,x,v,u,next.done
+0,0,0.0,1.0,0.5,0
+0,1,1.0,2.0,0.6,0
+0,2,3.0,3.0,0.7,1
+0,3,6.0,4.0,0.8,0
+7,1,10.0,0.5,0.1,0
+7,0,9.0,0.0,0.2,0
+7,2,12.0,1.0,0.3,0
+";
+
+#[test]
+fn labels_follow_the_frames_and_never_cross_an_end_or_a_done() {
+    let p = write("log", LOG);
+    let t = Transitions::from_csv(&p, &cols(true, true), Label::Delta, 1).unwrap();
+    let s = t.summary;
+    // Episode 0: 0→1, 1→2 formed; 2 is done (its next row is not its successor); 3 is the end.
+    // Episode 7 (frames 0, 1, 2): 0→1, 1→2; 2 is the end.
+    assert_eq!(
+        (
+            s.episodes,
+            s.rows,
+            s.transitions,
+            s.at_episode_end,
+            s.across_done
+        ),
+        (2, 7, 4, 2, 1)
+    );
+    let f = t.data.table(Block::Target);
+    let rows: Vec<&[f32]> = (0..4).map(|i| f.row(i)).collect();
+    assert_eq!(
+        rows,
+        [&[1.0, 1.0][..], &[2.0, 1.0], &[1.0, 0.5], &[2.0, 0.5]]
+    );
+    // Frame order, not file order: episode 7's first transition starts at frame 0 (x = 9).
+    assert_eq!(t.data.table(Block::State).row(2), [9.0, 0.0]);
+    assert_eq!(t.data.table(Block::Action).row(2), [0.2]);
+    assert_eq!(f.names(), ["d_x", "d_v"]);
+    assert_eq!(t.episode_of, [0, 0, 1, 1]);
+    assert!(
+        t.summary
+            .to_string()
+            .contains("2 episodes, 7 rows → 4 transitions")
+    );
+
+    // Next state, two steps ahead: the actions of both steps side by side.
+    let t = Transitions::from_csv(&p, &cols(true, false), Label::NextState, 2).unwrap();
+    assert_eq!(t.summary.transitions, 3); // 0→2, 1→3 in episode 0; 0→2 in episode 7
+    assert_eq!(t.data.table(Block::Target).row(0), [3.0, 3.0]);
+    assert_eq!(t.data.table(Block::Action).row(0), [0.5, 0.6]);
+    assert_eq!(t.data.table(Block::Action).names(), ["u@0", "u@1"]);
+    // With the done flag, nothing two steps on crosses it: only episode 7's remains.
+    let t = Transitions::from_csv(&p, &cols(true, true), Label::NextState, 2).unwrap();
+    assert_eq!(t.summary.transitions, 2);
+    std::fs::remove_file(p).unwrap();
+}
+
+#[test]
+fn whole_episodes_are_held_out() {
+    let mut text = String::from("episode_index,x,v,u\n");
+    for e in 0..20 {
+        for k in 0..5 {
+            text += &format!("{e},{},{},{}\n", k as f32, e as f32, 0.1 * k as f32);
+        }
+    }
+    let p = write("many", &text);
+    let t = Transitions::from_csv(&p, &cols(false, false), Label::Delta, 1).unwrap();
+    assert_eq!(t.summary.transitions, 80);
+    let (train, held) = t.split_by_episode(0.25, 3).unwrap();
+    assert_eq!((train.len(), held.len()), (60, 20));
+    // The state's v is the episode id: no id on both sides.
+    let ids = |d: &Dataset| -> std::collections::BTreeSet<i32> {
+        (0..d.len())
+            .map(|i| d.table(Block::State).row(i)[1] as i32)
+            .collect()
+    };
+    assert!(ids(&train).is_disjoint(&ids(&held)));
+    assert_eq!(ids(&held).len(), 5);
+    std::fs::remove_file(p).unwrap();
+}
+
+#[test]
+fn malformed_logs_get_located_errors() {
+    let bad = |name: &str, text: &str, c: EpisodeColumns| {
+        let p = write(name, text);
+        let e = Transitions::from_csv(&p, &c, Label::Delta, 1)
+            .unwrap_err()
+            .to_string();
+        std::fs::remove_file(p).unwrap();
+        e
+    };
+    let e = bad(
+        "frac",
+        "episode_index,x,v,u\n0.5,1,2,3\n",
+        cols(false, false),
+    );
+    assert!(
+        e.contains("row 2") && e.contains("`episode_index`") && e.contains("whole number"),
+        "{e}"
+    );
+    let e = bad(
+        "twice",
+        "episode_index,frame_index,x,v,u\n0,0,1,2,3\n0,0,1,2,3\n",
+        cols(true, false),
+    );
+    assert!(
+        e.contains("row 3") && e.contains("appears twice") && e.contains("row 2"),
+        "{e}"
+    );
+    let e = bad(
+        "flag",
+        "episode_index,x,v,u,next.done\n0,1,2,3,0.5\n0,1,2,3,0\n",
+        cols(false, true),
+    );
+    assert!(e.contains("`next.done`") && e.contains("0 or 1"), "{e}");
+    let e = bad("missing", "episode,x,v,u\n0,1,2,3\n", cols(false, false));
+    assert!(e.contains("episode_index"), "{e}");
+    let p = write("h0", LOG);
+    let e = Transitions::from_csv(&p, &cols(true, true), Label::Delta, 0).unwrap_err();
+    assert!(e.to_string().contains("horizon"), "{e}");
+    std::fs::remove_file(p).unwrap();
+}
