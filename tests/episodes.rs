@@ -148,3 +148,88 @@ fn malformed_logs_get_located_errors() {
     assert!(e.to_string().contains("horizon"), "{e}");
     std::fs::remove_file(p).unwrap();
 }
+
+/// A double integrator logged over 12 episodes of 30 steps, with a done flag at the end.
+fn log_text() -> String {
+    let mut rng = Rng::seed_from(5);
+    let mut t = String::from("episode_index,frame_index,x,v,u,next.done\n");
+    for e in 0..12 {
+        let (mut x, mut v) = (rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0));
+        for k in 0..30 {
+            let u = rng.uniform(-1.0, 1.0);
+            t += &format!("{e},{k},{x},{v},{u},{}\n", u8::from(k == 29));
+            x += 0.05 * v;
+            v += 0.05 * u;
+        }
+    }
+    t
+}
+
+#[test]
+fn an_episode_spec_checks_trains_and_reports_what_it_built() {
+    let dir = std::env::temp_dir().join(format!("suffice-episodes-spec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("log.csv"), log_text()).unwrap();
+    let spec = r#"name = "episodes"
+[data]
+kind = "episodes"
+path = "log.csv"
+state = ["x", "v"]
+action = ["u"]
+episode = "episode_index"
+order = "frame_index"
+done = "next.done"
+held_out = 0.25
+[model]
+hidden = [16]
+[problem.objective]
+function = { kind = "squared_error" }
+[solver]
+primal = { kind = "adam", lr = 1e-2 }
+batch_size = 32
+steps = 30
+"#;
+    let path = dir.join("spec.toml");
+    std::fs::write(&path, spec).unwrap();
+    let exp = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default()).unwrap();
+    let pre = exp.preflight().unwrap();
+    let e = pre.episodes.unwrap();
+    // 29 transitions per episode: the last row of each is both its end and a done.
+    assert_eq!((e.episodes, e.rows, e.transitions), (12, 360, 348));
+    assert!(
+        pre.to_string()
+            .contains("12 episodes, 360 rows → 348 transitions"),
+        "{pre}"
+    );
+    let (train, held) = exp.load_data().unwrap();
+    assert_eq!((train.len(), held.len()), (9 * 29, 3 * 29));
+    let out = dir.join("out");
+    let code = suffice::cli::run(
+        suffice::spec::Registry::default(),
+        [
+            "suffice",
+            "--quiet",
+            "train",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        report.starts_with("data: 12 episodes, 360 rows → 348 transitions"),
+        "{report}"
+    );
+    // A horizon of 0 is refused at its key.
+    let e = suffice::spec::Experiment::parse(
+        &spec.replace("held_out = 0.25", "held_out = 0.25\nhorizon = 0"),
+        &path,
+        &suffice::spec::Registry::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`data.horizon`"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

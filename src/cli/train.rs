@@ -167,6 +167,10 @@ pub(crate) fn train(
     let test = test_set.as_ref().map(scored).transpose()?;
     let mut doc = serde_json::json!({ "spec": spec, "out": out, "report": report });
     let mut text = report.to_string();
+    if let Some(e) = exp.episode_summary()? {
+        doc["episodes"] = serde_json::json!(e);
+        text = format!("data: {e}\n{text}");
+    }
     for (key, title, scores) in [("held_out", "held-out", &held), ("test", "test", &test)] {
         if let Some(scores) = scores {
             doc[key] = serde_json::json!({

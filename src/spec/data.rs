@@ -14,6 +14,7 @@ pub(super) fn held_out(spec: &DataSpec) -> f64 {
     match spec {
         DataSpec::Csv { held_out, .. }
         | DataSpec::Safetensors { held_out, .. }
+        | DataSpec::Episodes { held_out, .. }
         | DataSpec::Generated { held_out, .. } => *held_out,
     }
 }
@@ -42,9 +43,9 @@ impl Experiment {
             return Some(p.clone());
         }
         match &self.spec.data {
-            DataSpec::Csv { path, .. } | DataSpec::Safetensors { path, .. } => {
-                Some(self.beside_spec(path))
-            }
+            DataSpec::Csv { path, .. }
+            | DataSpec::Safetensors { path, .. }
+            | DataSpec::Episodes { path, .. } => Some(self.beside_spec(path)),
             DataSpec::Generated { .. } => None,
         }
     }
@@ -70,8 +71,53 @@ impl Experiment {
                 &self.columns().unwrap_or_default(),
                 SAMPLE_ROWS,
             )?)),
-            DataSpec::Safetensors { test: Some(_), .. } => self.load_test(),
+            DataSpec::Safetensors { test: Some(_), .. }
+            | DataSpec::Episodes { test: Some(_), .. } => self.load_test(),
             _ => Ok(None),
+        }
+    }
+
+    /// The episode columns of a `kind = "episodes"` spec.
+    fn episode_columns(
+        &self,
+    ) -> Option<(
+        crate::data::episodes::EpisodeColumns,
+        crate::data::episodes::Label,
+        usize,
+    )> {
+        match &self.spec.data {
+            DataSpec::Episodes {
+                state,
+                action,
+                episode,
+                order,
+                done,
+                label,
+                horizon,
+                ..
+            } => Some((
+                crate::data::episodes::EpisodeColumns {
+                    state: state.clone(),
+                    action: action.clone(),
+                    episode: episode.clone(),
+                    order: order.clone(),
+                    done: done.clone(),
+                },
+                *label,
+                *horizon,
+            )),
+            _ => None,
+        }
+    }
+
+    /// The transitions of an episode log at `path`, as the spec builds them.
+    pub fn episodes_at(&self, path: &Path) -> Result<Option<crate::data::episodes::Transitions>> {
+        match self.episode_columns() {
+            Some((columns, label, horizon)) => {
+                crate::data::episodes::Transitions::from_csv(path, &columns, label, horizon)
+                    .map(Some)
+            }
+            None => Ok(None),
         }
     }
 
@@ -90,6 +136,9 @@ impl Experiment {
             )?)),
             DataSpec::Safetensors { test: Some(t), .. } => {
                 Ok(Some(Dataset::from_safetensors(self.beside_spec(t))?.0))
+            }
+            DataSpec::Episodes { test: Some(t), .. } => {
+                Ok(self.episodes_at(&self.beside_spec(t))?.map(|t| t.data))
             }
             DataSpec::Generated {
                 generator,
@@ -135,6 +184,11 @@ impl Experiment {
                 }
             }
             (DataSpec::Safetensors { .. }, Some(path)) => Ok(Dataset::from_safetensors(path)?.0),
+            // A log is read whole even for a dry run: its transitions need whole episodes.
+            (DataSpec::Episodes { .. }, Some(path)) => self
+                .episodes_at(&path)?
+                .map(|t| t.data)
+                .ok_or_else(|| Error::invalid("data", "not an episode log")),
             (
                 DataSpec::Generated {
                     generator,
@@ -161,9 +215,27 @@ impl Experiment {
         }
     }
 
-    /// Loads the data and splits off the held-out part: `(train, held_out)`.
+    /// Loads the data and splits off the held-out part: `(train, held_out)` (whole
+    /// episodes, for an episode log).
     pub fn load_data(&self) -> Result<(Dataset, Dataset)> {
+        if let (Some(path), true) = (self.data_path(), self.episode_columns().is_some()) {
+            let t = self
+                .episodes_at(&path)?
+                .ok_or_else(|| Error::invalid("data", "not an episode log"))?;
+            return t.split_by_episode(held_out(&self.spec.data), self.spec.solver.seed);
+        }
         let data = self.read_data(false)?;
         data.split(held_out(&self.spec.data), self.spec.solver.seed)
+    }
+
+    /// What an episode spec's transitions are built from and what was dropped (`None`
+    /// for other data).
+    pub fn episode_summary(&self) -> Result<Option<crate::data::episodes::EpisodeSummary>> {
+        match self.data_path() {
+            Some(path) if self.episode_columns().is_some() => {
+                Ok(self.episodes_at(&path)?.map(|t| t.summary))
+            }
+            _ => Ok(None),
+        }
     }
 }

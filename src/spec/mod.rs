@@ -138,6 +138,15 @@ fn check_names_and_shapes(spec: &Spec, reg: &Registry) -> Check<()> {
         DataSpec::Csv { target, .. } if target.is_empty() => {
             return Err(bad("data.target", "expected at least one column"));
         }
+        DataSpec::Episodes { state, .. } if state.is_empty() => {
+            return Err(bad(
+                "data.state",
+                "an episode log needs at least one state column",
+            ));
+        }
+        DataSpec::Episodes { horizon: 0, .. } => {
+            return Err(bad("data.horizon", "expected at least 1 step"));
+        }
         DataSpec::Generated { samples: 0, .. } => {
             return Err(bad("data.samples", "expected at least 1 sample"));
         }
@@ -380,8 +389,9 @@ impl Experiment {
                 message,
             }
         };
-        if let DataSpec::Csv { path, test, .. } | DataSpec::Safetensors { path, test, .. } =
-            &spec.data
+        if let DataSpec::Csv { path, test, .. }
+        | DataSpec::Safetensors { path, test, .. }
+        | DataSpec::Episodes { path, test, .. } = &spec.data
         {
             let named =
                 std::iter::once(("data.path", path)).chain(test.iter().map(|t| ("data.test", t)));

@@ -98,6 +98,8 @@ pub struct Preflight {
     /// Whether the estimate counts the activations: a custom model's are unknown before
     /// it runs, so only its weights, their optimiser state and the data are counted.
     pub activations_counted: bool,
+    /// For an episode log, what its transitions were built from and what was dropped.
+    pub episodes: Option<crate::data::episodes::EpisodeSummary>,
     /// Memory available on this machine (bytes), where the system says.
     pub available: Option<f64>,
 }
@@ -118,6 +120,9 @@ impl std::fmt::Display for Preflight {
         }
         if let Some(a) = self.available {
             write!(f, " ({} available)", bytes(a))?;
+        }
+        if let Some(e) = &self.episodes {
+            write!(f, "; {e}")?;
         }
         Ok(())
     }
@@ -226,6 +231,7 @@ impl Experiment {
                 parameters: f64::NAN,
                 bytes: f64::NAN,
                 activations_counted: true,
+                episodes: None,
                 available: available_memory(),
             });
         }
@@ -257,6 +263,7 @@ impl Experiment {
             parameters,
             bytes: need,
             activations_counted: !custom,
+            episodes: self.episode_summary()?,
             available,
         })
     }
@@ -290,14 +297,25 @@ impl Experiment {
                 ));
             }
         }
-        let data = self.read_data(false)?;
+        // An episode log is split by whole episodes.
+        let episodes = match self.data_path() {
+            Some(p) if matches!(self.spec.data, DataSpec::Episodes { .. }) => {
+                self.episodes_at(&p)?
+            }
+            _ => None,
+        };
+        let data = match &episodes {
+            Some(t) => t.data.clone(),
+            None => self.read_data(false)?,
+        };
         self.check_memory(&data, data.len() as f64)?;
         self.check_split(data.len())?;
         self.dry_run(&data)?;
-        data.split(
-            super::data::held_out(&self.spec.data),
-            self.spec.solver.seed,
-        )
+        let held = super::data::held_out(&self.spec.data);
+        match episodes {
+            Some(t) => t.split_by_episode(held, self.spec.solver.seed),
+            None => data.split(held, self.spec.solver.seed),
+        }
     }
 
     /// Refuses a held-out fraction that leaves no row of `rows` to train on.

@@ -77,6 +77,39 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
     },
+    /// An episode log in CSV (one row per time step), made into transitions: the label
+    /// is the change of state or the next state `horizon` steps on, never across an
+    /// episode's end or a done flag; `held_out` holds out whole episodes.
+    Episodes {
+        /// Path, relative to the spec file.
+        path: PathBuf,
+        /// State columns.
+        state: Vec<String>,
+        /// Action columns.
+        #[serde(default)]
+        action: Vec<String>,
+        /// The episode id column (whole numbers).
+        episode: String,
+        /// The frame order column (whole numbers, no repeats within an episode); the
+        /// file's order when absent.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        order: Option<String>,
+        /// The done column: 1 where the step a row starts ends its episode, else 0.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        done: Option<String>,
+        /// `"delta"` (default: `s_{t+k} − s_t`) or `"next_state"`.
+        #[serde(default)]
+        label: crate::data::episodes::Label,
+        /// Steps between a row and its label (default 1).
+        #[serde(default = "one_step")]
+        horizon: usize,
+        /// Fraction of the episodes held out for evaluation.
+        #[serde(default)]
+        held_out: f64,
+        /// A separate test log with the same columns, relative to the spec file.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        test: Option<PathBuf>,
+    },
     /// Data made by a generator registered under `generator`.
     Generated {
         /// The generator's name (built in: `multiscale`).
@@ -93,6 +126,10 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<GeneratedTest>,
     },
+}
+
+fn one_step() -> usize {
+    1
 }
 
 /// A generated test set: `samples` rows drawn with `seed` (give it a seed other than the
