@@ -251,10 +251,15 @@ fn paired_cell(p: Option<Paired>, precision: usize) -> String {
     })
 }
 
-fn seeds_cell(o: Option<stats::OverSeeds>, precision: usize) -> String {
-    o.map_or("—".into(), |o| {
+/// A seed-level cell; it names how many seeds it rests on where some had no tasks.
+fn seeds_cell(o: Option<stats::OverSeeds>, precision: usize, seeds: usize) -> String {
+    o.map_or("— (fewer than two seeds with tasks to compare)".into(), |o| {
+        let of = match o.seeds < seeds {
+            true => format!(", {} of {seeds} seeds", o.seeds),
+            false => String::new(),
+        };
         format!(
-            "{:+.precision$} (t {:+.precision$} to {:+.precision$}; seed × task {:+.precision$} to {:+.precision$}), p = {:.3}",
+            "{:+.precision$} (t {:+.precision$} to {:+.precision$}; seed × task {:+.precision$} to {:+.precision$}), p = {:.3}{of}",
             o.mean, o.t_ci.0, o.t_ci.1, o.boot_ci.0, o.boot_ci.1, o.p
         )
     })
@@ -272,7 +277,7 @@ pub fn verdict(p: Option<Paired>) -> &'static str {
 /// Whether a seed-level comparison excludes zero: "real" when both intervals are clear of
 /// it and the exact p is below 0.05; "every seed agrees" when the intervals are clear and
 /// p is the smallest `n` seeds allow (2/2ⁿ, 0.0625 for five: too few seeds for 0.05);
-/// else "noise".
+/// else "not clear".
 pub fn seeds_verdict(o: Option<stats::OverSeeds>) -> &'static str {
     let clear = |(lo, hi): (f64, f64)| lo > 0.0 || hi < 0.0;
     match o {
@@ -284,7 +289,7 @@ pub fn seeds_verdict(o: Option<stats::OverSeeds>) -> &'static str {
         {
             "every seed agrees"
         }
-        Some(_) => "noise",
+        Some(_) => "not clear",
         None => "—",
     }
 }
@@ -303,10 +308,10 @@ pub fn comparisons_markdown(c: &[Comparison]) -> String {
             paired_cell(x.failure, 1),
             verdict(x.failure),
             mc.join(", "),
-            seeds_cell(x.failure_seeds, 1),
+            seeds_cell(x.failure_seeds, 1, x.mcnemar.len()),
             paired_cell(x.error, 4),
             verdict(x.error),
-            seeds_cell(x.error_seeds, 4),
+            seeds_cell(x.error_seeds, 4, x.mcnemar.len()),
             seeds_verdict(x.error_seeds)
         );
     }

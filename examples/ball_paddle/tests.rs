@@ -492,5 +492,5 @@ fn seed_level_verdicts_say_when_seeds_are_too_few() {
     assert_eq!(seeds_verdict(over_seeds(&ten, 1)), "real");
     // Signs that disagree.
     let mixed: Vec<Vec<f64>> = [0.2, -0.1, 0.3, -0.2, 0.1].map(|v| vec![v; 20]).into();
-    assert_eq!(seeds_verdict(over_seeds(&mixed, 1)), "noise");
+    assert_eq!(seeds_verdict(over_seeds(&mixed, 1)), "not clear");
 }

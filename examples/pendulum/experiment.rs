@@ -510,11 +510,11 @@ pub fn summary(s: &Settings, outcomes: &[Outcome], rows: usize, seconds: f64) ->
         );
     }
     t += "\nPaired comparisons, each constrained kind − unconstrained. First over tasks (each \
-          task's mean over seeds; 95 % bootstrap interval, sign-flip p), which treats the \
-          tasks as independent; then with the training seed as the unit (each seed's mean \
+          task's mean over seeds; 95 % bootstrap interval, sign-flip p): a statement about \
+          these trained models; then with the training seed as the unit (each seed's mean \
           over tasks, the two models of a seed paired; 95 % t-interval over seeds, a \
-          seed × task bootstrap interval, the exact sign-flip p over seeds), which is the \
-          one a claim about the training method rests on:\n\n";
+          seed × task bootstrap interval, the exact sign-flip p over seeds): what a claim \
+          about the training method rests on, since another training draws other models:\n\n";
     let success = |e: &Episode| f64::from(u8::from(e.success));
     let cost = |e: &Episode| e.cost;
     let measures: [Measure; 2] = [("success", &success), ("cost", &cost)];

@@ -116,7 +116,8 @@ pub struct OverSeeds {
     /// 95 % t-interval over the seed means (`n − 1` degrees of freedom).
     pub t_ci: (f64, f64),
     /// 95 % percentile interval of a two-level bootstrap: seeds resampled, then tasks
-    /// within each drawn seed.
+    /// within each drawn seed, independently (a nested design; where the seeds share
+    /// their tasks it understates the tasks' part of the variance by about 1/n).
     pub boot_ci: (f64, f64),
     /// Two-sided p of the exact sign-flip test over the seed means (all `2^n` signs).
     pub p: f64,
@@ -124,15 +125,21 @@ pub struct OverSeeds {
     pub seeds: usize,
 }
 
-/// [`OverSeeds`] of `d` (seeds × tasks), seeded; `None` for fewer than two seeds, a seed
-/// without tasks, or more than 20 seeds (the exact test enumerates every sign).
+/// [`OverSeeds`] of `d` (seeds × tasks), seeded; seeds without tasks are left out;
+/// `None` for fewer than two seeds left, or more than 20 (the exact test enumerates every
+/// sign).
 pub fn over_seeds(d: &[Vec<f64>], seed: u64) -> Option<OverSeeds> {
+    // A seed with no tasks (no task where both models kept the ball, say) has no mean:
+    // it is left out, and `seeds` says how many remain.
+    let d: Vec<&Vec<f64>> = d.iter().filter(|v| !v.is_empty()).collect();
     let n = d.len();
-    if !(2..=20).contains(&n) || d.iter().any(Vec::is_empty) {
+    if !(2..=20).contains(&n) {
         return None;
     }
     let per_seed: Vec<f64> = d.iter().map(|v| mean(v).unwrap_or(0.0)).collect();
     let (m, h) = t_interval(&per_seed)?;
+    // Ties within rounding count as extreme: a tolerance on the scale of the values.
+    let tol = 1e-12 * per_seed.iter().map(|x| x.abs()).sum::<f64>() / n as f64;
     let mut extreme = 0usize;
     for signs in 0u32..(1 << n) {
         let s: f64 = per_seed
@@ -140,7 +147,7 @@ pub fn over_seeds(d: &[Vec<f64>], seed: u64) -> Option<OverSeeds> {
             .enumerate()
             .map(|(i, x)| if signs >> i & 1 == 1 { -x } else { *x })
             .sum();
-        extreme += ((s / n as f64).abs() >= m.abs() - 1e-15) as usize;
+        extreme += ((s / n as f64).abs() >= m.abs() - tol) as usize;
     }
     let mut rng = Rng::seed_from(seed);
     let mut means = Vec::with_capacity(RESAMPLES);
