@@ -176,8 +176,8 @@ pub fn transitions(
             let (now, then) = (rows[p].1, rows[p + horizon].1);
             let (x, y) = (states.row(now), states.row(then));
             s.extend_from_slice(x);
-            for q in p..p + horizon {
-                a.extend_from_slice(actions.row(rows[q].1));
+            for &(_, i) in &rows[p..p + horizon] {
+                a.extend_from_slice(actions.row(i));
             }
             match label {
                 Label::NextState => f.extend_from_slice(y),
