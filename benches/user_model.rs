@@ -78,7 +78,7 @@ fn train_rate<M: Module>(model: M, vm: &VarMap, steps: u64) -> Result<f64> {
         .objective(SquaredError, everywhere())
         .constraint("error", ErrorNorm, everywhere(), 0.1)
         .build()?;
-    let mut learning = ModelLearning::from_varmap(problem, model, vm, data(16_384)?)
+    let mut learning = ModelLearning::from_varmap(problem, model, vm, data(16_384)?)?
         .batch_size(256)
         .seed(2)
         .build()?;

@@ -29,6 +29,7 @@ fn trained(config: PrimalDualConfig, steps: u64) -> Vec<(String, Vec<f32>)> {
         .build()
         .unwrap();
     let mut learning = ModelLearning::from_varmap(problem, net, &vm, data(256, 4))
+        .unwrap()
         .build()
         .unwrap();
     let mut solver = config.build().unwrap();
@@ -36,7 +37,8 @@ fn trained(config: PrimalDualConfig, steps: u64) -> Vec<(String, Vec<f32>)> {
         .max_steps(steps)
         .run()
         .unwrap();
-    suffice::model::vars_by_name_with_names(&vm)
+    suffice::model::vars_by_name(&vm)
+        .unwrap()
         .into_iter()
         .map(|(n, v)| (n, v.flatten_all().unwrap().to_vec1().unwrap()))
         .collect()
@@ -45,7 +47,8 @@ fn trained(config: PrimalDualConfig, steps: u64) -> Vec<(String, Vec<f32>)> {
 fn initial() -> Vec<(String, Vec<f32>)> {
     let vm = VarMap::new();
     Mlp::seeded(&MlpConfig::paper(3, 3), &vm, "net", 0, &Device::Cpu).unwrap();
-    suffice::model::vars_by_name_with_names(&vm)
+    suffice::model::vars_by_name(&vm)
+        .unwrap()
         .into_iter()
         .map(|(n, v)| (n, v.flatten_all().unwrap().to_vec1().unwrap()))
         .collect()
@@ -106,6 +109,7 @@ fn schedules_groups_clipping_and_weight_decay_shape_the_steps() {
         .build()
         .unwrap();
     let mut learning = ModelLearning::from_varmap(problem, net, &vm, data(64, 4))
+        .unwrap()
         .build()
         .unwrap();
     let mut solver = e.build().unwrap();
@@ -198,6 +202,7 @@ fn validation_stops_early_and_keeps_the_best_feasible_model() {
     let vm = VarMap::new();
     let net = Mlp::seeded(&MlpConfig::paper(3, 3), &vm, "net", 0, &Device::Cpu).unwrap();
     let mut learning = ModelLearning::from_varmap(problem.clone(), net, &vm, train)
+        .unwrap()
         .validation(held.clone())
         .batch_size(32)
         .build()
@@ -255,6 +260,7 @@ fn validation_stops_early_and_keeps_the_best_feasible_model() {
         &vm,
         data(64, 1),
     )
+    .unwrap()
     .build()
     .unwrap();
     let mut solver = PrimalDualConfig::default().build().unwrap();
@@ -282,7 +288,7 @@ fn validated_run(
         .build()?;
     let vm = VarMap::new();
     let net = Mlp::seeded(&MlpConfig::paper(3, 3), &vm, "net", 0, &Device::Cpu)?;
-    let mut learning = ModelLearning::from_varmap(problem, net, &vm, train)
+    let mut learning = ModelLearning::from_varmap(problem, net, &vm, train)?
         .validation(held)
         .batch_size(32)
         .build()?;

@@ -92,6 +92,7 @@ fn a_custom_model_function_and_region_from_toml_train_through_the_registry() {
         let model = exp.build_model(&train, &vm, &Device::Cpu).unwrap();
         let mut learning =
             ModelLearning::from_varmap(exp.problem().clone(), model, &vm, train.clone())
+                .unwrap()
                 .batch_size(64)
                 .seed(3)
                 .build()

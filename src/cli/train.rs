@@ -71,10 +71,11 @@ pub(crate) fn train(
     let fingerprint = exp.fingerprint(&train_set)?;
     let varmap = VarMap::new();
     let model = exp.build_model(&train_set, &varmap, &dev)?;
-    let mut learning = ModelLearning::from_varmap(exp.problem().clone(), model, &varmap, train_set)
-        .batch_size(s.solver.batch_size)
-        .seed(s.solver.seed)
-        .device(&dev);
+    let mut learning =
+        ModelLearning::from_varmap(exp.problem().clone(), model, &varmap, train_set)?
+            .batch_size(s.solver.batch_size)
+            .seed(s.solver.seed)
+            .device(&dev);
     if s.solver.validation.is_some() {
         learning = learning.validation(held_out.clone());
     }

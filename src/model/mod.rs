@@ -29,7 +29,7 @@ pub use matmul::matmul;
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use prelu::prelu;
 pub use residual::Residual;
-pub use seeded::{seeded_var_builder, vars_by_name, vars_by_name_with_names};
+pub use seeded::{seeded_var_builder, vars_by_name};
 
 /// Any model behind a box: candle implements `Module` for closures but not for
 /// `Box<dyn Module>`, so a model chosen at run time (from a spec, say) goes in one of these.

@@ -109,22 +109,15 @@ pub fn seeded_var_builder(
     VarBuilder::from_backend(backend, dtype, device.clone())
 }
 
-/// The variables of `varmap` in the order of their names: `VarMap::all_vars` follows a
-/// hash map's order, which changes between runs, and a sum over variables (a gradient
-/// norm) in a changing order changes its last bits.
-pub fn vars_by_name(varmap: &VarMap) -> Vec<Var> {
-    vars_by_name_with_names(varmap)
-        .into_iter()
-        .map(|(_, v)| v)
-        .collect()
-}
-
-/// [`vars_by_name`] with the names.
-pub fn vars_by_name_with_names(varmap: &VarMap) -> Vec<(String, Var)> {
-    let Ok(vars) = varmap.data().lock() else {
-        return Vec::new();
-    };
+/// The variables of `varmap` with their names, in the order of the names:
+/// `VarMap::all_vars` follows a hash map's order, which changes between runs, and a sum
+/// over variables (a gradient norm) in a changing order changes its last bits.
+pub fn vars_by_name(varmap: &VarMap) -> crate::error::Result<Vec<(String, Var)>> {
+    let vars = varmap
+        .data()
+        .lock()
+        .map_err(|_| crate::error::Error::invalid("varmap", "the VarMap's lock is poisoned"))?;
     let mut named: Vec<(String, Var)> = vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
-    named
+    Ok(named)
 }

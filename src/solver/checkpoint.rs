@@ -123,15 +123,8 @@ struct Header {
     validation: Option<super::ValidationState>,
 }
 
-fn lock_err() -> Error {
-    Error::invalid("varmap", "the VarMap's lock is poisoned")
-}
-
 fn variables(varmap: &VarMap) -> Result<Vec<(String, candle_core::Var)>> {
-    let data = varmap.data().lock().map_err(|_| lock_err())?;
-    let mut vars: Vec<_> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    Ok(vars)
+    crate::model::vars_by_name(varmap)
 }
 
 /// The `VarMap` name of a variable the solver trains.

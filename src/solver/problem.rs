@@ -238,10 +238,9 @@ impl<M: Module> ModelLearning<M> {
         model: M,
         varmap: &candle_nn::VarMap,
         data: Dataset,
-    ) -> ModelLearningBuilder<M> {
-        let named = crate::model::vars_by_name_with_names(varmap);
-        let (names, params) = named.into_iter().unzip();
-        Self::builder(problem, model, params, data).names(names)
+    ) -> Result<ModelLearningBuilder<M>> {
+        let (names, params) = crate::model::vars_by_name(varmap)?.into_iter().unzip();
+        Ok(Self::builder(problem, model, params, data).names(names))
     }
 
     /// Sets up training; batches of `batch_size` are drawn with `seed`
