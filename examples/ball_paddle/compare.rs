@@ -33,12 +33,20 @@ fn read(dir: &Path) -> Result<Vec<Outcomes>> {
         let failed: bool = failed
             .parse()
             .map_err(|_| bad("failed is not true/false"))?;
-        let error: f64 = error
-            .parse()
-            .map_err(|_| bad("landing_error is not a number"))?;
-        if !error.is_finite() {
-            return Err(bad("landing_error is not finite"));
-        }
+        // Empty: a ball lost at its first hit, which never landed.
+        let errors = match (error.is_empty(), failed) {
+            (true, true) => Vec::new(),
+            (true, false) => return Err(bad("landing_error is empty for an episode kept")),
+            (false, _) => {
+                let error: f64 = error
+                    .parse()
+                    .map_err(|_| bad("landing_error is not a number"))?;
+                if !error.is_finite() {
+                    return Err(bad("landing_error is not finite"));
+                }
+                vec![error]
+            }
+        };
         if !runs.contains_key(model) {
             order.push(model.to_string());
         }
@@ -52,7 +60,7 @@ fn read(dir: &Path) -> Result<Vec<Outcomes>> {
         // The landing error as the episode's one landing: what the paired test reads.
         seeds[seed].push(Episode {
             failed,
-            errors: vec![error],
+            errors,
             ..Episode::default()
         });
     }

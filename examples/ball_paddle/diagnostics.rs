@@ -2,7 +2,8 @@
 //! along lines in action space against the simulator's, and how much of the model error
 //! the ball's spin (absent from the state) explains.
 
-use crate::experiments::{self, Collected, Kind, Settings, Trained};
+use crate::experiments::{self, Collected, Settings, Trained};
+use crate::variants::Kind;
 use candle_core::{Device, Module, Tensor};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::sim::{self, Physics};
@@ -292,7 +293,10 @@ pub fn spin_study(collected: &Collected, s: &Settings) -> Result<SpinStudy> {
             ConstrainedProblem::unconstrained(ErrorNorm, everywhere()),
             base,
             tr,
-            s,
+            &Settings {
+                train_steps: s.spin_steps,
+                ..s.clone()
+            },
             experiments::training_seed(s, r),
         )?;
         Ok(summarise_errors(&t.component_errors(ho)?))

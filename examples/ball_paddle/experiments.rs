@@ -2,10 +2,11 @@
 //! models, evaluate every controller on the same tasks (Table 1), and sweep the roll error
 //! (Fig. 5).
 
+use crate::variants::Kind;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use lab::ball_paddle::analytic::Analytic;
-use lab::ball_paddle::controller::{ACTION_DIM, control_config};
+use lab::ball_paddle::controller::{ACTION_DIM, Constraints, control_config, paper_config};
 use lab::ball_paddle::episodes::{Controller, Runner};
 use lab::ball_paddle::model::PaddleModel;
 use lab::ball_paddle::sim::Physics;
@@ -29,8 +30,46 @@ struct ExperimentTable {
     sweep_errors: Vec<f64>,
     control_iterations: usize,
     seeds: usize,
+    sweep_seeds: usize,
+    spin_steps: u64,
+    paper: PaperTable,
 }
 
+/// The `[experiment.paper]` table: the paper's controller (Eq. 14 as written).
+#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PaperTable {
+    lr: f64,
+    dual_lr: f64,
+    collect_iterations: usize,
+    iterations: Vec<usize>,
+    target_failure: f64,
+    validation_tasks: usize,
+    validation_seeds: usize,
+    noiseless_seeds: usize,
+}
+
+/// The paper's controller and how its iteration budget is chosen.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Paper {
+    /// Gradient step on the action.
+    pub lr: f64,
+    /// Dual step.
+    pub dual_lr: f64,
+    /// Iterations per decision while collecting the data (the faulty analytic model).
+    pub collect_iterations: usize,
+    /// The candidate budgets for the evaluations.
+    pub iterations: Vec<usize>,
+    /// The unconstrained full model's failure rate (%) on validation tasks the chosen
+    /// budget comes closest to (the paper's: 20.8 %).
+    pub target_failure: f64,
+    /// Validation tasks (a list of their own).
+    pub validation_tasks: usize,
+    /// Training seeds of the unconstrained full models the budget is chosen with.
+    pub validation_seeds: usize,
+    /// Training seeds of the two models trained on the data without exploration noise.
+    pub noiseless_seeds: usize,
+}
 /// Everything the pipeline does, and how much of it.
 #[derive(Clone, Debug)]
 pub struct Settings {
@@ -56,6 +95,11 @@ pub struct Settings {
     pub components: ConstrainedProblem,
     /// Independent training seeds per model.
     pub seeds: usize,
+    /// Training seeds per point of the Fig. 5 sweep.
+    pub sweep_seeds: usize,
+    /// Solver steps of the spin study's models (their unscaled spin inputs need more
+    /// than the table's models).
+    pub spin_steps: u64,
     /// The solver settings.
     pub solver: PrimalDualConfig,
     /// Tasks per controller in Table 1 (the paper: 500).
@@ -71,6 +115,12 @@ pub struct Settings {
     /// Evaluate with the second-order controller (SQP) instead of Algorithm 2; data
     /// collection always runs Algorithm 2, so the trained models are the same either way.
     pub sqp: bool,
+    /// Which controller collects and evaluates: ours or the paper's Eq. 14.
+    pub constraints: Constraints,
+    /// The paper's controller's settings.
+    pub paper: Paper,
+    /// Exploration noise on the collected actions.
+    pub noise: bool,
 }
 
 /// The spec the example reads.
@@ -115,6 +165,11 @@ impl Settings {
             ("eval_tasks", x.eval_tasks),
             ("control_iterations", x.control_iterations),
             ("seeds", x.seeds),
+            ("sweep_seeds", x.sweep_seeds),
+            ("paper.collect_iterations", x.paper.collect_iterations),
+            ("paper.validation_tasks", x.paper.validation_tasks),
+            ("paper.validation_seeds", x.paper.validation_seeds),
+            ("paper.noiseless_seeds", x.paper.noiseless_seeds),
         ] {
             if v == 0 {
                 return Err(bad(format!("{name} must be at least 1")));
@@ -122,6 +177,25 @@ impl Settings {
         }
         if !x.roll_error.is_finite() || x.sweep_errors.iter().any(|e| !e.is_finite()) {
             return Err(bad("roll errors must be finite".into()));
+        }
+        let p = &x.paper;
+        if !(p.lr.is_finite() && p.lr > 0.0 && p.dual_lr.is_finite() && p.dual_lr >= 0.0) {
+            return Err(bad(format!(
+                "paper.lr must be finite and > 0 and paper.dual_lr finite and ≥ 0, got {} and {}",
+                p.lr, p.dual_lr
+            )));
+        }
+        if p.iterations.is_empty() || p.iterations.contains(&0) {
+            return Err(bad(format!(
+                "paper.iterations needs at least one budget, each ≥ 1, got {:?}",
+                p.iterations
+            )));
+        }
+        if !(0.0..=100.0).contains(&p.target_failure) {
+            return Err(bad(format!(
+                "paper.target_failure is a percentage in [0, 100], got {}",
+                p.target_failure
+            )));
         }
         Ok(Settings {
             seed: spec.solver.seed,
@@ -135,6 +209,8 @@ impl Settings {
             problem: exp.problem().clone(),
             components: per_component.problem().clone(),
             seeds: x.seeds,
+            sweep_seeds: x.sweep_seeds,
+            spin_steps: x.spin_steps,
             solver: exp.solver().clone(),
             eval_tasks: x.eval_tasks,
             sweep_tasks: x.sweep_tasks,
@@ -142,12 +218,33 @@ impl Settings {
             control_iterations: x.control_iterations,
             progress: false,
             sqp: false,
+            constraints: Constraints::Ours,
+            paper: Paper {
+                lr: p.lr,
+                dual_lr: p.dual_lr,
+                collect_iterations: p.collect_iterations,
+                iterations: p.iterations.clone(),
+                target_failure: p.target_failure,
+                validation_tasks: p.validation_tasks,
+                validation_seeds: p.validation_seeds,
+                noiseless_seeds: p.noiseless_seeds,
+            },
+            noise: true,
         })
     }
 
     /// The same pipeline, small: for tests.
     pub fn quick() -> Result<Self> {
+        let full = Self::full()?;
         Ok(Settings {
+            paper: Paper {
+                collect_iterations: 20,
+                iterations: vec![10, 30],
+                validation_tasks: 12,
+                validation_seeds: 1,
+                noiseless_seeds: 2,
+                ..full.paper.clone()
+            },
             minutes: 2.0,
             collect_batch: 16,
             hits: 6,
@@ -158,21 +255,46 @@ impl Settings {
             sweep_errors: vec![0.0, 0.2],
             control_iterations: 60,
             seeds: 2,
-            ..Self::full()?
+            sweep_seeds: 2,
+            spin_steps: 150,
+            ..full
         })
     }
 
-    /// The controller's solver (Algorithm 2).
+    /// The controller's solver (Algorithm 2) at the evaluations' budget.
     pub fn solver(&self) -> Result<ActionSolver> {
-        ActionSolver::new(control_config(self.control_iterations))
+        self.solver_at(self.control_iterations)
     }
 
-    /// The controller the evaluations run: SQP, or `solver` (Algorithm 2).
-    pub fn controller<'a>(&self, solver: &'a ActionSolver) -> Controller<'a> {
-        if self.sqp {
-            Controller::Sqp
-        } else {
-            Controller::Algorithm2(solver)
+    /// The controller's solver at `iterations` per decision.
+    pub fn solver_at(&self, iterations: usize) -> Result<ActionSolver> {
+        match self.constraints {
+            Constraints::Ours => ActionSolver::new(control_config(iterations)),
+            Constraints::Paper => {
+                ActionSolver::new(paper_config(iterations, self.paper.lr, self.paper.dual_lr))
+            }
+        }
+    }
+
+    /// The solver that collects the data.
+    pub fn collect_solver(&self) -> Result<ActionSolver> {
+        match self.constraints {
+            Constraints::Ours => self.solver(),
+            Constraints::Paper => self.solver_at(self.paper.collect_iterations),
+        }
+    }
+
+    /// The controller the evaluations run: SQP, or `solver` (Algorithm 2 on ours or on
+    /// the paper's constraints).
+    pub fn controller<'a>(&self, solver: &'a ActionSolver) -> Result<Controller<'a>> {
+        match (self.sqp, self.constraints) {
+            (true, Constraints::Ours) => Ok(Controller::Sqp),
+            (true, Constraints::Paper) => Err(Error::invalid(
+                "--controller sqp",
+                "the SQP controller solves our formulation only; run the paper's mode with Algorithm 2",
+            )),
+            (false, Constraints::Ours) => Ok(Controller::Algorithm2(solver)),
+            (false, Constraints::Paper) => Ok(Controller::Paper(solver)),
         }
     }
 }
@@ -207,7 +329,11 @@ pub fn collect(
         alpha: physics.restitution,
         roll_error: s.roll_error,
     });
-    let solver = s.solver()?;
+    let solver = s.collect_solver()?;
+    let controller = match s.constraints {
+        Constraints::Ours => Controller::Algorithm2(&solver),
+        Constraints::Paper => Controller::Paper(&solver),
+    };
     let (mut seconds, mut round) = (0.0, 0u64);
     let (mut rows_s, mut rows_a, mut rows_f) = (Vec::new(), Vec::new(), Vec::new());
     let mut spins = Vec::new();
@@ -217,9 +343,11 @@ pub fn collect(
         let tasks = Task::list(s.collect_batch, s.seed ^ (0x0C01_1EC7 + round));
         let runner = Runner {
             physics,
-            controller: Controller::Algorithm2(&solver),
+            controller,
             hits: s.hits,
-            noise: Some(([0.15, 0.15, 0.2, 0.04, 0.04], s.seed + round)),
+            noise: s
+                .noise
+                .then_some(([0.15, 0.15, 0.2, 0.04, 0.04], s.seed + round)),
             trajectories: false,
         };
         for (e, task) in runner.run(&model, &tasks)?.iter().zip(&tasks) {
@@ -266,30 +394,6 @@ pub fn collect(
     })
 }
 
-/// Which network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Kind {
-    /// The network predicts `f(s, a)`.
-    Full,
-    /// The network predicts `f − f̂` over the analytic model.
-    Residual,
-}
-
-impl Kind {
-    /// A name for tables.
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::Full => "full",
-            Kind::Residual => "residual",
-        }
-    }
-
-    /// A name for files.
-    pub fn file(self) -> &'static str {
-        self.name()
-    }
-}
-
 /// A trained model.
 pub struct Trained {
     /// Its name in tables and files.
@@ -306,49 +410,6 @@ pub struct Trained {
     pub report: Report,
     /// The training curve.
     pub history: History,
-}
-
-/// Which learning problem.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Reading {
-    /// Eq. 1: `min E‖φ − f‖`.
-    Unconstrained,
-    /// Eq. 5 over whole rows: `K = {‖f‖ ≥ δ}`.
-    Rows,
-    /// Eq. 5 per component: `K_j = {|f_j| ≥ δ}`.
-    Components,
-}
-
-impl Reading {
-    /// All three, in table order.
-    pub const ALL: [Reading; 3] = [Reading::Unconstrained, Reading::Rows, Reading::Components];
-
-    /// A name for tables and files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Reading::Unconstrained => "unconstrained",
-            Reading::Rows => "Eq. 5 rows",
-            Reading::Components => "Eq. 5 components",
-        }
-    }
-
-    /// A name for files.
-    pub fn file(self) -> &'static str {
-        match self {
-            Reading::Unconstrained => "unconstrained",
-            Reading::Rows => "rows",
-            Reading::Components => "components",
-        }
-    }
-
-    /// Its learning problem.
-    pub fn problem(self, s: &Settings) -> ConstrainedProblem {
-        match self {
-            Reading::Unconstrained => ConstrainedProblem::unconstrained(ErrorNorm, everywhere()),
-            Reading::Rows => s.problem.clone(),
-            Reading::Components => s.components.clone(),
-        }
-    }
 }
 
 /// The training seed of repeat `r`: the weights' initialisation and the batch order.
@@ -379,8 +440,16 @@ pub fn train(
         progress: s.progress.then(|| (5, format!("  [{name}, seed {seed}]"))),
         log: None,
     };
+    // Regions on `f − f̂`: the network is fitted as a full model of the residual label.
+    let residual_data;
+    let data = if kind == Kind::ResidualLabel {
+        residual_data = crate::variants::residual_labels(data, base)?;
+        &residual_data
+    } else {
+        data
+    };
     let fit = recipe.fit(problem, data, seed, |net| match kind {
-        Kind::Full => BoxModel(Box::new(net)),
+        Kind::Full | Kind::ResidualLabel => BoxModel(Box::new(net)),
         Kind::Residual => BoxModel(Box::new(Residual::new(base, net))),
     })?;
     Ok(Trained {
@@ -395,9 +464,13 @@ pub fn train(
 }
 
 impl Trained {
-    /// The model with detached weights: for control, where weight gradients are waste.
-    pub fn frozen(&self) -> Result<PaddleModel> {
+    /// The network, its weights detached (`frozen`) or tracked for gradients.
+    fn net(&self, frozen: bool) -> Result<Mlp> {
         let dev = Device::Cpu;
+        if !frozen {
+            let vb = VarBuilder::from_varmap(&self.varmap, DType::F32, &dev);
+            return Ok(Mlp::new(&self.config, vb.pp("net"))?);
+        }
         let data = self
             .varmap
             .data()
@@ -409,27 +482,103 @@ impl Trained {
             .collect();
         drop(data);
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
-        let net = Mlp::new(&self.config, vb.pp("net"))?;
+        Ok(Mlp::new(&self.config, vb.pp("net"))?)
+    }
+
+    /// The model with detached weights: for control, where weight gradients are waste.
+    pub fn frozen(&self) -> Result<PaddleModel> {
+        let net = self.net(true)?;
         match self.kind {
             Kind::Full => PaddleModel::full(net),
-            Kind::Residual => PaddleModel::residual(self.base, net),
+            Kind::Residual | Kind::ResidualLabel => PaddleModel::residual(self.base, net),
         }
     }
 
-    /// How much the first constraint acted: the share of steps that ended with λ > 0,
-    /// and the final λ.
-    pub fn lambda_activity(&self) -> (f64, f64) {
-        let lambdas: Vec<f64> = self
-            .history
-            .records
-            .iter()
-            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
-            .collect();
-        let active = lambdas.iter().filter(|&&l| l > 0.0).count();
+    /// The model and the data as training saw them: a [`Kind::ResidualLabel`] network
+    /// alone on the residual labels, the others as they predict `f`.
+    fn as_trained(&self, data: &Dataset, frozen: bool) -> Result<(Box<dyn Module>, Dataset)> {
+        let net = self.net(frozen)?;
+        Ok(match self.kind {
+            Kind::Full => (Box::new(net), data.clone()),
+            Kind::Residual => (Box::new(Residual::new(self.base, net)), data.clone()),
+            Kind::ResidualLabel => (
+                Box::new(net),
+                crate::variants::residual_labels(data, self.base)?,
+            ),
+        })
+    }
+
+    /// How much the first constraint acted: the share of steps that ended with
+    /// `λ > threshold`, and the final λ.
+    pub fn lambda_activity(&self, threshold: f64) -> (f64, f64) {
+        let lambdas = self.lambdas();
+        let active = lambdas.iter().filter(|&&l| l > threshold).count();
         (
             active as f64 / lambdas.len().max(1) as f64,
             lambdas.last().copied().unwrap_or(0.0),
         )
+    }
+
+    /// The first constraint's multiplier after every step.
+    pub fn lambdas(&self) -> Vec<f64> {
+        self.history
+            .records
+            .iter()
+            .map(|r| r.lambda.first().copied().unwrap_or(0.0))
+            .collect()
+    }
+
+    /// The penalty's share of the final training gradient, `‖∇θ Σ λ_i E[h_i]‖ /
+    /// (‖∇θ E[l]‖ + ‖∇θ Σ λ_i E[h_i]‖)`, on the first `rows` of `data` (the training
+    /// data; residual labels where the kind trains on them) at the final θ and λ.
+    pub fn penalty_share(
+        &self,
+        problem: &ConstrainedProblem,
+        data: &Dataset,
+        rows: usize,
+    ) -> Result<f64> {
+        let lambda = self
+            .history
+            .records
+            .last()
+            .map_or(Vec::new(), |r| r.lambda.clone());
+        if lambda.iter().all(|l| *l == 0.0) {
+            return Ok(0.0);
+        }
+        let dev = Device::Cpu;
+        let (model, data) = self.as_trained(data, false)?;
+        let batch = data
+            .chunks(rows.min(data.len()).max(1), &dev)
+            .next()
+            .ok_or_else(|| Error::invalid("data", "no rows"))??;
+        let e = problem.evaluate(&model.forward(batch.input())?, &batch)?;
+        let values: Vec<Tensor> = match &e.stacked {
+            Some(t) => (0..lambda.len())
+                .map(|i| t.get(i))
+                .collect::<Result<_, _>>()?,
+            None => e.constraints.clone(),
+        };
+        let mut penalty = e.objective.zeros_like()?;
+        for (v, l) in values.iter().zip(&lambda) {
+            penalty = (penalty + v.affine(*l, 0.0)?)?;
+        }
+        let vars = self.varmap.all_vars();
+        let norm = |t: &Tensor| -> Result<f64> {
+            let g = t.backward()?;
+            let mut sq = 0.0;
+            for v in &vars {
+                if let Some(d) = g.get(v.as_tensor()) {
+                    sq += d.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+                }
+            }
+            Ok(sq.sqrt())
+        };
+        let (obj, pen) = (norm(&e.objective)?, norm(&penalty)?);
+        Ok(if obj + pen > 0.0 {
+            pen / (obj + pen)
+        } else {
+            0.0
+        })
     }
 
     /// `(|f_j|, |φ_j − f_j|)` per sample and component of `data`, row-major.
@@ -437,18 +586,21 @@ impl Trained {
         crate::diagnostics::module_errors(&self.frozen()?, data)
     }
 
-    /// Each constraint of `problem` over the whole of `data`.
+    /// Each constraint of `problem` over the whole of `data` as training saw them, and
+    /// the share of rows (or of row-component pairs) in its region.
     pub fn constraint_values(
         &self,
         problem: &ConstrainedProblem,
         data: &Dataset,
-    ) -> Result<Vec<f64>> {
-        let model = self.frozen()?;
+    ) -> Result<Vec<(f64, f64)>> {
+        let (model, data) = self.as_trained(data, true)?;
         let mut totals = suffice::problem::Totals::default();
         for batch in data.chunks(4096, &Device::Cpu) {
             let batch = batch?;
             problem.accumulate(&model.forward(batch.input())?, &batch, &mut totals)?;
         }
-        Ok(problem.finish(&totals).1)
+        let shares = totals.fractions_in_region();
+        let values = problem.finish(&totals).1;
+        Ok(values.into_iter().zip(shares.into_iter().skip(1)).collect())
     }
 }

@@ -8,8 +8,9 @@
 //! `--out` and `--iterations`, whose data set it reads; 84 minutes of data are collected
 //! anew).
 
-use crate::experiments::{self, Kind, Reading, Settings};
+use crate::experiments::{self, Settings};
 use crate::table;
+use crate::variants::{Kind, Reading};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::episodes::{Controller, Failure, Runner};
 use lab::ball_paddle::sim::Physics;
@@ -85,6 +86,14 @@ fn levers(s: &Settings) -> Result<Vec<Lever>> {
         with("δ = 0.2", components(0.2, 0.1, c)?),
         with("joint estimator", components(0.1, 0.1, Estimator::Joint)?),
         Lever {
+            steps: 2 * s.train_steps,
+            ..base("2× training steps", Reading::Components)
+        },
+        Lever {
+            steps: 2 * s.train_steps,
+            ..base("unconstrained, 2× training steps", Reading::Unconstrained)
+        },
+        Lever {
             steps: 3 * s.train_steps,
             ..base("3× training steps", Reading::Components)
         },
@@ -145,8 +154,9 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
     };
     let tasks = Task::list(TASKS, s.seed ^ 0x7A11D);
     let mut md = format!(
-        "| lever (full model, {SEEDS} seeds, {TASKS} validation tasks; baseline Eq. 5 components, {} controller iterations) | failure % | landing error, m | weak rebound | out of reach | steps with λ > 0 | constraint value, training data |\n|---|---|---|---|---|---|---|\n",
-        s.control_iterations
+        "| lever (full model, {SEEDS} seeds, {TASKS} validation tasks; baseline Eq. 5 components, {} controller iterations) | failure % | landing error, m | weak rebound | out of reach | steps with λ > {threshold} | constraint value, training data |\n|---|---|---|---|---|---|---|\n",
+        s.control_iterations,
+        threshold = crate::table1::LAMBDA_THRESHOLD
     );
     let all = levers(s)?;
     let jobs: Vec<(usize, usize)> = (0..all.len())
@@ -185,9 +195,11 @@ pub fn run(s: &Settings, out: &Path) -> Result<String> {
         let value = t
             .constraint_values(&problem, set)?
             .first()
-            .copied()
-            .unwrap_or(f64::NAN);
-        let activity = (t.lambda_activity().0, value);
+            .map_or(
+                f64::NAN,
+                |&(v, share)| if share > 0.0 { v } else { f64::NAN },
+            );
+        let activity = (t.lambda_activity(crate::table1::LAMBDA_THRESHOLD).0, value);
         Ok((runner.run(&t.frozen()?, &tasks)?, activity))
     })?;
     for (lever, seeds) in all.iter().zip(runs.chunks(SEEDS)) {

@@ -4,7 +4,8 @@
 //! `-- --levers` tries the levers on validation tasks (`levers.rs`); `--iterations N`
 //! overrides the spec's controller iterations (collection and evaluation alike);
 //! `--controller sqp` evaluates every model with the second-order solver instead of
-//! Algorithm 2 (collection, and so the trained models, stay the same).
+//! Algorithm 2 (collection, and so the trained models, stay the same); `--mode ours` or
+//! `--mode paper` runs one of the two set-ups (default: both, `paper.rs`).
 //!
 //! Settings come from `constraints/ball_paddle.toml` (the learning problem, the solver and
 //! an `[experiment]` table); `--quick` shrinks them for tests.
@@ -24,11 +25,14 @@ pub mod compare;
 pub mod diagnostics;
 pub mod experiments;
 pub mod levers;
+pub mod paper;
 pub mod pipeline;
 pub mod plots;
 pub mod table;
+pub mod table1;
 #[cfg(test)]
 mod tests;
+pub mod variants;
 
 use clap::Parser;
 
@@ -51,10 +55,29 @@ struct Args {
     /// the second-order solver. Data collection runs Algorithm 2 either way.
     #[arg(long, value_enum, default_value = "algorithm2")]
     controller: ControllerArg,
+    /// Which set-up: ours (Eq. 14 with two more constraints, Adam), the paper's (Eq. 14
+    /// as written, gradient steps, `paper.rs`, into `paper/` of the output folder), or
+    /// both, ours first.
+    #[arg(long, value_enum, default_value = "both")]
+    mode: Mode,
+    /// The paper's controller's step sizes on the analytic model (`paper::step_sizes`),
+    /// instead of running anything else.
+    #[arg(long)]
+    paper_steps: bool,
     /// Compare two finished runs' Table 1 episodes (output folders A and B), model by
     /// model, paired on seeds and tasks, instead of running anything.
     #[arg(long, num_args = 2, value_names = ["A", "B"])]
     compare: Option<Vec<std::path::PathBuf>>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Mode {
+    /// Our controller only.
+    Ours,
+    /// The paper's controller only.
+    Paper,
+    /// Both.
+    Both,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -87,11 +110,22 @@ fn main() -> suffice::Result<()> {
         sqp: args.controller == ControllerArg::Sqp,
         ..settings
     };
+    if args.paper_steps {
+        println!("{}", paper::step_sizes(&settings)?);
+        return Ok(());
+    }
     if args.levers {
         println!("{}", levers::run(&settings, &out)?);
         return Ok(());
     }
-    let summary = pipeline::run(&settings, &out, true)?;
-    println!("{summary}");
+    if args.mode != Mode::Paper {
+        let summary = pipeline::run(&settings, &out, true)?;
+        println!("{summary}");
+    }
+    if args.mode != Mode::Ours {
+        let dir = out.join("paper");
+        std::fs::create_dir_all(&dir).map_err(|e| suffice::Error::io(&dir, e))?;
+        println!("{}", paper::run(&settings, &dir, true)?);
+    }
     Ok(())
 }

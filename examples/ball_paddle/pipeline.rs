@@ -1,9 +1,11 @@
 //! The whole experiment as one function, writing everything to one folder.
 
 use crate::diagnostics::{self, Roughness, SpinStudy};
-use crate::experiments::{self, Kind, Reading, Settings, Trained};
+use crate::experiments::{self, Settings, Trained};
 use crate::plots;
-use crate::table::{self, Comparison, ModelRow, Outcomes, Row};
+use crate::table::{self, Comparison, ModelRow, Row};
+use crate::table1::{self, Acting};
+use crate::variants::{Kind, Reading, Variant};
 use lab::ball_paddle::analytic::Analytic;
 use lab::ball_paddle::episodes::{Episode, Runner};
 use lab::ball_paddle::model::PaddleModel;
@@ -16,19 +18,6 @@ use std::path::Path;
 use std::time::Instant;
 use suffice::Result;
 use suffice::io::write_atomic;
-
-/// How a constrained training went: does the constraint act?
-#[derive(Clone, Debug)]
-pub struct Acting {
-    /// The model.
-    pub name: String,
-    /// Per seed, the share of steps that ended with λ > 0.
-    pub active_share: Vec<f64>,
-    /// Per seed, the final λ.
-    pub final_lambda: Vec<f64>,
-    /// Per seed, the constraint's value over the training data at the end.
-    pub value: Vec<f64>,
-}
 
 /// One point of the Fig. 5 sweep.
 #[derive(Clone, Debug)]
@@ -84,10 +73,12 @@ impl std::fmt::Display for Summary {
         for a in &self.acting {
             writeln!(
                 f,
-                "  {}: steps with λ > 0 {}; final λ {}; value {}",
+                "  {}: steps with λ > {} {}; final λ {}; penalty share of the gradient {}; value {}",
                 a.name,
+                table1::LAMBDA_THRESHOLD,
                 list(&a.active_share, 2),
                 list(&a.final_lambda, 3),
+                list(&a.penalty_share, 3),
                 list(&a.value, 4)
             )?;
         }
@@ -130,7 +121,8 @@ fn stage(verbose: bool, started: &Instant, what: &str) {
     }
 }
 
-fn save_model(out: &Path, t: &Trained, file: &str) -> Result<()> {
+/// Writes a model's weights and training history.
+pub fn save_model(out: &Path, t: &Trained, file: &str) -> Result<()> {
     write_atomic(
         &out.join(format!("history_{file}.csv")),
         t.history.to_csv().as_bytes(),
@@ -201,104 +193,29 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         roll_error: s.roll_error,
     };
     let tasks = Task::list(s.eval_tasks, s.seed ^ 0x7AB1E);
-    let runner = Runner::evaluation(&physics, s.controller(&solver), s.hits);
-    stage(verbose, &started, "Table 1: analytic controller");
-    let analytic_eps = runner.run(&PaddleModel::analytic(base), &tasks)?;
-    let mut outcomes = vec![Outcomes {
-        name: "analytic (roll off by 0.1 rad)".into(),
-        per_seed: vec![analytic_eps],
-    }];
-    // Every (kind, reading, seed) at once: 30 jobs keep both cores busy to the end.
-    let jobs: Vec<(Kind, Reading, usize)> = [Kind::Full, Kind::Residual]
-        .into_iter()
-        .flat_map(|k| Reading::ALL.into_iter().map(move |r| (k, r)))
-        .flat_map(|(k, r)| (0..s.seeds).map(move |i| (k, r, i)))
-        .collect();
+    let runner = Runner::evaluation(&physics, s.controller(&solver)?, s.hits);
     stage(
         verbose,
         &started,
         &format!(
-            "Table 1: {} trainings ({} kinds × {} readings × {} seeds, {} steps each), each controller on {} tasks",
-            jobs.len(),
-            2,
-            Reading::ALL.len(),
+            "Table 1: the analytic controller, then {} models × {} seeds ({} steps each), each controller on {} tasks",
+            crate::variants::VARIANTS.len(),
             s.seeds,
             s.train_steps,
             tasks.len()
         ),
     );
-    let mut runs = lab::jobs::parallel(&jobs, verbose, |&(kind, reading, r)| {
-        let name = format!("{}, {}", kind.name(), reading.name());
-        let seed = experiments::training_seed(s, r);
-        let t = experiments::train(&name, kind, reading.problem(s), base, &train_set, s, seed)?;
-        let episodes = runner.run(&t.frozen()?, &tasks)?;
-        Ok((t, episodes))
-    })?
-    .into_iter();
-    // models[kind][reading][seed]
-    let mut models: Vec<Vec<Vec<Trained>>> = Vec::new();
-    let mut acting = Vec::new();
-    for kind in [Kind::Full, Kind::Residual] {
-        let mut by_reading = Vec::new();
-        for reading in Reading::ALL {
-            let name = format!("{}, {}", kind.name(), reading.name());
-            let (seeds, per_seed): (Vec<Trained>, Vec<Vec<Episode>>) =
-                runs.by_ref().take(s.seeds).unzip();
-            let first = seeds
-                .first()
-                .ok_or_else(|| suffice::Error::invalid("seeds", "at least one seed"))?;
-            save_model(out, first, &format!("{}_{}", kind.file(), reading.file()))?;
-            if reading != Reading::Unconstrained {
-                acting.push(acting_of(&name, &seeds, &train_set, reading, s)?);
-            }
-            outcomes.push(Outcomes { name, per_seed });
-            by_reading.push(seeds);
-        }
-        models.push(by_reading);
-    }
-    let table: Vec<ModelRow> = outcomes
-        .iter()
-        .map(|o| table::model_row(o, &tasks))
-        .collect();
-    // Constrained against unconstrained, kind by kind: outcomes 1–3 full, 4–6 residual.
-    let mut comparisons = Vec::new();
-    for k in 0..2 {
-        let unc = &outcomes[1 + 3 * k];
-        for c in 1..3 {
-            comparisons.push(table::compare(
-                unc,
-                &outcomes[1 + 3 * k + c],
-                s.seed + c as u64,
-            ));
-        }
-    }
-    write_atomic(&out.join("table1.csv"), table::rows_csv(&table).as_bytes())?;
-    let (solved, decisions) = outcomes
-        .iter()
-        .flat_map(|o| o.per_seed.iter().flatten())
-        .fold((0, 0), |(s, n), e| {
-            (
-                s + e.solved.iter().filter(|x| **x).count(),
-                n + e.solved.len(),
-            )
-        });
-    let controller = format!(
-        "controller: {}; decisions solved (KKT residual ≤ 1e-6): {solved} of {decisions}\n\n",
-        runner.controller.name()
-    );
-    let mut md = controller.clone();
-    md.push_str(&table::rows_markdown(&table));
-    md.push('\n');
-    md.push_str(&table::comparisons_markdown(&comparisons));
-    write_atomic(&out.join("table1.md"), md.as_bytes())?;
-    write_atomic(
-        &out.join("episodes.csv"),
-        table::episodes_csv(&outcomes, &tasks).as_bytes(),
+    let t1 = table1::run(
+        &crate::variants::VARIANTS,
+        s,
+        base,
+        &train_set,
+        &tasks,
+        &runner,
+        verbose,
     )?;
-    write_atomic(
-        &out.join("failures.md"),
-        table::failures_markdown(&outcomes, &physics, s.hits).as_bytes(),
-    )?;
+    table1::write(&t1, out, &tasks, &physics, s)?;
+    let model = |k, r| t1.model(Variant::new(k, r));
 
     // Fig. 3: one task, the faulty analytic model against the constrained residual model.
     let traj_runner = Runner {
@@ -306,7 +223,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         ..runner
     };
     let one = &tasks[..1];
-    let residual_components = &models[1][2][0];
+    let residual_components = model(Kind::Residual, Reading::Components)?;
     let traj_analytic = traj_runner.run(&PaddleModel::analytic(base), one)?;
     let traj_residual = traj_runner.run(&residual_components.frozen()?, one)?;
 
@@ -334,10 +251,16 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     write_atomic(&out.join("sweep.csv"), csv.as_bytes())?;
 
     stage(verbose, &started, "gradients along lines in action space");
-    let probe: Vec<(String, &Trained)> = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 2)]
-        .iter()
-        .map(|&(k, r)| (models[k][r][0].name.clone(), &models[k][r][0]))
-        .collect();
+    let probe: Vec<(String, &Trained)> = [
+        (Kind::Full, Reading::Unconstrained),
+        (Kind::Full, Reading::Rows),
+        (Kind::Full, Reading::Components),
+        (Kind::Residual, Reading::Unconstrained),
+        (Kind::Residual, Reading::Components),
+    ]
+    .iter()
+    .map(|&(k, r)| Ok((Variant::new(k, r).name(), model(k, r)?)))
+    .collect::<Result<_>>()?;
     let roughness = diagnostics::roughness(&physics, &probe, &base, &held_out, s.seed)?;
     write_atomic(
         &out.join("roughness.md"),
@@ -348,8 +271,8 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     write_atomic(&out.join("spin.md"), spin.markdown().as_bytes())?;
 
     stage(verbose, &started, "figures");
-    let full_unc = &models[0][0][0];
-    let full_components = &models[0][2][0];
+    let full_unc = model(Kind::Full, Reading::Unconstrained)?;
+    let full_components = model(Kind::Full, Reading::Components)?;
     let errors_unc = full_unc.component_errors(&held_out)?;
     let errors_con = full_components.component_errors(&held_out)?;
     let mut csv = String::from("label_abs,error_unconstrained,error_components\n");
@@ -379,7 +302,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     )?;
     plots::training_curves(
         &out.join("fig2_training_rows"),
-        &models[0][1][0].history,
+        &model(Kind::Full, Reading::Rows)?.history,
         eps(&s.problem),
         "Fig. 2 (row reading): K^C is empty, λ stays 0 (scaled)",
     )?;
@@ -393,10 +316,10 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     let seconds = started.elapsed().as_secs_f64();
     stage(verbose, &started, "done");
     Ok(Summary {
-        controller,
-        table,
-        comparisons,
-        acting,
+        controller: t1.controller,
+        table: t1.rows,
+        comparisons: t1.comparisons,
+        acting: t1.acting,
         sweep,
         roughness,
         spin,
@@ -404,34 +327,6 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         seconds,
         out: out.to_path_buf(),
     })
-}
-
-/// How much a constrained training's first constraint acted, per seed.
-fn acting_of(
-    name: &str,
-    seeds: &[Trained],
-    data: &suffice::data::Dataset,
-    reading: Reading,
-    s: &Settings,
-) -> Result<Acting> {
-    let mut a = Acting {
-        name: name.to_string(),
-        active_share: Vec::new(),
-        final_lambda: Vec::new(),
-        value: Vec::new(),
-    };
-    for t in seeds {
-        let (share, last) = t.lambda_activity();
-        a.active_share.push(share);
-        a.final_lambda.push(last);
-        a.value.push(
-            t.constraint_values(&reading.problem(s), data)?
-                .first()
-                .copied()
-                .unwrap_or(0.0),
-        );
-    }
-    Ok(a)
 }
 
 /// Fig. 5: per roll error, the analytic controller and constrained residual models over
@@ -451,7 +346,7 @@ fn sweep(
         &format!(
             "Fig. 5: {} roll errors × {} seeds, {} tasks each",
             s.sweep_errors.len(),
-            s.seeds,
+            s.sweep_seeds,
             sweep_tasks.len()
         ),
     );
@@ -462,7 +357,7 @@ fn sweep(
     let jobs: Vec<(f64, usize)> = s
         .sweep_errors
         .iter()
-        .flat_map(|&e| (0..s.seeds).map(move |r| (e, r)))
+        .flat_map(|&e| (0..s.sweep_seeds).map(move |r| (e, r)))
         .collect();
     let mut runs = lab::jobs::parallel(&jobs, verbose, |&(err, r)| {
         let t = experiments::train(
@@ -483,7 +378,7 @@ fn sweep(
         let mut pooled = Vec::new();
         let mut per_seed = Vec::new();
         let mut per_task: Vec<Vec<f64>> = vec![Vec::new(); sweep_tasks.len()];
-        for eps in runs.by_ref().take(s.seeds) {
+        for eps in runs.by_ref().take(s.sweep_seeds) {
             per_seed.push(table::summarise("residual", &eps).mean_error);
             for (k, e) in eps.iter().enumerate() {
                 if !e.failed {

@@ -234,3 +234,72 @@ pub fn sweep(stem: &Path, points: &[(f64, Row, Row)]) -> Result<()> {
         }
     )
 }
+
+/// λ of each constrained model over its training steps, every seed (thin lines), with
+/// the threshold a step must clear to count as one where the constraint acted; each
+/// panel's caption gives the mean share of such steps and of the penalty in the final
+/// gradient.
+pub fn lambda_activity(
+    stem: &Path,
+    acting: &[crate::table1::Acting],
+    threshold: f64,
+) -> Result<()> {
+    let cols = 2;
+    let panels = acting.len().max(1);
+    let grid = (panels.div_ceil(cols), cols);
+    let mean = |v: &[f64]| lab::stats::mean(v).unwrap_or(f64::NAN);
+    figure!(
+        stem,
+        (1100, 300 * grid.0 as u32),
+        |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
+            for (a, area) in acting.iter().zip(root.split_evenly(grid).iter()) {
+                let steps = a.lambdas.iter().map(Vec::len).max().unwrap_or(1).max(1) as f64;
+                let top = a
+                    .lambdas
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .filter(|l| l.is_finite())
+                    .fold(threshold * 2.0, f64::max)
+                    * 1.05;
+                let caption = format!(
+                    "{}: λ > {threshold} in {:.0} % of steps, penalty {:.0} % of the gradient (means over seeds)",
+                    a.name,
+                    100.0 * mean(&a.active_share),
+                    100.0 * mean(&a.penalty_share)
+                );
+                let mut chart = ChartBuilder::on(area)
+                    .caption(caption, ("sans-serif", 13))
+                    .margin(6)
+                    .x_label_area_size(25)
+                    .y_label_area_size(45)
+                    .build_cartesian_2d(0.0..steps, 0.0..top)
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .configure_mesh()
+                    .x_desc("training step")
+                    .y_desc("λ")
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(LineSeries::new(
+                        [(0.0, threshold), (steps, threshold)],
+                        BLACK.stroke_width(1),
+                    ))
+                    .map_err(|e| e.to_string())?;
+                for l in &a.lambdas {
+                    // Every 10th step: the curves are smooth at that scale and the SVG small.
+                    let pts = l
+                        .iter()
+                        .enumerate()
+                        .step_by(10)
+                        .map(|(k, v)| (k as f64, *v));
+                    chart
+                        .draw_series(LineSeries::new(pts, RGBColor(30, 90, 200).mix(0.5)))
+                        .map_err(|e| e.to_string())?;
+                }
+            }
+            Ok(())
+        }
+    )
+}

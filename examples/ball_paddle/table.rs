@@ -242,11 +242,23 @@ pub fn rows_markdown(rows: &[ModelRow]) -> String {
     s
 }
 
+/// A p-value at three decimals, or "p < 0.001".
+fn p_cell(p: f64) -> String {
+    if p < 0.001 {
+        "p < 0.001".into()
+    } else {
+        format!("p = {p:.3}")
+    }
+}
+
 fn paired_cell(p: Option<Paired>, precision: usize) -> String {
     p.map_or("—".into(), |p| {
         format!(
-            "{:+.precision$} ({:+.precision$} to {:+.precision$}), p = {:.3}",
-            p.mean, p.ci.0, p.ci.1, p.p
+            "{:+.precision$} ({:+.precision$} to {:+.precision$}), {}",
+            p.mean,
+            p.ci.0,
+            p.ci.1,
+            p_cell(p.p)
         )
     })
 }
@@ -259,8 +271,13 @@ fn seeds_cell(o: Option<stats::OverSeeds>, precision: usize, seeds: usize) -> St
             false => String::new(),
         };
         format!(
-            "{:+.precision$} (t {:+.precision$} to {:+.precision$}; seed × task {:+.precision$} to {:+.precision$}), p = {:.3}{of}",
-            o.mean, o.t_ci.0, o.t_ci.1, o.boot_ci.0, o.boot_ci.1, o.p
+            "{:+.precision$} (t {:+.precision$} to {:+.precision$}; seed × task {:+.precision$} to {:+.precision$}), {}{of}",
+            o.mean,
+            o.t_ci.0,
+            o.t_ci.1,
+            o.boot_ci.0,
+            o.boot_ci.1,
+            p_cell(o.p)
         )
     })
 }
@@ -348,30 +365,57 @@ pub fn failures_markdown(
     s
 }
 
-/// Every episode as CSV: model, seed, task, failed, cause, hit, errors, obstacle landings.
-pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> String {
-    let mut s = String::from(
-        "model,seed,task,failed,cause,failed_at_hit,landing_error,time_error,obstacle_landings\n",
-    );
+/// Every episode as CSV (written by the `csv` crate, so a model name's comma is quoted):
+/// model, seed, task, failed, cause, hit, errors, obstacle landings.
+pub fn episodes_csv(models: &[Outcomes], tasks: &[Task]) -> suffice::Result<String> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let bad = |e: csv::Error| suffice::Error::invalid("episodes.csv", e.to_string());
+    w.write_record([
+        "model",
+        "seed",
+        "task",
+        "failed",
+        "cause",
+        "failed_at_hit",
+        "landing_error",
+        "time_error",
+        "obstacle_landings",
+    ])
+    .map_err(bad)?;
     for o in models {
         for (r, eps) in o.per_seed.iter().enumerate() {
             for (t, (e, task)) in eps.iter().zip(tasks).enumerate() {
                 let (cause, hit) = e.failure.map_or(("", String::new()), |(c, h)| {
                     (c.name(), (h + 1).to_string())
                 });
-                let _ = writeln!(
-                    s,
-                    "{},{r},{t},{},{cause},{hit},{},{},{}",
-                    field(&o.name),
-                    e.failed,
-                    e.mean_error(),
-                    e.mean_error_over_time(Vector2::zeros(), task.goal),
-                    e.obstacle_landings
-                );
+                w.write_record([
+                    o.name.clone(),
+                    r.to_string(),
+                    t.to_string(),
+                    e.failed.to_string(),
+                    cause.to_string(),
+                    hit,
+                    // A ball lost at its first hit never landed: no error to give.
+                    match e.errors.is_empty() {
+                        true => String::new(),
+                        false => e.mean_error().to_string(),
+                    },
+                    match e.errors.is_empty() {
+                        true => String::new(),
+                        false => e
+                            .mean_error_over_time(Vector2::zeros(), task.goal)
+                            .to_string(),
+                    },
+                    e.obstacle_landings.to_string(),
+                ])
+                .map_err(bad)?;
             }
         }
     }
-    s
+    let bytes = w
+        .into_inner()
+        .map_err(|e| suffice::Error::invalid("episodes.csv", e.to_string()))?;
+    String::from_utf8(bytes).map_err(|e| suffice::Error::invalid("episodes.csv", e.to_string()))
 }
 
 /// A CSV field: quoted (RFC 4180) where it holds a comma, a quote or a line break, as

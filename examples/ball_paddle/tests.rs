@@ -186,10 +186,15 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     let dir = std::env::temp_dir().join(format!("suffice-ball-paddle-{}", std::process::id()));
     let s = Settings::quick().unwrap();
     let summary = crate::pipeline::run(&s, &dir, false).expect("pipeline runs");
-    // The analytic controller and 2 kinds × 3 readings, each from `seeds` seeds.
-    assert_eq!(summary.table.len(), 7);
+    // The analytic controller and the eight models, each from `seeds` seeds; each of the
+    // six constrained ones compared with its family's unconstrained one.
+    assert_eq!(summary.table.len(), 1 + crate::variants::VARIANTS.len());
     assert!(summary.table[1..].iter().all(|r| r.seeds == s.seeds));
-    assert_eq!(summary.comparisons.len(), 4);
+    assert_eq!(summary.comparisons.len(), 6);
+    assert_eq!(
+        summary.comparisons[5].name,
+        "residual, K on f − f̂, Eq. 5 components vs residual, unconstrained"
+    );
     assert!(
         summary
             .comparisons
@@ -201,7 +206,7 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         summary
             .sweep
             .iter()
-            .all(|p| p.residual_per_seed.len() == s.seeds)
+            .all(|p| p.residual_per_seed.len() == s.sweep_seeds)
     );
     assert_eq!(
         summary.roughness.len(),
@@ -209,10 +214,28 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         "simulator, analytic, five models"
     );
     assert_eq!(summary.spin.rows.len(), 4);
-    // The row reading's K^C is empty on these data: its λ never leaves 0.
-    assert!(summary.acting[0].final_lambda.iter().all(|&l| l == 0.0));
-    // The per-component reading's does: λ > 0 in some steps of every seed.
-    assert!(summary.acting[1].active_share.iter().all(|&a| a > 0.0));
+    // The row reading's K^C is empty on these data: its λ never leaves 0, its value is
+    // not measured, and the penalty has no share of the gradient.
+    let rows = &summary.acting[0];
+    assert!(rows.final_lambda.iter().all(|&l| l == 0.0));
+    assert!(rows.in_region.iter().all(|&k| k == 0.0));
+    assert!(rows.value.iter().all(|v| v.is_nan()));
+    assert!(rows.penalty_share.iter().all(|&p| p == 0.0));
+    // The per-component reading's acts: λ above the threshold in some steps of every
+    // seed, its region holds some pairs, and a penalty share is a share.
+    let comps = &summary.acting[1];
+    assert!(comps.active_share.iter().all(|&a| a > 0.0));
+    assert!(comps.in_region.iter().all(|&k| k > 0.0 && k < 1.0));
+    assert!(
+        comps
+            .penalty_share
+            .iter()
+            .all(|&p| (0.0..=1.0).contains(&p))
+    );
+    assert_eq!(comps.lambdas[0].len() as u64, s.train_steps);
+    // On the residual label the small components are other ones: another share of K.
+    let on_residual = &summary.acting[5];
+    assert_ne!(on_residual.in_region[0], summary.acting[4].in_region[0]);
     assert!(summary.samples > 50);
     for f in [
         "dataset.safetensors",
@@ -228,7 +251,10 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         "fig3_trajectory.svg",
         "fig4_errors.png",
         "fig5_sweep.svg",
+        "fig_lambda.png",
+        "lambda.md",
         "model_residual_components.safetensors",
+        "model_residual_label_components.safetensors",
     ] {
         assert!(
             dir.join(f).metadata().map(|m| m.len() > 0).unwrap_or(false),
@@ -493,4 +519,162 @@ fn seed_level_verdicts_say_when_seeds_are_too_few() {
     // Signs that disagree.
     let mixed: Vec<Vec<f64>> = [0.2, -0.1, 0.3, -0.2, 0.1].map(|v| vec![v; 20]).into();
     assert_eq!(seeds_verdict(over_seeds(&mixed, 1)), "not clear");
+}
+
+#[test]
+fn the_papers_controller_has_eq_14s_constraints_and_no_action_box() {
+    use lab::ball_paddle::controller::{Constraints, TILT_LIMIT, paper_config};
+    let model = Analytic {
+        alpha: 0.85,
+        roll_error: 0.0,
+    };
+    let task = Task::list(1, 3).remove(0);
+    let s = Situation {
+        v_in: Vector3::new(0.2, -0.1, -4.0),
+        at: Vector2::new(0.1, 0.2),
+        task: &task,
+    };
+    let ours = PaddleProblem::new(&model, std::slice::from_ref(&s), &Device::Cpu).unwrap();
+    let paper = PaddleProblem::new(&model, std::slice::from_ref(&s), &Device::Cpu)
+        .unwrap()
+        .with(Constraints::Paper);
+    assert_eq!(ours.num_constraints(), Constraints::Ours.count());
+    assert_eq!(paper.num_constraints(), 8);
+    // Roll 0.5 and pitch −0.4 break the tilt limits by 0.15 and 0.05: the paper's
+    // controller sees it in its constraints (ours keeps them by projection instead).
+    let a = Tensor::from_vec(vec![0.1f32, 0.0, 0.5, 0.5, -0.4], (1, 5), &Device::Cpu).unwrap();
+    let (_, g) = paper.evaluate(&a).unwrap();
+    let g = g.to_vec2::<f32>().unwrap().remove(0);
+    let want = [
+        0.5 - TILT_LIMIT,
+        -0.5 - TILT_LIMIT,
+        -0.4 - TILT_LIMIT,
+        0.4 - TILT_LIMIT,
+    ];
+    for (k, w) in want.iter().enumerate() {
+        assert!(
+            (g[2 + k] as f64 - w).abs() < 1e-6,
+            "tilt constraint {k}: {}",
+            g[2 + k]
+        );
+    }
+    // The speed band and obstacles are the same constraints in both.
+    let (_, g_ours) = ours.evaluate(&a).unwrap();
+    let g_ours = g_ours.to_vec2::<f32>().unwrap().remove(0);
+    assert_eq!(g[..2], g_ours[..2]);
+    assert_eq!(g[6..], g_ours[4..]);
+    // No box: the solver leaves any action where its steps take it.
+    let solver = ActionSolver::new(paper_config(10, 0.002, 0.5)).unwrap();
+    let far = Tensor::from_vec(vec![5.0f32, -5.0, 9.0, 1.0, -1.0], (1, 5), &Device::Cpu).unwrap();
+    assert_eq!(
+        solver.project(&far).unwrap().to_vec2::<f32>().unwrap(),
+        far.to_vec2::<f32>().unwrap()
+    );
+}
+
+#[test]
+fn quick_paper_mode_chooses_its_budget_on_validation_tasks_and_writes_both_tables() {
+    let dir = std::env::temp_dir().join(format!("suffice-paper-mode-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let s = Settings::quick().unwrap();
+    let md = crate::paper::run(&s, &dir, false).expect("paper mode runs");
+    // The budget is one of the candidates, and the table says it ran there.
+    let budget = std::fs::read_to_string(dir.join("budget.md")).unwrap();
+    let chosen: usize = budget
+        .split("**")
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .expect("budget.md names the chosen budget");
+    assert!(s.paper.iterations.contains(&chosen), "{budget}");
+    let table = std::fs::read_to_string(dir.join("table1.md")).unwrap();
+    assert!(
+        table.contains(&format!(
+            "Eq. 14 as written (gradient steps), {chosen} iterations"
+        )),
+        "{table}"
+    );
+    assert!(md.contains("## Without exploration noise"));
+    for f in [
+        "dataset.safetensors",
+        "dataset_noiseless.safetensors",
+        "labels.md",
+        "table1.csv",
+        "episodes.csv",
+        "lambda.md",
+        "noiseless/table1.md",
+        "noiseless/episodes.csv",
+        "summary.md",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    // The two data sets differ only in the exploration noise: not the same bytes.
+    let (noisy, meta) = Dataset::from_safetensors(dir.join("dataset.safetensors")).unwrap();
+    let (quiet, quiet_meta) =
+        Dataset::from_safetensors(dir.join("dataset_noiseless.safetensors")).unwrap();
+    assert_eq!(
+        (meta["noise"].as_str(), quiet_meta["noise"].as_str()),
+        ("true", "false")
+    );
+    assert_ne!(noisy.len(), 0);
+    assert_ne!(quiet.len(), 0);
+    // The labels are read on f and on the residual f − f̂.
+    let labels = std::fs::read_to_string(dir.join("labels.md")).unwrap();
+    assert_eq!(labels.matches("the residual label").count(), 2, "{labels}");
+    // SQP does not solve the paper's formulation: refused by name, not run.
+    let sqp = Settings {
+        sqp: true,
+        ..s.clone()
+    };
+    let solver = sqp.solver().unwrap();
+    let refused = Settings {
+        constraints: lab::ball_paddle::controller::Constraints::Paper,
+        ..sqp
+    };
+    let err = refused.controller(&solver).err().expect("refused");
+    assert!(err.to_string().contains("--controller sqp"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_malformed_paper_table_is_refused_with_its_field() {
+    let spec = std::fs::read_to_string(crate::experiments::spec_path()).unwrap();
+    let dir = std::env::temp_dir().join(format!("suffice-paper-spec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let components = crate::experiments::components_spec_path();
+    for (from, to, field) in [
+        (
+            "iterations = [10, 25, 50, 100, 200]",
+            "iterations = []",
+            "paper.iterations",
+        ),
+        (
+            "target_failure = 20.8",
+            "target_failure = 120.0",
+            "paper.target_failure",
+        ),
+        ("lr = 0.002", "lr = -0.002", "paper.lr"),
+        (
+            "validation_seeds = 3",
+            "validation_seeds = 0",
+            "paper.validation_seeds",
+        ),
+    ] {
+        assert!(spec.contains(from), "{from}");
+        let path = dir.join("bad.toml");
+        // The data path stays inside the spec's (temporary) folder, as the loader wants.
+        let bad = spec.replace(from, to).replace(
+            "../target/suffice/ball_paddle/dataset.safetensors",
+            "dataset.safetensors",
+        );
+        std::fs::write(&path, bad).unwrap();
+        let err = match Settings::from_spec(&path, &components) {
+            Ok(_) => panic!("{to} accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            err.contains(field) && err.contains("bad.toml"),
+            "{to}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

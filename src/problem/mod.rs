@@ -139,4 +139,10 @@ impl ConstrainedProblem {
     pub fn estimator(&self) -> Estimator {
         self.estimator
     }
+
+    /// The same problem with another estimator of its expectations (the terms and
+    /// tolerances are checked already and do not depend on it).
+    pub fn with_estimator(self, estimator: Estimator) -> Self {
+        ConstrainedProblem { estimator, ..self }
+    }
 }

@@ -3,10 +3,14 @@
 //! the landing point outside the obstacles. The landing point runs through the model, so
 //! the gradients with respect to the action come from autograd through the network.
 //!
-//! Two constraints are ours, not the paper's: the predicted rebound must rise at least
-//! [`MIN_UP_SPEED`] (so the ball stays in play), and the ball must approach the paddle
-//! along its normal at [`MIN_APPROACH`] or more (a paddle that recedes from the ball does
-//! not hit it, whatever Eq. 15 says).
+//! [`Constraints::Ours`] adds two constraints the paper does not have: the predicted
+//! rebound must rise at least [`MIN_UP_SPEED`] (so the ball stays in play), and the ball
+//! must approach the paddle along its normal at [`MIN_APPROACH`] or more (a paddle that
+//! recedes from the ball does not hit it, whatever Eq. 15 says); roll and pitch are kept
+//! in ±[`TILT_LIMIT`] by projection and the action moves by Adam ([`control_config`]).
+//! [`Constraints::Paper`] is Eq. 14 as written: the speed band, the tilt limits as
+//! constraints with multipliers and the obstacles, nothing else, solved by plain
+//! gradient steps with no action box ([`paper_config`]).
 
 use super::analytic::Analytic;
 use super::dual::D;
@@ -27,7 +31,40 @@ pub const MIN_UP_SPEED: f64 = 2.5;
 /// Least approach speed of the ball along the paddle normal, m/s.
 pub const MIN_APPROACH: f64 = 1.0;
 
-/// Bounds on the action and the solver settings.
+/// The limit on roll and on pitch, rad (Eq. 14's `roll_min`, `roll_max`, `pitch_min`,
+/// `pitch_max`; the paper gives no value).
+pub const TILT_LIMIT: f64 = 0.35;
+
+/// Which constraints the controller imposes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Constraints {
+    /// Eq. 14 plus the rebound and approach constraints; the tilt limits by projection.
+    #[default]
+    Ours,
+    /// Eq. 14 as written: speed band, tilt limits (with multipliers) and obstacles.
+    Paper,
+}
+
+impl Constraints {
+    /// Constraints per decision.
+    pub fn count(self) -> usize {
+        match self {
+            Constraints::Ours => 4 + MAX_OBSTACLES,
+            Constraints::Paper => 6 + MAX_OBSTACLES,
+        }
+    }
+
+    /// A name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Constraints::Ours => "ours (Eq. 14 + rebound ≥ 2.5 m/s + approach ≥ 1 m/s, Adam)",
+            Constraints::Paper => "the paper's (Eq. 14 as written, gradient steps)",
+        }
+    }
+}
+
+/// Bounds on the action and the solver settings of [`Constraints::Ours`].
 pub fn control_config(iterations: usize) -> ControlConfig {
     ControlConfig {
         step: ActionStep::Adam { lr: 0.05 },
@@ -36,8 +73,23 @@ pub fn control_config(iterations: usize) -> ControlConfig {
         tol: 1e-5,
         kkt_tol: 1e-6,
         stop_when_solved: false,
-        lower: vec![-1.0, -1.0, -1.0, -0.35, -0.35],
-        upper: vec![1.0, 1.0, 3.0, 0.35, 0.35],
+        lower: vec![-1.0, -1.0, -1.0, -TILT_LIMIT, -TILT_LIMIT],
+        upper: vec![1.0, 1.0, 3.0, TILT_LIMIT, TILT_LIMIT],
+    }
+}
+
+/// Algorithm 2 as the paper runs it on Eq. 14 ([`Constraints::Paper`]): `a ← a − lr ∇_a L`,
+/// `λ ← [λ + dual_lr g]₊`, a fixed number of iterations, no action box.
+pub fn paper_config(iterations: usize, lr: f64, dual_lr: f64) -> ControlConfig {
+    ControlConfig {
+        step: ActionStep::Gradient { lr },
+        dual_lr,
+        iterations,
+        tol: 0.0,
+        kkt_tol: 1e-6,
+        stop_when_solved: false,
+        lower: vec![f64::NEG_INFINITY; ACTION_DIM],
+        upper: vec![f64::INFINITY; ACTION_DIM],
     }
 }
 
@@ -61,6 +113,7 @@ pub struct PaddleProblem<'a> {
     v_max: Tensor,
     centres: Tensor,
     radii: Tensor,
+    constraints: Constraints,
 }
 
 fn rows(values: Vec<f32>, cols: usize, dev: &Device) -> Result<Tensor> {
@@ -106,7 +159,16 @@ impl<'a> PaddleProblem<'a> {
             v_max: rows(vmax, 1, dev)?,
             centres: Tensor::from_vec(c, (b, MAX_OBSTACLES, 2), dev)?,
             radii: rows(r, MAX_OBSTACLES, dev)?,
+            constraints: Constraints::Ours,
         })
+    }
+
+    /// The same decisions under `constraints`.
+    pub fn with(self, constraints: Constraints) -> Self {
+        PaddleProblem {
+            constraints,
+            ..self
+        }
     }
 
     /// The model's prediction of the ball velocity after the hit, for each row's action.
@@ -122,7 +184,7 @@ fn norm(x: &Tensor, dim: usize) -> Result<Tensor> {
 
 impl ActionProblem for PaddleProblem<'_> {
     fn num_constraints(&self) -> usize {
-        4 + MAX_OBSTACLES
+        self.constraints.count()
     }
 
     fn evaluate(&self, action: &Tensor) -> Result<(Tensor, Tensor)> {
@@ -133,8 +195,24 @@ impl ActionProblem for PaddleProblem<'_> {
         let speed = norm(&v_rel, 1)?;
         let too_fast = (&speed - &self.v_max)?;
         let too_slow = (&self.v_min - &speed)?;
-        let weak = v_out.narrow(1, 2, 1)?.neg()?.affine(1.0, MIN_UP_SPEED)?;
         let (roll, pitch) = (action.narrow(1, 3, 1)?, action.narrow(1, 4, 1)?);
+        let to_centres = p.unsqueeze(1)?.broadcast_sub(&self.centres)?;
+        let inside = (&self.radii - norm(&to_centres, 2)?.squeeze(2)?)?;
+        if self.constraints == Constraints::Paper {
+            let over = |x: &Tensor| x.affine(1.0, -TILT_LIMIT);
+            let under = |x: &Tensor| x.affine(-1.0, -TILT_LIMIT);
+            let g = [
+                too_fast,
+                too_slow,
+                over(&roll)?,
+                under(&roll)?,
+                over(&pitch)?,
+                under(&pitch)?,
+                inside,
+            ];
+            return Ok((cost, Tensor::cat(&g, 1)?));
+        }
+        let weak = v_out.narrow(1, 2, 1)?.neg()?.affine(1.0, MIN_UP_SPEED)?;
         let cr = roll.cos()?;
         let n = Tensor::cat(
             &[
@@ -145,8 +223,6 @@ impl ActionProblem for PaddleProblem<'_> {
             1,
         )?;
         let receding = n.mul(&v_rel)?.sum_keepdim(1)?.affine(1.0, MIN_APPROACH)?;
-        let to_centres = p.unsqueeze(1)?.broadcast_sub(&self.centres)?;
-        let inside = (&self.radii - norm(&to_centres, 2)?.squeeze(2)?)?;
         Ok((
             cost,
             Tensor::cat(&[too_fast, too_slow, weak, receding, inside], 1)?,

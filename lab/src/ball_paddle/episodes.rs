@@ -1,7 +1,7 @@
 //! Running the controller in the simulator: many episodes in lockstep, one batched
 //! decision per hit.
 
-use super::controller::{ACTION_DIM, PaddleProblem, Situation};
+use super::controller::{ACTION_DIM, Constraints, PaddleProblem, Situation};
 use super::model::PaddleModel;
 use super::second_order::{self, PaddleHorizon};
 use super::sim::{self, Physics};
@@ -129,6 +129,9 @@ impl Episode {
 pub enum Controller<'a> {
     /// Algorithm 2, the paper's: primal–dual over the action, batched over the episodes.
     Algorithm2(&'a ActionSolver),
+    /// Algorithm 2 on Eq. 14 as the paper writes it ([`Constraints::Paper`]); the solver
+    /// should be [`super::controller::paper_config`]'s.
+    Paper(&'a ActionSolver),
     /// SQP to a KKT residual of 1e-6 ([`second_order::sqp_policy`]), one decision at a
     /// time, each episode warm-started from its last decision.
     Sqp,
@@ -139,6 +142,7 @@ impl Controller<'_> {
     pub fn name(&self) -> &'static str {
         match self {
             Controller::Algorithm2(_) => "Algorithm 2 (primal–dual)",
+            Controller::Paper(_) => "Algorithm 2 on Eq. 14 as written (gradient steps)",
             Controller::Sqp => "SQP (second order, KKT 1e-6)",
         }
     }
@@ -200,7 +204,7 @@ impl<'a> Runner<'a> {
                 .iter()
                 .map(|_| second_order::sqp_policy())
                 .collect::<Result<Vec<SqpPolicy>>>()?,
-            Controller::Algorithm2(_) => Vec::new(),
+            Controller::Algorithm2(_) | Controller::Paper(_) => Vec::new(),
         };
         let mut lambda: Option<Tensor> = None;
         for hit in 0..self.hits {
@@ -210,7 +214,12 @@ impl<'a> Runner<'a> {
             }
             let decided = match self.controller {
                 Controller::Algorithm2(solver) => {
-                    self.decide(solver, model, tasks, &live, &idx, lambda.as_ref(), &dev)?
+                    let with = (solver, Constraints::Ours);
+                    self.decide(with, model, tasks, &live, &idx, lambda.as_ref(), &dev)?
+                }
+                Controller::Paper(solver) => {
+                    let with = (solver, Constraints::Paper);
+                    self.decide(with, model, tasks, &live, &idx, lambda.as_ref(), &dev)?
                 }
                 Controller::Sqp => {
                     self.decide_sqp(model, tasks, &live, &idx, &mut policies, hit == 0)?
@@ -286,7 +295,7 @@ impl<'a> Runner<'a> {
     #[allow(clippy::too_many_arguments)]
     fn decide(
         &self,
-        solver: &ActionSolver,
+        (solver, constraints): (&ActionSolver, Constraints),
         model: &PaddleModel,
         tasks: &[Task],
         live: &[Option<Live>],
@@ -304,7 +313,7 @@ impl<'a> Runner<'a> {
                 })
             })
             .collect();
-        let problem = PaddleProblem::new(model, &situations, dev)?;
+        let problem = PaddleProblem::new(model, &situations, dev)?.with(constraints);
         let start: Vec<f32> = idx
             .iter()
             .filter_map(|&i| live[i].as_ref())
