@@ -19,26 +19,30 @@ const POINTS: usize = 41;
 /// rad, rad.
 const SCALE: [f64; 5] = [0.5, 0.5, 0.5, 0.1, 0.1];
 
-/// One model along the probe lines, against the simulator.
+/// One model along the probe lines, against the simulator: one value per training seed
+/// (one for the simulator and the analytic model).
 #[derive(Clone, Debug)]
 pub struct Roughness {
     /// The model (or "simulator").
     pub name: String,
     /// Mean distance of its predicted landing point from the simulator's, m.
-    pub landing_error: f64,
+    pub landing_error: Vec<f64>,
     /// Mean ‖dp/dt − dp_sim/dt‖ over mean ‖dp_sim/dt‖ (central differences along the line).
-    pub slope_error: f64,
+    pub slope_error: Vec<f64>,
     /// Mean ‖d²p/dt²‖ along the lines, m per unit² (second differences): how much the
     /// gradient the controller follows turns.
-    pub roughness: f64,
+    pub roughness: Vec<f64>,
 }
+
+/// One seed's `(landing error, slope error, roughness)`.
+type Probe = (f64, f64, f64);
 
 /// Landing displacement from the hit point for a rebound velocity; `None` if it falls.
 fn landing(v: Vector3<f64>) -> Option<Vector2<f64>> {
     sim::landing(Vector2::zeros(), v).map(|(p, _, _)| p)
 }
 
-fn metrics(name: &str, paths: &[Vec<Vector2<f64>>], truth: &[Vec<Vector2<f64>>]) -> Roughness {
+fn metrics(paths: &[Vec<Vector2<f64>>], truth: &[Vec<Vector2<f64>>]) -> Probe {
     let h = 2.0 / (POINTS - 1) as f64;
     let (mut land, mut slope_d, mut slope_n, mut rough, mut n1, mut n2) =
         (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
@@ -56,11 +60,21 @@ fn metrics(name: &str, paths: &[Vec<Vector2<f64>>], truth: &[Vec<Vector2<f64>>])
             n2 += 1;
         }
     }
-    Roughness {
-        name: name.to_string(),
-        landing_error: land / n1.max(1) as f64,
-        slope_error: slope_d / slope_n.max(1e-12),
-        roughness: rough / n2.max(1) as f64,
+    (
+        land / n1.max(1) as f64,
+        slope_d / slope_n.max(1e-12),
+        rough / n2.max(1) as f64,
+    )
+}
+
+impl Roughness {
+    fn of(name: &str, probes: &[Probe]) -> Self {
+        Roughness {
+            name: name.to_string(),
+            landing_error: probes.iter().map(|p| p.0).collect(),
+            slope_error: probes.iter().map(|p| p.1).collect(),
+            roughness: probes.iter().map(|p| p.2).collect(),
+        }
     }
 }
 
@@ -90,11 +104,11 @@ fn model_paths(
     Ok(out)
 }
 
-/// Probes `models` (and the analytic base) along seeded random lines through held-out
-/// impacts; the simulator's ball arrives without spin.
+/// Probes `models` (every training seed of each) and the analytic base along seeded
+/// random lines through held-out impacts; the simulator's ball arrives without spin.
 pub fn roughness(
     physics: &Physics,
-    models: &[(String, &Trained)],
+    models: &[(String, Vec<&Trained>)],
     base: &Analytic,
     held_out: &Dataset,
     seed: u64,
@@ -139,29 +153,61 @@ pub fn roughness(
             lines.push((v_in, actions));
         }
     }
-    let mut rows = vec![metrics("simulator (no spin)", &truth, &truth)];
-    rows.push(metrics(
+    let mut rows = vec![Roughness::of(
+        "simulator (no spin)",
+        &[metrics(&truth, &truth)],
+    )];
+    rows.push(Roughness::of(
         "analytic (roll off by 0.1 rad)",
-        &model_paths(base, &lines)?,
-        &truth,
+        &[metrics(&model_paths(base, &lines)?, &truth)],
     ));
-    for (name, t) in models {
-        rows.push(metrics(name, &model_paths(&t.frozen()?, &lines)?, &truth));
+    for (name, seeds) in models {
+        let probes = seeds
+            .iter()
+            .map(|t| Ok(metrics(&model_paths(&t.frozen()?, &lines)?, &truth)))
+            .collect::<Result<Vec<Probe>>>()?;
+        rows.push(Roughness::of(name, &probes));
     }
     Ok(rows)
 }
 
-/// The probe as Markdown.
-pub fn roughness_markdown(rows: &[Roughness]) -> String {
+/// The probe as Markdown: each cell the spread over training seeds; then, per pair
+/// `(b, a)` of rows, the roughness difference b − a paired by seed.
+pub fn roughness_markdown(rows: &[Roughness], pairs: &[(usize, usize)]) -> String {
+    let cell = |v: &[f64], p: usize| lab::table::spread_cell(Spread::of(v), p);
     let mut s = format!(
-        "| model ({LINES} lines × {POINTS} points) | landing point vs simulator, m | slope error (relative) | roughness ‖d²p/dt²‖ |\n|---|---|---|---|\n"
+        "| model ({LINES} lines × {POINTS} points; spread over training seeds) | landing point vs simulator, m | slope error (relative) | roughness ‖d²p/dt²‖ |\n|---|---|---|---|\n"
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {:.4} | {:.3} | {:.3} |",
-            r.name, r.landing_error, r.slope_error, r.roughness
+            "| {} | {} | {} | {} |",
+            r.name,
+            cell(&r.landing_error, 4),
+            cell(&r.slope_error, 3),
+            cell(&r.roughness, 3)
         );
+    }
+    if !pairs.is_empty() {
+        s.push_str("\n| roughness, b − a, paired by seed | mean (95 % t-interval), exact sign-flip p |\n|---|---|\n");
+    }
+    for &(b, a) in pairs {
+        let (Some(x), Some(y)) = (rows.get(a), rows.get(b)) else {
+            continue;
+        };
+        let d: Vec<Vec<f64>> = y
+            .roughness
+            .iter()
+            .zip(&x.roughness)
+            .map(|(p, q)| vec![p - q])
+            .collect();
+        let cell = lab::stats::over_seeds(&d, 0x90F).map_or("—".into(), |o| {
+            format!(
+                "{:+.3} ({:+.3} to {:+.3}), p = {:.3}",
+                o.mean, o.t_ci.0, o.t_ci.1, o.p
+            )
+        });
+        let _ = writeln!(s, "| {} − {} | {cell} |", y.name, x.name);
     }
     s
 }

@@ -410,7 +410,15 @@ pub struct Trained {
     pub report: Report,
     /// The training curve.
     pub history: History,
+    /// `(step, the penalty's share of the gradient)` every [`PROBE_EVERY`] steps of a
+    /// constrained training (`lab::train::penalty_share`); empty for Eq. 1.
+    pub shares: Vec<(u64, f64)>,
 }
+
+/// Steps between two measurements of the penalty's share of the gradient, and the
+/// training rows it is measured on.
+pub const PROBE_EVERY: u64 = 250;
+const PROBE_ROWS: usize = 2048;
 
 /// The training seed of repeat `r`: the weights' initialisation and the batch order.
 pub fn training_seed(s: &Settings, r: usize) -> u64 {
@@ -439,6 +447,7 @@ pub fn train(
         steps: s.train_steps,
         progress: s.progress.then(|| (5, format!("  [{name}, seed {seed}]"))),
         log: None,
+        probe: (!problem.constraints().is_empty()).then_some((PROBE_EVERY, PROBE_ROWS)),
     };
     // Regions on `f − f̂`: the network is fitted as a full model of the residual label.
     let residual_data;
@@ -460,17 +469,14 @@ pub fn train(
         config: recipe.config,
         report: fit.report,
         history: fit.history,
+        shares: fit.shares,
     })
 }
 
 impl Trained {
-    /// The network, its weights detached (`frozen`) or tracked for gradients.
-    fn net(&self, frozen: bool) -> Result<Mlp> {
+    /// The network with its weights detached.
+    fn net(&self) -> Result<Mlp> {
         let dev = Device::Cpu;
-        if !frozen {
-            let vb = VarBuilder::from_varmap(&self.varmap, DType::F32, &dev);
-            return Ok(Mlp::new(&self.config, vb.pp("net"))?);
-        }
         let data = self
             .varmap
             .data()
@@ -482,22 +488,23 @@ impl Trained {
             .collect();
         drop(data);
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
-        Ok(Mlp::new(&self.config, vb.pp("net"))?)
+        Mlp::new(&self.config, vb.pp("net"))
     }
 
     /// The model with detached weights: for control, where weight gradients are waste.
     pub fn frozen(&self) -> Result<PaddleModel> {
-        let net = self.net(true)?;
+        let net = self.net()?;
         match self.kind {
             Kind::Full => PaddleModel::full(net),
             Kind::Residual | Kind::ResidualLabel => PaddleModel::residual(self.base, net),
         }
     }
 
-    /// The model and the data as training saw them: a [`Kind::ResidualLabel`] network
-    /// alone on the residual labels, the others as they predict `f`.
-    fn as_trained(&self, data: &Dataset, frozen: bool) -> Result<(Box<dyn Module>, Dataset)> {
-        let net = self.net(frozen)?;
+    /// The model (weights detached) and the data as training saw them: a
+    /// [`Kind::ResidualLabel`] network alone on the residual labels, the others as they
+    /// predict `f`.
+    fn as_trained(&self, data: &Dataset) -> Result<(Box<dyn Module>, Dataset)> {
+        let net = self.net()?;
         Ok(match self.kind {
             Kind::Full => (Box::new(net), data.clone()),
             Kind::Residual => (Box::new(Residual::new(self.base, net)), data.clone()),
@@ -528,59 +535,6 @@ impl Trained {
             .collect()
     }
 
-    /// The penalty's share of the final training gradient, `‖∇θ Σ λ_i E[h_i]‖ /
-    /// (‖∇θ E[l]‖ + ‖∇θ Σ λ_i E[h_i]‖)`, on the first `rows` of `data` (the training
-    /// data; residual labels where the kind trains on them) at the final θ and λ.
-    pub fn penalty_share(
-        &self,
-        problem: &ConstrainedProblem,
-        data: &Dataset,
-        rows: usize,
-    ) -> Result<f64> {
-        let lambda = self
-            .history
-            .records
-            .last()
-            .map_or(Vec::new(), |r| r.lambda.clone());
-        if lambda.iter().all(|l| *l == 0.0) {
-            return Ok(0.0);
-        }
-        let dev = Device::Cpu;
-        let (model, data) = self.as_trained(data, false)?;
-        let batch = data
-            .chunks(rows.min(data.len()).max(1), &dev)
-            .next()
-            .ok_or_else(|| Error::invalid("data", "no rows"))??;
-        let e = problem.evaluate(&model.forward(batch.input())?, &batch)?;
-        let values: Vec<Tensor> = match &e.stacked {
-            Some(t) => (0..lambda.len())
-                .map(|i| t.get(i))
-                .collect::<Result<_, _>>()?,
-            None => e.constraints.clone(),
-        };
-        let mut penalty = e.objective.zeros_like()?;
-        for (v, l) in values.iter().zip(&lambda) {
-            penalty = (penalty + v.affine(*l, 0.0)?)?;
-        }
-        let vars = self.varmap.all_vars();
-        let norm = |t: &Tensor| -> Result<f64> {
-            let g = t.backward()?;
-            let mut sq = 0.0;
-            for v in &vars {
-                if let Some(d) = g.get(v.as_tensor()) {
-                    sq += d.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                }
-            }
-            Ok(sq.sqrt())
-        };
-        let (obj, pen) = (norm(&e.objective)?, norm(&penalty)?);
-        Ok(if obj + pen > 0.0 {
-            pen / (obj + pen)
-        } else {
-            0.0
-        })
-    }
-
     /// `(|f_j|, |φ_j − f_j|)` per sample and component of `data`, row-major.
     pub fn component_errors(&self, data: &Dataset) -> Result<Vec<(f64, f64)>> {
         crate::diagnostics::module_errors(&self.frozen()?, data)
@@ -593,7 +547,7 @@ impl Trained {
         problem: &ConstrainedProblem,
         data: &Dataset,
     ) -> Result<Vec<(f64, f64)>> {
-        let (model, data) = self.as_trained(data, true)?;
+        let (model, data) = self.as_trained(data)?;
         let mut totals = suffice::problem::Totals::default();
         for batch in data.chunks(4096, &Device::Cpu) {
             let batch = batch?;

@@ -58,8 +58,15 @@ pub struct Summary {
     pub out: std::path::PathBuf,
 }
 
+/// Values side by side; "—" for one that is not a number (a value over an empty region).
 fn list(v: &[f64], precision: usize) -> String {
-    let s: Vec<String> = v.iter().map(|x| format!("{x:.precision$}")).collect();
+    let s: Vec<String> = v
+        .iter()
+        .map(|x| match x.is_finite() {
+            true => format!("{x:.precision$}"),
+            false => "—".into(),
+        })
+        .collect();
     s.join(", ")
 }
 
@@ -73,12 +80,12 @@ impl std::fmt::Display for Summary {
         for a in &self.acting {
             writeln!(
                 f,
-                "  {}: steps with λ > {} {}; final λ {}; penalty share of the gradient {}; value {}",
+                "  {}: steps with λ > {} {}; final λ {}; largest penalty share of the gradient {}; value {}",
                 a.name,
                 table1::LAMBDA_THRESHOLD,
                 list(&a.active_share, 2),
                 list(&a.final_lambda, 3),
-                list(&a.penalty_share, 3),
+                list(&a.peak_share, 3),
                 list(&a.value, 4)
             )?;
         }
@@ -102,7 +109,10 @@ impl std::fmt::Display for Summary {
             )?;
         }
         writeln!(f)?;
-        f.write_str(&diagnostics::roughness_markdown(&self.roughness))?;
+        f.write_str(&diagnostics::roughness_markdown(
+            &self.roughness,
+            ROUGHNESS_PAIRS,
+        ))?;
         writeln!(f)?;
         f.write_str(&self.spin.markdown())?;
         writeln!(
@@ -114,6 +124,10 @@ impl std::fmt::Display for Summary {
         )
     }
 }
+
+/// The roughness rows compared, `(b, a)`: each family's constrained models against its
+/// unconstrained one (rows 0 and 1 are the simulator and the analytic model).
+const ROUGHNESS_PAIRS: &[(usize, usize)] = &[(3, 2), (4, 2), (6, 5)];
 
 fn stage(verbose: bool, started: &Instant, what: &str) {
     if verbose {
@@ -251,7 +265,7 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
     write_atomic(&out.join("sweep.csv"), csv.as_bytes())?;
 
     stage(verbose, &started, "gradients along lines in action space");
-    let probe: Vec<(String, &Trained)> = [
+    let probe: Vec<(String, Vec<&Trained>)> = [
         (Kind::Full, Reading::Unconstrained),
         (Kind::Full, Reading::Rows),
         (Kind::Full, Reading::Components),
@@ -259,12 +273,12 @@ pub fn run(s: &Settings, out: &Path, verbose: bool) -> Result<Summary> {
         (Kind::Residual, Reading::Components),
     ]
     .iter()
-    .map(|&(k, r)| Ok((Variant::new(k, r).name(), model(k, r)?)))
+    .map(|&(k, r)| Ok((Variant::new(k, r).name(), t1.seeds(Variant::new(k, r))?)))
     .collect::<Result<_>>()?;
     let roughness = diagnostics::roughness(&physics, &probe, &base, &held_out, s.seed)?;
     write_atomic(
         &out.join("roughness.md"),
-        diagnostics::roughness_markdown(&roughness).as_bytes(),
+        diagnostics::roughness_markdown(&roughness, ROUGHNESS_PAIRS).as_bytes(),
     )?;
     stage(verbose, &started, "what the ball's spin explains");
     let spin = diagnostics::spin_study(&collected, s)?;

@@ -236,9 +236,9 @@ pub fn sweep(stem: &Path, points: &[(f64, Row, Row)]) -> Result<()> {
 }
 
 /// λ of each constrained model over its training steps, every seed (thin lines), with
-/// the threshold a step must clear to count as one where the constraint acted; each
-/// panel's caption gives the mean share of such steps and of the penalty in the final
-/// gradient.
+/// the threshold a step must clear to count as one where the constraint acted; under it
+/// the penalty's share of the gradient at every probe. Each panel's caption gives the
+/// mean over seeds of the share of such steps and of the largest penalty share.
 pub fn lambda_activity(
     stem: &Path,
     acting: &[crate::table1::Acting],
@@ -248,9 +248,11 @@ pub fn lambda_activity(
     let panels = acting.len().max(1);
     let grid = (panels.div_ceil(cols), cols);
     let mean = |v: &[f64]| lab::stats::mean(v).unwrap_or(f64::NAN);
+    let blue = RGBColor(30, 90, 200);
+    let red = RGBColor(200, 60, 60);
     figure!(
         stem,
-        (1100, 300 * grid.0 as u32),
+        (1400, 420 * grid.0 as u32),
         |root: &DrawingArea<_, Shift>| -> std::result::Result<(), String> {
             for (a, area) in acting.iter().zip(root.split_evenly(grid).iter()) {
                 let steps = a.lambdas.iter().map(Vec::len).max().unwrap_or(1).max(1) as f64;
@@ -263,21 +265,21 @@ pub fn lambda_activity(
                     .fold(threshold * 2.0, f64::max)
                     * 1.05;
                 let caption = format!(
-                    "{}: λ > {threshold} in {:.0} % of steps, penalty {:.0} % of the gradient (means over seeds)",
+                    "{}: λ > {threshold} in {:.0} % of steps; penalty up to {:.0} % of the gradient",
                     a.name,
                     100.0 * mean(&a.active_share),
-                    100.0 * mean(&a.penalty_share)
+                    100.0 * mean(&a.peak_share)
                 );
-                let mut chart = ChartBuilder::on(area)
-                    .caption(caption, ("sans-serif", 13))
+                let (upper, lower) = area.split_vertically(area.dim_in_pixel().1 * 3 / 5);
+                let mut chart = ChartBuilder::on(&upper)
+                    .caption(caption, ("sans-serif", 14))
                     .margin(6)
-                    .x_label_area_size(25)
-                    .y_label_area_size(45)
+                    .x_label_area_size(0)
+                    .y_label_area_size(50)
                     .build_cartesian_2d(0.0..steps, 0.0..top)
                     .map_err(|e| e.to_string())?;
                 chart
                     .configure_mesh()
-                    .x_desc("training step")
                     .y_desc("λ")
                     .draw()
                     .map_err(|e| e.to_string())?;
@@ -295,7 +297,25 @@ pub fn lambda_activity(
                         .step_by(10)
                         .map(|(k, v)| (k as f64, *v));
                     chart
-                        .draw_series(LineSeries::new(pts, RGBColor(30, 90, 200).mix(0.5)))
+                        .draw_series(LineSeries::new(pts, blue.mix(0.5)))
+                        .map_err(|e| e.to_string())?;
+                }
+                let mut share = ChartBuilder::on(&lower)
+                    .margin(6)
+                    .x_label_area_size(25)
+                    .y_label_area_size(50)
+                    .build_cartesian_2d(0.0..steps, 0.0..1.0)
+                    .map_err(|e| e.to_string())?;
+                share
+                    .configure_mesh()
+                    .x_desc("training step")
+                    .y_desc("penalty share")
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+                for seed in &a.shares {
+                    let pts = seed.iter().map(|(k, v)| (*k as f64, *v));
+                    share
+                        .draw_series(LineSeries::new(pts, red.mix(0.6)))
                         .map_err(|e| e.to_string())?;
                 }
             }

@@ -23,9 +23,6 @@ use suffice::io::write_atomic;
 /// A step counts as one where the constraint acted when its λ ended above this.
 pub const LAMBDA_THRESHOLD: f64 = 0.01;
 
-/// Rows of the training data the penalty's share of the gradient is measured on.
-const SHARE_ROWS: usize = 8192;
-
 /// How a constrained training went: does the constraint act?
 #[derive(Clone, Debug)]
 pub struct Acting {
@@ -40,8 +37,12 @@ pub struct Acting {
     pub value: Vec<f64>,
     /// Per seed, the share of the training rows (or row-component pairs) in its region.
     pub in_region: Vec<f64>,
-    /// Per seed, the penalty's share of the final gradient ([`Trained::penalty_share`]).
+    /// Per seed, the penalty's share of the gradient at the end of training.
     pub penalty_share: Vec<f64>,
+    /// Per seed, its largest share over training.
+    pub peak_share: Vec<f64>,
+    /// Per seed, `(step, share)` every [`experiments::PROBE_EVERY`] steps.
+    pub shares: Vec<Vec<(u64, f64)>>,
     /// Per seed, λ after every step (for the figure).
     pub lambdas: Vec<Vec<f64>>,
 }
@@ -65,6 +66,18 @@ pub struct Table1 {
 }
 
 impl Table1 {
+    /// Every seed of `variant`.
+    pub fn seeds(&self, variant: Variant) -> Result<Vec<&Trained>> {
+        self.variants
+            .iter()
+            .position(|v| *v == variant)
+            .and_then(|i| self.models.get(i))
+            .map(|seeds| seeds.iter().collect())
+            .ok_or_else(|| {
+                suffice::Error::invalid("variant", format!("{} not trained", variant.name()))
+            })
+    }
+
     /// Seed 0 of `variant`.
     pub fn model(&self, variant: Variant) -> Result<&Trained> {
         self.variants
@@ -178,6 +191,8 @@ fn acting_of(v: &Variant, seeds: &[Trained], data: &Dataset, s: &Settings) -> Re
         value: Vec::new(),
         in_region: Vec::new(),
         penalty_share: Vec::new(),
+        peak_share: Vec::new(),
+        shares: Vec::new(),
         lambdas: Vec::new(),
     };
     for t in seeds {
@@ -191,8 +206,10 @@ fn acting_of(v: &Variant, seeds: &[Trained], data: &Dataset, s: &Settings) -> Re
             .unwrap_or((f64::NAN, 0.0));
         a.value.push(if share > 0.0 { value } else { f64::NAN });
         a.in_region.push(share);
-        a.penalty_share
-            .push(t.penalty_share(&problem, data, SHARE_ROWS)?);
+        a.penalty_share.push(t.shares.last().map_or(0.0, |x| x.1));
+        a.peak_share
+            .push(t.shares.iter().map(|x| x.1).fold(0.0, f64::max));
+        a.shares.push(t.shares.clone());
         a.lambdas.push(t.lambdas());
     }
     Ok(a)
@@ -201,16 +218,18 @@ fn acting_of(v: &Variant, seeds: &[Trained], data: &Dataset, s: &Settings) -> Re
 /// The constraint activity as Markdown: each cell the spread over seeds.
 pub fn acting_markdown(acting: &[Acting]) -> String {
     let mut s = format!(
-        "| model | steps with λ > {LAMBDA_THRESHOLD} | final λ | penalty's share of the final gradient, ‖∇λh‖ / (‖∇l‖ + ‖∇λh‖) | share of the training data in the constraint's K | constraint value, training data |\n|---|---|---|---|---|---|\n"
+        "| model | steps with λ > {LAMBDA_THRESHOLD} | final λ | penalty's share of the gradient ‖∇λh‖ / (‖∇l‖ + ‖∇λh‖), largest over training (every {} steps) | the same at the end | share of the training data in the constraint's K | constraint value, training data |\n|---|---|---|---|---|---|---|\n",
+        experiments::PROBE_EVERY
     );
     let cell = |v: &[f64], p: usize| spread_cell(Spread::of(v), p);
     for a in acting {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} |",
             a.name,
             cell(&a.active_share, 2),
             cell(&a.final_lambda, 3),
+            cell(&a.peak_share, 3),
             cell(&a.penalty_share, 3),
             cell(&a.in_region, 4),
             if a.value.iter().all(|v| v.is_finite()) {

@@ -213,6 +213,13 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
         7,
         "simulator, analytic, five models"
     );
+    // The models are probed on every training seed, the references once.
+    assert!(
+        summary.roughness[2..]
+            .iter()
+            .all(|r| r.roughness.len() == s.seeds)
+    );
+    assert_eq!(summary.roughness[0].roughness.len(), 1);
     assert_eq!(summary.spin.rows.len(), 4);
     // The row reading's K^C is empty on these data: its λ never leaves 0, its value is
     // not measured, and the penalty has no share of the gradient.
@@ -220,7 +227,7 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
     assert!(rows.final_lambda.iter().all(|&l| l == 0.0));
     assert!(rows.in_region.iter().all(|&k| k == 0.0));
     assert!(rows.value.iter().all(|v| v.is_nan()));
-    assert!(rows.penalty_share.iter().all(|&p| p == 0.0));
+    assert!(rows.peak_share.iter().all(|&p| p == 0.0));
     // The per-component reading's acts: λ above the threshold in some steps of every
     // seed, its region holds some pairs, and a penalty share is a share.
     let comps = &summary.acting[1];
@@ -233,6 +240,10 @@ fn quick_pipeline_runs_end_to_end_and_is_deterministic() {
             .all(|&p| (0.0..=1.0).contains(&p))
     );
     assert_eq!(comps.lambdas[0].len() as u64, s.train_steps);
+    // The share is probed along training, and while λ > 0 the penalty has a share.
+    assert!(comps.peak_share.iter().all(|&p| p > 0.0 && p <= 1.0));
+    let probes = s.train_steps.div_ceil(crate::experiments::PROBE_EVERY) as usize;
+    assert!(comps.shares.iter().all(|v| v.len() == probes));
     // On the residual label the small components are other ones: another share of K.
     let on_residual = &summary.acting[5];
     assert_ne!(on_residual.in_region[0], summary.acting[4].in_region[0]);
@@ -630,7 +641,7 @@ fn quick_paper_mode_chooses_its_budget_on_validation_tasks_and_writes_both_table
         constraints: lab::ball_paddle::controller::Constraints::Paper,
         ..sqp
     };
-    let err = refused.controller(&solver).err().expect("refused");
+    let err = refused.controller(&solver).expect_err("refused");
     assert!(err.to_string().contains("--controller sqp"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

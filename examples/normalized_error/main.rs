@@ -154,6 +154,7 @@ fn train(
             .out
             .as_ref()
             .map(|o| o.join(format!("history_{name}.csv"))),
+        probe: None,
     };
     let seed = s.seed.unwrap_or(spec.solver.seed);
     let Fit {
@@ -161,6 +162,7 @@ fn train(
         varmap,
         report,
         history,
+        shares: _,
     } = recipe.fit(exp.problem().clone(), train, seed, |net| net)?;
     let pred = learning.predict(held_out)?;
     let target = held_out.table(Block::Target);

@@ -99,6 +99,7 @@ pub fn train(
         steps: s.train_steps,
         progress: None,
         log: None,
+        probe: None,
     };
     let fit = recipe.fit(problem, data, seed, |net| net)?;
     Ok(Trained {

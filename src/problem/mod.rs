@@ -142,6 +142,14 @@ impl ConstrainedProblem {
 
     /// The same problem with another estimator of its expectations (the terms and
     /// tolerances are checked already and do not depend on it).
+    ///
+    /// ```
+    /// use suffice::prelude::*;
+    /// let p = ConstrainedProblem::unconstrained(ErrorNorm, everywhere());
+    /// assert_eq!(p.estimator(), Estimator::Joint);
+    /// let p = p.with_estimator(Estimator::Conditional);
+    /// assert_eq!(p.estimator(), Estimator::Conditional);
+    /// ```
     pub fn with_estimator(self, estimator: Estimator) -> Self {
         ConstrainedProblem { estimator, ..self }
     }

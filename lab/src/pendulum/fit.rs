@@ -40,6 +40,7 @@ pub fn fitted(activation: Activation, hidden: &[usize], steps: u64, seed: u64) -
         steps,
         progress: None,
         log: None,
+        probe: None,
     };
     let problem = ConstrainedProblem::builder()
         .objective(SquaredError, everywhere())
