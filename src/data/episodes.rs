@@ -97,9 +97,19 @@ fn whole(v: f32, row: usize, column: &str, origin: &str) -> Result<i64> {
     Ok(v as i64)
 }
 
+/// Where a log's rows are, for errors: its name, and the number its first row has in
+/// them (2 for a CSV file with a header line, 0 for arrays indexed from 0).
+#[derive(Clone, Copy, Debug)]
+pub struct Origin<'a> {
+    /// The log's name (a path).
+    pub name: &'a str,
+    /// The number errors give the first row.
+    pub first_row: usize,
+}
+
 /// Builds transitions from a log's tables: `states` and `actions` per row, the episode
-/// id, the order and the done flag per row. `origin` names the log in errors, whose rows
-/// count from 2 (a header line first).
+/// id, the order and the done flag per row; `origin` names the log and numbers its rows
+/// in errors.
 #[allow(clippy::too_many_arguments)]
 pub fn transitions(
     states: &Table,
@@ -110,17 +120,21 @@ pub fn transitions(
     columns: &EpisodeColumns,
     label: Label,
     horizon: usize,
-    origin: &str,
+    origin: Origin,
 ) -> Result<Transitions> {
+    let Origin {
+        name: origin,
+        first_row: base,
+    } = origin;
     if horizon == 0 {
         return Err(Error::invalid("horizon", "must be at least 1"));
     }
     let n = episode.len();
     let mut by_episode: BTreeMap<i64, Vec<(i64, usize)>> = BTreeMap::new();
     for (i, &e) in episode.iter().enumerate() {
-        let id = whole(e, i + 2, &columns.episode, origin)?;
+        let id = whole(e, i + base, &columns.episode, origin)?;
         let at = match (order, &columns.order) {
-            (Some(o), Some(name)) => whole(o[i], i + 2, name, origin)?,
+            (Some(o), Some(name)) => whole(o[i], i + base, name, origin)?,
             _ => i as i64,
         };
         by_episode.entry(id).or_default().push((at, i));
@@ -132,7 +146,7 @@ pub fn transitions(
                 1.0 => Ok(true),
                 v => Err(Error::Data {
                     origin: origin.to_string(),
-                    row: i + 2,
+                    row: i + base,
                     column: name.clone(),
                     reason: format!("a done flag is 0 or 1, got {v}"),
                 }),
@@ -151,12 +165,12 @@ pub fn transitions(
         if let Some(w) = rows.windows(2).find(|w| w[0].0 == w[1].0) {
             return Err(Error::Data {
                 origin: origin.to_string(),
-                row: w[1].1 + 2,
+                row: w[1].1 + base,
                 column: columns.order.clone().unwrap_or_default(),
                 reason: format!(
                     "frame {} of this episode appears twice (also row {})",
                     w[1].0,
-                    w[0].1 + 2
+                    w[0].1 + base
                 ),
             });
         }
@@ -256,8 +270,77 @@ impl Transitions {
             columns,
             label,
             horizon,
-            &path.display().to_string(),
+            Origin {
+                name: &path.display().to_string(),
+                first_row: 2,
+            },
         )
+    }
+
+    /// Reads an episode log of NumPy arrays and builds its transitions: an `.npz` archive
+    /// as `np.savez` writes it, or a folder of `<name>.npy` files. Each name in
+    /// `columns` is an array of one value per time step (1-D), or for `state` and
+    /// `action` also a 2-D array of several (`(T, d)`, its columns named `name[j]`).
+    /// Errors name the file, the array and the index.
+    pub fn from_npz(
+        path: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        let arrays = super::npz::Arrays::open(path)?;
+        let n = arrays.len_of(&columns.episode)?;
+        let (states, actions) = (
+            arrays.table(&columns.state, n)?,
+            arrays.table(&columns.action, n)?,
+        );
+        let episode = arrays.vector(&columns.episode, n)?;
+        let order = columns
+            .order
+            .as_ref()
+            .map(|o| arrays.vector(o, n))
+            .transpose()?;
+        let done = columns
+            .done
+            .as_ref()
+            .map(|d| arrays.vector(d, n))
+            .transpose()?;
+        let origin = format!("{} (rows are array indices from 0)", path.display());
+        transitions(
+            &states,
+            &actions,
+            &episode,
+            order.as_deref(),
+            done.as_deref(),
+            columns,
+            label,
+            horizon,
+            Origin {
+                name: &origin,
+                first_row: 0,
+            },
+        )
+    }
+
+    /// Reads an episode log, CSV or NumPy ([`Transitions::from_npz`]) by its name: a
+    /// folder or a file ending in `.npz` is NumPy, anything else CSV.
+    pub fn from_path(
+        path: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        let npz = path.is_dir()
+            || path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+        if npz {
+            Self::from_npz(path, columns, label, horizon)
+        } else {
+            Self::from_csv(path, columns, label, horizon)
+        }
     }
 
     /// Splits whole episodes off for evaluation: a share `fraction` of the episodes,

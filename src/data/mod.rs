@@ -7,6 +7,7 @@
 mod batch;
 mod csv;
 pub mod episodes;
+mod npz;
 mod safetensors_io;
 pub mod synthetic;
 

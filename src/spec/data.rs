@@ -114,7 +114,7 @@ impl Experiment {
     pub fn episodes_at(&self, path: &Path) -> Result<Option<crate::data::episodes::Transitions>> {
         match self.episode_columns() {
             Some((columns, label, horizon)) => {
-                crate::data::episodes::Transitions::from_csv(path, &columns, label, horizon)
+                crate::data::episodes::Transitions::from_path(path, &columns, label, horizon)
                     .map(Some)
             }
             None => Ok(None),

@@ -77,7 +77,8 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
     },
-    /// An episode log in CSV (one row per time step), made into transitions: the label
+    /// An episode log (one row per time step) in CSV, or as NumPy arrays in an `.npz`
+    /// file or a folder of `.npy` files, made into transitions: the label
     /// is the change of state or the next state `horizon` steps on, never across an
     /// episode's end or a done flag; `held_out` holds out whole episodes.
     Episodes {

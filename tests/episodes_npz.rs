@@ -1,0 +1,263 @@
+//! Episode logs as NumPy arrays: the same episodes as CSV, as an `.npz` archive and as a
+//! folder of `.npy` files give the same transitions and the same trained checkpoint; a
+//! 2-D state array; located errors.
+
+#![allow(clippy::unwrap_used)]
+
+use candle_core::{Device, Tensor};
+use suffice::data::episodes::{EpisodeColumns, Label, Transitions};
+use suffice::prelude::*;
+
+/// 12 episodes of 30 steps, written three ways into `dir`: `log.csv`, `log.npz` and the
+/// folder `log_npy/`; the arrays with the CSV's column names and dtypes a NumPy user
+/// would have (ids and frames `int64`, done flags `uint8`, values `float32`).
+fn write_logs(dir: &std::path::Path) {
+    let mut rng = Rng::seed_from(5);
+    let mut csv = String::from("episode_index,frame_index,x,v,u,next.done\n");
+    let (mut ep, mut frame, mut xs, mut vs, mut us, mut done) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for e in 0..12i64 {
+        let (mut x, mut v) = (rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32);
+        for k in 0..30i64 {
+            let u = rng.uniform(-1.0, 1.0) as f32;
+            // f32 values printed in full: the CSV reads back the same numbers.
+            csv += &format!("{e},{k},{x:?},{v:?},{u:?},{}\n", u8::from(k == 29));
+            ep.push(e);
+            frame.push(k);
+            xs.push(x);
+            vs.push(v);
+            us.push(u);
+            done.push(u8::from(k == 29));
+            x += 0.05 * v;
+            v += 0.05 * u;
+        }
+    }
+    std::fs::write(dir.join("log.csv"), csv).unwrap();
+    let dev = Device::Cpu;
+    let n = ep.len();
+    let arrays = [
+        ("episode_index", Tensor::from_vec(ep, n, &dev).unwrap()),
+        ("frame_index", Tensor::from_vec(frame, n, &dev).unwrap()),
+        ("x", Tensor::from_vec(xs.clone(), n, &dev).unwrap()),
+        ("v", Tensor::from_vec(vs.clone(), n, &dev).unwrap()),
+        ("u", Tensor::from_vec(us, n, &dev).unwrap()),
+        ("next.done", Tensor::from_vec(done, n, &dev).unwrap()),
+    ];
+    Tensor::write_npz(&arrays, dir.join("log.npz")).unwrap();
+    let folder = dir.join("log_npy");
+    std::fs::create_dir_all(&folder).unwrap();
+    for (name, t) in &arrays {
+        t.write_npy(folder.join(format!("{name}.npy"))).unwrap();
+    }
+    // The state as one (T, 2) array, as LeRobot's `observation.state` is stored.
+    let obs: Vec<f32> = xs.iter().zip(&vs).flat_map(|(x, v)| [*x, *v]).collect();
+    let mut with_obs: Vec<(&str, Tensor)> = arrays.to_vec();
+    with_obs.push((
+        "observation.state",
+        Tensor::from_vec(obs, (n, 2), &dev).unwrap(),
+    ));
+    Tensor::write_npz(&with_obs, dir.join("obs.npz")).unwrap();
+}
+
+fn cols(state: &[&str]) -> EpisodeColumns {
+    EpisodeColumns {
+        state: state.iter().map(|s| s.to_string()).collect(),
+        action: vec!["u".into()],
+        episode: "episode_index".into(),
+        order: Some("frame_index".into()),
+        done: Some("next.done".into()),
+    }
+}
+
+fn temp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("suffice-npz-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn values(d: &Dataset, b: Block) -> Vec<f32> {
+    let t = d.table(b);
+    (0..d.len()).flat_map(|i| t.row(i).to_vec()).collect()
+}
+
+#[test]
+fn csv_npz_and_npy_folder_give_the_same_transitions_and_checkpoint() {
+    let dir = temp("same");
+    write_logs(&dir);
+    let c = cols(&["x", "v"]);
+    let read = |p: &str| Transitions::from_path(dir.join(p), &c, Label::Delta, 2).unwrap();
+    let (csv, npz, npy) = (read("log.csv"), read("log.npz"), read("log_npy"));
+    // Horizon 2: frames 28 and 29 of each episode have no row two steps on.
+    assert_eq!(csv.summary.transitions, 12 * 28);
+    for other in [&npz, &npy] {
+        assert_eq!(other.summary, csv.summary);
+        assert_eq!(other.episode_of, csv.episode_of);
+        for b in [Block::State, Block::Action, Block::Target] {
+            assert_eq!(other.data.table(b).names(), csv.data.table(b).names());
+            let (x, y) = (values(&other.data, b), values(&csv.data, b));
+            assert!(x.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+    }
+    // The same data trains the same model, to the byte.
+    let checkpoint = |t: &Transitions, name: &str| -> Vec<u8> {
+        let problem = ConstrainedProblem::unconstrained(SquaredError, everywhere());
+        let vars = candle_nn::VarMap::new();
+        let model = Mlp::seeded(&MlpConfig::paper(4, 2), &vars, "net", 1, &Device::Cpu).unwrap();
+        let mut learning = ModelLearning::builder(problem, model, vars.all_vars(), t.data.clone())
+            .batch_size(32)
+            .seed(3)
+            .build()
+            .unwrap();
+        let mut solver = PrimalDualConfig::default().build().unwrap();
+        Trainer::new(&mut learning, &mut solver)
+            .max_steps(30)
+            .run()
+            .unwrap();
+        let path = dir.join(format!("{name}.safetensors"));
+        vars.save(&path).unwrap();
+        std::fs::read(path).unwrap()
+    };
+    let reference = checkpoint(&csv, "csv");
+    assert_eq!(checkpoint(&npz, "npz"), reference);
+    assert_eq!(checkpoint(&npy, "npy"), reference);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_two_dimensional_state_array_gives_one_column_per_entry() {
+    let dir = temp("obs");
+    write_logs(&dir);
+    let one = Transitions::from_npz(
+        dir.join("obs.npz"),
+        &cols(&["observation.state"]),
+        Label::NextState,
+        1,
+    )
+    .unwrap();
+    let two = Transitions::from_npz(dir.join("obs.npz"), &cols(&["x", "v"]), Label::NextState, 1)
+        .unwrap();
+    assert_eq!(
+        one.data.table(Block::State).names(),
+        ["observation.state[0]", "observation.state[1]"]
+    );
+    for b in [Block::State, Block::Action, Block::Target] {
+        assert_eq!(values(&one.data, b), values(&two.data, b));
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn malformed_arrays_get_errors_that_name_the_file_the_array_and_the_index() {
+    let dir = temp("bad");
+    write_logs(&dir);
+    let dev = Device::Cpu;
+    let err = |p: &str, c: &EpisodeColumns| {
+        Transitions::from_path(dir.join(p), c, Label::Delta, 1)
+            .unwrap_err()
+            .to_string()
+    };
+    // A missing array: the file and the arrays it has.
+    let e = err("log.npz", &cols(&["x", "speed"]));
+    assert!(
+        e.contains("log.npz") && e.contains("no array `speed`") && e.contains("\"v\""),
+        "{e}"
+    );
+    // A NaN: the array and its index.
+    let mut v: Vec<f32> = (0..360).map(|i| i as f32).collect();
+    v[41] = f32::NAN;
+    let ids: Vec<i64> = (0..360).map(|i| i / 30).collect();
+    let write =
+        |name: &str, arrays: &[(&str, Tensor)]| Tensor::write_npz(arrays, dir.join(name)).unwrap();
+    let base = |x: Vec<f32>| {
+        vec![
+            (
+                "episode_index",
+                Tensor::from_vec(ids.clone(), 360, &dev).unwrap(),
+            ),
+            ("x", Tensor::from_vec(x, 360, &dev).unwrap()),
+        ]
+    };
+    write("nan.npz", &base(v));
+    let plain = EpisodeColumns {
+        state: vec!["x".into()],
+        action: vec![],
+        episode: "episode_index".into(),
+        order: None,
+        done: None,
+    };
+    let e = err("nan.npz", &plain);
+    assert!(
+        e.contains("nan.npz") && e.contains("row 41") && e.contains("`x`") && e.contains("NaN"),
+        "{e}"
+    );
+    // An array of another length: its shape against the episode ids'.
+    let mut short = base((0..360).map(|i| i as f32).collect());
+    short[1].1 = Tensor::from_vec(vec![0f32; 359], 359, &dev).unwrap();
+    write("short.npz", &short);
+    let e = err("short.npz", &plain);
+    assert!(
+        e.contains("short.npz") && e.contains("`x` has shape [359]") && e.contains("(360,)"),
+        "{e}"
+    );
+    // An id array of two columns.
+    let mut wide = base((0..360).map(|i| i as f32).collect());
+    wide[0].1 = Tensor::from_vec(vec![0i64; 720], (360, 2), &dev).unwrap();
+    write("wide.npz", &wide);
+    let e = err("wide.npz", &plain);
+    assert!(e.contains("`episode_index` has 2 columns"), "{e}");
+    // A file that is no archive: named, with what this build reads.
+    std::fs::write(dir.join("junk.npz"), b"not a zip").unwrap();
+    let e = err("junk.npz", &plain);
+    assert!(e.contains("junk.npz") && e.contains("np.savez"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_npz_episode_spec_trains_from_the_cli() {
+    let dir = temp("spec");
+    write_logs(&dir);
+    let spec = r#"name = "episodes_npz"
+[data]
+kind = "episodes"
+path = "log.npz"
+state = ["x", "v"]
+action = ["u"]
+episode = "episode_index"
+order = "frame_index"
+done = "next.done"
+held_out = 0.25
+[model]
+hidden = [16]
+[problem.objective]
+function = { kind = "squared_error" }
+[solver]
+primal = { kind = "adam", lr = 1e-2 }
+batch_size = 32
+steps = 30
+"#;
+    let path = dir.join("spec.toml");
+    std::fs::write(&path, spec).unwrap();
+    let exp = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default()).unwrap();
+    let (train, held) = exp.load_data().unwrap();
+    assert_eq!((train.len(), held.len()), (9 * 29, 3 * 29));
+    let out = dir.join("out");
+    let code = suffice::cli::run(
+        suffice::spec::Registry::default(),
+        [
+            "suffice",
+            "--quiet",
+            "train",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        report.starts_with("data: 12 episodes, 360 rows → 348 transitions"),
+        "{report}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
