@@ -233,3 +233,82 @@ steps = 30
     assert!(e.contains("`data.horizon`"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `Δx = 0.05 v`, `Δv = 0.05 u`: the step `log_text` integrates, as an analytic base.
+struct Euler;
+
+impl candle_core::Module for Euler {
+    fn forward(&self, xs: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {
+        xs.narrow(1, 1, 2)?.affine(0.05, 0.0)
+    }
+}
+
+#[test]
+fn a_residual_label_against_a_registered_base() {
+    let dir = std::env::temp_dir().join(format!("suffice-episodes-res-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("log.csv"), log_text()).unwrap();
+    let spec = r#"name = "residual_labels"
+[data]
+kind = "episodes"
+path = "log.csv"
+state = ["x", "v"]
+action = ["u"]
+episode = "episode_index"
+order = "frame_index"
+done = "next.done"
+residual = "euler"
+[model]
+hidden = [8]
+[problem.objective]
+function = { kind = "squared_error" }
+[solver]
+primal = { kind = "adam", lr = 1e-2 }
+batch_size = 32
+steps = 10
+"#;
+    let path = dir.join("spec.toml");
+    std::fs::write(&path, spec).unwrap();
+    let mut registry = suffice::spec::Registry::default();
+    registry.register_base("euler", Euler);
+    let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
+    let (train, _) = exp.load_data().unwrap();
+    // The log is that very step: what is left of each delta is rounding.
+    let t = train.table(Block::Target);
+    assert_eq!(t.names(), ["r_d_x", "r_d_v"]);
+    let worst = (0..train.len())
+        .flat_map(|i| t.row(i).to_vec())
+        .fold(0f32, |m, v| m.max(v.abs()));
+    assert!(worst < 1e-5, "{worst}");
+    // Against plain deltas of the same log, the residual is exactly delta − base.
+    let c = cols(true, true);
+    let plain = Transitions::from_csv(dir.join("log.csv"), &c, Label::Delta, 1).unwrap();
+    let r = plain.clone().residual_against(&Euler, "euler").unwrap();
+    let (d, rr) = (plain.data.table(Block::Target), r.data.table(Block::Target));
+    let input = plain.data.table(Block::State);
+    let actions = plain.data.table(Block::Action);
+    for i in [0, 17, 200] {
+        let (v, u) = (input.row(i)[1], actions.row(i)[0]);
+        assert_eq!(rr.row(i), [d.row(i)[0] - 0.05 * v, d.row(i)[1] - 0.05 * u]);
+    }
+    // An unknown base is refused at its key, naming the ones there are.
+    let e = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default())
+        .and_then(|x| x.load_data())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("data.residual") && e.contains("euler"), "{e}");
+    // A base of the wrong width is a shape error naming it.
+    struct Wide;
+    impl candle_core::Module for Wide {
+        fn forward(&self, xs: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {
+            Ok(xs.clone())
+        }
+    }
+    let e = plain
+        .residual_against(&Wide, "wide")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`wide`") && e.contains("[348, 3]"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -343,6 +343,48 @@ impl Transitions {
         }
     }
 
+    /// The same transitions with each label replaced by its residual against an analytic
+    /// model, `f − base(s, a)` (`base` takes the model input, state and action side by
+    /// side, and gives the label's width): what a residual model of the dynamics learns.
+    /// The columns are named `r_<label column>`; `name` names the base in errors.
+    pub fn residual_against(self, base: &dyn candle_core::Module, name: &str) -> Result<Self> {
+        let width = self.data.dim(super::Block::Target);
+        let mut r = Vec::with_capacity(self.data.len() * width);
+        for batch in self.data.chunks(4096, &candle_core::Device::Cpu) {
+            let batch = batch?;
+            let predicted = base.forward(batch.input())?;
+            if predicted.dims() != batch.target().dims() {
+                return Err(Error::Shape {
+                    context: format!("analytic base `{name}`"),
+                    reason: format!(
+                        "gives {:?} for labels of shape {:?}",
+                        predicted.dims(),
+                        batch.target().dims()
+                    ),
+                });
+            }
+            let d = (batch.target() - predicted.to_dtype(candle_core::DType::F32)?)?;
+            r.extend(d.flatten_all()?.to_vec1::<f32>()?);
+        }
+        let target = self.data.table(super::Block::Target);
+        if let Some(k) = r.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Data {
+                origin: format!("{} (rows are transitions from 0)", self.data.origin()),
+                row: k / width.max(1),
+                column: target.names()[k % width.max(1)].clone(),
+                reason: format!("the residual against `{name}` is not finite ({})", r[k]),
+            });
+        }
+        let names = target.names().iter().map(|n| format!("r_{n}")).collect();
+        let data = Dataset::with_origin(
+            self.data.table(super::Block::State).clone(),
+            self.data.table(super::Block::Action).clone(),
+            Table::new(names, r)?,
+            self.data.origin().to_string(),
+        )?;
+        Ok(Transitions { data, ..self })
+    }
+
     /// Splits whole episodes off for evaluation: a share `fraction` of the episodes,
     /// drawn with `seed` (transitions of one episode are never on both sides).
     pub fn split_by_episode(&self, fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {

@@ -114,8 +114,21 @@ impl Experiment {
     pub fn episodes_at(&self, path: &Path) -> Result<Option<crate::data::episodes::Transitions>> {
         match self.episode_columns() {
             Some((columns, label, horizon)) => {
-                crate::data::episodes::Transitions::from_path(path, &columns, label, horizon)
-                    .map(Some)
+                let t =
+                    crate::data::episodes::Transitions::from_path(path, &columns, label, horizon)?;
+                match &self.spec.data {
+                    DataSpec::Episodes {
+                        residual: Some(name),
+                        ..
+                    } => {
+                        let base = self
+                            .registry
+                            .base(name)
+                            .map_err(|m| Error::invalid("data.residual", m))?;
+                        t.residual_against(&base, name).map(Some)
+                    }
+                    _ => Ok(Some(t)),
+                }
             }
             None => Ok(None),
         }

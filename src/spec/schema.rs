@@ -104,6 +104,10 @@ pub enum DataSpec {
         /// Steps between a row and its label (default 1).
         #[serde(default = "one_step")]
         horizon: usize,
+        /// Name of a registered analytic base (`Registry::register_base`): each label
+        /// becomes its residual against the base, `label − base(s, a)`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        residual: Option<String>,
         /// Fraction of the episodes held out for evaluation.
         #[serde(default)]
         held_out: f64,
