@@ -28,10 +28,20 @@ fn check_accepts_the_shipped_specs_and_rejects_a_bad_one() {
         err.contains("cartpole.toml:8:1: `data.generator`: no data generator named `cartpole` (registered: multiscale)"),
         "{err}"
     );
+    // pendulum_episodes.toml names a base only examples/episodes registers (tested there):
+    // refused here at its key.
+    let episodes = PathBuf::from("constraints/pendulum_episodes.toml");
+    let o = suffice().arg("check").arg(&episodes).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("`data.residual`: no analytic base named `faulty_pendulum`"),
+        "{err}"
+    );
     let specs: Vec<PathBuf> = std::fs::read_dir("constraints")
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "toml") && *p != user)
+        .filter(|p| p.extension().is_some_and(|e| e == "toml") && *p != user && *p != episodes)
         .collect();
     let out = suffice().arg("check").args(&specs).output().unwrap();
     assert!(

@@ -57,7 +57,16 @@ fn shipped_names() -> Registry {
     .register_region("near_goal", everywhere())
     .register_model("skip_net", |ctx| {
         candle_nn::linear(ctx.input, ctx.output, ctx.vb.pp("l")).map_err(Error::from)
-    });
+    })
+    // pendulum_episodes.toml's base (examples/episodes registers the real one).
+    .register_base(
+        "faulty_pendulum",
+        candle_nn::Linear::new(
+            candle_core::Tensor::zeros((2, 3), candle_core::DType::F32, &candle_core::Device::Cpu)
+                .unwrap(),
+            None,
+        ),
+    );
     r
 }
 

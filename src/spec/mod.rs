@@ -93,6 +93,15 @@ fn check(
         Some(name) => Some(reg.base(name).map_err(|m| bad("model.residual", m))?),
         None => None,
     };
+    // A residual label's base is looked up when the data are read; a name not
+    // registered is refused here, before any.
+    if let DataSpec::Episodes {
+        residual: Some(name),
+        ..
+    } = &spec.data
+    {
+        reg.base(name).map_err(|m| bad("data.residual", m))?;
+    }
 
     let p = &spec.problem;
     let objective = Term {
