@@ -312,3 +312,80 @@ steps = 10
     assert!(e.contains("`wide`") && e.contains("[348, 3]"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_label_from_a_registered_function() {
+    let dir = std::env::temp_dir().join(format!("suffice-episodes-fn-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("log.csv"), log_text()).unwrap();
+    let spec = r#"name = "label_function"
+[data]
+kind = "episodes"
+path = "log.csv"
+state = ["x", "v"]
+action = ["u"]
+episode = "episode_index"
+order = "frame_index"
+done = "next.done"
+label_function = "speed"
+[model]
+hidden = [8]
+[problem.objective]
+function = { kind = "squared_error" }
+[solver]
+primal = { kind = "adam", lr = 1e-2 }
+batch_size = 32
+steps = 10
+"#;
+    let path = dir.join("spec.toml");
+    std::fs::write(&path, spec).unwrap();
+    // The change of speed and the speed next, from (s_t, a_t, s_{t+1}).
+    let mut registry = suffice::spec::Registry::default();
+    registry.register_label("speed", &["d_v", "v_next"], |s, _, next| {
+        vec![next[1] - s[1], next[1]]
+    });
+    let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
+    let (data, _) = exp.load_data().unwrap();
+    let next =
+        Transitions::from_csv(dir.join("log.csv"), &cols(true, true), Label::NextState, 1).unwrap();
+    let (t, n, s) = (
+        data.table(Block::Target),
+        next.data.table(Block::Target),
+        next.data.table(Block::State),
+    );
+    assert_eq!(t.names(), ["d_v", "v_next"]);
+    assert_eq!(data.len(), next.data.len());
+    for i in [0, 9, 300] {
+        assert_eq!(t.row(i), [n.row(i)[1] - s.row(i)[1], n.row(i)[1]]);
+    }
+    // Not registered, or given with `label` too: refused at the key when loading.
+    let load = |text: &str, r: &suffice::spec::Registry| {
+        suffice::spec::Experiment::parse(text, &path, r)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
+    };
+    let e = load(spec, &suffice::spec::Registry::default());
+    assert!(
+        e.contains("`data.label_function`") && e.contains("speed"),
+        "{e}"
+    );
+    let e = load(
+        &spec.replace(
+            "label_function = \"speed\"",
+            "label = \"delta\"\nlabel_function = \"speed\"",
+        ),
+        &registry,
+    );
+    assert!(e.contains("either `label` or `label_function`"), "{e}");
+    // A function that gives the wrong number of values: the transition and the function.
+    let bad =
+        suffice::data::episodes::LabelFn::new(vec!["a".into(), "b".into()], |_, _, _| vec![1.0]);
+    let e = next.relabel(&bad, "short").unwrap_err().to_string();
+    assert!(
+        e.contains("row 0") && e.contains("`short`") && e.contains("gave 1 values"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

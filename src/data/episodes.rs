@@ -26,6 +26,28 @@ pub enum Label {
     NextState,
 }
 
+/// A label computed from a transition: `(s_t, the actions from t on, s_{t+k})` → the
+/// label row, with its column names.
+#[derive(Clone)]
+pub struct LabelFn {
+    /// The label's column names.
+    pub names: Vec<String>,
+    f: std::sync::Arc<dyn Fn(&[f32], &[f32], &[f32]) -> Vec<f32> + Send + Sync>,
+}
+
+impl LabelFn {
+    /// A label function with the label's column names.
+    pub fn new(
+        names: Vec<String>,
+        f: impl Fn(&[f32], &[f32], &[f32]) -> Vec<f32> + Send + Sync + 'static,
+    ) -> Self {
+        LabelFn {
+            names,
+            f: std::sync::Arc::new(f),
+        }
+    }
+}
+
 /// The columns of an episode log.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -341,6 +363,52 @@ impl Transitions {
         } else {
             Self::from_csv(path, columns, label, horizon)
         }
+    }
+
+    /// Each label replaced by `label(s_t, a, s_{t+k})`: the transitions must carry the
+    /// next state as their label (built with [`Label::NextState`]). `name` names the
+    /// function in errors: a row of another width than its names, or a value that is not
+    /// finite.
+    pub fn relabel(self, label: &LabelFn, name: &str) -> Result<Self> {
+        let (s, a, next) = (
+            self.data.table(super::Block::State),
+            self.data.table(super::Block::Action),
+            self.data.table(super::Block::Target),
+        );
+        let width = label.names.len();
+        let mut values = Vec::with_capacity(self.data.len() * width);
+        let origin = format!("{} (rows are transitions from 0)", self.data.origin());
+        for i in 0..self.data.len() {
+            let row = (label.f)(s.row(i), a.row(i), next.row(i));
+            if row.len() != width {
+                return Err(Error::Data {
+                    origin,
+                    row: i,
+                    column: format!("label function `{name}`"),
+                    reason: format!(
+                        "gave {} values for the {width} columns {:?}",
+                        row.len(),
+                        label.names
+                    ),
+                });
+            }
+            if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+                return Err(Error::Data {
+                    origin,
+                    row: i,
+                    column: label.names[j].clone(),
+                    reason: format!("label function `{name}` gave {}", row[j]),
+                });
+            }
+            values.extend(row);
+        }
+        let data = Dataset::with_origin(
+            s.clone(),
+            a.clone(),
+            Table::new(label.names.clone(), values)?,
+            self.data.origin().to_string(),
+        )?;
+        Ok(Transitions { data, ..self })
     }
 
     /// The same transitions with each label replaced by its residual against an analytic

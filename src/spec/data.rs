@@ -103,7 +103,14 @@ impl Experiment {
                     order: order.clone(),
                     done: done.clone(),
                 },
-                *label,
+                // A label function is fed the state k steps on.
+                match self.spec.data {
+                    DataSpec::Episodes {
+                        label_function: Some(_),
+                        ..
+                    } => crate::data::episodes::Label::NextState,
+                    _ => label.unwrap_or_default(),
+                },
                 *horizon,
             )),
             _ => None,
@@ -114,8 +121,19 @@ impl Experiment {
     pub fn episodes_at(&self, path: &Path) -> Result<Option<crate::data::episodes::Transitions>> {
         match self.episode_columns() {
             Some((columns, label, horizon)) => {
-                let t =
+                let mut t =
                     crate::data::episodes::Transitions::from_path(path, &columns, label, horizon)?;
+                if let DataSpec::Episodes {
+                    label_function: Some(name),
+                    ..
+                } = &self.spec.data
+                {
+                    let f = self
+                        .registry
+                        .label(name)
+                        .map_err(|m| Error::invalid("data.label_function", m))?;
+                    t = t.relabel(&f, name)?;
+                }
                 match &self.spec.data {
                     DataSpec::Episodes {
                         residual: Some(name),

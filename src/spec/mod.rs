@@ -102,6 +102,20 @@ fn check(
     {
         reg.base(name).map_err(|m| bad("data.residual", m))?;
     }
+    if let DataSpec::Episodes {
+        label_function: Some(name),
+        label,
+        ..
+    } = &spec.data
+    {
+        if label.is_some() {
+            return Err(bad(
+                "data.label_function",
+                "give either `label` or `label_function`, not both",
+            ));
+        }
+        reg.label(name).map_err(|m| bad("data.label_function", m))?;
+    }
 
     let p = &spec.problem;
     let objective = Term {

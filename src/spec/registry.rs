@@ -65,6 +65,7 @@ pub struct Registry {
     models: BTreeMap<String, ModelBuilder>,
     bases: BTreeMap<String, Base>,
     generators: BTreeMap<String, Generator>,
+    labels: BTreeMap<String, crate::data::episodes::LabelFn>,
 }
 
 impl Default for Registry {
@@ -131,6 +132,7 @@ impl Registry {
             models: BTreeMap::new(),
             bases: BTreeMap::new(),
             generators: BTreeMap::new(),
+            labels: BTreeMap::new(),
         }
     }
 
@@ -196,6 +198,33 @@ impl Registry {
     ) -> &mut Self {
         self.generators.insert(name.into(), Arc::new(generator));
         self
+    }
+
+    /// Registers a label function for episode logs under `name` (`[data] label_function`):
+    /// `(s_t, the actions from t on, s_{t+k})` → the label, one value per name in
+    /// `columns`.
+    pub fn register_label(
+        &mut self,
+        name: impl Into<String>,
+        columns: &[&str],
+        label: impl Fn(&[f32], &[f32], &[f32]) -> Vec<f32> + Send + Sync + 'static,
+    ) -> &mut Self {
+        let names = columns.iter().map(|c| c.to_string()).collect();
+        self.labels.insert(
+            name.into(),
+            crate::data::episodes::LabelFn::new(names, label),
+        );
+        self
+    }
+
+    pub(crate) fn label(
+        &self,
+        name: &str,
+    ) -> std::result::Result<crate::data::episodes::LabelFn, String> {
+        self.labels
+            .get(name)
+            .cloned()
+            .ok_or_else(|| format!("no label function named `{name}` ({})", names(&self.labels)))
     }
 
     pub(crate) fn region(&self, name: &str) -> std::result::Result<SharedRegion, String> {

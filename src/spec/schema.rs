@@ -99,8 +99,12 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         done: Option<String>,
         /// `"delta"` (default: `s_{t+k} − s_t`) or `"next_state"`.
-        #[serde(default)]
-        label: crate::data::episodes::Label,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        label: Option<crate::data::episodes::Label>,
+        /// Instead of `label`: a label function registered under this name
+        /// (`Registry::register_label`), of `(s_t, the actions, s_{t+k})`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        label_function: Option<String>,
         /// Steps between a row and its label (default 1).
         #[serde(default = "one_step")]
         horizon: usize,
