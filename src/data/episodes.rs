@@ -26,13 +26,16 @@ pub enum Label {
     NextState,
 }
 
+/// `(s_t, the actions from t on, s_{t+k})` → the label row.
+type LabelRow = dyn Fn(&[f32], &[f32], &[f32]) -> Vec<f32> + Send + Sync;
+
 /// A label computed from a transition: `(s_t, the actions from t on, s_{t+k})` → the
 /// label row, with its column names.
 #[derive(Clone)]
 pub struct LabelFn {
     /// The label's column names.
     pub names: Vec<String>,
-    f: std::sync::Arc<dyn Fn(&[f32], &[f32], &[f32]) -> Vec<f32> + Send + Sync>,
+    f: std::sync::Arc<LabelRow>,
 }
 
 impl LabelFn {
