@@ -165,13 +165,10 @@ fn log_text() -> String {
     t
 }
 
-#[test]
-fn an_episode_spec_checks_trains_and_reports_what_it_built() {
-    let dir = std::env::temp_dir().join(format!("suffice-episodes-spec-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("log.csv"), log_text()).unwrap();
-    let spec = r#"name = "episodes"
+/// A spec of `log.csv` (beside it) with `extra` lines in its `[data]` table.
+fn log_spec(name: &str, extra: &str) -> String {
+    format!(
+        r#"name = "{name}"
 [data]
 kind = "episodes"
 path = "log.csv"
@@ -180,18 +177,28 @@ action = ["u"]
 episode = "episode_index"
 order = "frame_index"
 done = "next.done"
-held_out = 0.25
+{extra}
 [model]
 hidden = [16]
 [problem.objective]
-function = { kind = "squared_error" }
+function = {{ kind = "squared_error" }}
 [solver]
-primal = { kind = "adam", lr = 1e-2 }
+primal = {{ kind = "adam", lr = 1e-2 }}
 batch_size = 32
 steps = 30
-"#;
+"#
+    )
+}
+
+#[test]
+fn an_episode_spec_checks_trains_and_reports_what_it_built() {
+    let dir = std::env::temp_dir().join(format!("suffice-episodes-spec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("log.csv"), log_text()).unwrap();
+    let spec = log_spec("episodes", "held_out = 0.25");
     let path = dir.join("spec.toml");
-    std::fs::write(&path, spec).unwrap();
+    std::fs::write(&path, &spec).unwrap();
     let exp = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default()).unwrap();
     let pre = exp.preflight().unwrap();
     let e = pre.episodes.unwrap();
@@ -249,27 +256,9 @@ fn a_residual_label_against_a_registered_base() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("log.csv"), log_text()).unwrap();
-    let spec = r#"name = "residual_labels"
-[data]
-kind = "episodes"
-path = "log.csv"
-state = ["x", "v"]
-action = ["u"]
-episode = "episode_index"
-order = "frame_index"
-done = "next.done"
-residual = "euler"
-[model]
-hidden = [8]
-[problem.objective]
-function = { kind = "squared_error" }
-[solver]
-primal = { kind = "adam", lr = 1e-2 }
-batch_size = 32
-steps = 10
-"#;
+    let spec = log_spec("residual_labels", "residual = \"euler\"");
     let path = dir.join("spec.toml");
-    std::fs::write(&path, spec).unwrap();
+    std::fs::write(&path, &spec).unwrap();
     let mut registry = suffice::spec::Registry::default();
     registry.register_base("euler", Euler);
     let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
@@ -319,27 +308,9 @@ fn a_label_from_a_registered_function() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("log.csv"), log_text()).unwrap();
-    let spec = r#"name = "label_function"
-[data]
-kind = "episodes"
-path = "log.csv"
-state = ["x", "v"]
-action = ["u"]
-episode = "episode_index"
-order = "frame_index"
-done = "next.done"
-label_function = "speed"
-[model]
-hidden = [8]
-[problem.objective]
-function = { kind = "squared_error" }
-[solver]
-primal = { kind = "adam", lr = 1e-2 }
-batch_size = 32
-steps = 10
-"#;
+    let spec = log_spec("label_function", "label_function = \"speed\"");
     let path = dir.join("spec.toml");
-    std::fs::write(&path, spec).unwrap();
+    std::fs::write(&path, &spec).unwrap();
     // The change of speed and the speed next, from (s_t, a_t, s_{t+1}).
     let mut registry = suffice::spec::Registry::default();
     registry.register_label("speed", &["d_v", "v_next"], |s, _, next| {
@@ -366,7 +337,7 @@ steps = 10
             .map(|e| e.to_string())
             .unwrap_or_default()
     };
-    let e = load(spec, &suffice::spec::Registry::default());
+    let e = load(&spec, &suffice::spec::Registry::default());
     assert!(
         e.contains("`data.label_function`") && e.contains("speed"),
         "{e}"

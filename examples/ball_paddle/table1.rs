@@ -80,13 +80,9 @@ impl Table1 {
 
     /// Seed 0 of `variant`.
     pub fn model(&self, variant: Variant) -> Result<&Trained> {
-        self.variants
-            .iter()
-            .position(|v| *v == variant)
-            .and_then(|i| self.models.get(i)?.first())
-            .ok_or_else(|| {
-                suffice::Error::invalid("variant", format!("{} not trained", variant.name()))
-            })
+        self.seeds(variant)?.first().copied().ok_or_else(|| {
+            suffice::Error::invalid("seeds", format!("{} has no seed", variant.name()))
+        })
     }
 }
 

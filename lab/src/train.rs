@@ -136,8 +136,11 @@ impl Recipe<'_> {
             let until = probe.as_ref().map_or(self.steps, |(every, _)| {
                 ((before / every + 1) * every).min(self.steps)
             });
+            // The steps before this segment: its report judges the whole run so far.
+            let earlier = history.records.clone();
             let mut trainer = Trainer::new(&mut learning, &mut solver)
                 .max_steps(until)
+                .earlier(earlier)
                 .observe(&mut history);
             if let Some(p) = progress.as_mut() {
                 trainer = trainer.observe(p);
@@ -216,6 +219,15 @@ mod tests {
         };
         assert_eq!(weights(&once), weights(&probed));
         assert_eq!(once.history.records, probed.history.records);
+        // The report covers the whole run, not the last segment.
+        let judged = |f: &Fit<Mlp>| {
+            (
+                f.report.steps,
+                f.report.constraints.clone(),
+                f.report.infeasible.clone(),
+            )
+        };
+        assert_eq!(judged(&once), judged(&probed));
         assert!(once.shares.is_empty());
         // Probes at steps 10, 20, 30, 40 and the end, each a share in [0, 1].
         let steps: Vec<u64> = probed.shares.iter().map(|x| x.0).collect();
