@@ -15,7 +15,7 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Creates a fresh temporary file beside `path`, exclusively: `create_new` fails on any
 /// existing entry, a planted symbolic link included, so it never writes through one.
-fn create_temp(dir: &Path, name: &str) -> std::io::Result<(PathBuf, File)> {
+pub(crate) fn create_temp(dir: &Path, name: &str) -> std::io::Result<(PathBuf, File)> {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.subsec_nanos());

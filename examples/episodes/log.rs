@@ -1,5 +1,6 @@
-//! The pendulum's episode logs (`log.npz` for training, `test.npz` for the test set) and
-//! the faulty analytic model's one-step change of state, as a registered base.
+//! The pendulum's episode logs (the training log as a LeRobot data set, `lerobot/`, and
+//! as `log.npz`; `test.npz` for the test set) and the faulty analytic model's one-step
+//! change of state, as a registered base.
 
 use candle_core::{Device, Module, Tensor};
 use lab::pendulum::system::{DT, Pendulum, U_MAX};
@@ -45,15 +46,47 @@ pub fn episodes(episodes: usize, steps: usize, seed: u64) -> Result<Vec<(String,
     ])
 }
 
-/// Writes `log.npz` (400 episodes of 50 steps) and `test.npz` (100, another seed).
+/// Writes `log.npz` (400 episodes of 50 steps), the same episodes as the LeRobot data
+/// set `lerobot/`, and `test.npz` (100, another seed).
 pub fn write_logs(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     for (file, n, seed) in [("log.npz", 400, 1), ("test.npz", 100, 2)] {
         let tmp = dir.join(format!(".{file}.tmp"));
-        Tensor::write_npz(&episodes(n, 50, seed)?, &tmp)?;
+        let arrays = episodes(n, 50, seed)?;
+        Tensor::write_npz(&arrays, &tmp)?;
         std::fs::rename(&tmp, dir.join(file)).map_err(|e| Error::io(dir, e))?;
+        if file == "log.npz" {
+            write_lerobot(&arrays, &dir.join("lerobot"))?;
+        }
     }
     Ok(())
+}
+
+/// The arrays of [`episodes`] as a LeRobot data set in `to` (replaced whole).
+fn write_lerobot(arrays: &[(String, Tensor)], to: &Path) -> Result<()> {
+    let get = |name: &str| -> Result<&Tensor> {
+        arrays
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, t)| t)
+            .ok_or_else(|| Error::invalid(name, "not among the arrays"))
+    };
+    let state = get("observation.state")?.flatten_all()?.to_vec1::<f32>()?;
+    let action = get("action")?.flatten_all()?.to_vec1::<f32>()?;
+    let episode = get("episode_index")?.to_vec1::<i64>()?;
+    let tmp = to.with_extension("tmp");
+    let _ = std::fs::remove_dir_all(&tmp);
+    let frames = suffice::data::lerobot::Frames {
+        state: &state,
+        state_dim: 2,
+        action: &action,
+        action_dim: 1,
+        episode: &episode,
+        fps: (1.0 / DT).round() as u32,
+    };
+    suffice::data::lerobot::write(&tmp, &frames)?;
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::rename(&tmp, to).map_err(|e| Error::io(to, e))
 }
 
 /// The faulty analytic model's change of state over one interval (semi-implicit Euler,

@@ -24,12 +24,28 @@ impl Batch {
                 format!("index {bad} is out of range for {} samples", data.len()),
             ));
         }
+        Batch::from_host(
+            [&data.state, &data.action, &data.target].map(|t| t.gather(indices)),
+            [&data.state, &data.action, &data.target].map(|t| t.dim()),
+            indices.to_vec(),
+            device,
+        )
+    }
+
+    /// A batch from rows on the host: state, action and target row-major with their
+    /// widths; `indices` are the rows' places in their data set.
+    pub(crate) fn from_host(
+        values: [Vec<f32>; 3],
+        dims: [usize; 3],
+        indices: Vec<usize>,
+        device: &Device,
+    ) -> Result<Self> {
         let n = indices.len();
-        let tensor = |t: &super::Table| Tensor::from_vec(t.gather(indices), (n, t.dim()), device);
-        let state = tensor(&data.state)?;
-        let action = tensor(&data.action)?;
-        let target = tensor(&data.target)?;
-        let input = match (data.state.dim(), data.action.dim()) {
+        let [s, a, t] = values;
+        let state = Tensor::from_vec(s, (n, dims[0]), device)?;
+        let action = Tensor::from_vec(a, (n, dims[1]), device)?;
+        let target = Tensor::from_vec(t, (n, dims[2]), device)?;
+        let input = match (dims[0], dims[1]) {
             (_, 0) => state.clone(),
             (0, _) => action.clone(),
             _ => Tensor::cat(&[&state, &action], 1)?,
@@ -39,7 +55,7 @@ impl Batch {
             action,
             target,
             input,
-            indices: indices.to_vec(),
+            indices,
         })
     }
 
@@ -133,6 +149,19 @@ impl Batch {
     }
 }
 
+/// How a [`Sampler`] orders an epoch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Order {
+    /// A shuffled permutation held in memory (8 bytes per row, stored in checkpoints).
+    #[default]
+    Stored,
+    /// A permutation computed from a key per epoch (a keyed Feistel network, walked
+    /// until it lands in range): no memory per row, nothing per row in a checkpoint.
+    /// For data sets larger than memory.
+    Keyed,
+}
+
 /// A [`Sampler`] without its permutation (a checkpoint stores that as a tensor).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SamplerState {
@@ -146,20 +175,77 @@ pub struct SamplerState {
     pub epoch: u64,
     /// The generator that draws the next permutation.
     pub rng: Rng,
+    /// For [`Order::Keyed`], the current epoch's key (then there is no stored order).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key: Option<u64>,
 }
 
 /// Draws shuffled mini-batches, a new permutation each epoch, from a seeded generator.
 ///
 /// The last batch of an epoch holds what is left over, so every sample is seen exactly
 /// once per epoch.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Sampler {
     n: usize,
     batch_size: usize,
+    /// The permutation ([`Order::Stored`]), or empty.
     order: Vec<usize>,
+    /// The epoch's key ([`Order::Keyed`]) and the batch it last gave.
+    key: Option<u64>,
+    #[serde(skip)]
+    keyed_batch: Vec<usize>,
     pos: usize,
     epoch: u64,
     rng: Rng,
+}
+
+/// Equal when they will draw the same batches (the last batch given is not compared).
+impl PartialEq for Sampler {
+    fn eq(&self, other: &Self) -> bool {
+        (
+            self.n,
+            self.batch_size,
+            &self.order,
+            self.key,
+            self.pos,
+            self.epoch,
+        ) == (
+            other.n,
+            other.batch_size,
+            &other.order,
+            other.key,
+            other.pos,
+            other.epoch,
+        ) && self.rng == other.rng
+    }
+}
+
+/// A bijection of `0..n` chosen by `key`: a 4-round Feistel network on the smallest
+/// even number of bits that covers `n`, applied again until the value is below `n`
+/// (cycle walking; fewer than 4 rounds of walking on average, as the domain is < 4n).
+pub(crate) fn keyed_index(i: u64, n: u64, key: u64) -> u64 {
+    if n <= 1 {
+        return 0;
+    }
+    let bits = 64 - (n - 1).leading_zeros();
+    let half = bits.div_ceil(2);
+    let mask = (1u64 << half) - 1;
+    let mut x = i;
+    loop {
+        let (mut l, mut r) = (x >> half, x & mask);
+        for round in 0..4u64 {
+            // splitmix64's finaliser of the right half and the round key.
+            let mut z = r ^ key.wrapping_add(round.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            (l, r) = (r, l ^ (z & mask));
+        }
+        x = (l << half) | r;
+        if x < n {
+            return x;
+        }
+    }
 }
 
 impl Sampler {
@@ -178,12 +264,49 @@ impl Sampler {
             n,
             batch_size: batch_size.min(n),
             order: (0..n).collect(),
+            key: None,
+            keyed_batch: Vec::new(),
             pos: 0,
             epoch: 0,
             rng: Rng::seed_from(seed),
         };
         s.rng.shuffle(&mut s.order);
         Ok(s)
+    }
+
+    /// A sampler over `n` samples in the given order: [`Sampler::new`] for
+    /// [`Order::Stored`]; for [`Order::Keyed`] each epoch's permutation is computed
+    /// from a key the generator draws (still every sample once per epoch).
+    pub fn with_order(n: usize, batch_size: usize, seed: u64, order: Order) -> Result<Self> {
+        match order {
+            Order::Stored => Sampler::new(n, batch_size, seed),
+            Order::Keyed => {
+                // The checks of `new`, on one sample, without its permutation of n.
+                Sampler::new(1, batch_size, seed)?;
+                if n == 0 {
+                    return Sampler::new(n, batch_size, seed);
+                }
+                let mut rng = Rng::seed_from(seed);
+                Ok(Sampler {
+                    n,
+                    batch_size: batch_size.min(n),
+                    order: Vec::new(),
+                    key: Some(rng.next_u64()),
+                    keyed_batch: Vec::new(),
+                    pos: 0,
+                    epoch: 0,
+                    rng,
+                })
+            }
+        }
+    }
+
+    /// How it orders an epoch.
+    pub fn order(&self) -> Order {
+        match self.key {
+            Some(_) => Order::Keyed,
+            None => Order::Stored,
+        }
     }
 
     /// Its state and its current permutation, apart.
@@ -194,6 +317,7 @@ impl Sampler {
             pos: self.pos,
             epoch: self.epoch,
             rng: self.rng.clone(),
+            key: self.key,
         };
         (state, &self.order)
     }
@@ -211,11 +335,17 @@ impl Sampler {
                 state.batch_size, state.n
             ));
         }
-        if order.len() != state.n {
+        let stored = if state.key.is_some() { 0 } else { state.n };
+        if order.len() != stored {
             return bad(format!(
-                "its order holds {} entries for {} samples",
+                "its order holds {} entries for {} samples{}",
                 order.len(),
-                state.n
+                state.n,
+                if state.key.is_some() {
+                    " (a keyed order stores none)"
+                } else {
+                    ""
+                }
             ));
         }
         if state.pos > state.n {
@@ -235,6 +365,8 @@ impl Sampler {
             n: state.n,
             batch_size: state.batch_size,
             order,
+            key: state.key,
+            keyed_batch: Vec::new(),
             pos: state.pos,
             epoch: state.epoch,
             rng: state.rng,
@@ -244,13 +376,25 @@ impl Sampler {
     /// The indices of the next batch.
     pub fn next_indices(&mut self) -> &[usize] {
         if self.pos >= self.n {
-            self.rng.shuffle(&mut self.order);
+            match &mut self.key {
+                Some(k) => *k = self.rng.next_u64(),
+                None => self.rng.shuffle(&mut self.order),
+            }
             self.pos = 0;
             self.epoch += 1;
         }
         let start = self.pos;
         self.pos = (start + self.batch_size).min(self.n);
-        &self.order[start..self.pos]
+        match self.key {
+            Some(key) => {
+                let n = self.n as u64;
+                self.keyed_batch.clear();
+                self.keyed_batch
+                    .extend((start..self.pos).map(|i| keyed_index(i as u64, n, key) as usize));
+                &self.keyed_batch
+            }
+            None => &self.order[start..self.pos],
+        }
     }
 
     /// Samples it draws from.

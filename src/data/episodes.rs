@@ -71,6 +71,20 @@ pub struct EpisodeColumns {
     pub done: Option<String>,
 }
 
+impl EpisodeColumns {
+    /// Every column it names: state, action, episode, order, done.
+    pub fn names(&self) -> Vec<String> {
+        self.state
+            .iter()
+            .chain(&self.action)
+            .chain(std::iter::once(&self.episode))
+            .chain(&self.order)
+            .chain(&self.done)
+            .cloned()
+            .collect()
+    }
+}
+
 /// What [`transitions`] built.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EpisodeSummary {
@@ -315,6 +329,17 @@ impl Transitions {
     ) -> Result<Self> {
         let path = path.as_ref();
         let arrays = super::npz::Arrays::open(path)?;
+        let origin = format!("{} (rows are array indices from 0)", path.display());
+        Self::from_arrays(&arrays, &origin, columns, label, horizon)
+    }
+
+    fn from_arrays(
+        arrays: &super::npz::Arrays,
+        origin: &str,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
         let n = arrays.len_of(&columns.episode)?;
         let (states, actions) = (
             arrays.table(&columns.state, n)?,
@@ -331,7 +356,6 @@ impl Transitions {
             .as_ref()
             .map(|d| arrays.vector(d, n))
             .transpose()?;
-        let origin = format!("{} (rows are array indices from 0)", path.display());
         transitions(
             &states,
             &actions,
@@ -342,14 +366,64 @@ impl Transitions {
             label,
             horizon,
             Origin {
-                name: &origin,
+                name: origin,
                 first_row: 0,
             },
         )
     }
 
-    /// Reads an episode log, CSV or NumPy ([`Transitions::from_npz`]) by its name: a
-    /// folder or a file ending in `.npz` is NumPy, anything else CSV.
+    /// Reads a LeRobot data set (a folder with `meta/info.json` and the frames as
+    /// Parquet files under `data/`, the v2 layout or v3's) and builds its transitions.
+    /// List-valued columns such as `observation.state` give one column per entry,
+    /// `name[j]`. What `info.json` declares is checked: the features named exist and
+    /// hold numbers of the declared shape, and the files hold `total_frames` frames of
+    /// `total_episodes` episodes. Errors name the file, the column and the row.
+    #[cfg(feature = "parquet")]
+    pub fn from_lerobot(
+        dir: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let dir = dir.as_ref();
+        let (arrays, episodes) = super::lerobot::open(dir, &columns.names())?;
+        let origin = format!(
+            "{} (rows are frames from 0, the data files taken in name order)",
+            dir.display()
+        );
+        let t = Self::from_arrays(&arrays, &origin, columns, label, horizon)?;
+        if t.summary.episodes != episodes {
+            return Err(Error::invalid(
+                dir.join("meta").join("info.json").display().to_string(),
+                format!(
+                    "total_episodes is {episodes}, the data files hold {} episodes",
+                    t.summary.episodes
+                ),
+            ));
+        }
+        Ok(t)
+    }
+
+    /// Reads an episode log from one Parquet file (list-valued columns give one column
+    /// per entry, `name[j]`) and builds its transitions.
+    #[cfg(feature = "parquet")]
+    pub fn from_parquet(
+        path: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        let read = super::parquet::read(&[path.to_path_buf()], &columns.names())?;
+        let arrays = super::npz::Arrays::from_columns(path, read.columns)?;
+        let origin = format!("{} (rows from 0)", path.display());
+        Self::from_arrays(&arrays, &origin, columns, label, horizon)
+    }
+
+    /// Reads an episode log by its name: a folder with `meta/info.json` is a LeRobot
+    /// data set ([`Transitions::from_lerobot`]), a file ending in `.parquet` one Parquet
+    /// file, another folder or a file ending in `.npz` NumPy ([`Transitions::from_npz`]),
+    /// anything else CSV. Without the `parquet` feature the first two are refused.
     pub fn from_path(
         path: impl AsRef<Path>,
         columns: &EpisodeColumns,
@@ -357,11 +431,24 @@ impl Transitions {
         horizon: usize,
     ) -> Result<Self> {
         let path = path.as_ref();
-        let npz = path.is_dir()
-            || path
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
-        if npz {
+        let has = |ext: &str| {
+            path.extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case(ext))
+        };
+        let lerobot = path.join("meta").join("info.json").is_file();
+        if lerobot || has("parquet") {
+            #[cfg(feature = "parquet")]
+            return match lerobot {
+                true => Self::from_lerobot(path, columns, label, horizon),
+                false => Self::from_parquet(path, columns, label, horizon),
+            };
+            #[cfg(not(feature = "parquet"))]
+            return Err(Error::invalid(
+                path.display().to_string(),
+                "Parquet (and LeRobot data sets) need suffice's `parquet` feature, which this build lacks",
+            ));
+        }
+        if path.is_dir() || has("npz") {
             Self::from_npz(path, columns, label, horizon)
         } else {
             Self::from_csv(path, columns, label, horizon)

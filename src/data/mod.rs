@@ -7,12 +7,20 @@
 mod batch;
 mod csv;
 pub mod episodes;
+#[cfg(feature = "parquet")]
+pub mod lerobot;
 mod npz;
+#[cfg(feature = "parquet")]
+mod parquet;
+mod row_file;
+mod rows;
 mod safetensors_io;
 pub mod synthetic;
 
-pub use batch::{Batch, Sampler, SamplerState};
+pub use batch::{Batch, Order, Sampler, SamplerState};
 pub use csv::Columns;
+pub use row_file::{RowFile, RowWriter};
+pub use rows::{Rows, chunks};
 
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -324,13 +332,12 @@ impl Dataset {
     }
 
     /// The whole data set in consecutive batches of at most `chunk` rows, for evaluation.
-    pub fn chunks(&self, chunk: usize, device: &Device) -> impl Iterator<Item = Result<Batch>> {
-        let chunk = chunk.max(1);
-        let n = self.len();
-        (0..n.div_ceil(chunk)).map(move |c| {
-            let idx: Vec<usize> = (c * chunk..((c + 1) * chunk).min(n)).collect();
-            self.batch(&idx, device)
-        })
+    pub fn chunks<'a>(
+        &'a self,
+        chunk: usize,
+        device: &'a Device,
+    ) -> impl Iterator<Item = Result<Batch>> + 'a {
+        rows::chunks(self, chunk, device)
     }
 }
 

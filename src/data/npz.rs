@@ -47,6 +47,25 @@ impl Arrays {
         })
     }
 
+    /// Arrays from columns read elsewhere (Parquet): `(rows,)` for one value per row,
+    /// `(rows, width)` for several.
+    #[cfg(feature = "parquet")]
+    pub fn from_columns(path: &Path, columns: Vec<super::parquet::Column>) -> Result<Self> {
+        let mut arrays = Vec::with_capacity(columns.len());
+        for c in columns {
+            let rows = c.values.len().checked_div(c.width).unwrap_or(0);
+            let t = match c.width {
+                1 => Tensor::from_vec(c.values, rows, &candle_core::Device::Cpu)?,
+                w => Tensor::from_vec(c.values, (rows, w), &candle_core::Device::Cpu)?,
+            };
+            arrays.push((c.name, t));
+        }
+        Ok(Arrays {
+            path: path.to_path_buf(),
+            arrays,
+        })
+    }
+
     fn get(&self, name: &str) -> Result<&Tensor> {
         self.arrays
             .iter()

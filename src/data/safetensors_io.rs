@@ -26,6 +26,47 @@ fn json_string(s: &str) -> String {
     out
 }
 
+/// The length prefix and header of a data set file of `rows` rows with the columns
+/// `names` (state, action, target): the column names joined into `meta`, then the
+/// tensors in name order (action, state, target), their data in the same order.
+pub(crate) fn header(
+    meta: &mut BTreeMap<String, String>,
+    names: &[Vec<String>; 3],
+    rows: usize,
+) -> Vec<u8> {
+    for (b, n) in BLOCKS.iter().zip(names) {
+        meta.insert(format!("{}_columns", b.name()), n.join(","));
+    }
+    let mut header = String::from("{\"__metadata__\":{");
+    let entries: Vec<String> = meta
+        .iter()
+        .map(|(k, v)| format!("{}:{}", json_string(k), json_string(v)))
+        .collect();
+    header.push_str(&entries.join(","));
+    header.push('}');
+    let mut end = 0;
+    for (name, dim) in [
+        ("action", &names[1]),
+        ("state", &names[0]),
+        ("target", &names[2]),
+    ] {
+        let start = end;
+        end += 4 * rows * dim.len();
+        header.push_str(&format!(
+            ",\"{name}\":{{\"dtype\":\"F32\",\"shape\":[{rows},{}],\"data_offsets\":[{start},{end}]}}",
+            dim.len()
+        ));
+    }
+    header.push('}');
+    while header.len() % 8 != 0 {
+        header.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + header.len());
+    out.extend((header.len() as u64).to_le_bytes());
+    out.extend(header.as_bytes());
+    out
+}
+
 fn st_err(origin: &str, block: &str, reason: String) -> Error {
     Error::Data {
         origin: origin.to_string(),
@@ -43,44 +84,14 @@ impl Dataset {
     pub fn to_safetensors(&self, extra: &HashMap<String, String>) -> Result<Vec<u8>> {
         let mut meta: BTreeMap<String, String> =
             extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-        for b in BLOCKS {
-            meta.insert(
-                format!("{}_columns", b.name()),
-                self.table(b).names().join(","),
-            );
-        }
-        let mut header = String::from("{\"__metadata__\":{");
-        let entries: Vec<String> = meta
-            .iter()
-            .map(|(k, v)| format!("{}:{}", json_string(k), json_string(v)))
-            .collect();
-        header.push_str(&entries.join(","));
-        header.push('}');
+        let names = [&self.state, &self.action, &self.target].map(|t| t.names().to_vec());
+        let header = header(&mut meta, &names, self.len());
+        let mut out = Vec::with_capacity(header.len() + 4 * self.len() * self.dim(Block::Input));
+        out.extend(header);
         // Tensors in name order (action, state, target), data in the same order.
-        let mut data = Vec::new();
-        for name in ["action", "state", "target"] {
-            let t = match name {
-                "action" => &self.action,
-                "state" => &self.state,
-                _ => &self.target,
-            };
-            let start = data.len();
-            data.extend(t.values().iter().flat_map(|v| v.to_le_bytes()));
-            header.push_str(&format!(
-                ",\"{name}\":{{\"dtype\":\"F32\",\"shape\":[{},{}],\"data_offsets\":[{start},{}]}}",
-                self.len(),
-                t.dim(),
-                data.len()
-            ));
+        for t in [&self.action, &self.state, &self.target] {
+            out.extend(t.values().iter().flat_map(|v| v.to_le_bytes()));
         }
-        header.push('}');
-        while header.len() % 8 != 0 {
-            header.push(' ');
-        }
-        let mut out = Vec::with_capacity(8 + header.len() + data.len());
-        out.extend((header.len() as u64).to_le_bytes());
-        out.extend(header.as_bytes());
-        out.extend(data);
         Ok(out)
     }
 

@@ -2,7 +2,7 @@
 //! its bound, whether it is met and how much of the data its region holds.
 
 use super::{ConstrainedProblem, MetRule, Sense, Totals};
-use crate::data::Dataset;
+use crate::data::Rows;
 use crate::error::{Error, Result};
 use candle_core::Device;
 use candle_nn::Module;
@@ -111,15 +111,15 @@ impl Scores {
 
 /// Scores `model` on all of `data` under `problem`, "met" judged by `rule` (the run's
 /// tolerance and each constraint's own). A non-finite value is an error naming the term.
-pub fn evaluate<M: Module + ?Sized>(
+pub fn evaluate<M: Module + ?Sized, R: Rows + ?Sized>(
     problem: &ConstrainedProblem,
     model: &M,
-    data: &Dataset,
+    data: &R,
     device: &Device,
     rule: &MetRule,
 ) -> Result<Scores> {
     let mut totals = Totals::default();
-    for batch in data.chunks(CHUNK, device) {
+    for batch in crate::data::chunks(data, CHUNK, device) {
         let batch = batch?;
         let pred = model.forward(batch.input())?;
         problem.accumulate(&pred, &batch, &mut totals)?;
@@ -128,10 +128,10 @@ pub fn evaluate<M: Module + ?Sized>(
 }
 
 /// The scores from whole-data totals.
-pub fn scores(
+pub fn scores<R: Rows + ?Sized>(
     problem: &ConstrainedProblem,
     totals: &Totals,
-    data: &Dataset,
+    data: &R,
     rule: &MetRule,
 ) -> Result<Scores> {
     if totals.rows() == 0 {

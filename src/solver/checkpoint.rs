@@ -199,7 +199,8 @@ pub fn save_with(
         let order: Vec<i64> = order.iter().map(|&i| i as i64).collect();
         (state, order)
     });
-    if let Some((_, order)) = &sampler_state {
+    // A keyed order is its key, in the header: nothing per row.
+    if let Some((_, order)) = sampler_state.as_ref().filter(|(s, _)| s.key.is_none()) {
         tensors.insert(
             ORDER.into(),
             Tensor::from_slice(order, order.len(), &Device::Cpu)?,
@@ -453,6 +454,15 @@ fn stored_sampler(loaded: &Loaded) -> Result<Option<Sampler>> {
     let Some(state) = &loaded.header.sampler else {
         return Ok(None);
     };
+    if state.key.is_some() {
+        if loaded.tensors.contains_key(ORDER) {
+            return Err(Error::invalid(
+                ORDER,
+                "is stored beside a keyed order (which has none)",
+            ));
+        }
+        return Ok(Some(Sampler::from_parts(state.clone(), Vec::new())?));
+    }
     let order = loaded
         .tensors
         .get(ORDER)

@@ -1,7 +1,7 @@
 //! What the primal–dual solver needs of a problem, and its implementation for learning a
 //! candle model on a data set.
 
-use crate::data::{Batch, Dataset, Sampler};
+use crate::data::{Batch, Dataset, Order, Rows, Sampler, chunks};
 use crate::error::{Error, Result};
 use crate::problem::{ConstrainedProblem, Evaluation, Totals};
 use candle_core::{Device, Var};
@@ -114,11 +114,11 @@ pub trait StochasticProblem {
 ///
 /// The model maps the batch input (state and action side by side) to a prediction of the
 /// target; `params` are the variables to train (usually `VarMap::all_vars()`).
-pub struct ModelLearning<M> {
+pub struct ModelLearning<M, D = Dataset> {
     problem: ConstrainedProblem,
     model: M,
     params: Vec<Var>,
-    data: Dataset,
+    data: D,
     sampler: Sampler,
     device: Device,
     batch: Option<Batch>,
@@ -131,11 +131,12 @@ const EVAL_CHUNK: usize = 8192;
 
 /// [`ModelLearning`]'s settings by name: `ModelLearning::builder(problem, model, params,
 /// data).batch_size(256).seed(7).build()?`.
-pub struct ModelLearningBuilder<M> {
+pub struct ModelLearningBuilder<M, D = Dataset> {
     problem: ConstrainedProblem,
     model: M,
     params: Vec<Var>,
-    data: Dataset,
+    data: D,
+    order: Option<Order>,
     batch_size: usize,
     seed: u64,
     device: Device,
@@ -143,7 +144,7 @@ pub struct ModelLearningBuilder<M> {
     validation: Option<Dataset>,
 }
 
-impl<M: Module> ModelLearningBuilder<M> {
+impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
     /// The parameters' names, in the order of `params` (parameter groups select by
     /// them; [`ModelLearning::from_varmap`] sets them).
     pub fn names(mut self, names: Vec<String>) -> Self {
@@ -155,6 +156,13 @@ impl<M: Module> ModelLearningBuilder<M> {
     /// trained on.
     pub fn validation(mut self, data: Dataset) -> Self {
         self.validation = Some(data);
+        self
+    }
+
+    /// How the sampler orders an epoch (default: what the data prefers, a stored
+    /// permutation in memory, a computed one for a [`crate::data::RowFile`]).
+    pub fn order(mut self, order: Order) -> Self {
+        self.order = Some(order);
         self
     }
 
@@ -177,7 +185,7 @@ impl<M: Module> ModelLearningBuilder<M> {
     }
 
     /// Checks the settings and sets up training.
-    pub fn build(self) -> Result<ModelLearning<M>> {
+    pub fn build(self) -> Result<ModelLearning<M, D>> {
         if !self.names.is_empty() && self.names.len() != self.params.len() {
             return Err(Error::invalid(
                 "names",
@@ -194,13 +202,14 @@ impl<M: Module> ModelLearningBuilder<M> {
                 "the validation set has no rows",
             ));
         }
-        let mut learning = ModelLearning::new(
+        let order = self.order.unwrap_or_else(|| self.data.preferred_order());
+        let sampler = Sampler::with_order(self.data.len(), self.batch_size, self.seed, order)?;
+        let mut learning = ModelLearning::with_sampler(
             self.problem,
             self.model,
             self.params,
             self.data,
-            self.batch_size,
-            self.seed,
+            sampler,
             &self.device,
         )?;
         learning.names = self.names;
@@ -209,20 +218,21 @@ impl<M: Module> ModelLearningBuilder<M> {
     }
 }
 
-impl<M: Module> ModelLearning<M> {
+impl<M: Module, D: Rows> ModelLearning<M, D> {
     /// Training `model` (its variables `params`) on `data` under `problem`, the other
     /// settings by name.
     pub fn builder(
         problem: ConstrainedProblem,
         model: M,
         params: Vec<Var>,
-        data: Dataset,
-    ) -> ModelLearningBuilder<M> {
+        data: D,
+    ) -> ModelLearningBuilder<M, D> {
         ModelLearningBuilder {
             problem,
             model,
             params,
             data,
+            order: None,
             batch_size: 64,
             seed: 0,
             device: Device::Cpu,
@@ -237,8 +247,8 @@ impl<M: Module> ModelLearning<M> {
         problem: ConstrainedProblem,
         model: M,
         varmap: &candle_nn::VarMap,
-        data: Dataset,
-    ) -> Result<ModelLearningBuilder<M>> {
+        data: D,
+    ) -> Result<ModelLearningBuilder<M, D>> {
         let (names, params) = crate::model::vars_by_name(varmap)?.into_iter().unzip();
         Ok(Self::builder(problem, model, params, data).names(names))
     }
@@ -249,15 +259,26 @@ impl<M: Module> ModelLearning<M> {
         problem: ConstrainedProblem,
         model: M,
         params: Vec<Var>,
-        data: Dataset,
+        data: D,
         batch_size: usize,
         seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        let sampler = Sampler::new(data.len(), batch_size, seed)?;
+        Self::with_sampler(problem, model, params, data, sampler, device)
+    }
+
+    fn with_sampler(
+        problem: ConstrainedProblem,
+        model: M,
+        params: Vec<Var>,
+        data: D,
+        sampler: Sampler,
         device: &Device,
     ) -> Result<Self> {
         if params.is_empty() {
             return Err(Error::invalid("params", "there are no variables to train"));
         }
-        let sampler = Sampler::new(data.len(), batch_size, seed)?;
         Ok(ModelLearning {
             problem,
             model,
@@ -282,7 +303,7 @@ impl<M: Module> ModelLearning<M> {
     }
 
     /// The training data.
-    pub fn data(&self) -> &Dataset {
+    pub fn data(&self) -> &D {
         &self.data
     }
 
@@ -291,20 +312,25 @@ impl<M: Module> ModelLearning<M> {
         self.model
     }
 
+    /// The training data, giving up the rest.
+    pub fn into_data(self) -> D {
+        self.data
+    }
+
     /// The current model scored on any data set: every term by name, its value, bound,
     /// verdict and the share of the data in its region ([`crate::evaluate`]).
-    pub fn scores(
+    pub fn scores<R: Rows + ?Sized>(
         &self,
-        data: &Dataset,
+        data: &R,
         rule: &crate::problem::MetRule,
     ) -> Result<crate::problem::Scores> {
         crate::problem::evaluate(&self.problem, &self.model, data, &self.device, rule)
     }
 
     /// `(objective, constraint values)` of the current model on any data set.
-    pub fn evaluate_on(&self, data: &Dataset) -> Result<(f64, Vec<f64>)> {
+    pub fn evaluate_on<R: Rows + ?Sized>(&self, data: &R) -> Result<(f64, Vec<f64>)> {
         let mut totals = Totals::default();
-        for batch in data.chunks(EVAL_CHUNK, &self.device) {
+        for batch in chunks(data, EVAL_CHUNK, &self.device) {
             let batch = batch?;
             let pred = self.model.forward(batch.input())?;
             self.problem.accumulate(&pred, &batch, &mut totals)?;
@@ -313,9 +339,9 @@ impl<M: Module> ModelLearning<M> {
     }
 
     /// The model's predictions on a data set, row-major on the host.
-    pub fn predict(&self, data: &Dataset) -> Result<Vec<f32>> {
+    pub fn predict<R: Rows + ?Sized>(&self, data: &R) -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(data.len() * data.dim(crate::data::Block::Target));
-        for batch in data.chunks(EVAL_CHUNK, &self.device) {
+        for batch in chunks(data, EVAL_CHUNK, &self.device) {
             let pred = self.model.forward(batch?.input())?;
             out.extend(
                 pred.to_dtype(candle_core::DType::F32)?
@@ -327,7 +353,7 @@ impl<M: Module> ModelLearning<M> {
     }
 }
 
-impl<M: Module> StochasticProblem for ModelLearning<M> {
+impl<M: Module, D: Rows> StochasticProblem for ModelLearning<M, D> {
     fn constraint_names(&self) -> Vec<String> {
         self.problem
             .constraints()
@@ -350,7 +376,7 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn empty_regions(&self) -> Result<Vec<bool>> {
         let mut seen = vec![false; self.problem.constraints().len()];
-        for batch in self.data.chunks(EVAL_CHUNK, &self.device) {
+        for batch in chunks(&self.data, EVAL_CHUNK, &self.device) {
             let batch = batch?;
             for (s, c) in seen.iter_mut().zip(self.problem.constraints()) {
                 if !*s {
@@ -431,7 +457,7 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
 
     fn pointwise_full(&self) -> Result<Vec<crate::problem::PointwiseSummary>> {
         let mut totals = Totals::default();
-        for batch in self.data.chunks(EVAL_CHUNK, &self.device) {
+        for batch in chunks(&self.data, EVAL_CHUNK, &self.device) {
             let batch = batch?;
             let pred = self.model.forward(batch.input())?;
             self.problem.accumulate(&pred, &batch, &mut totals)?;
@@ -447,6 +473,16 @@ impl<M: Module> StochasticProblem for ModelLearning<M> {
                     "its sampler covers {} samples, the data set has {}",
                     sampler.len(),
                     self.data.len()
+                ),
+            ));
+        }
+        if sampler.order() != self.sampler.order() {
+            return Err(Error::invalid(
+                "checkpoint",
+                format!(
+                    "its sampler's order is {:?}, this run's {:?}",
+                    sampler.order(),
+                    self.sampler.order()
                 ),
             ));
         }

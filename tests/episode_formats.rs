@@ -1,6 +1,6 @@
-//! Episode logs as NumPy arrays: the same episodes as CSV, as an `.npz` archive and as a
-//! folder of `.npy` files give the same transitions and the same trained checkpoint; a
-//! 2-D state array; located errors.
+//! Episode logs in every format: the same episodes as CSV, as an `.npz` archive, as a
+//! folder of `.npy` files and as a LeRobot data set (Parquet) give the same transitions
+//! and the same trained checkpoint; a 2-D state array; located errors.
 
 #![allow(clippy::unwrap_used)]
 
@@ -8,8 +8,8 @@ use candle_core::{Device, Tensor};
 use suffice::data::episodes::{EpisodeColumns, Label, Transitions};
 use suffice::prelude::*;
 
-/// 12 episodes of 30 steps, written three ways into `dir`: `log.csv`, `log.npz` and the
-/// folder `log_npy/`; the arrays with the CSV's column names and dtypes a NumPy user
+/// 12 episodes of 30 steps, written four ways into `dir`: `log.csv`, `log.npz`, the
+/// folder `log_npy/` and the LeRobot data set `lerobot/`; the arrays with the CSV's column names and dtypes a NumPy user
 /// would have (ids and frames `int64`, done flags `uint8`, values `float32`).
 fn write_logs(dir: &std::path::Path) {
     let mut rng = Rng::seed_from(5);
@@ -35,12 +35,14 @@ fn write_logs(dir: &std::path::Path) {
     std::fs::write(dir.join("log.csv"), csv).unwrap();
     let dev = Device::Cpu;
     let n = ep.len();
+    #[cfg(feature = "parquet")]
+    let ep_ids = ep.clone();
     let arrays = [
         ("episode_index", Tensor::from_vec(ep, n, &dev).unwrap()),
         ("frame_index", Tensor::from_vec(frame, n, &dev).unwrap()),
         ("x", Tensor::from_vec(xs.clone(), n, &dev).unwrap()),
         ("v", Tensor::from_vec(vs.clone(), n, &dev).unwrap()),
-        ("u", Tensor::from_vec(us, n, &dev).unwrap()),
+        ("u", Tensor::from_vec(us.clone(), n, &dev).unwrap()),
         ("next.done", Tensor::from_vec(done, n, &dev).unwrap()),
     ];
     Tensor::write_npz(&arrays, dir.join("log.npz")).unwrap();
@@ -54,15 +56,36 @@ fn write_logs(dir: &std::path::Path) {
     let mut with_obs: Vec<(&str, Tensor)> = arrays.to_vec();
     with_obs.push((
         "observation.state",
-        Tensor::from_vec(obs, (n, 2), &dev).unwrap(),
+        Tensor::from_vec(obs.clone(), (n, 2), &dev).unwrap(),
+    ));
+    with_obs.push((
+        "action",
+        Tensor::from_vec(us.clone(), (n, 1), &dev).unwrap(),
     ));
     Tensor::write_npz(&with_obs, dir.join("obs.npz")).unwrap();
+    #[cfg(feature = "parquet")]
+    suffice::data::lerobot::write(
+        &dir.join("lerobot"),
+        &suffice::data::lerobot::Frames {
+            state: &obs,
+            state_dim: 2,
+            action: &us,
+            action_dim: 1,
+            episode: &ep_ids,
+            fps: 20,
+        },
+    )
+    .unwrap();
 }
 
 fn cols(state: &[&str]) -> EpisodeColumns {
+    with_action(state, "u")
+}
+
+fn with_action(state: &[&str], action: &str) -> EpisodeColumns {
     EpisodeColumns {
         state: state.iter().map(|s| s.to_string()).collect(),
-        action: vec!["u".into()],
+        action: vec![action.into()],
         episode: "episode_index".into(),
         order: Some("frame_index".into()),
         done: Some("next.done".into()),
@@ -81,8 +104,22 @@ fn values(d: &Dataset, b: Block) -> Vec<f32> {
     (0..d.len()).flat_map(|i| t.row(i).to_vec()).collect()
 }
 
+/// The same transitions: summary, episodes, values bit for bit, and names if `names`.
+fn assert_same(a: &Transitions, b: &Transitions, names: bool) {
+    assert_eq!(a.summary, b.summary);
+    assert_eq!(a.episode_of, b.episode_of);
+    for block in [Block::State, Block::Action, Block::Target] {
+        if names {
+            assert_eq!(a.data.table(block).names(), b.data.table(block).names());
+        }
+        let (x, y) = (values(&a.data, block), values(&b.data, block));
+        assert_eq!(x.len(), y.len());
+        assert!(x.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+}
+
 #[test]
-fn csv_npz_and_npy_folder_give_the_same_transitions_and_checkpoint() {
+fn csv_npz_npy_folder_and_lerobot_give_the_same_transitions_and_checkpoint() {
     let dir = temp("same");
     write_logs(&dir);
     let c = cols(&["x", "v"]);
@@ -91,13 +128,22 @@ fn csv_npz_and_npy_folder_give_the_same_transitions_and_checkpoint() {
     // Horizon 2: frames 28 and 29 of each episode have no row two steps on.
     assert_eq!(csv.summary.transitions, 12 * 28);
     for other in [&npz, &npy] {
-        assert_eq!(other.summary, csv.summary);
-        assert_eq!(other.episode_of, csv.episode_of);
-        for b in [Block::State, Block::Action, Block::Target] {
-            assert_eq!(other.data.table(b).names(), csv.data.table(b).names());
-            let (x, y) = (values(&other.data, b), values(&csv.data, b));
-            assert!(x.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()));
-        }
+        assert_same(other, &csv, true);
+    }
+    // LeRobot's columns are lists: named `observation.state[j]` as the 2-D array is.
+    let lerobot_cols = with_action(&["observation.state"], "action");
+    let read_as =
+        |p: &str| Transitions::from_path(dir.join(p), &lerobot_cols, Label::Delta, 2).unwrap();
+    let obs = read_as("obs.npz");
+    assert_same(&obs, &csv, false);
+    #[allow(unused_mut)]
+    let mut formats = vec![("csv", &csv), ("npz", &npz), ("npy", &npy)];
+    #[cfg(feature = "parquet")]
+    let lerobot = read_as("lerobot");
+    #[cfg(feature = "parquet")]
+    {
+        assert_same(&lerobot, &obs, true);
+        formats.push(("lerobot", &lerobot));
     }
     // The same data trains the same model, to the byte.
     let checkpoint = |t: &Transitions, name: &str| -> Vec<u8> {
@@ -119,8 +165,9 @@ fn csv_npz_and_npy_folder_give_the_same_transitions_and_checkpoint() {
         std::fs::read(path).unwrap()
     };
     let reference = checkpoint(&csv, "csv");
-    assert_eq!(checkpoint(&npz, "npz"), reference);
-    assert_eq!(checkpoint(&npy, "npy"), reference);
+    for (name, t) in &formats[1..] {
+        assert_eq!(checkpoint(t, name), reference, "{name}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -1,0 +1,177 @@
+//! Training on a data set larger than the memory a run may use: 20 M rows (8 inputs,
+//! 4 targets: 960 MB) written row by row to a data set file, then trained in place
+//! ([`RowFile`], keyed sampler order) and, beside it, the same rows loaded into memory
+//! (what `Dataset` does, stored order), each in its own process so each peak RSS is its
+//! own. Both with the defaults (batch 256, Adam 1e-3, the paper's MLP, one constraint).
+//!
+//! `cargo bench --bench out_of_core` (`-- --rows N --steps S` to change the size). It
+//! prints one table and exits with an error if the in-place run's peak RSS is not below
+//! a twentieth of the data's size: the bound this benchmark checks.
+
+use candle_core::Device;
+use candle_nn::VarMap;
+use std::time::Instant;
+use suffice::data::{RowFile, RowWriter, Rows};
+use suffice::prelude::*;
+
+#[cfg(feature = "cli")]
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+const STATE: usize = 6;
+const ACTION: usize = 2;
+const TARGET: usize = 4;
+
+/// Peak resident memory of this process so far, in bytes (`VmHWM`).
+fn peak_rss() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
+        .map_or(0, |kib| kib * 1024)
+}
+
+/// Smooth dynamics-like rows: `f(s, a)` from a fixed random map of the inputs.
+fn generate(path: &std::path::Path, rows: usize) -> Result<()> {
+    let names = |p: &str, n: usize| (0..n).map(|j| format!("{p}{j}")).collect::<Vec<_>>();
+    let mut w = RowWriter::create(path, names("s", STATE), names("a", ACTION), names("f", TARGET))?;
+    let mut rng = Rng::seed_from(1);
+    let (mut s, mut a, mut f) = ([0f32; STATE], [0f32; ACTION], [0f32; TARGET]);
+    for _ in 0..rows {
+        for v in s.iter_mut().chain(a.iter_mut()) {
+            *v = rng.uniform(-1.0, 1.0) as f32;
+        }
+        for (k, y) in f.iter_mut().enumerate() {
+            *y = (s[k] * s[k + 1]).sin() + 0.3 * a[k % ACTION] * s[k + 2] + 0.01 * rng.normal() as f32;
+        }
+        w.push(&s, &a, &f)?;
+    }
+    w.finish().map(|_| ())
+}
+
+/// Trains `steps` steps on `rows` and evaluates on all of it; what a line of the table
+/// needs.
+fn train<D: Rows>(rows: D, steps: u64) -> Result<(f64, f64, f64)> {
+    let vars = VarMap::new();
+    let model = Mlp::seeded(&MlpConfig::paper(STATE + ACTION, TARGET), &vars, "net", 1, &Device::Cpu)?;
+    let problem = ConstrainedProblem::builder()
+        .objective(SquaredError, everywhere())
+        .constraint("error", ErrorNorm, everywhere(), 0.1)
+        .build()?;
+    let mut learning = ModelLearning::builder(problem, model, vars.all_vars(), rows)
+        .batch_size(256)
+        .seed(2)
+        .build()?;
+    let mut solver = PrimalDualConfig::default().build()?;
+    let t = Instant::now();
+    Trainer::new(&mut learning, &mut solver).max_steps(steps).run()?;
+    let train_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (objective, _) = learning.evaluate_on(learning.data())?;
+    let eval_s = t.elapsed().as_secs_f64();
+    Ok((256.0 * steps as f64 / train_s, eval_s, objective))
+}
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
+}
+
+fn child(phase: &str, path: &std::path::Path, rows: usize, steps: u64) -> Result<()> {
+    let t = Instant::now();
+    match phase {
+        "generate" => {
+            generate(path, rows)?;
+            println!("result generate {:.1} {}", t.elapsed().as_secs_f64(), peak_rss());
+        }
+        "disk" => {
+            let file = RowFile::open(path)?;
+            let open_s = t.elapsed().as_secs_f64();
+            let (rate, eval_s, objective) = train(file, steps)?;
+            println!("result disk {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}", peak_rss());
+        }
+        _ => {
+            let data = RowFile::open(path)?.load()?;
+            let open_s = t.elapsed().as_secs_f64();
+            let (rate, eval_s, objective) = train(data, steps)?;
+            println!("result memory {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}", peak_rss());
+        }
+    }
+    Ok(())
+}
+
+fn run_child(phase: &str, args: &[&str]) -> std::result::Result<Vec<String>, String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let out = std::process::Command::new(exe)
+        .arg("--phase")
+        .arg(phase)
+        .args(args)
+        .output()
+        .map_err(|e| e.to_string())?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    if !out.status.success() {
+        return Err(format!("{phase}: {}{}", text, String::from_utf8_lossy(&out.stderr)));
+    }
+    text.lines()
+        .find(|l| l.starts_with("result "))
+        .map(|l| l.split_whitespace().skip(2).map(str::to_string).collect())
+        .ok_or_else(|| format!("{phase} printed no result: {text}"))
+}
+
+fn main() -> std::process::ExitCode {
+    let args: Vec<String> = std::env::args().collect();
+    let rows: usize = arg(&args, "--rows").and_then(|v| v.parse().ok()).unwrap_or(20_000_000);
+    let steps: u64 = arg(&args, "--steps").and_then(|v| v.parse().ok()).unwrap_or(3000);
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/suffice/out_of_core");
+    let path = dir.join(format!("rows_{rows}.safetensors"));
+    if let Some(phase) = arg(&args, "--phase") {
+        return match child(&phase, &path, rows, steps) {
+            Ok(()) => std::process::ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                std::process::ExitCode::FAILURE
+            }
+        };
+    }
+    let (r, s) = (rows.to_string(), steps.to_string());
+    let pass = ["--rows", r.as_str(), "--steps", s.as_str()];
+    let run = || -> std::result::Result<(Vec<String>, Vec<String>, Vec<String>), String> {
+        let generated = run_child("generate", &pass)?;
+        Ok((generated, run_child("disk", &pass)?, run_child("memory", &pass)?))
+    };
+    let (generated, disk, memory) = match run() {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    let _ = std::fs::remove_file(&path);
+    let mb = |v: &str| v.parse::<f64>().unwrap_or(f64::NAN) / 1e6;
+    println!(
+        "{rows} rows × {} columns: {:.0} MB on disk, written in {} s (peak RSS {:.0} MB)",
+        STATE + ACTION + TARGET,
+        bytes as f64 / 1e6,
+        generated[0],
+        mb(&generated[1])
+    );
+    println!("| path | open / load s | train samples/s ({steps} steps, batch 256) | whole-data eval s | objective | peak RSS MB |");
+    println!("|---|---|---|---|---|---|");
+    for (name, v) in [("in place (RowFile, keyed order)", &disk), ("in memory (Dataset, stored order)", &memory)] {
+        println!("| {name} | {} | {} | {} | {} | {:.0} |", v[0], v[1], v[2], v[3], mb(&v[4]));
+    }
+    let ratio = disk[1].parse::<f64>().unwrap_or(f64::NAN) / memory[1].parse::<f64>().unwrap_or(f64::NAN);
+    let rss = disk[4].parse::<f64>().unwrap_or(f64::INFINITY);
+    println!(
+        "in place / in memory, training samples/s: {ratio:.2}; in-place peak RSS / data size: {:.3}",
+        rss / bytes as f64
+    );
+    if rss >= bytes as f64 / 20.0 {
+        eprintln!("error: the in-place run's peak RSS is not below a twentieth of the data");
+        return std::process::ExitCode::FAILURE;
+    }
+    std::process::ExitCode::SUCCESS
+}
