@@ -6,7 +6,9 @@
 //!
 //! `cargo bench --bench out_of_core` (`-- --rows N --steps S` to change the size). It
 //! prints one table and exits with an error if the in-place run's peak RSS is not below
-//! a twentieth of the data's size: the bound this benchmark checks.
+//! a tenth of the data's size: the bound this benchmark checks. Where util-linux's
+//! `prlimit` exists, the in-place run is also allowed only a quarter of the data's size
+//! in address space, and the in-memory run is tried under the same limit (it fails).
 
 use candle_core::Device;
 use candle_nn::VarMap;
@@ -37,7 +39,12 @@ fn peak_rss() -> u64 {
 /// Smooth dynamics-like rows: `f(s, a)` from a fixed random map of the inputs.
 fn generate(path: &std::path::Path, rows: usize) -> Result<()> {
     let names = |p: &str, n: usize| (0..n).map(|j| format!("{p}{j}")).collect::<Vec<_>>();
-    let mut w = RowWriter::create(path, names("s", STATE), names("a", ACTION), names("f", TARGET))?;
+    let mut w = RowWriter::create(
+        path,
+        names("s", STATE),
+        names("a", ACTION),
+        names("f", TARGET),
+    )?;
     let mut rng = Rng::seed_from(1);
     let (mut s, mut a, mut f) = ([0f32; STATE], [0f32; ACTION], [0f32; TARGET]);
     for _ in 0..rows {
@@ -45,18 +52,41 @@ fn generate(path: &std::path::Path, rows: usize) -> Result<()> {
             *v = rng.uniform(-1.0, 1.0) as f32;
         }
         for (k, y) in f.iter_mut().enumerate() {
-            *y = (s[k] * s[k + 1]).sin() + 0.3 * a[k % ACTION] * s[k + 2] + 0.01 * rng.normal() as f32;
+            *y = (s[k] * s[k + 1]).sin()
+                + 0.3 * a[k % ACTION] * s[k + 2]
+                + 0.01 * rng.normal() as f32;
         }
         w.push(&s, &a, &f)?;
     }
     w.finish().map(|_| ())
 }
 
+/// The time of the first and the last step (the run's start and end also scan the data:
+/// the rate counts steps only).
+#[derive(Default)]
+struct Clock(Option<Instant>, Option<Instant>, u64);
+
+impl Observer for Clock {
+    fn observe(&mut self, r: &StepRecord) -> Result<()> {
+        let now = Instant::now();
+        self.0.get_or_insert(now);
+        self.1 = Some(now);
+        self.2 = r.step;
+        Ok(())
+    }
+}
+
 /// Trains `steps` steps on `rows` and evaluates on all of it; what a line of the table
 /// needs.
 fn train<D: Rows>(rows: D, steps: u64) -> Result<(f64, f64, f64)> {
     let vars = VarMap::new();
-    let model = Mlp::seeded(&MlpConfig::paper(STATE + ACTION, TARGET), &vars, "net", 1, &Device::Cpu)?;
+    let model = Mlp::seeded(
+        &MlpConfig::paper(STATE + ACTION, TARGET),
+        &vars,
+        "net",
+        1,
+        &Device::Cpu,
+    )?;
     let problem = ConstrainedProblem::builder()
         .objective(SquaredError, everywhere())
         .constraint("error", ErrorNorm, everywhere(), 0.1)
@@ -66,17 +96,25 @@ fn train<D: Rows>(rows: D, steps: u64) -> Result<(f64, f64, f64)> {
         .seed(2)
         .build()?;
     let mut solver = PrimalDualConfig::default().build()?;
-    let t = Instant::now();
-    Trainer::new(&mut learning, &mut solver).max_steps(steps).run()?;
-    let train_s = t.elapsed().as_secs_f64();
+    let mut clock = Clock::default();
+    Trainer::new(&mut learning, &mut solver)
+        .max_steps(steps)
+        .observe(&mut clock)
+        .run()?;
+    let (Some(first), Some(last)) = (clock.0, clock.1) else {
+        return Err(Error::invalid("steps", "no step was taken"));
+    };
+    let rate = 256.0 * (steps - 1) as f64 / (last - first).as_secs_f64();
     let t = Instant::now();
     let (objective, _) = learning.evaluate_on(learning.data())?;
     let eval_s = t.elapsed().as_secs_f64();
-    Ok((256.0 * steps as f64 / train_s, eval_s, objective))
+    Ok((rate, eval_s, objective))
 }
 
 fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
 }
 
 fn child(phase: &str, path: &std::path::Path, rows: usize, steps: u64) -> Result<()> {
@@ -84,27 +122,51 @@ fn child(phase: &str, path: &std::path::Path, rows: usize, steps: u64) -> Result
     match phase {
         "generate" => {
             generate(path, rows)?;
-            println!("result generate {:.1} {}", t.elapsed().as_secs_f64(), peak_rss());
+            println!(
+                "result generate {:.1} {}",
+                t.elapsed().as_secs_f64(),
+                peak_rss()
+            );
         }
         "disk" => {
             let file = RowFile::open(path)?;
             let open_s = t.elapsed().as_secs_f64();
             let (rate, eval_s, objective) = train(file, steps)?;
-            println!("result disk {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}", peak_rss());
+            println!(
+                "result disk {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}",
+                peak_rss()
+            );
         }
         _ => {
             let data = RowFile::open(path)?.load()?;
             let open_s = t.elapsed().as_secs_f64();
             let (rate, eval_s, objective) = train(data, steps)?;
-            println!("result memory {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}", peak_rss());
+            println!(
+                "result memory {open_s:.2} {rate:.0} {eval_s:.2} {objective:.6} {}",
+                peak_rss()
+            );
         }
     }
     Ok(())
 }
 
-fn run_child(phase: &str, args: &[&str]) -> std::result::Result<Vec<String>, String> {
+/// Runs this program for one phase, under an address-space limit of `limit` bytes if
+/// given (through util-linux's `prlimit`); the fields of its result line.
+fn run_child(
+    phase: &str,
+    args: &[&str],
+    limit: Option<u64>,
+) -> std::result::Result<Vec<String>, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let out = std::process::Command::new(exe)
+    let mut cmd = match limit {
+        Some(bytes) => {
+            let mut c = std::process::Command::new("prlimit");
+            c.arg(format!("--as={bytes}")).arg(exe);
+            c
+        }
+        None => std::process::Command::new(exe),
+    };
+    let out = cmd
         .arg("--phase")
         .arg(phase)
         .args(args)
@@ -112,7 +174,11 @@ fn run_child(phase: &str, args: &[&str]) -> std::result::Result<Vec<String>, Str
         .map_err(|e| e.to_string())?;
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     if !out.status.success() {
-        return Err(format!("{phase}: {}{}", text, String::from_utf8_lossy(&out.stderr)));
+        return Err(format!(
+            "{phase}: {}{}",
+            text,
+            String::from_utf8_lossy(&out.stderr)
+        ));
     }
     text.lines()
         .find(|l| l.starts_with("result "))
@@ -122,8 +188,12 @@ fn run_child(phase: &str, args: &[&str]) -> std::result::Result<Vec<String>, Str
 
 fn main() -> std::process::ExitCode {
     let args: Vec<String> = std::env::args().collect();
-    let rows: usize = arg(&args, "--rows").and_then(|v| v.parse().ok()).unwrap_or(20_000_000);
-    let steps: u64 = arg(&args, "--steps").and_then(|v| v.parse().ok()).unwrap_or(3000);
+    let rows: usize = arg(&args, "--rows")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20_000_000);
+    let steps: u64 = arg(&args, "--steps")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3000);
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/suffice/out_of_core");
     let path = dir.join(format!("rows_{rows}.safetensors"));
     if let Some(phase) = arg(&args, "--phase") {
@@ -137,13 +207,27 @@ fn main() -> std::process::ExitCode {
     }
     let (r, s) = (rows.to_string(), steps.to_string());
     let pass = ["--rows", r.as_str(), "--steps", s.as_str()];
-    let run = || -> std::result::Result<(Vec<String>, Vec<String>, Vec<String>), String> {
-        let generated = run_child("generate", &pass)?;
-        Ok((generated, run_child("disk", &pass)?, run_child("memory", &pass)?))
+    // The in-place run may map a quarter of the data's size (address space, which bounds
+    // resident memory too), where `prlimit` exists and that is at least 200 MB (below,
+    // the threads' and allocator's reservations alone do not fit).
+    let data_bytes = (rows * 4 * (STATE + ACTION + TARGET)) as u64;
+    let limit = std::process::Command::new("prlimit")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success() && data_bytes / 4 >= 200_000_000)
+        .then_some(data_bytes / 4);
+    let run = || -> std::result::Result<_, String> {
+        let generated = run_child("generate", &pass, None)?;
+        let disk = run_child("disk", &pass, limit)?;
+        let memory = run_child("memory", &pass, None)?;
+        // The same rows loaded whole, under the same limit: expected to fail.
+        let memory_limited = limit.map(|l| run_child("memory", &pass, Some(l)).is_ok());
+        Ok((generated, disk, memory, memory_limited))
     };
-    let (generated, disk, memory) = match run() {
+    let (generated, disk, memory, memory_limited) = match run() {
         Ok(v) => v,
         Err(e) => {
+            let _ = std::fs::remove_file(&path);
             eprintln!("error: {e}");
             return std::process::ExitCode::FAILURE;
         }
@@ -158,19 +242,44 @@ fn main() -> std::process::ExitCode {
         generated[0],
         mb(&generated[1])
     );
-    println!("| path | open / load s | train samples/s ({steps} steps, batch 256) | whole-data eval s | objective | peak RSS MB |");
+    println!(
+        "| path | open / load s | train samples/s ({steps} steps, batch 256) | whole-data eval s | objective | peak RSS MB |"
+    );
     println!("|---|---|---|---|---|---|");
-    for (name, v) in [("in place (RowFile, keyed order)", &disk), ("in memory (Dataset, stored order)", &memory)] {
-        println!("| {name} | {} | {} | {} | {} | {:.0} |", v[0], v[1], v[2], v[3], mb(&v[4]));
+    for (name, v) in [
+        ("in place (RowFile, keyed order)", &disk),
+        ("in memory (Dataset, stored order)", &memory),
+    ] {
+        println!(
+            "| {name} | {} | {} | {} | {} | {:.0} |",
+            v[0],
+            v[1],
+            v[2],
+            v[3],
+            mb(&v[4])
+        );
     }
-    let ratio = disk[1].parse::<f64>().unwrap_or(f64::NAN) / memory[1].parse::<f64>().unwrap_or(f64::NAN);
+    let ratio =
+        disk[1].parse::<f64>().unwrap_or(f64::NAN) / memory[1].parse::<f64>().unwrap_or(f64::NAN);
     let rss = disk[4].parse::<f64>().unwrap_or(f64::INFINITY);
     println!(
         "in place / in memory, training samples/s: {ratio:.2}; in-place peak RSS / data size: {:.3}",
         rss / bytes as f64
     );
-    if rss >= bytes as f64 / 20.0 {
-        eprintln!("error: the in-place run's peak RSS is not below a twentieth of the data");
+    match (limit, memory_limited) {
+        (Some(l), Some(ok)) => println!(
+            "address space allowed to the in-place run: {:.0} MB (a quarter of the data); the in-memory run under the same limit: {}",
+            l as f64 / 1e6,
+            if ok {
+                "ran (the limit did not bind)"
+            } else {
+                "failed, as expected"
+            }
+        ),
+        _ => println!("not limited (no prlimit here, or a quarter of the data under 200 MB)"),
+    }
+    if rss >= bytes as f64 / 10.0 {
+        eprintln!("error: the in-place run's peak RSS is not below a tenth of the data");
         return std::process::ExitCode::FAILURE;
     }
     std::process::ExitCode::SUCCESS

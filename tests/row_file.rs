@@ -358,3 +358,86 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_spec_trains_and_evaluates_from_a_file_read_in_place() {
+    let dir = temp("spec");
+    write(&data(2000, 6), &dir.join("rows.safetensors"));
+    data(300, 7)
+        .save_safetensors(dir.join("test.safetensors"), &HashMap::new())
+        .unwrap();
+    let spec = |held_out: f64| {
+        format!(
+            r#"name = "in_place"
+[data]
+kind = "safetensors"
+path = "rows.safetensors"
+in_place = true
+held_out = {held_out}
+test = "test.safetensors"
+[model]
+hidden = [16]
+[problem.objective]
+function = {{ kind = "squared_error" }}
+[[problem.constraints]]
+name = "norm"
+function = {{ kind = "error_norm" }}
+epsilon = 0.05
+[solver]
+primal = {{ kind = "adam", lr = 1e-2 }}
+batch_size = 32
+steps = 50
+"#
+        )
+    };
+    let path = dir.join("spec.toml");
+    // Nothing is held out of a file read in place.
+    std::fs::write(&path, spec(0.2)).unwrap();
+    let err = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("data.in_place") && err.contains("held_out = 0"),
+        "{err}"
+    );
+    std::fs::write(&path, spec(0.0)).unwrap();
+    let exp = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default()).unwrap();
+    assert_eq!(exp.preflight().unwrap().rows, Some(2000));
+    let (train, held) = exp.load_source_checked().unwrap();
+    assert!(matches!(train, suffice::data::Source::InPlace(_)));
+    assert_eq!((train.len(), held.len()), (2000, 0));
+    let run = |args: &[&str]| {
+        let mut all = vec!["suffice", "--quiet"];
+        all.extend_from_slice(args);
+        suffice::cli::run(suffice::spec::Registry::default(), all)
+    };
+    let out = dir.join("out");
+    let (spec_s, out_s) = (path.to_str().unwrap(), out.to_str().unwrap());
+    let code = run(&["train", spec_s, "--out", out_s]);
+    assert!(
+        code == std::process::ExitCode::SUCCESS || code == std::process::ExitCode::from(3),
+        "{code:?}"
+    );
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(report.contains("test rows (300)"), "{report}");
+    let ckpt = out.join("checkpoint.safetensors");
+    let stored = candle_core::safetensors::load(&ckpt, &Device::Cpu).unwrap();
+    assert!(!stored.contains_key("__sampler.order"));
+    // `eval` scores the checkpoint on the test file.
+    let code = run(&["eval", spec_s, "--checkpoint", ckpt.to_str().unwrap()]);
+    assert!(
+        code == std::process::ExitCode::SUCCESS || code == std::process::ExitCode::from(3),
+        "{code:?}"
+    );
+    // 25 steps, then `--resume` to 50: the checkpoint of the run straight through.
+    let half = dir.join("half");
+    std::fs::write(&path, spec(0.0).replace("steps = 50", "steps = 25")).unwrap();
+    run(&["train", spec_s, "--out", half.to_str().unwrap()]);
+    std::fs::write(&path, spec(0.0)).unwrap();
+    run(&["train", spec_s, "--out", half.to_str().unwrap(), "--resume"]);
+    assert_eq!(
+        std::fs::read(half.join("checkpoint.safetensors")).unwrap(),
+        std::fs::read(&ckpt).unwrap()
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,6 +1,7 @@
 //! `suffice eval`: a checkpoint scored on the spec's test, held-out or training rows.
 
 use super::{Cli, json, say};
+use crate::data::{Rows, Source};
 use crate::prelude::*;
 use crate::spec::Experiment;
 use candle_nn::VarMap;
@@ -16,13 +17,13 @@ pub(crate) fn eval(
     let dev = exp.device()?;
     // The spec's test file when it has one, else the held-out part, else all the data.
     let (data, split, part) = match exp.load_test()? {
-        Some(test) => (test, None, "test"),
+        Some(test) => (Source::Memory(test), None, "test"),
         None => {
-            let (train_set, held_out) = exp.load_data()?;
+            let (train_set, held_out) = exp.load_source()?;
             let split = exp.split_fingerprint(Default::default(), &train_set);
             match held_out.is_empty() {
                 true => (train_set, Some(split), "training"),
-                false => (held_out, Some(split), "held-out"),
+                false => (Source::Memory(held_out), Some(split), "held-out"),
             }
         }
     };

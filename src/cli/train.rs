@@ -65,7 +65,7 @@ pub(crate) fn train(
         ],
         &["checkpoint.safetensors", "metrics.csv"],
     )?;
-    let (train_set, held_out) = exp.load_checked()?;
+    let (train_set, held_out) = exp.load_source_checked()?;
     // The test file is read before training, so a bad one fails before any work.
     let test_set = exp.load_test()?;
     let fingerprint = exp.fingerprint(&train_set)?;

@@ -20,7 +20,7 @@ pub mod synthetic;
 pub use batch::{Batch, Order, Sampler, SamplerState};
 pub use csv::Columns;
 pub use row_file::{RowFile, RowWriter};
-pub use rows::{Rows, chunks};
+pub use rows::{Rows, Source, chunks};
 
 use crate::error::{Error, Result};
 use crate::rng::Rng;

@@ -200,11 +200,14 @@ impl RowFile {
 
     /// The whole file in memory, as a [`Dataset`] (for what needs all rows at once).
     pub fn load(&self) -> Result<Dataset> {
+        self.head(self.rows)
+    }
+
+    /// The first `rows` rows (or all, if fewer) in memory, as a [`Dataset`].
+    pub fn head(&self, rows: usize) -> Result<Dataset> {
+        let rows = rows.min(self.rows);
         let table = |k: usize| -> Result<super::Table> {
-            super::Table::new(
-                self.parts[k].names.clone(),
-                self.read_range(k, 0, self.rows)?,
-            )
+            super::Table::new(self.parts[k].names.clone(), self.read_range(k, 0, rows)?)
         };
         Dataset::with_origin(table(0)?, table(1)?, table(2)?, self.origin.clone())
     }

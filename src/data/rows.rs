@@ -1,7 +1,7 @@
 //! [`Rows`]: what training and evaluation need of a data set, so one held in memory
 //! ([`Dataset`]) and one read in place from a file ([`super::RowFile`]) train alike.
 
-use super::{Batch, Block, Dataset, Order};
+use super::{Batch, Block, Dataset, Order, RowFile};
 use crate::error::Result;
 use candle_core::Device;
 
@@ -84,5 +84,53 @@ impl Rows for Dataset {
         let end = end.min(Dataset::len(self));
         let idx: Vec<usize> = (start.min(end)..end).collect();
         Dataset::batch(self, &idx, device)
+    }
+}
+
+/// The training rows of a spec: in memory, or a file read in place (`in_place = true`).
+#[derive(Debug)]
+pub enum Source {
+    /// Rows in memory.
+    Memory(Dataset),
+    /// A data set file read in place.
+    InPlace(RowFile),
+}
+
+impl Source {
+    fn rows(&self) -> &dyn Rows {
+        match self {
+            Source::Memory(d) => d,
+            Source::InPlace(f) => f,
+        }
+    }
+}
+
+impl Rows for Source {
+    fn len(&self) -> usize {
+        self.rows().len()
+    }
+
+    fn names(&self, block: Block) -> &[String] {
+        self.rows().names(block)
+    }
+
+    fn origin(&self) -> &str {
+        self.rows().origin()
+    }
+
+    fn checksum(&self) -> u32 {
+        self.rows().checksum()
+    }
+
+    fn batch(&self, indices: &[usize], device: &Device) -> Result<Batch> {
+        self.rows().batch(indices, device)
+    }
+
+    fn range(&self, start: usize, end: usize, device: &Device) -> Result<Batch> {
+        self.rows().range(start, end, device)
+    }
+
+    fn preferred_order(&self) -> Order {
+        self.rows().preferred_order()
     }
 }

@@ -214,6 +214,10 @@ impl Experiment {
                     Dataset::from_csv(path, &columns)
                 }
             }
+            // Read in place: a dry run reads its first rows, never the whole file.
+            (DataSpec::Safetensors { in_place: true, .. }, Some(path)) if head => {
+                crate::data::RowFile::open(path)?.head(SAMPLE_ROWS)
+            }
             (DataSpec::Safetensors { .. }, Some(path)) => Ok(Dataset::from_safetensors(path)?.0),
             // A log is read whole even for a dry run: its transitions need whole episodes.
             (DataSpec::Episodes { .. }, Some(path)) => self
@@ -257,6 +261,18 @@ impl Experiment {
         }
         let data = self.read_data(false)?;
         data.split(held_out(&self.spec.data), self.spec.solver.seed)
+    }
+
+    /// [`Experiment::load_data`], with a file read in place (`data.in_place`) opened, not
+    /// loaded: `(train, held_out)`, nothing held out.
+    pub fn load_source(&self) -> Result<(crate::data::Source, Dataset)> {
+        if let (true, Some(path)) = (self.in_place(), self.data_path()) {
+            let file = crate::data::RowFile::open(&path)?;
+            let held = file.head(0)?;
+            return Ok((crate::data::Source::InPlace(file), held));
+        }
+        let (train, held) = self.load_data()?;
+        Ok((crate::data::Source::Memory(train), held))
     }
 
     /// What an episode spec's transitions are built from and what was dropped (`None`

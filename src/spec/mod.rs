@@ -44,7 +44,7 @@ pub use preflight::Preflight;
 pub use registry::{Base, ModelBuilder, ModelContext, Registry};
 pub use schema::Spec;
 
-use crate::data::Dataset;
+use crate::data::Rows;
 use crate::error::{Error, Result};
 use crate::model::{Activation, BoxModel, Mlp, MlpConfig, Residual};
 use crate::problem::{ConstrainedProblem, Term};
@@ -158,6 +158,18 @@ fn check_names_and_shapes(spec: &Spec, reg: &Registry) -> Check<()> {
         ));
     }
     match &spec.data {
+        DataSpec::Safetensors {
+            in_place: true,
+            held_out,
+            ..
+        } if *held_out > 0.0 => {
+            return Err(bad(
+                "data.in_place",
+                format!(
+                    "a file read in place is not split (held_out = {held_out}): set held_out = 0 and give a `test` file"
+                ),
+            ));
+        }
         DataSpec::Csv { target, .. } if target.is_empty() => {
             return Err(bad("data.target", "expected at least one column"));
         }
@@ -500,10 +512,10 @@ impl Experiment {
     }
 
     /// `model` scored on all of `data` under the spec's problem and tolerances.
-    pub fn evaluate<M: candle_nn::Module + ?Sized>(
+    pub fn evaluate<M: candle_nn::Module + ?Sized, R: Rows + ?Sized>(
         &self,
         model: &M,
-        data: &Dataset,
+        data: &R,
         device: &Device,
     ) -> Result<crate::problem::Scores> {
         crate::problem::evaluate(&self.problem, model, data, device, &self.met_rule())
@@ -545,7 +557,7 @@ impl Experiment {
     }
 
     /// The MLP's shape for `data`.
-    pub fn mlp_config(&self, data: &Dataset) -> MlpConfig {
+    pub fn mlp_config<R: Rows + ?Sized>(&self, data: &R) -> MlpConfig {
         MlpConfig {
             input: data.dim(crate::data::Block::Input),
             hidden: self.spec.model.hidden.clone(),
@@ -557,9 +569,9 @@ impl Experiment {
     /// Builds the model for `data` with seeded weights in `varmap` (prefix `net`): the MLP,
     /// or the registered builder of a `kind = "custom"` model, with the analytic base
     /// under it when the spec names one.
-    pub fn build_model(
+    pub fn build_model<R: Rows + ?Sized>(
         &self,
-        data: &Dataset,
+        data: &R,
         varmap: &VarMap,
         device: &Device,
     ) -> Result<BoxModel> {

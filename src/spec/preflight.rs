@@ -5,7 +5,7 @@
 use super::Experiment;
 use super::data::{SAMPLE_ROWS, data_lines};
 use super::schema::DataSpec;
-use crate::data::{Block, Dataset};
+use crate::data::{Block, Dataset, RowFile, Rows, Source};
 use crate::error::{Error, Result};
 use crate::solver::checkpoint::Fingerprint;
 use candle_core::Device;
@@ -165,7 +165,7 @@ impl Experiment {
 
     /// Memory to train on `rows` rows of `data`'s widths: weights, gradients and Adam's
     /// two moments, a batch's activations and their gradients, the data and the sampler.
-    fn training_bytes(&self, data: &Dataset, rows: f64) -> (f64, f64) {
+    fn training_bytes<R: Rows + ?Sized>(&self, data: &R, rows: f64) -> (f64, f64) {
         let (input, output) = (data.dim(Block::Input), data.dim(Block::Target));
         let params = self.parameters(input, output);
         let hidden: f64 = self.spec.model.hidden.iter().map(|&w| w as f64).sum();
@@ -176,17 +176,27 @@ impl Experiment {
             batch_size
         };
         let width = (data.dim(Block::State) + data.dim(Block::Action) + output) as f64;
-        let bytes = 16.0 * params
-            + 4.0 * 4.0 * batch * (hidden + (input + output) as f64)
-            + rows * (4.0 * width + 8.0);
+        // Rows read in place stay in their file, and their sampler stores no order.
+        let per_row = if self.in_place() {
+            0.0
+        } else {
+            4.0 * width + 8.0
+        };
+        let bytes =
+            16.0 * params + 4.0 * 4.0 * batch * (hidden + (input + output) as f64) + rows * per_row;
         (params, bytes)
+    }
+
+    /// Whether the spec reads its data file in place (`data.in_place`).
+    pub fn in_place(&self) -> bool {
+        matches!(self.spec.data, DataSpec::Safetensors { in_place: true, .. })
     }
 
     /// Refuses a model (with `rows` rows of data like `data`) that cannot fit in memory,
     /// before anything is allocated: a located error instead of an abort.
-    pub(super) fn check_memory(
+    pub(super) fn check_memory<R: Rows + ?Sized>(
         &self,
-        data: &Dataset,
+        data: &R,
         rows: f64,
     ) -> Result<(f64, f64, Option<f64>)> {
         let (params, need) = self.training_bytes(data, rows);
@@ -241,6 +251,9 @@ impl Experiment {
                 data_lines(p)?.saturating_sub(1) as f64
             }
             (DataSpec::Generated { samples, .. }, _) => *samples as f64,
+            (DataSpec::Safetensors { in_place: true, .. }, Some(p)) => {
+                RowFile::open(p)?.len() as f64
+            }
             _ => sample.len() as f64,
         };
         let (estimated, mut need, available) = self.check_memory(&sample, rows)?;
@@ -276,6 +289,36 @@ impl Experiment {
     /// so a file that cannot fit is refused without being read. Then the whole data set's
     /// training memory is checked and the problem is evaluated on its first rows.
     pub fn load_checked(&self) -> Result<(Dataset, Dataset)> {
+        match self.load_source_checked()? {
+            (Source::Memory(d), held) => Ok((d, held)),
+            (Source::InPlace(f), _) => Err(self.located(
+                "data.in_place",
+                format!(
+                    "{} is read in place; this program needs it in memory",
+                    f.origin()
+                ),
+            )),
+        }
+    }
+
+    /// [`Experiment::load_checked`], with a file read in place (`data.in_place`) opened,
+    /// checked (every value finite, its length, its checksum) and its first rows dry-run,
+    /// not loaded: `(train, held_out)`, nothing held out.
+    pub fn load_source_checked(&self) -> Result<(Source, Dataset)> {
+        if let (true, Some(path)) = (self.in_place(), self.data_path()) {
+            let file = RowFile::open(&path)?;
+            let sample = file.head(SAMPLE_ROWS)?;
+            self.check_memory(&sample, file.len() as f64)?;
+            self.check_split(file.len())?;
+            self.dry_run(&sample)?;
+            let held = file.head(0)?;
+            return Ok((Source::InPlace(file), held));
+        }
+        self.load_memory_checked()
+            .map(|(train, held)| (Source::Memory(train), held))
+    }
+
+    fn load_memory_checked(&self) -> Result<(Dataset, Dataset)> {
         if let Some(path) = self.data_path() {
             let size = std::fs::metadata(&path)
                 .map_err(|e| Error::io(&path, e))?
@@ -399,7 +442,7 @@ impl Experiment {
     /// iterates or the report (`solver.primal.lr`, `split.seed`, …; not the step limit, so
     /// a run can be extended) and the device, one entry per field so that a difference
     /// names the field.
-    pub fn fingerprint(&self, train: &Dataset) -> Result<Fingerprint> {
+    pub fn fingerprint<R: Rows + ?Sized>(&self, train: &R) -> Result<Fingerprint> {
         let mut fp = self.split_fingerprint(self.model_fingerprint(train)?, train);
         fp = flatten_into(fp, "problem", &self.spec.problem)?;
         let s = &self.spec.solver;
@@ -422,7 +465,7 @@ impl Experiment {
 
     /// `fingerprint` entries for the training rows: their count and checksum, the held-out
     /// fraction and the seed of the split (`eval` checks them before it calls rows held out).
-    pub fn split_fingerprint(&self, fp: Fingerprint, train: &Dataset) -> Fingerprint {
+    pub fn split_fingerprint<R: Rows + ?Sized>(&self, fp: Fingerprint, train: &R) -> Fingerprint {
         fp.with(
             "data.training_rows",
             format!("{} rows, crc32 {:08x}", train.len(), train.checksum()),
@@ -436,14 +479,18 @@ impl Experiment {
 
     /// The part of [`Experiment::fingerprint`] that evaluating a checkpoint depends on: the
     /// model and the data columns.
-    pub fn model_fingerprint(&self, data: &Dataset) -> Result<Fingerprint> {
+    pub fn model_fingerprint<R: Rows + ?Sized>(&self, data: &R) -> Result<Fingerprint> {
         let config = match self.spec.model.kind {
             super::schema::ModelKind::Mlp => toml::to_string(&self.mlp_config(data)),
             super::schema::ModelKind::Custom => toml::to_string(&self.spec.model),
         }
         .map_err(|e| Error::invalid("model", e.to_string()))?;
         let residual = self.spec.model.residual.as_deref().unwrap_or("none");
-        let c = data.columns();
+        let c = crate::data::Columns {
+            state: data.names(Block::State).to_vec(),
+            action: data.names(Block::Action).to_vec(),
+            target: data.names(Block::Target).to_vec(),
+        };
         Ok(Fingerprint::new()
             .with("model", format!("{config}residual = {residual:?}"))
             .with(

@@ -73,6 +73,11 @@ pub enum DataSpec {
         /// Fraction held out for evaluation.
         #[serde(default)]
         held_out: f64,
+        /// Read the file in place, row by row, never whole (data larger than memory):
+        /// nothing is held out (`held_out` must be 0; give a `test` file), and the
+        /// sampler's order is computed, not stored.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        in_place: bool,
         /// A separate test file of the same layout, relative to the spec file.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
