@@ -262,3 +262,205 @@ fn one_parquet_file_reads_without_the_data_set_around_it() {
         "{e}"
     );
 }
+
+/// 20 episodes of 10 to 29 frames as a LeRobot data set in a fresh folder.
+fn written(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("suffice-lerobot-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut rng = Rng::seed_from(11);
+    let (mut state, mut action, mut episode) = (vec![], vec![], vec![]);
+    for e in 0..20i64 {
+        for _ in 0..10 + e {
+            state.extend([rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32]);
+            action.push(rng.uniform(-1.0, 1.0) as f32);
+            episode.push(e);
+        }
+    }
+    let frames = lerobot::Frames {
+        state: &state,
+        state_dim: 2,
+        action: &action,
+        action_dim: 1,
+        episode: &episode,
+        fps: 10,
+    };
+    lerobot::write(&dir.join("set"), &frames).unwrap();
+    dir
+}
+
+fn same_rows(file: &suffice::data::RowFile, d: &Dataset) {
+    use suffice::data::Rows;
+    let loaded = file.load().unwrap();
+    assert_eq!(Rows::checksum(file), d.checksum());
+    for b in [Block::State, Block::Action, Block::Target] {
+        assert_eq!(loaded.table(b).names(), d.table(b).names());
+        let (x, y) = (values(&loaded, b), values(d, b));
+        assert!(x.len() == y.len() && x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
+}
+
+#[test]
+fn a_data_set_made_into_files_a_file_at_a_time_equals_the_one_read_whole() {
+    use suffice::data::convert::HeldOut;
+    use suffice::data::episodes::LabelFn;
+    let dir = written("files");
+    let set = dir.join("set");
+    let c = lerobot_columns();
+    for (label, finish) in [
+        (Label::Delta, None),
+        (
+            Label::NextState,
+            Some(LabelFn::new(vec!["g".into()], |s, a, next| {
+                vec![next[0] - s[0] + a[0]]
+            })),
+        ),
+    ] {
+        let mut whole = Transitions::from_lerobot(&set, &c, label, 2).unwrap();
+        if let Some(f) = &finish {
+            whole = whole.relabel(f, "g").unwrap();
+        }
+        let (train, held) = whole.split_by_episode(0.25, 7).unwrap();
+        let hook = |t: Transitions| match &finish {
+            Some(f) => t.relabel(f, "g"),
+            None => Ok(t),
+        };
+        let (tp, hp) = (dir.join("train.safetensors"), dir.join("held.safetensors"));
+        let w = Transitions::lerobot_to_files(
+            &set,
+            &c,
+            label,
+            2,
+            &hook,
+            &tp,
+            Some(HeldOut {
+                fraction: 0.25,
+                seed: 7,
+                path: &hp,
+            }),
+        )
+        .unwrap();
+        assert_eq!(w.summary, whole.summary);
+        assert_eq!(
+            w.summary.transitions,
+            (10..30).map(|n| n - 2).sum::<usize>()
+        );
+        same_rows(&w.train, &train);
+        same_rows(w.held_out.as_ref().unwrap(), &held);
+    }
+    // An episode with frames in two files cannot be formed a file at a time.
+    let extra = set.join("data/chunk-001");
+    std::fs::create_dir_all(&extra).unwrap();
+    std::fs::copy(
+        set.join("data/chunk-000/episode_000003.parquet"),
+        extra.join("episode_000003.parquet"),
+    )
+    .unwrap();
+    let err = Transitions::lerobot_to_files(
+        &set,
+        &c,
+        Label::Delta,
+        1,
+        &Ok,
+        &dir.join("x.safetensors"),
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("chunk-001") && err.contains("episode 3 also has frames in"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_in_place_episode_spec_trains_a_file_at_a_time_from_the_cli() {
+    use suffice::data::Rows;
+    let dir = written("spec");
+    let spec = |in_place: bool, path: &str| {
+        format!(
+            r#"name = "lerobot_in_place"
+[data]
+kind = "episodes"
+path = "{path}"
+state = ["observation.state"]
+action = ["action"]
+episode = "episode_index"
+order = "frame_index"
+done = "next.done"
+held_out = 0.25
+in_place = {in_place}
+[model]
+hidden = [16]
+[problem.objective]
+function = {{ kind = "squared_error" }}
+[solver]
+primal = {{ kind = "adam", lr = 1e-2 }}
+batch_size = 32
+steps = 30
+"#
+        )
+    };
+    let path = dir.join("spec.toml");
+    let registry = suffice::spec::Registry::default();
+    // The same spec in memory: its split is what the files must hold.
+    std::fs::write(&path, spec(false, "set")).unwrap();
+    let (train, held) = suffice::spec::Experiment::load(&path, &registry)
+        .unwrap()
+        .load_data()
+        .unwrap();
+    std::fs::write(&path, spec(true, "set")).unwrap();
+    let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
+    let pre = exp.preflight().unwrap();
+    assert_eq!(pre.rows, Some((10..30).sum::<u64>()));
+    let out = dir.join("out");
+    let args = |cmd: &'static str, extra: &[&str]| {
+        let mut a = vec!["suffice".to_string(), "--quiet".into(), cmd.into()];
+        a.push(path.to_str().unwrap().into());
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let code = suffice::cli::run(
+        suffice::spec::Registry::default(),
+        args("train", &["--out", out.to_str().unwrap()]),
+    );
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let files = [
+        out.join("transitions.safetensors"),
+        out.join("held_out.safetensors"),
+    ];
+    for (f, d) in files.iter().zip([&train, &held]) {
+        let f = suffice::data::RowFile::open(f).unwrap();
+        assert_eq!((f.len(), Rows::checksum(&f)), (d.len(), d.checksum()));
+    }
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        report.starts_with("data: 20 episodes, 390 rows → 370 transitions"),
+        "{report}"
+    );
+    assert!(
+        report.contains(&format!("held-out rows ({})", held.len())),
+        "{report}"
+    );
+    // `eval` reads the run's transition files beside the checkpoint.
+    let ckpt = out.join("checkpoint.safetensors");
+    let code = suffice::cli::run(
+        suffice::spec::Registry::default(),
+        args("eval", &["--checkpoint", ckpt.to_str().unwrap()]),
+    );
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    // Only a LeRobot data set is read a file at a time.
+    std::fs::write(
+        dir.join("log.csv"),
+        "episode_index,frame_index,x,u,next.done\n0,0,1,1,0\n",
+    )
+    .unwrap();
+    std::fs::write(&path, spec(true, "log.csv")).unwrap();
+    let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
+    let err = exp.load_source_checked(&out).unwrap_err().to_string();
+    assert!(
+        err.contains("data.in_place") && err.contains("not a LeRobot data set"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -403,7 +403,11 @@ steps = 50
     std::fs::write(&path, spec(0.0)).unwrap();
     let exp = suffice::spec::Experiment::load(&path, &suffice::spec::Registry::default()).unwrap();
     assert_eq!(exp.preflight().unwrap().rows, Some(2000));
-    let (train, held) = exp.load_source_checked().unwrap();
+    let suffice::spec::RunData {
+        train,
+        held_out: held,
+        ..
+    } = exp.load_source_checked(&dir).unwrap();
     assert!(matches!(train, suffice::data::Source::InPlace(_)));
     assert_eq!((train.len(), held.len()), (2000, 0));
     let run = |args: &[&str]| {

@@ -19,11 +19,13 @@ pub(crate) fn eval(
     let (data, split, part) = match exp.load_test()? {
         Some(test) => (Source::Memory(test), None, "test"),
         None => {
-            let (train_set, held_out) = exp.load_source()?;
+            // An in-place episode log's transitions are in the checkpoint's folder.
+            let folder = checkpoint.parent().unwrap_or(Path::new("."));
+            let (train_set, held_out) = exp.load_source(folder)?;
             let split = exp.split_fingerprint(Default::default(), &train_set);
             match held_out.is_empty() {
                 true => (train_set, Some(split), "training"),
-                false => (Source::Memory(held_out), Some(split), "held-out"),
+                false => (held_out, Some(split), "held-out"),
             }
         }
     };

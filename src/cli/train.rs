@@ -1,6 +1,7 @@
 //! `suffice train`: the run, its observers, its record.
 
 use super::{Cli, Section, json, say, stdout};
+use crate::data::Rows;
 use crate::prelude::*;
 use crate::solver::{CsvLog, RunInfo, Validation};
 use crate::spec::Experiment;
@@ -65,7 +66,11 @@ pub(crate) fn train(
         ],
         &["checkpoint.safetensors", "metrics.csv"],
     )?;
-    let (train_set, held_out) = exp.load_source_checked()?;
+    let crate::spec::RunData {
+        train: train_set,
+        held_out,
+        episodes,
+    } = exp.load_source_checked(&out)?;
     // The test file is read before training, so a bad one fails before any work.
     let test_set = exp.load_test()?;
     let fingerprint = exp.fingerprint(&train_set)?;
@@ -161,14 +166,16 @@ pub(crate) fn train(
         (None, None) => trainer.max_steps(1),
     };
     let report = trainer.stop_when(&STOP).run()?;
-    let scored = |data: &Dataset| exp.evaluate(learning.model(), data, &dev);
     let held = (!held_out.is_empty())
-        .then(|| scored(&held_out))
+        .then(|| exp.evaluate(learning.model(), &held_out, &dev))
         .transpose()?;
-    let test = test_set.as_ref().map(scored).transpose()?;
+    let test = test_set
+        .as_ref()
+        .map(|t| exp.evaluate(learning.model(), t, &dev))
+        .transpose()?;
     let mut doc = serde_json::json!({ "spec": spec, "out": out, "report": report });
     let mut text = report.to_string();
-    if let Some(e) = exp.episode_summary()? {
+    if let Some(e) = episodes {
         doc["episodes"] = serde_json::json!(e);
         text = format!("data: {e}\n{text}");
     }

@@ -333,7 +333,7 @@ impl Transitions {
         Self::from_arrays(&arrays, &origin, columns, label, horizon)
     }
 
-    fn from_arrays(
+    pub(crate) fn from_arrays(
         arrays: &super::npz::Arrays,
         origin: &str,
         columns: &EpisodeColumns,
@@ -370,54 +370,6 @@ impl Transitions {
                 first_row: 0,
             },
         )
-    }
-
-    /// Reads a LeRobot data set (a folder with `meta/info.json` and the frames as
-    /// Parquet files under `data/`, the v2 layout or v3's) and builds its transitions.
-    /// List-valued columns such as `observation.state` give one column per entry,
-    /// `name[j]`. What `info.json` declares is checked: the features named exist and
-    /// hold numbers of the declared shape, and the files hold `total_frames` frames of
-    /// `total_episodes` episodes. Errors name the file, the column and the row.
-    #[cfg(feature = "parquet")]
-    pub fn from_lerobot(
-        dir: impl AsRef<Path>,
-        columns: &EpisodeColumns,
-        label: Label,
-        horizon: usize,
-    ) -> Result<Self> {
-        let dir = dir.as_ref();
-        let (arrays, episodes) = super::lerobot::open(dir, &columns.names())?;
-        let origin = format!(
-            "{} (rows are frames from 0, the data files taken in name order)",
-            dir.display()
-        );
-        let t = Self::from_arrays(&arrays, &origin, columns, label, horizon)?;
-        if t.summary.episodes != episodes {
-            return Err(Error::invalid(
-                dir.join("meta").join("info.json").display().to_string(),
-                format!(
-                    "total_episodes is {episodes}, the data files hold {} episodes",
-                    t.summary.episodes
-                ),
-            ));
-        }
-        Ok(t)
-    }
-
-    /// Reads an episode log from one Parquet file (list-valued columns give one column
-    /// per entry, `name[j]`) and builds its transitions.
-    #[cfg(feature = "parquet")]
-    pub fn from_parquet(
-        path: impl AsRef<Path>,
-        columns: &EpisodeColumns,
-        label: Label,
-        horizon: usize,
-    ) -> Result<Self> {
-        let path = path.as_ref();
-        let read = super::parquet::read(&[path.to_path_buf()], &columns.names())?;
-        let arrays = super::npz::Arrays::from_columns(path, read.columns)?;
-        let origin = format!("{} (rows from 0)", path.display());
-        Self::from_arrays(&arrays, &origin, columns, label, horizon)
     }
 
     /// Reads an episode log by its name: a folder with `meta/info.json` is a LeRobot

@@ -4,6 +4,7 @@
 //! log of frames, checked against what `info.json` declares; and written ([`write`]),
 //! so tests and examples can make one.
 
+use super::episodes::{EpisodeColumns, Label, Transitions};
 use super::npz::Arrays;
 use super::parquet;
 use crate::error::{Error, Result};
@@ -19,10 +20,10 @@ use std::sync::Arc;
 
 /// The parts of `meta/info.json` the reader checks.
 #[derive(Deserialize)]
-struct Info {
+pub(crate) struct Info {
     codebase_version: String,
-    total_episodes: usize,
-    total_frames: usize,
+    pub total_episodes: usize,
+    pub total_frames: usize,
     features: BTreeMap<String, Feature>,
 }
 
@@ -37,14 +38,62 @@ const NUMERIC: [&str; 9] = [
     "float32", "float64", "float16", "int64", "int32", "int16", "int8", "uint8", "bool",
 ];
 
+impl Transitions {
+    /// Reads a LeRobot data set (a folder with `meta/info.json` and the frames as
+    /// Parquet files under `data/`, the v2 layout or v3's) and builds its transitions.
+    /// List-valued columns such as `observation.state` give one column per entry,
+    /// `name[j]`. What `info.json` declares is checked: the features named exist and
+    /// hold numbers of the declared shape, and the files hold `total_frames` frames of
+    /// `total_episodes` episodes. Errors name the file, the column and the row.
+    pub fn from_lerobot(
+        dir: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let dir = dir.as_ref();
+        let (arrays, episodes) = open(dir, &columns.names())?;
+        let origin = format!(
+            "{} (rows are frames from 0, the data files taken in name order)",
+            dir.display()
+        );
+        let t = Self::from_arrays(&arrays, &origin, columns, label, horizon)?;
+        if t.summary.episodes != episodes {
+            return Err(Error::invalid(
+                dir.join("meta").join("info.json").display().to_string(),
+                format!(
+                    "total_episodes is {episodes}, the data files hold {} episodes",
+                    t.summary.episodes
+                ),
+            ));
+        }
+        Ok(t)
+    }
+
+    /// Reads an episode log from one Parquet file (list-valued columns give one column
+    /// per entry, `name[j]`) and builds its transitions.
+    pub fn from_parquet(
+        path: impl AsRef<Path>,
+        columns: &EpisodeColumns,
+        label: Label,
+        horizon: usize,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        let read = parquet::read(&[path.to_path_buf()], &columns.names())?;
+        let arrays = Arrays::from_columns(path, read.columns)?;
+        let origin = format!("{} (rows from 0)", path.display());
+        Self::from_arrays(&arrays, &origin, columns, label, horizon)
+    }
+}
+
 /// Whether `dir` is a LeRobot data set (it has `meta/info.json`).
 pub fn is_dataset(dir: &Path) -> bool {
     dir.join("meta").join("info.json").is_file()
 }
 
-/// The frames of a LeRobot data set: the columns `names` of every data file, in the
-/// order of the files' paths, and the number of episodes `info.json` declares.
-pub(crate) fn open(dir: &Path, names: &[String]) -> Result<(Arrays, usize)> {
+/// What `meta/info.json` declares, checked against `names`, and the data files in name
+/// order.
+pub(crate) fn info_and_files(dir: &Path, names: &[String]) -> Result<(Info, Vec<PathBuf>)> {
     let info_path = dir.join("meta").join("info.json");
     let text = std::fs::read_to_string(&info_path).map_err(|e| Error::io(&info_path, e))?;
     let bad_info = |reason: String| Error::invalid(info_path.display().to_string(), reason);
@@ -79,24 +128,47 @@ pub(crate) fn open(dir: &Path, names: &[String]) -> Result<(Arrays, usize)> {
             "no .parquet files (the frames of a LeRobot data set live here)",
         ));
     }
-    let read = parquet::read(&files, names)?;
-    let rows: usize = read.rows_per_file.iter().sum();
+    Ok((info, files))
+}
+
+/// The `total_frames` check: the files hold as many frames as `info.json` says.
+pub(crate) fn check_frames(dir: &Path, info: &Info, rows: usize, files: usize) -> Result<()> {
     if rows != info.total_frames {
-        return Err(bad_info(format!(
-            "total_frames is {}, the {} data files hold {rows} (a file missing, extra or cut short?)",
-            info.total_frames,
-            files.len()
-        )));
+        return Err(Error::invalid(
+            dir.join("meta").join("info.json").display().to_string(),
+            format!(
+                "total_frames is {}, the {files} data files hold {rows} (a file missing, extra or cut short?)",
+                info.total_frames
+            ),
+        ));
     }
-    for c in &read.columns {
+    Ok(())
+}
+
+/// The declared shapes against the widths read.
+pub(crate) fn check_shapes(dir: &Path, info: &Info, columns: &[parquet::Column]) -> Result<()> {
+    for c in columns {
         let declared: usize = info.features[&c.name].shape.iter().product();
-        if rows > 0 && declared != c.width {
-            return Err(bad_info(format!(
-                "feature `{}` has shape {:?}, the data files hold {} values per frame",
-                c.name, info.features[&c.name].shape, c.width
-            )));
+        if !c.values.is_empty() && declared != c.width {
+            return Err(Error::invalid(
+                dir.join("meta").join("info.json").display().to_string(),
+                format!(
+                    "feature `{}` has shape {:?}, the data files hold {} values per frame",
+                    c.name, info.features[&c.name].shape, c.width
+                ),
+            ));
         }
     }
+    Ok(())
+}
+
+/// The frames of a LeRobot data set: the columns `names` of every data file, in the
+/// order of the files' paths, and the number of episodes `info.json` declares.
+pub(crate) fn open(dir: &Path, names: &[String]) -> Result<(Arrays, usize)> {
+    let (info, files) = info_and_files(dir, names)?;
+    let read = parquet::read(&files, names)?;
+    check_frames(dir, &info, read.rows_per_file.iter().sum(), files.len())?;
+    check_shapes(dir, &info, &read.columns)?;
     let arrays = Arrays::from_columns(dir, read.columns)?;
     Ok((arrays, info.total_episodes))
 }

@@ -5,6 +5,8 @@
 //! [`Sampler`] draws seeded, shuffled batches epoch by epoch.
 
 mod batch;
+#[cfg(feature = "parquet")]
+pub mod convert;
 mod csv;
 pub mod episodes;
 #[cfg(feature = "parquet")]

@@ -17,6 +17,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// One block's place in the file.
 #[derive(Clone, Debug)]
@@ -25,10 +26,11 @@ struct Part {
     start: u64,
 }
 
-/// A data set file read in place ([`Rows`] for [`crate::solver::ModelLearning`]).
-#[derive(Debug)]
+/// A data set file read in place ([`Rows`] for [`crate::solver::ModelLearning`]). A clone
+/// shares the open file.
+#[derive(Clone, Debug)]
 pub struct RowFile {
-    file: File,
+    file: Arc<File>,
     origin: String,
     rows: usize,
     /// State, action, target.
@@ -158,7 +160,7 @@ impl RowFile {
             ));
         }
         Ok(RowFile {
-            file,
+            file: Arc::new(file),
             origin,
             rows,
             parts: [s, a, t],

@@ -87,13 +87,26 @@ impl Rows for Dataset {
     }
 }
 
-/// The training rows of a spec: in memory, or a file read in place (`in_place = true`).
-#[derive(Debug)]
+/// Rows in memory or a file read in place (a spec's `in_place = true`): what a run
+/// trains and validates on.
+#[derive(Clone, Debug)]
 pub enum Source {
     /// Rows in memory.
     Memory(Dataset),
     /// A data set file read in place.
     InPlace(RowFile),
+}
+
+impl From<Dataset> for Source {
+    fn from(d: Dataset) -> Self {
+        Source::Memory(d)
+    }
+}
+
+impl From<RowFile> for Source {
+    fn from(f: RowFile) -> Self {
+        Source::InPlace(f)
+    }
 }
 
 impl Source {

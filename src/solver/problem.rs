@@ -1,7 +1,7 @@
 //! What the primal–dual solver needs of a problem, and its implementation for learning a
 //! candle model on a data set.
 
-use crate::data::{Batch, Dataset, Order, Rows, Sampler, chunks};
+use crate::data::{Batch, Dataset, Order, Rows, Sampler, Source, chunks};
 use crate::error::{Error, Result};
 use crate::problem::{ConstrainedProblem, Evaluation, Totals};
 use candle_core::{Device, Var};
@@ -123,7 +123,7 @@ pub struct ModelLearning<M, D = Dataset> {
     device: Device,
     batch: Option<Batch>,
     names: Vec<String>,
-    validation: Option<Dataset>,
+    validation: Option<Source>,
 }
 
 /// Rows per chunk when evaluating on a whole data set.
@@ -141,7 +141,7 @@ pub struct ModelLearningBuilder<M, D = Dataset> {
     seed: u64,
     device: Device,
     names: Vec<String>,
-    validation: Option<Dataset>,
+    validation: Option<Source>,
 }
 
 impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
@@ -153,9 +153,9 @@ impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
     }
 
     /// Rows to score the model on during the run ([`super::Trainer::validate`]), never
-    /// trained on.
-    pub fn validation(mut self, data: Dataset) -> Self {
-        self.validation = Some(data);
+    /// trained on: a [`Dataset`], or a [`crate::data::RowFile`] read in place.
+    pub fn validation(mut self, data: impl Into<Source>) -> Self {
+        self.validation = Some(data.into());
         self
     }
 
@@ -196,7 +196,7 @@ impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
                 ),
             ));
         }
-        if self.validation.as_ref().is_some_and(Dataset::is_empty) {
+        if self.validation.as_ref().is_some_and(Rows::is_empty) {
             return Err(Error::invalid(
                 "validation",
                 "the validation set has no rows",

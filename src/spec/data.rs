@@ -78,7 +78,7 @@ impl Experiment {
     }
 
     /// The episode columns of a `kind = "episodes"` spec.
-    fn episode_columns(
+    pub(super) fn episode_columns(
         &self,
     ) -> Option<(
         crate::data::episodes::EpisodeColumns,
@@ -121,34 +121,65 @@ impl Experiment {
     pub fn episodes_at(&self, path: &Path) -> Result<Option<crate::data::episodes::Transitions>> {
         match self.episode_columns() {
             Some((columns, label, horizon)) => {
-                let mut t =
+                let t =
                     crate::data::episodes::Transitions::from_path(path, &columns, label, horizon)?;
-                if let DataSpec::Episodes {
-                    label_function: Some(name),
-                    ..
-                } = &self.spec.data
-                {
-                    let f = self
-                        .registry
-                        .label(name)
-                        .map_err(|m| Error::invalid("data.label_function", m))?;
-                    t = t.relabel(&f, name)?;
-                }
-                match &self.spec.data {
-                    DataSpec::Episodes {
-                        residual: Some(name),
-                        ..
-                    } => {
-                        let base = self
-                            .registry
-                            .base(name)
-                            .map_err(|m| Error::invalid("data.residual", m))?;
-                        t.residual_against(&base, name).map(Some)
-                    }
-                    _ => Ok(Some(t)),
-                }
+                self.finish_transitions(t).map(Some)
             }
             None => Ok(None),
+        }
+    }
+
+    /// The first rows of the transitions of a LeRobot data set's first file.
+    #[cfg(feature = "parquet")]
+    fn first_file_transitions(&self, path: &Path) -> Result<Dataset> {
+        let Some((columns, label, horizon)) = self.episode_columns() else {
+            return Err(Error::invalid("data", "not an episode log"));
+        };
+        let (_, files) = crate::data::lerobot::info_and_files(path, &columns.names())?;
+        let first = files
+            .first()
+            .ok_or_else(|| Error::invalid(path.display().to_string(), "no data files"))?;
+        let t = crate::data::episodes::Transitions::from_parquet(first, &columns, label, horizon)?;
+        let data = self.finish_transitions(t)?.data;
+        data.subset(&(0..data.len().min(SAMPLE_ROWS)).collect::<Vec<_>>())
+    }
+
+    #[cfg(not(feature = "parquet"))]
+    fn first_file_transitions(&self, path: &Path) -> Result<Dataset> {
+        Err(Error::invalid(
+            path.display().to_string(),
+            "an in-place episode log is a LeRobot data set, which needs suffice's `parquet` feature",
+        ))
+    }
+
+    /// The spec's label function and residual base applied to transitions.
+    pub(super) fn finish_transitions(
+        &self,
+        mut t: crate::data::episodes::Transitions,
+    ) -> Result<crate::data::episodes::Transitions> {
+        if let DataSpec::Episodes {
+            label_function: Some(name),
+            ..
+        } = &self.spec.data
+        {
+            let f = self
+                .registry
+                .label(name)
+                .map_err(|m| Error::invalid("data.label_function", m))?;
+            t = t.relabel(&f, name)?;
+        }
+        match &self.spec.data {
+            DataSpec::Episodes {
+                residual: Some(name),
+                ..
+            } => {
+                let base = self
+                    .registry
+                    .base(name)
+                    .map_err(|m| Error::invalid("data.residual", m))?;
+                t.residual_against(&base, name)
+            }
+            _ => Ok(t),
         }
     }
 
@@ -219,6 +250,10 @@ impl Experiment {
                 crate::data::RowFile::open(path)?.head(SAMPLE_ROWS)
             }
             (DataSpec::Safetensors { .. }, Some(path)) => Ok(Dataset::from_safetensors(path)?.0),
+            // An in-place log's dry run: the first Parquet file's transitions.
+            (DataSpec::Episodes { in_place: true, .. }, Some(path)) if head => {
+                self.first_file_transitions(&path)
+            }
             // A log is read whole even for a dry run: its transitions need whole episodes.
             (DataSpec::Episodes { .. }, Some(path)) => self
                 .episodes_at(&path)?
@@ -263,22 +298,12 @@ impl Experiment {
         data.split(held_out(&self.spec.data), self.spec.solver.seed)
     }
 
-    /// [`Experiment::load_data`], with a file read in place (`data.in_place`) opened, not
-    /// loaded: `(train, held_out)`, nothing held out.
-    pub fn load_source(&self) -> Result<(crate::data::Source, Dataset)> {
-        if let (true, Some(path)) = (self.in_place(), self.data_path()) {
-            let file = crate::data::RowFile::open(&path)?;
-            let held = file.head(0)?;
-            return Ok((crate::data::Source::InPlace(file), held));
-        }
-        let (train, held) = self.load_data()?;
-        Ok((crate::data::Source::Memory(train), held))
-    }
-
     /// What an episode spec's transitions are built from and what was dropped (`None`
     /// for other data).
+    /// An in-place log is not read whole for it: `None` (`train`'s report has it).
     pub fn episode_summary(&self) -> Result<Option<crate::data::episodes::EpisodeSummary>> {
         match self.data_path() {
+            Some(_) if self.in_place() => Ok(None),
             Some(path) if self.episode_columns().is_some() => {
                 Ok(self.episodes_at(&path)?.map(|t| t.summary))
             }

@@ -30,6 +30,7 @@
 //! ```
 
 mod data;
+mod in_place;
 mod locate;
 mod preflight;
 mod registry;
@@ -40,6 +41,7 @@ mod terms;
 #[doc = include_str!("../../constraints/README.md")]
 pub mod guide {}
 
+pub use in_place::RunData;
 pub use preflight::Preflight;
 pub use registry::{Base, ModelBuilder, ModelContext, Registry};
 pub use schema::Spec;

@@ -5,7 +5,7 @@
 use super::Experiment;
 use super::data::{SAMPLE_ROWS, data_lines};
 use super::schema::DataSpec;
-use crate::data::{Block, Dataset, RowFile, Rows, Source};
+use crate::data::{Block, Dataset, RowFile, Rows};
 use crate::error::{Error, Result};
 use crate::solver::checkpoint::Fingerprint;
 use candle_core::Device;
@@ -254,6 +254,11 @@ impl Experiment {
             (DataSpec::Safetensors { in_place: true, .. }, Some(p)) => {
                 RowFile::open(p)?.len() as f64
             }
+            // The frames bound the transitions; `train` counts them.
+            #[cfg(feature = "parquet")]
+            (DataSpec::Episodes { in_place: true, .. }, Some(p)) => {
+                crate::data::lerobot::info_and_files(p, &[])?.0.total_frames as f64
+            }
             _ => sample.len() as f64,
         };
         let (estimated, mut need, available) = self.check_memory(&sample, rows)?;
@@ -289,36 +294,16 @@ impl Experiment {
     /// so a file that cannot fit is refused without being read. Then the whole data set's
     /// training memory is checked and the problem is evaluated on its first rows.
     pub fn load_checked(&self) -> Result<(Dataset, Dataset)> {
-        match self.load_source_checked()? {
-            (Source::Memory(d), held) => Ok((d, held)),
-            (Source::InPlace(f), _) => Err(self.located(
+        if self.in_place() {
+            return Err(self.located(
                 "data.in_place",
-                format!(
-                    "{} is read in place; this program needs it in memory",
-                    f.origin()
-                ),
-            )),
-        }
-    }
-
-    /// [`Experiment::load_checked`], with a file read in place (`data.in_place`) opened,
-    /// checked (every value finite, its length, its checksum) and its first rows dry-run,
-    /// not loaded: `(train, held_out)`, nothing held out.
-    pub fn load_source_checked(&self) -> Result<(Source, Dataset)> {
-        if let (true, Some(path)) = (self.in_place(), self.data_path()) {
-            let file = RowFile::open(&path)?;
-            let sample = file.head(SAMPLE_ROWS)?;
-            self.check_memory(&sample, file.len() as f64)?;
-            self.check_split(file.len())?;
-            self.dry_run(&sample)?;
-            let held = file.head(0)?;
-            return Ok((Source::InPlace(file), held));
+                "this data is read in place; this program needs it in memory".into(),
+            ));
         }
         self.load_memory_checked()
-            .map(|(train, held)| (Source::Memory(train), held))
     }
 
-    fn load_memory_checked(&self) -> Result<(Dataset, Dataset)> {
+    pub(super) fn load_memory_checked(&self) -> Result<(Dataset, Dataset)> {
         if let Some(path) = self.data_path() {
             let size = std::fs::metadata(&path)
                 .map_err(|e| Error::io(&path, e))?
@@ -362,7 +347,7 @@ impl Experiment {
     }
 
     /// Refuses a held-out fraction that leaves no row of `rows` to train on.
-    fn check_split(&self, rows: usize) -> Result<()> {
+    pub(super) fn check_split(&self, rows: usize) -> Result<()> {
         let h = super::data::held_out(&self.spec.data);
         let held = (rows as f64 * h).round() as usize;
         if rows > 0 && held >= rows {
@@ -400,7 +385,7 @@ impl Experiment {
 
     /// Evaluates every term on `sample` with the untrained model; an error names the term.
     /// The model's parameters, counted.
-    fn dry_run(&self, sample: &Dataset) -> Result<f64> {
+    pub(super) fn dry_run(&self, sample: &Dataset) -> Result<f64> {
         let varmap = candle_nn::VarMap::new();
         let dev = Device::Cpu;
         let model = self.build_model(sample, &varmap, &dev)?;

@@ -82,8 +82,9 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
     },
-    /// An episode log (one row per time step) in CSV, or as NumPy arrays in an `.npz`
-    /// file or a folder of `.npy` files, made into transitions: the label
+    /// An episode log (one row per time step) in CSV, as NumPy arrays in an `.npz` file
+    /// or a folder of `.npy` files, as Parquet or a LeRobot data set, made into
+    /// transitions: the label
     /// is the change of state or the next state `horizon` steps on, never across an
     /// episode's end or a done flag; `held_out` holds out whole episodes.
     Episodes {
@@ -120,6 +121,11 @@ pub enum DataSpec {
         /// Fraction of the episodes held out for evaluation.
         #[serde(default)]
         held_out: f64,
+        /// For a LeRobot data set larger than memory: `train` builds the transitions a
+        /// Parquet file at a time into `transitions.safetensors` and
+        /// `held_out.safetensors` in the run's folder and reads them in place.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        in_place: bool,
         /// A separate test log with the same columns, relative to the spec file.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
