@@ -4,6 +4,10 @@
 //! (what `Dataset` does, stored order), each in its own process so each peak RSS is its
 //! own. Both with the defaults (batch 256, Adam 1e-3, the paper's MLP, one constraint).
 //!
+//! The same number of frames is also written as a LeRobot data set (episodes of 1000
+//! frames, one Parquet file each), made into transitions a file at a time
+//! ([`suffice::data::episodes::Transitions::lerobot_to_files`]) and trained in place.
+//!
 //! `cargo bench --bench out_of_core` (`-- --rows N --steps S` to change the size). It
 //! prints one table and exits with an error if the in-place run's peak RSS is not below
 //! a tenth of the data's size: the bound this benchmark checks. Where util-linux's
@@ -81,7 +85,7 @@ impl Observer for Clock {
 fn train<D: Rows>(rows: D, steps: u64) -> Result<(f64, f64, f64)> {
     let vars = VarMap::new();
     let model = Mlp::seeded(
-        &MlpConfig::paper(STATE + ACTION, TARGET),
+        &MlpConfig::paper(rows.dim(Block::Input), rows.dim(Block::Target)),
         &vars,
         "net",
         1,
@@ -111,6 +115,104 @@ fn train<D: Rows>(rows: D, steps: u64) -> Result<(f64, f64, f64)> {
     Ok((rate, eval_s, objective))
 }
 
+/// The same kind of rows as a LeRobot data set: episodes of 1000 frames, the state and
+/// action lists of [`generate`]'s widths (the target is the change of state).
+fn generate_lerobot(dir: &std::path::Path, frames: usize) -> Result<()> {
+    let _ = std::fs::remove_dir_all(dir);
+    // Written a thousand episodes at a time, so the generator's memory stays small too.
+    let (per, block) = (1000usize, 1000usize);
+    let mut rng = Rng::seed_from(3);
+    let episodes = frames.div_ceil(per);
+    let mut e0 = 0;
+    while e0 < episodes {
+        let e1 = (e0 + block).min(episodes);
+        let (mut state, mut action, mut episode) = (vec![], vec![], vec![]);
+        for e in e0..e1 {
+            let mut s = [0f32; STATE];
+            for v in &mut s {
+                *v = rng.uniform(-1.0, 1.0) as f32;
+            }
+            for _ in 0..per.min(frames - e * per) {
+                let a = [rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32];
+                state.extend_from_slice(&s);
+                action.extend_from_slice(&a);
+                episode.push(e as i64);
+                for (k, v) in s.iter_mut().enumerate() {
+                    *v = (*v + 0.05 * a[k % ACTION]).clamp(-1.0, 1.0);
+                }
+            }
+        }
+        let frames = suffice::data::lerobot::Frames {
+            state: &state,
+            state_dim: STATE,
+            action: &action,
+            action_dim: ACTION,
+            episode: &episode,
+            fps: 50,
+        };
+        let part = dir.with_extension(format!("part{e0}"));
+        suffice::data::lerobot::write(&part, &frames)?;
+        merge(&part, dir)?;
+        e0 = e1;
+    }
+    Ok(())
+}
+
+/// Moves the episode files of the data set `part` into `dir` and keeps a `meta/` that
+/// counts them all.
+fn merge(part: &std::path::Path, dir: &std::path::Path) -> Result<()> {
+    let io = |e: std::io::Error| Error::io(part, e);
+    for chunk in std::fs::read_dir(part.join("data")).map_err(io)? {
+        let chunk = chunk.map_err(io)?.path();
+        let to = dir.join("data").join(chunk.file_name().unwrap_or_default());
+        std::fs::create_dir_all(&to).map_err(io)?;
+        for f in std::fs::read_dir(&chunk).map_err(io)? {
+            let f = f.map_err(io)?.path();
+            std::fs::rename(&f, to.join(f.file_name().unwrap_or_default())).map_err(io)?;
+        }
+    }
+    let info = std::fs::read_to_string(part.join("meta/info.json")).map_err(io)?;
+    let count = |text: &str, key: &str| -> usize {
+        text.split(&format!("\"{key}\": "))
+            .nth(1)
+            .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(0)
+    };
+    let merged = match std::fs::read_to_string(dir.join("meta/info.json")) {
+        Ok(old) => {
+            let (e, f) = (count(&old, "total_episodes"), count(&old, "total_frames"));
+            info.replacen(
+                &format!("\"total_episodes\": {}", count(&info, "total_episodes")),
+                &format!("\"total_episodes\": {}", e + count(&info, "total_episodes")),
+                1,
+            )
+            .replacen(
+                &format!("\"total_frames\": {}", count(&info, "total_frames")),
+                &format!("\"total_frames\": {}", f + count(&info, "total_frames")),
+                1,
+            )
+        }
+        Err(_) => info,
+    };
+    std::fs::create_dir_all(dir.join("meta")).map_err(io)?;
+    std::fs::write(dir.join("meta/info.json"), merged).map_err(io)?;
+    std::fs::remove_dir_all(part).map_err(io)
+}
+
+/// Bytes of the files under `dir`.
+fn folder_bytes(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok())
+            .map(|e| match e.file_type() {
+                Ok(t) if t.is_dir() => folder_bytes(&e.path()),
+                _ => e.metadata().map_or(0, |m| m.len()),
+            })
+            .sum()
+    })
+}
+
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter()
         .position(|a| a == name)
@@ -125,6 +227,41 @@ fn child(phase: &str, path: &std::path::Path, rows: usize, steps: u64) -> Result
             println!(
                 "result generate {:.1} {}",
                 t.elapsed().as_secs_f64(),
+                peak_rss()
+            );
+        }
+        "lerobot-generate" => {
+            generate_lerobot(&path.with_extension("lerobot"), rows)?;
+            println!(
+                "result lerobot-generate {:.1} {}",
+                t.elapsed().as_secs_f64(),
+                peak_rss()
+            );
+        }
+        "lerobot" => {
+            let columns = suffice::data::episodes::EpisodeColumns {
+                state: vec!["observation.state".into()],
+                action: vec!["action".into()],
+                episode: "episode_index".into(),
+                order: Some("frame_index".into()),
+                done: Some("next.done".into()),
+            };
+            let out = path.with_extension("transitions.safetensors");
+            let w = suffice::data::episodes::Transitions::lerobot_to_files(
+                path.with_extension("lerobot"),
+                &columns,
+                suffice::data::episodes::Label::Delta,
+                1,
+                &Ok,
+                &out,
+                None,
+            )?;
+            let convert_s = t.elapsed().as_secs_f64();
+            let transitions = w.summary.transitions;
+            let (rate, eval_s, objective) = train(w.train, steps)?;
+            let _ = std::fs::remove_file(&out);
+            println!(
+                "result lerobot {convert_s:.1} {rate:.0} {eval_s:.2} {objective:.6} {} {transitions}",
                 peak_rss()
             );
         }
@@ -206,6 +343,11 @@ fn main() -> std::process::ExitCode {
         };
     }
     let (r, s) = (rows.to_string(), steps.to_string());
+    // Episodes of 1000 frames: whole thousands, so the LeRobot run's files are alike.
+    if rows < 1000 {
+        eprintln!("error: --rows must be at least 1000");
+        return std::process::ExitCode::FAILURE;
+    }
     let pass = ["--rows", r.as_str(), "--steps", s.as_str()];
     // The in-place run may map a quarter of the data's size (address space, which bounds
     // resident memory too), where `prlimit` exists and that is at least 200 MB (below,
@@ -222,18 +364,34 @@ fn main() -> std::process::ExitCode {
         let memory = run_child("memory", &pass, None)?;
         // The same rows loaded whole, under the same limit: expected to fail.
         let memory_limited = limit.map(|l| run_child("memory", &pass, Some(l)).is_ok());
-        Ok((generated, disk, memory, memory_limited))
+        // The same number of frames as a LeRobot data set, made into transitions a
+        // Parquet file at a time and trained in place, under the same limit.
+        let lerobot_generated = run_child("lerobot-generate", &pass, None)?;
+        let lerobot = run_child("lerobot", &pass, limit)?;
+        Ok((
+            generated,
+            disk,
+            memory,
+            memory_limited,
+            lerobot_generated,
+            lerobot,
+        ))
     };
-    let (generated, disk, memory, memory_limited) = match run() {
+    let clean = || {
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_dir_all(path.with_extension("lerobot"));
+    };
+    let (generated, disk, memory, memory_limited, lerobot_generated, lerobot) = match run() {
         Ok(v) => v,
         Err(e) => {
-            let _ = std::fs::remove_file(&path);
+            clean();
             eprintln!("error: {e}");
             return std::process::ExitCode::FAILURE;
         }
     };
     let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-    let _ = std::fs::remove_file(&path);
+    let parquet_bytes = folder_bytes(&path.with_extension("lerobot"));
+    clean();
     let mb = |v: &str| v.parse::<f64>().unwrap_or(f64::NAN) / 1e6;
     println!(
         "{rows} rows × {} columns: {:.0} MB on disk, written in {} s (peak RSS {:.0} MB)",
@@ -249,6 +407,10 @@ fn main() -> std::process::ExitCode {
     for (name, v) in [
         ("in place (RowFile, keyed order)", &disk),
         ("in memory (Dataset, stored order)", &memory),
+        (
+            "LeRobot → transitions a file at a time → in place",
+            &lerobot,
+        ),
     ] {
         println!(
             "| {name} | {} | {} | {} | {} | {:.0} |",
@@ -259,6 +421,17 @@ fn main() -> std::process::ExitCode {
             mb(&v[4])
         );
     }
+    let transitions: f64 = lerobot[5].parse().unwrap_or(f64::NAN);
+    let transition_bytes = transitions * 4.0 * (2.0 * STATE as f64 + ACTION as f64);
+    println!(
+        "LeRobot data set: {rows} frames in {} episode files, {:.0} MB of Parquet, written in {} s (peak RSS {:.0} MB); its {transitions} transitions: {:.0} MB; the in-place run's peak RSS / that: {:.3}",
+        rows.div_ceil(1000),
+        parquet_bytes as f64 / 1e6,
+        lerobot_generated[0],
+        mb(&lerobot_generated[1]),
+        transition_bytes / 1e6,
+        lerobot[4].parse::<f64>().unwrap_or(f64::INFINITY) / transition_bytes
+    );
     let ratio =
         disk[1].parse::<f64>().unwrap_or(f64::NAN) / memory[1].parse::<f64>().unwrap_or(f64::NAN);
     let rss = disk[4].parse::<f64>().unwrap_or(f64::INFINITY);
@@ -278,8 +451,9 @@ fn main() -> std::process::ExitCode {
         ),
         _ => println!("not limited (no prlimit here, or a quarter of the data under 200 MB)"),
     }
-    if rss >= bytes as f64 / 10.0 {
-        eprintln!("error: the in-place run's peak RSS is not below a tenth of the data");
+    let lerobot_rss = lerobot[4].parse::<f64>().unwrap_or(f64::INFINITY);
+    if rss >= bytes as f64 / 10.0 || lerobot_rss >= transition_bytes / 10.0 {
+        eprintln!("error: an in-place run's peak RSS is not below a tenth of its data");
         return std::process::ExitCode::FAILURE;
     }
     std::process::ExitCode::SUCCESS

@@ -64,6 +64,7 @@ impl Transitions {
         let (info, files) = info_and_files(dir, &names)?;
         // First pass, the episode column only: which file holds which episode.
         let mut home: BTreeMap<i64, usize> = BTreeMap::new();
+        let mut ids_in: Vec<Vec<i64>> = vec![Vec::new(); files.len()];
         let mut rows = 0;
         for (f, file) in files.iter().enumerate() {
             let read = parquet::read(
@@ -74,6 +75,7 @@ impl Transitions {
             for &v in &read.columns[0].values {
                 let id = v as i64;
                 match home.insert(id, f) {
+                    None => ids_in[f].push(id),
                     Some(g) if g != f => {
                         return Err(Error::invalid(
                             file.display().to_string(),
@@ -117,19 +119,16 @@ impl Transitions {
         }
         let mut writers: Option<(RowWriter, Option<RowWriter>)> = None;
         let mut summary = EpisodeSummary::default();
-        for file in &files {
+        for (file, ids) in files.iter().zip(&mut ids_in) {
+            // The file's episodes in the order `transitions` numbers them: by id.
+            ids.sort_unstable();
             let read = parquet::read(std::slice::from_ref(file), &names)?;
             check_shapes(dir, &info, &read.columns)?;
             let arrays = Arrays::from_columns(file, read.columns)?;
             let origin = format!("{} (rows from 0)", file.display());
-            let mut ids: Vec<i64> = Vec::new();
-            let piece = Self::from_arrays(&arrays, &origin, columns, label, horizon)?;
-            for (&id, &f) in &home {
-                if files[f] == *file {
-                    ids.push(id);
-                }
-            }
-            let piece = finish(piece)?;
+            let piece = finish(Self::from_arrays(
+                &arrays, &origin, columns, label, horizon,
+            )?)?;
             let (train_w, held_w) = match &mut writers {
                 Some(w) => w,
                 None => {

@@ -1,7 +1,7 @@
 //! LeRobot data sets (feature `parquet`): a folder with `meta/info.json` and the frames
 //! as Parquet files under `data/` (v2: one file per episode, `data/chunk-000/
 //! episode_000000.parquet`; v3: several episodes per file, read the same way). Read as a
-//! log of frames, checked against what `info.json` declares; and written ([`write`]),
+//! log of frames, checked against what `info.json` declares; and written ([`write()`]),
 //! so tests and examples can make one.
 
 use super::episodes::{EpisodeColumns, Label, Transitions};
