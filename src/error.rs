@@ -27,7 +27,8 @@ pub enum Error {
     Data {
         /// Where the data came from: a file path, or `<memory>`.
         origin: String,
-        /// Row number (1-based, counting a CSV header as row 1).
+        /// Row number: 1-based (a CSV header is row 1) unless `origin` says the rows are
+        /// counted from 0 (arrays, Parquet files, transitions).
         row: usize,
         /// Column name.
         column: String,

@@ -413,6 +413,21 @@ steps = 30
     let exp = suffice::spec::Experiment::load(&path, &registry).unwrap();
     let pre = exp.preflight().unwrap();
     assert_eq!(pre.rows, Some((10..30).sum::<u64>()));
+    // `check` does not read the log whole for its summary, and counts no data in memory.
+    assert!(pre.episodes.is_none());
+    std::fs::write(&path, spec(false, "set")).unwrap();
+    let in_memory = suffice::spec::Experiment::load(&path, &registry)
+        .unwrap()
+        .preflight()
+        .unwrap();
+    assert!(in_memory.episodes.is_some());
+    assert!(
+        pre.bytes < in_memory.bytes,
+        "{} {}",
+        pre.bytes,
+        in_memory.bytes
+    );
+    std::fs::write(&path, spec(true, "set")).unwrap();
     let out = dir.join("out");
     let args = |cmd: &'static str, extra: &[&str]| {
         let mut a = vec!["suffice".to_string(), "--quiet".into(), cmd.into()];

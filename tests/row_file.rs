@@ -66,7 +66,10 @@ fn the_writer_gives_the_bytes_of_save_safetensors_and_the_same_checksum() {
     let bytes = std::fs::read(dir.join("rows.safetensors")).unwrap();
     assert_eq!(bytes, d.to_safetensors(&HashMap::new()).unwrap());
     assert_eq!(Rows::checksum(&file), d.checksum());
-    assert_eq!(file.load().unwrap(), d.clone().with_origin_of(&file));
+    let loaded = file.load().unwrap();
+    for b in [Block::State, Block::Action, Block::Target] {
+        assert_eq!(loaded.table(b), d.table(b));
+    }
     // Any rows, in any order, as in memory.
     let idx = [999, 0, 17, 17, 500];
     let (a, b) = (
@@ -84,18 +87,6 @@ fn the_writer_gives_the_bytes_of_save_safetensors_and_the_same_checksum() {
     let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
     assert_eq!(left.len(), 1);
     std::fs::remove_dir_all(&dir).unwrap();
-}
-
-trait WithOrigin {
-    fn with_origin_of(self, f: &RowFile) -> Dataset;
-}
-
-impl WithOrigin for Dataset {
-    /// The same rows, named as the file (what `load` gives).
-    fn with_origin_of(self, f: &RowFile) -> Dataset {
-        let p = std::path::Path::new(f.origin());
-        Dataset::from_safetensors(p).unwrap().0
-    }
 }
 
 fn problem() -> ConstrainedProblem {
@@ -288,6 +279,25 @@ fn damaged_or_foreign_files_are_refused_with_their_row_and_column() {
         e.contains("row 42") && e.contains("`f1`") && e.contains("NaN"),
         "{e}"
     );
+    // A header whose sizes overflow, or whose tensors overlap.
+    let forge = |json: &str| {
+        let mut h = json.to_string();
+        while !h.len().is_multiple_of(8) {
+            h.push(' ');
+        }
+        let mut b = (h.len() as u64).to_le_bytes().to_vec();
+        b.extend(h.as_bytes());
+        b
+    };
+    let huge = r#"{"state":{"dtype":"F32","shape":[4611686018427387904,1],"data_offsets":[0,0]},"target":{"dtype":"F32","shape":[4611686018427387904,1],"data_offsets":[0,0]}}"#;
+    let e = open(&forge(huge));
+    assert!(e.contains("holds bytes 0..0"), "{e}");
+    let mut overlap = forge(
+        r#"{"state":{"dtype":"F32","shape":[2,1],"data_offsets":[0,8]},"target":{"dtype":"F32","shape":[2,1],"data_offsets":[0,8]}}"#,
+    );
+    overlap.extend([0u8; 8]);
+    let e = open(&overlap);
+    assert!(e.contains("overlap or leave a gap"), "{e}");
     // Not a data set file at all.
     let e = open(b"PK\x03\x04 a zip, not safetensors");
     assert!(e.contains("header"), "{e}");
@@ -307,6 +317,38 @@ fn damaged_or_foreign_files_are_refused_with_their_row_and_column() {
     assert!(e.contains("row 2") && e.contains("`s`"), "{e}");
     let e = w.push(&[1.0, 2.0], &[], &[2.0]).unwrap_err().to_string();
     assert!(e.contains("2 values for 1 columns"), "{e}");
+    // A row refused at its target leaves nothing of its state: the file stays whole.
+    assert!(w.push(&[5.0], &[], &[f32::NAN]).is_err());
+    w.push(&[3.0], &[], &[4.0]).unwrap();
+    let done = w.finish().unwrap();
+    assert_eq!(
+        done.load().unwrap(),
+        Dataset::from_safetensors(dir.join("w.safetensors"))
+            .unwrap()
+            .0
+    );
+    assert_eq!(
+        done.load().unwrap().table(Block::State).values(),
+        [1.0, 3.0]
+    );
+    std::fs::remove_file(dir.join("w.safetensors")).unwrap();
+    // A column name the header cannot hold.
+    let e = RowWriter::create(
+        dir.join("c.safetensors"),
+        vec!["a,b".into()],
+        vec![],
+        vec!["f".into()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("\"a,b\""), "{e}");
+    let w = RowWriter::create(
+        dir.join("w.safetensors"),
+        vec!["s".into()],
+        vec![],
+        vec!["f".into()],
+    )
+    .unwrap();
     drop(w);
     assert!(!dir.join("w.safetensors").exists());
     let names: Vec<String> = std::fs::read_dir(&dir)

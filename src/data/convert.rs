@@ -123,6 +123,9 @@ impl Transitions {
             // The file's episodes in the order `transitions` numbers them: by id.
             ids.sort_unstable();
             let read = parquet::read(std::slice::from_ref(file), &names)?;
+            if read.rows_per_file[0] == 0 {
+                continue; // A file without frames: nothing to form, no widths to take.
+            }
             check_shapes(dir, &info, &read.columns)?;
             let arrays = Arrays::from_columns(file, read.columns)?;
             let origin = format!("{} (rows from 0)", file.display());

@@ -87,6 +87,7 @@ impl RowFile {
         let mut rows = None;
         let mut parts = Vec::with_capacity(3);
         let mut end_of_data = 0u64;
+        let mut ranges: Vec<(u64, u64)> = Vec::with_capacity(3);
         for b in BLOCKS {
             let name = b.name();
             let Some(entry) = json.get(name) else {
@@ -121,12 +122,14 @@ impl RowFile {
             if *rows.get_or_insert(r) != r {
                 return Err(bad(format!("`{name}` has {r} rows, the state {rows:?}")));
             }
-            if z.checked_sub(a) != Some(4 * r * dim) {
+            let bytes = r.checked_mul(dim).and_then(|v| v.checked_mul(4));
+            if bytes.is_none() || z.checked_sub(a) != bytes || z > size {
                 return Err(bad(format!(
-                    "`{name}` holds bytes {a}..{z} for {r} × {dim} values"
+                    "`{name}` holds bytes {a}..{z} for {r} × {dim} values in a file of {size}"
                 )));
             }
             end_of_data = end_of_data.max(z);
+            ranges.push((a, z));
             let names: Vec<String> = match metadata.get(&format!("{name}_columns")) {
                 Some(s) if !s.is_empty() => s.split(',').map(str::to_string).collect(),
                 _ => (0..dim).map(|j| format!("{name}{j}")).collect(),
@@ -145,10 +148,21 @@ impl RowFile {
                 z - a,
             ));
         }
-        if data_start + end_of_data != size {
+        // The blocks tile the data, in some order: no overlap, no gap.
+        ranges.sort_unstable();
+        let mut at = 0;
+        for &(a, z) in &ranges {
+            if a != at {
+                return Err(bad(format!(
+                    "its tensors overlap or leave a gap at byte {at} of the data"
+                )));
+            }
+            at = z;
+        }
+        if data_start.checked_add(end_of_data) != Some(size) {
             return Err(bad(format!(
                 "the header describes {} bytes, the file has {size} (cut short or with bytes after its data?)",
-                data_start + end_of_data
+                data_start.saturating_add(end_of_data)
             )));
         }
         let rows = usize::try_from(rows.unwrap_or(0)).map_err(|e| bad(e.to_string()))?;
@@ -314,6 +328,7 @@ impl Rows for RowFile {
 /// Writes a data set file one row at a time, without holding the rows: each block goes
 /// to its own temporary file beside `path`, and [`RowWriter::finish`] puts them behind
 /// the header in one new file, renamed into place (the file is whole or absent).
+#[derive(Debug)]
 pub struct RowWriter {
     path: PathBuf,
     names: [Vec<String>; 3],
@@ -346,19 +361,31 @@ impl RowWriter {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let mut parts = Vec::with_capacity(3);
+        // The header joins names with commas (the safetensors layout's metadata).
+        for (b, names) in BLOCKS.iter().zip([&state, &action, &target]) {
+            if let Some(n) = names.iter().find(|n| n.contains(',') || n.is_empty()) {
+                return Err(Error::invalid(
+                    b.name(),
+                    format!("column name {n:?}: a name is not empty and holds no comma"),
+                ));
+            }
+        }
+        // Made empty first, so Drop removes whichever temporary files were created.
+        let mut writer = RowWriter {
+            path,
+            names: [state, action, target],
+            parts: Vec::with_capacity(3),
+            rows: 0,
+            metadata: BTreeMap::new(),
+        };
         for b in BLOCKS {
             let (tmp, f) = crate::io::create_temp(&dir, &format!("{stem}.{}", b.name()))
                 .map_err(|e| Error::io(&dir, e))?;
-            parts.push((tmp, BufWriter::with_capacity(1 << 20, f)));
+            writer
+                .parts
+                .push((tmp, BufWriter::with_capacity(1 << 20, f)));
         }
-        Ok(RowWriter {
-            path,
-            names: [state, action, target],
-            parts,
-            rows: 0,
-            metadata: BTreeMap::new(),
-        })
+        Ok(writer)
     }
 
     /// An entry of the header's metadata.
@@ -370,26 +397,30 @@ impl RowWriter {
     /// error naming the row (from 1) and the column.
     pub fn push(&mut self, state: &[f32], action: &[f32], target: &[f32]) -> Result<()> {
         let row = self.rows + 1;
-        let origin = self.path.display().to_string();
-        for (k, values) in [state, action, target].into_iter().enumerate() {
+        let blocks = [state, action, target];
+        // Every block is checked before any is written: a refused row leaves no trace.
+        for (k, values) in blocks.into_iter().enumerate() {
             let names = &self.names[k];
+            let located = |column: String, reason: String| Error::Data {
+                origin: self.path.display().to_string(),
+                row,
+                column,
+                reason,
+            };
             if values.len() != names.len() {
-                return Err(Error::Data {
-                    origin,
-                    row,
-                    column: BLOCKS[k].name().into(),
-                    reason: format!("{} values for {} columns", values.len(), names.len()),
-                });
+                return Err(located(
+                    BLOCKS[k].name().into(),
+                    format!("{} values for {} columns", values.len(), names.len()),
+                ));
             }
             if let Some(j) = values.iter().position(|v| !v.is_finite()) {
-                return Err(Error::Data {
-                    origin,
-                    row,
-                    column: names[j].clone(),
-                    reason: format!("value {} is not finite", values[j]),
-                });
+                return Err(located(
+                    names[j].clone(),
+                    format!("value {} is not finite", values[j]),
+                ));
             }
-            let (tmp, w) = &mut self.parts[k];
+        }
+        for (values, (tmp, w)) in blocks.into_iter().zip(&mut self.parts) {
             for v in values {
                 w.write_all(&v.to_le_bytes())
                     .map_err(|e| Error::io(tmp.as_path(), e))?;

@@ -264,7 +264,7 @@ impl<M: Module, D: Rows> ModelLearning<M, D> {
         seed: u64,
         device: &Device,
     ) -> Result<Self> {
-        let sampler = Sampler::new(data.len(), batch_size, seed)?;
+        let sampler = Sampler::with_order(data.len(), batch_size, seed, data.preferred_order())?;
         Self::with_sampler(problem, model, params, data, sampler, device)
     }
 

@@ -189,7 +189,11 @@ impl Experiment {
 
     /// Whether the spec reads its data file in place (`data.in_place`).
     pub fn in_place(&self) -> bool {
-        matches!(self.spec.data, DataSpec::Safetensors { in_place: true, .. })
+        matches!(
+            self.spec.data,
+            DataSpec::Safetensors { in_place: true, .. }
+                | DataSpec::Episodes { in_place: true, .. }
+        )
     }
 
     /// Refuses a model (with `rows` rows of data like `data`) that cannot fit in memory,
