@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Runs suffice's benchmark and the PyTorch/Cooper baseline on this machine, one after the
-# other, and prints the ratios. Installs torch and cooper-optim into target/bench-venv
+# Runs suffice's benchmark, the PyTorch/Cooper baseline and the training step compiled
+# (torch.compile, jax.jit: benches/baseline/compiled.py) on this machine, one after the
+# other at each thread count, then the machine's measured gemm peak (benches/peak.rs),
+# and prints the ratios. Installs torch, cooper-optim and jax into target/bench-venv
 # (about 5 GB, a few minutes the first time). Not part of CI.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -9,6 +11,7 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet torch cooper-optim
 fi
+"$venv/bin/python" -c "import jax" 2>/dev/null || "$venv/bin/pip" install --quiet jax
 # What a user gets with no settings: no RAYON_NUM_THREADS, the binaries' allocator
 # (default features) and a library user's (the system's, --no-default-features).
 cargo bench --bench throughput --quiet -- --bench > /dev/null
@@ -19,7 +22,9 @@ for threads in 1 2; do
   RAYON_NUM_THREADS=$threads cargo bench --bench throughput --quiet -- --bench > /dev/null
   cp target/suffice/bench.json "target/suffice/bench_suffice_$threads.json"
   THREADS=$threads "$venv/bin/python" benches/baseline/torch_bench.py > "target/suffice/bench_torch_$threads.json"
+  THREADS=$threads "$venv/bin/python" benches/baseline/compiled.py > "target/suffice/bench_compiled_$threads.json"
 done
+cargo bench --bench peak --quiet > /dev/null
 python3 - <<'PY'
 import json
 rows = [("train_256_samples_per_s", "train b=256, samples/s", True),
@@ -58,6 +63,27 @@ for t in (1, 2):
         gap = max(abs(u - v) for u, v in zip(xs, xc))
         print(f"  small problem, same instance, x after 2050 steps: max |x_suffice - x_cooper| = {gap:.2e}"
               f" (|x| = {sum(v * v for v in xc) ** 0.5:.4f})")
+# Training against the compiled anchors, each side at its better thread count, and the
+# step as a share of the measured gemm peak (104 704 FLOP of products per sample: forward
+# 2·(8·128 + 128·128 + 128·3), the weights' gradients as much again, the inputs' gradients
+# of layers 2 and 3, 2·(128·128 + 128·3)).
+FLOP = 104704
+peak = json.load(open("target/suffice/peak.json"))
+comp = [json.load(open(f"target/suffice/bench_compiled_{t}.json")) for t in (1, 2)]
+print("training step against the compiled anchors (better of 1 and 2 threads each)")
+print(f"  {'samples/s':<10} {'suffice':>10} {'eager':>10} {'compile':>10} {'jax.jit':>10}  suffice/best compiled  share of peak")
+for b in (256, 4096):
+    key = f"train_{b}_samples_per_s"
+    ours = max(json.load(open(f"target/suffice/bench_suffice_{t}.json"))[key] for t in (1, 2))
+    eager = max(json.load(open(f"target/suffice/bench_torch_{t}.json"))[key] for t in (1, 2))
+    tc = max((c.get(f"torch_compile_{b}", 0) for c in comp), default=0)
+    jj = max((c.get(f"jax_jit_{b}", 0) for c in comp), default=0)
+    best = max(tc, jj)
+    share = ours * FLOP / (max(peak.values()) * 1e9)
+    print(f"  batch {b:<4} {ours:>10.0f} {eager:>10.0f} {tc:>10.0f} {jj:>10.0f}  "
+          f"{ours / best if best else float('nan'):>20.2f}x {100 * share:>12.1f} %")
+print(f"  gemm peak, GFLOP/s: 4096x128x128 {peak['layer_1']:.1f} (1 thread) {peak['layer_2']:.1f} (2); "
+      f"1024^3 {peak['square_1']:.1f} / {peak['square_2']:.1f}")
 d = json.load(open("target/suffice/bench_suffice_default.json"))
 lib = json.load(open("target/suffice/bench_suffice_library.json"))
 best = [json.load(open(f"target/suffice/bench_suffice_{t}.json")) for t in (1, 2)]
