@@ -249,15 +249,21 @@ impl Experiment {
                 available: available_memory(),
             });
         }
-        let sample = self.read_data(true)?;
+        // A file read in place is opened (and scanned) once: its first rows and its count.
+        let in_place_file = match (&self.spec.data, &path) {
+            (DataSpec::Safetensors { in_place: true, .. }, Some(p)) => Some(RowFile::open(p)?),
+            _ => None,
+        };
+        let sample = match &in_place_file {
+            Some(f) => f.head(SAMPLE_ROWS)?,
+            None => self.read_data(true)?,
+        };
         let rows = match (&self.spec.data, &path) {
             (DataSpec::Csv { .. }, Some(p)) if sample.len() == SAMPLE_ROWS => {
                 data_lines(p)?.saturating_sub(1) as f64
             }
             (DataSpec::Generated { samples, .. }, _) => *samples as f64,
-            (DataSpec::Safetensors { in_place: true, .. }, Some(p)) => {
-                RowFile::open(p)?.len() as f64
-            }
+            _ if in_place_file.is_some() => in_place_file.as_ref().map_or(0, Rows::len) as f64,
             // The frames bound the transitions; `train` counts them.
             #[cfg(feature = "parquet")]
             (DataSpec::Episodes { in_place: true, .. }, Some(p)) => {
