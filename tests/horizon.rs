@@ -12,7 +12,7 @@ use suffice::control::{
     ActionStep, ControlConfig, HorizonPolicy, HorizonProblem, HostHorizonProblem, MlpDynamics,
     host_lagrangian,
 };
-use suffice::model::HostMlp;
+use suffice::model::{HostMlp, matmul};
 use suffice::prelude::*;
 
 /// Tracking a reference through a network model: `c_s = |s − r|² + ρ|a|²`, `g_s = s_0 − 0.5`,
@@ -205,7 +205,8 @@ impl HorizonProblem for Linear {
             s.device(),
         )?;
         let b = Tensor::new(&[[self.b[0] as f32, self.b[1] as f32]], s.device())?;
-        Ok((s.matmul(&at)? + a.matmul(&b)?)?)
+        // The crate's product: candle's reads /proc/cpuinfo on every call.
+        Ok((matmul(s, &at)? + matmul(a, &b)?)?)
     }
     fn stage(&self, _: usize, s: &Tensor, a: &Tensor) -> Result<(Tensor, Tensor)> {
         let q = Tensor::new(&[[self.q[0] as f32, self.q[1] as f32]], s.device())?;

@@ -107,7 +107,9 @@ impl StochasticProblem for Qp {
     fn evaluate(&self) -> Result<Evaluation> {
         let x = self.x.as_tensor();
         let objective = x.sub(&self.c_t)?.sqr()?.sum_all()?;
-        let ax = self.a_t.matmul(&x.unsqueeze(1)?)?.squeeze(1)?;
+        // Rows times x, summed: candle's `matmul` reads /proc/cpuinfo on every call, which
+        // was most of the property tests' time.
+        let ax = self.a_t.broadcast_mul(&x.unsqueeze(0)?)?.sum(1)?;
         if self.stacked {
             return Ok(Evaluation::stacked(objective, ax));
         }
