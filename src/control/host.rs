@@ -5,7 +5,7 @@
 //! Written out a second time rather than shared through a trait over "tensor or slice":
 //! the tensor path runs a batch of rows through autograd, this one a single decision whose
 //! gradient the problem gives, and the Adam step they share is one (`adam.rs`).
-//! `tests/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
+//! `tests/suite/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
 //! hold the two together.
 
 use super::status::{CYCLE_MEMORY, Cycle, Kkt, Status, outcome};

@@ -6,7 +6,7 @@
 //!
 //! It runs the same kernels, in the same order, as the layer-by-layer fused path
 //! ([`linear`](super::linear), [`prelu`](super::prelu)), so both give the same values
-//! and gradients (checked in `tests/fused.rs`).
+//! and gradients (checked in `tests/suite/fused.rs`).
 
 use super::Activation;
 use super::prelu::{ForwardLoop, MaskGradLoop, MaskLoop};

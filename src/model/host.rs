@@ -2,7 +2,7 @@
 //! candle's per-operation overhead dominates. One sample at a time ([`HostMlp::forward`],
 //! [`HostMlp::vjp`]) or a batch of rows through the same matrix kernels as the fused layers
 //! ([`HostMlp::forward_rows`], [`HostMlp::vjp_rows`]). Values and input gradients are
-//! checked against candle's autograd in `tests/model.rs`.
+//! checked against candle's autograd in `tests/suite/model.rs`.
 
 use super::prelu::{ForwardLoop, MaskLoop};
 use super::{Activation, Mlp};

@@ -4,7 +4,7 @@
 //! candle's `Linear` is a matmul, a broadcast add and, backward, a strided reduction
 //! for the bias; here the bias goes into the product's accumulator and its gradient is
 //! one pass over the rows. Other devices and types fall back to candle's ops. Checked
-//! against `candle_nn::Linear` in value and gradient in `tests/fused.rs`.
+//! against `candle_nn::Linear` in value and gradient in `tests/suite/fused.rs`.
 
 use crate::kernels::{ColumnSums, View, dispatch, fusable, matmul, values};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};

@@ -1,7 +1,7 @@
 //! Models: the MLP of the paper and the residual wrapper over an analytic base.
 //!
 //! The MLP's forward pass exists four ways, one per setting, each checked against candle's
-//! plain ops (`tests/fused.rs`, `tests/model.rs`):
+//! plain ops (`tests/suite/fused.rs`, `tests/suite/model.rs`):
 //! - `Mlp::forward` on a CPU `f32` batch: the whole network as one autograd node
 //!   (`fused_mlp.rs`), where training spends its time;
 //! - `Mlp::forward_by_layer`: one node per layer (`linear.rs`, `prelu.rs`), for every

@@ -3,7 +3,7 @@
 //! candle's elementwise form (`relu(x) + a (x − relu(x))`) costs four operations forward
 //! and about eight backward over the whole activation; this is one pass forward and one
 //! backward, compiled for AVX-512 or AVX2 where the CPU has them. Other devices and types fall back to the elementwise form. Checked against
-//! the elementwise form in value and gradient in `tests/fused.rs`.
+//! the elementwise form in value and gradient in `tests/suite/fused.rs`.
 
 use crate::kernels::{Kernel, dispatch, fusable, values};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};

@@ -1,7 +1,7 @@
 //! Adam's update as three in-place passes over the CPU `f32` storages (moments, then the
 //! variable), instead of about a dozen candle operations that each allocate. Each pass
 //! computes exactly the expressions of the tensor form in `optim.rs`, in the same order,
-//! so the two give the same bits (checked in `tests/model.rs`).
+//! so the two give the same bits (checked in `tests/suite/model.rs`).
 
 use crate::kernels::{Kernel, dispatch};
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor};

@@ -2,7 +2,7 @@
 //!
 //! Written here rather than taken from candle-nn so that their state (Adam's moments and
 //! step count) is ours to save and restore. Adam matches candle-nn's `AdamW` with
-//! `weight_decay: 0`, checked in `tests/model.rs`; on the CPU in `f32` it runs as three
+//! `weight_decay: 0`, checked in `tests/suite/model.rs`; on the CPU in `f32` it runs as three
 //! in-place passes (`adam.rs`, its kernel, not a second Adam) that give the same bits as
 //! the tensor form. The controller's Adam (`control/adam.rs`) is another step on
 //! purpose: its rate decays within one decision and its state is never saved.

@@ -8,8 +8,13 @@ pub fn suffice() -> Command {
     Command::new(env!("CARGO_BIN_EXE_suffice"))
 }
 
+/// A fresh folder; the counter keeps two test modules' folders of one name apart (they
+/// run in one process).
 pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("suffice-attack-{}-{name}", std::process::id()));
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let pid = std::process::id();
+    let d = std::env::temp_dir().join(format!("suffice-attack-{pid}-{k}-{name}"));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d

@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-mod common;
+use crate::common;
 
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
@@ -308,7 +308,8 @@ fn determinism_one_and_two_threads_give_equal_bytes_at_a_sharded_batch() {
         return thread_count_child();
     }
     let exe = std::env::current_exe().unwrap();
-    let name = "determinism_one_and_two_threads_give_equal_bytes_at_a_sharded_batch";
+    // The test's name in the suite binary: its module path without the crate.
+    let name = "reliability::determinism_one_and_two_threads_give_equal_bytes_at_a_sharded_batch";
     let checksum = |threads: &str| {
         let out = std::process::Command::new(&exe)
             .args(["--exact", name, "--nocapture", "--test-threads=1"])

@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::Command;
 use suffice::prelude::*;
 
-mod common;
+use crate::common;
 use common::cli::{eval, spec, stderr, suffice, tmp, train, trained};
 
 /// Rewrites a checkpoint as a damaged-but-consistent file would be: tensors and header

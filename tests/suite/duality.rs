@@ -2,7 +2,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-mod common;
+use crate::common;
 
 use common::{Qp, active_conditioning, kkt_by_active_sets};
 use proptest::prelude::*;

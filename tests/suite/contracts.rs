@@ -3,13 +3,13 @@
 
 #![allow(clippy::unwrap_used)]
 
-mod common;
+use crate::common;
 
 use candle_core::Var;
 use suffice::control::{ActionSolver, ActionStep, ControlConfig, HostActionProblem};
 use suffice::prelude::*;
 
-/// The QP of `tests/common`, with its tolerances or constraint names cut or padded.
+/// The QP of `tests/suite/common`, with its tolerances or constraint names cut or padded.
 struct Mismatched {
     qp: common::Qp,
     tolerances: Vec<f64>,

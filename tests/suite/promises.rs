@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-mod common;
+use crate::common;
 
 use common::Qp;
 use common::cli::{eval, spec, stderr, suffice, tmp, train, trained};

@@ -1,0 +1,32 @@
+//! The integration tests, one binary: each module was a test file of its own, and each
+//! such binary linked the whole crate again (most of a clean test build's own time).
+
+mod common;
+
+mod architecture;
+mod attacks;
+mod cli;
+mod components;
+mod contracts;
+mod decisions;
+mod devices;
+mod duality;
+mod episode_formats;
+mod episodes;
+mod episodes_lerobot;
+mod fused;
+mod horizon;
+mod model;
+mod nn;
+mod pointwise;
+mod problem;
+mod promises;
+mod reliability;
+mod resilient;
+mod row_file;
+mod second_order;
+mod solver_step;
+mod spec;
+mod toolkit;
+mod training_controls;
+mod user_code;
