@@ -45,6 +45,12 @@ fn train_throughput(batch: usize, steps: u64) -> Result<f64> {
 }
 
 fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64> {
+    train_throughput_with(batch, width, 1, steps)
+}
+
+/// Training samples/s of the MLP `8 → width → width → 3` with `constraints` error-norm
+/// constraints (tolerances 0.1, 0.11, …: the same function, distinct multipliers).
+fn train_throughput_with(batch: usize, width: usize, constraints: usize, steps: u64) -> Result<f64> {
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let cfg = MlpConfig {
@@ -52,10 +58,12 @@ fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64>
         ..MlpConfig::paper(8, 3)
     };
     let net = Mlp::seeded(&cfg, &vm, "net", 1, &dev)?;
-    let problem = ConstrainedProblem::builder()
-        .objective(SquaredError, everywhere())
-        .constraint("error", ErrorNorm, everywhere(), 0.1)
-        .build()?;
+    let mut builder = ConstrainedProblem::builder().objective(SquaredError, everywhere());
+    for i in 0..constraints {
+        let name = if i == 0 { "error".to_string() } else { format!("error{i}") };
+        builder = builder.constraint(name, ErrorNorm, everywhere(), 0.1 + 0.01 * i as f64);
+    }
+    let problem = builder.build()?;
     let mut learning = ModelLearning::new(
         problem,
         net,
@@ -441,22 +449,37 @@ fn prelu_side_by_side(calls: usize) -> Result<(f64, f64)> {
     Ok((time(true)?, time(false)?))
 }
 
-/// Training samples/s over batch sizes and hidden widths (`-- --scaling`).
+/// Training samples/s over batch sizes and hidden widths, then the step's time with 1, 10
+/// and 100 constraints (`-- --scaling`); also written to `target/suffice/scaling.json`
+/// (keys `w{width}_b{batch}`, `k{constraints}_step_us`) for `baseline/scaling.sh`.
 fn scaling() -> Result<()> {
     let widths = [64usize, 128, 256];
+    let mut json = Vec::new();
     print!("{:>8}", "batch");
     for w in widths {
         print!(" {:>14}", format!("width {w}"));
     }
     println!("   (training samples/s)");
-    for batch in [64usize, 256, 1024, 4096] {
+    for batch in [64usize, 256, 1024, 4096, 16_384] {
         print!("{batch:>8}");
         for w in widths {
             let steps = (200_000 / (batch * w / 64).max(1)).clamp(20, 400) as u64;
-            print!(" {:>14.0}", train_throughput_width(batch, w, steps)?);
+            let rate = train_throughput_width(batch, w, steps)?;
+            json.push(format!("\"w{w}_b{batch}\":{rate:.1}"));
+            print!(" {rate:>14.0}");
         }
         println!();
     }
+    for k in [1usize, 10, 100] {
+        let rate = train_throughput_with(256, 128, k, 400)?;
+        let micros = 256.0 / rate * 1e6;
+        json.push(format!("\"k{k}_step_us\":{micros:.2}"));
+        println!("{k:>4} constraints, batch 256, width 128: {micros:.1} µs per step");
+    }
+    suffice::io::write_atomic(
+        std::path::Path::new("target/suffice/scaling.json"),
+        format!("{{{}}}\n", json.join(",")).as_bytes(),
+    )?;
     Ok(())
 }
 

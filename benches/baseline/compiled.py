@@ -7,7 +7,8 @@ on the multiplier, batches taken in order from a shuffled 16 384-row set.
 Prints a JSON object: {"torch_compile_256": samples/s, "torch_compile_4096": ...,
 "jax_jit_256": ..., "jax_jit_4096": ...}. Threads: THREADS (env var, default 1), through
 torch.set_num_threads and XLA's CPU flags (set before jax is imported).
-Run through benches/baseline/run.sh.
+Run through benches/baseline/run.sh; `--scaling`: the widths, batches and constraint
+counts of benches/baseline/scaling.sh.
 """
 import json
 import os
@@ -54,7 +55,7 @@ def torch_compile(batch, steps):
         err = net(xb) - yb
         objective = (err ** 2).sum(1).mean()
         constraint = (err.pow(2).sum(1) + 1e-12).sqrt().mean()
-        return objective + lam * (constraint - EPS), constraint.detach()
+        return objective + jnp.sum(lam * (constraint - eps)), constraint.detach()
 
     @torch.compile
     def opt_step():
@@ -75,12 +76,14 @@ def torch_compile(batch, steps):
     return timed(step, batch, steps)
 
 
-def jax_jit(batch, steps):
+def jax_jit(batch, steps, width=128, k=1):
     import jax
     import jax.numpy as jnp
 
     key = jax.random.PRNGKey(0)
-    k = jax.random.split(key, 6)
+    keys = jax.random.split(key, 6)
+    # k constraints: the same error norm under tolerances 0.1, 0.11, ... (as the Rust bench).
+    eps = EPS + 0.01 * jnp.arange(k)
 
     def linear(kk, n_in, n_out):
         bound = 1.0 / n_in ** 0.5
@@ -89,13 +92,13 @@ def jax_jit(batch, steps):
                 jax.random.uniform(kb, (n_out,), minval=-bound, maxval=bound))
 
     params = {
-        "l1": linear(k[0], 8, 128), "a1": jnp.full((128,), 0.25),
-        "l2": linear(k[1], 128, 128), "a2": jnp.full((128,), 0.25),
-        "l3": linear(k[2], 128, 3),
+        "l1": linear(keys[0], 8, width), "a1": jnp.full((width,), 0.25),
+        "l2": linear(keys[1], width, width), "a2": jnp.full((width,), 0.25),
+        "l3": linear(keys[2], width, 3),
     }
-    x = jax.random.uniform(k[3], (ROWS, 8), minval=-1.0, maxval=1.0)
-    y = jax.random.uniform(k[4], (ROWS, 3), minval=-1.0, maxval=1.0)
-    perm = jax.random.permutation(k[5], ROWS)
+    x = jax.random.uniform(keys[3], (ROWS, 8), minval=-1.0, maxval=1.0)
+    y = jax.random.uniform(keys[4], (ROWS, 3), minval=-1.0, maxval=1.0)
+    perm = jax.random.permutation(keys[5], ROWS)
 
     def forward(p, xb):
         prelu = lambda h, a: jnp.where(h > 0, h, a * h)
@@ -107,10 +110,10 @@ def jax_jit(batch, steps):
         err = forward(p, xb) - yb
         objective = jnp.mean(jnp.sum(err ** 2, 1))
         constraint = jnp.mean(jnp.sqrt(jnp.sum(err ** 2, 1) + 1e-12))
-        return objective + lam * (constraint - EPS), constraint
+        return objective + jnp.sum(lam * (constraint - eps)), constraint
 
     zeros = jax.tree_util.tree_map(jnp.zeros_like, params)
-    state = (params, zeros, zeros, jnp.zeros(()), jnp.zeros(()))
+    state = (params, zeros, zeros, jnp.zeros(()), jnp.zeros((k,)))
 
     @jax.jit
     def step_fn(state, i):
@@ -125,7 +128,7 @@ def jax_jit(batch, steps):
         c1, c2 = 1 - b1 ** t, 1 - b2 ** t
         p = jax.tree_util.tree_map(
             lambda p, m, v: p - LR * (m / c1) / (jnp.sqrt(v / c2) + 1e-8), p, m, v)
-        lam = jnp.maximum(0.0, lam + DUAL_LR * (constraint - EPS))
+        lam = jnp.maximum(0.0, lam + DUAL_LR * (constraint - eps))
         return (p, m, v, t, lam)
 
     def step(i):
@@ -136,7 +139,22 @@ def jax_jit(batch, steps):
     return timed(step, batch, steps)
 
 
+def scaling():
+    """jax.jit over widths and batches, and with 1, 10, 100 constraints: the keys of the
+    Rust bench's target/suffice/scaling.json."""
+    out = {}
+    for batch in (64, 256, 1024, 4096, 16384):
+        for width in (64, 128, 256):
+            steps = min(400, max(20, 200_000 // max(1, batch * width // 64)))
+            out[f"w{width}_b{batch}"] = jax_jit(batch, steps, width)
+    for k in (1, 10, 100):
+        out[f"k{k}_step_us"] = 256 / jax_jit(256, 400, 128, k) * 1e6
+    print(json.dumps(out))
+
+
 def main():
+    if "--scaling" in sys.argv:
+        return scaling()
     out = {}
     for name, run in (("torch_compile", torch_compile), ("jax_jit", jax_jit)):
         for batch, steps in ((256, 2000), (4096, 300)):
