@@ -50,7 +50,12 @@ fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64>
 
 /// Training samples/s of the MLP `8 → width → width → 3` with `constraints` error-norm
 /// constraints (tolerances 0.1, 0.11, …: the same function, distinct multipliers).
-fn train_throughput_with(batch: usize, width: usize, constraints: usize, steps: u64) -> Result<f64> {
+fn train_throughput_with(
+    batch: usize,
+    width: usize,
+    constraints: usize,
+    steps: u64,
+) -> Result<f64> {
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let cfg = MlpConfig {
@@ -60,7 +65,11 @@ fn train_throughput_with(batch: usize, width: usize, constraints: usize, steps: 
     let net = Mlp::seeded(&cfg, &vm, "net", 1, &dev)?;
     let mut builder = ConstrainedProblem::builder().objective(SquaredError, everywhere());
     for i in 0..constraints {
-        let name = if i == 0 { "error".to_string() } else { format!("error{i}") };
+        let name = if i == 0 {
+            "error".to_string()
+        } else {
+            format!("error{i}")
+        };
         builder = builder.constraint(name, ErrorNorm, everywhere(), 0.1 + 0.01 * i as f64);
     }
     let problem = builder.build()?;

@@ -212,19 +212,7 @@ fn an_episode_spec_checks_trains_and_reports_what_it_built() {
     let (train, held) = exp.load_data().unwrap();
     assert_eq!((train.len(), held.len()), (9 * 29, 3 * 29));
     let out = dir.join("out");
-    let code = suffice::cli::run(
-        suffice::spec::Registry::default(),
-        [
-            "suffice",
-            "--quiet",
-            "train",
-            path.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(code, std::process::ExitCode::SUCCESS);
-    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    let report = crate::common::cli::train_in_process(&path, &out);
     assert!(
         report.starts_with("data: 12 episodes, 360 rows → 348 transitions"),
         "{report}"

@@ -429,17 +429,7 @@ steps = 30
     );
     std::fs::write(&path, spec(true, "set")).unwrap();
     let out = dir.join("out");
-    let args = |cmd: &'static str, extra: &[&str]| {
-        let mut a = vec!["suffice".to_string(), "--quiet".into(), cmd.into()];
-        a.push(path.to_str().unwrap().into());
-        a.extend(extra.iter().map(|s| s.to_string()));
-        a
-    };
-    let code = suffice::cli::run(
-        suffice::spec::Registry::default(),
-        args("train", &["--out", out.to_str().unwrap()]),
-    );
-    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let report = crate::common::cli::train_in_process(&path, &out);
     let files = [
         out.join("transitions.safetensors"),
         out.join("held_out.safetensors"),
@@ -448,7 +438,6 @@ steps = 30
         let f = suffice::data::RowFile::open(f).unwrap();
         assert_eq!((f.len(), Rows::checksum(&f)), (d.len(), d.checksum()));
     }
-    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
     assert!(
         report.starts_with("data: 20 episodes, 390 rows → 370 transitions"),
         "{report}"
@@ -459,11 +448,7 @@ steps = 30
     );
     // `eval` reads the run's transition files beside the checkpoint.
     let ckpt = out.join("checkpoint.safetensors");
-    let code = suffice::cli::run(
-        suffice::spec::Registry::default(),
-        args("eval", &["--checkpoint", ckpt.to_str().unwrap()]),
-    );
-    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    crate::common::cli::run_in_process("eval", &path, &["--checkpoint", ckpt.to_str().unwrap()]);
     // Only a LeRobot data set is read a file at a time.
     std::fs::write(
         dir.join("log.csv"),

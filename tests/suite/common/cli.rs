@@ -73,3 +73,23 @@ pub fn trained(name: &str) -> (PathBuf, PathBuf, PathBuf) {
     let ck = out.join("checkpoint.safetensors");
     (s, out, ck)
 }
+
+/// `suffice --quiet CMD SPEC ARGS…` in this process, with the default registry; asserts
+/// that it succeeded.
+pub fn run_in_process(cmd: &str, spec: &Path, args: &[&str]) {
+    let mut all = vec!["suffice", "--quiet", cmd, spec.to_str().unwrap()];
+    all.extend_from_slice(args);
+    let code = suffice::cli::run(suffice::spec::Registry::default(), all);
+    assert_eq!(
+        code,
+        std::process::ExitCode::SUCCESS,
+        "{cmd} {}",
+        spec.display()
+    );
+}
+
+/// `train SPEC --out OUT` in this process; the run's report.
+pub fn train_in_process(spec: &Path, out: &Path) -> String {
+    run_in_process("train", spec, &["--out", out.to_str().unwrap()]);
+    std::fs::read_to_string(out.join("report.txt")).unwrap()
+}
