@@ -55,7 +55,7 @@ def torch_compile(batch, steps):
         err = net(xb) - yb
         objective = (err ** 2).sum(1).mean()
         constraint = (err.pow(2).sum(1) + 1e-12).sqrt().mean()
-        return objective + jnp.sum(lam * (constraint - eps)), constraint.detach()
+        return objective + lam * (constraint - EPS), constraint.detach()
 
     @torch.compile
     def opt_step():

@@ -258,15 +258,15 @@ impl Experiment {
             Some(f) => f.head(SAMPLE_ROWS)?,
             None => self.read_data(true)?,
         };
-        let rows = match (&self.spec.data, &path) {
-            (DataSpec::Csv { .. }, Some(p)) if sample.len() == SAMPLE_ROWS => {
+        let rows = match (&self.spec.data, &path, &in_place_file) {
+            (.., Some(f)) => f.len() as f64,
+            (DataSpec::Csv { .. }, Some(p), _) if sample.len() == SAMPLE_ROWS => {
                 data_lines(p)?.saturating_sub(1) as f64
             }
-            (DataSpec::Generated { samples, .. }, _) => *samples as f64,
-            _ if in_place_file.is_some() => in_place_file.as_ref().map_or(0, Rows::len) as f64,
+            (DataSpec::Generated { samples, .. }, ..) => *samples as f64,
             // The frames bound the transitions; `train` counts them.
             #[cfg(feature = "parquet")]
-            (DataSpec::Episodes { in_place: true, .. }, Some(p)) => {
+            (DataSpec::Episodes { in_place: true, .. }, Some(p), _) => {
                 crate::data::lerobot::info_and_files(p, &[])?.0.total_frames as f64
             }
             _ => sample.len() as f64,
