@@ -78,6 +78,15 @@ pub enum Error {
         reason: String,
     },
 
+    /// A collective operation across ranks failed: a rank died, hangs, or MPI refused.
+    #[error("{operation} across ranks failed: {reason}")]
+    Collective {
+        /// What was being done: `the sum of the gradients`, `MPI_Init`, …
+        operation: String,
+        /// What went wrong.
+        reason: String,
+    },
+
     /// Training produced a NaN or an infinity.
     #[error("non-finite {quantity} at step {step}")]
     NonFinite {

@@ -2,6 +2,7 @@
 
 #[cfg(feature = "cli")]
 pub mod cli;
+pub mod collective;
 pub mod control;
 pub mod data;
 pub mod device;

@@ -16,6 +16,7 @@
 //! ```
 
 mod eval;
+mod group;
 mod train;
 
 use crate::device::DeviceSpec;
@@ -76,6 +77,11 @@ enum Command {
         /// Train here instead of on the spec's `device`: cpu, cuda:N or metal.
         #[arg(long, value_name = "DEVICE")]
         device: Option<DeviceSpec>,
+        /// Under an MPI launcher (`mpirun -np N suffice train …`, a build with the `mpi`
+        /// feature): how long a rank waits for the others at a step before the run ends
+        /// with an error.
+        #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
+        collective_timeout: f64,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -169,9 +175,18 @@ where
             allow_changed,
             data,
             device,
+            collective_timeout,
         } => load(spec, data.as_deref(), *device, &registry).and_then(|(spec, exp)| {
             let resume = resume.then_some(allow_changed.as_slice());
-            train::train(&cli, &spec, &exp, out.as_deref(), *checkpoint_every, resume)
+            let group = group::Group::launch(*collective_timeout)?;
+            let run = train::Run {
+                out: out.as_deref(),
+                checkpoint_every: *checkpoint_every,
+                resume,
+                group: &group,
+            };
+            let result = train::train(&cli, &spec, &exp, run);
+            group.finish(result)
         }),
         Command::Eval {
             spec,

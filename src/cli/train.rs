@@ -37,35 +37,65 @@ impl Observer for Bar {
     }
 }
 
-pub(crate) fn train(
-    cli: &Cli,
-    spec: &Path,
-    exp: &Experiment,
-    out: Option<&Path>,
-    checkpoint_every: Option<u64>,
-    resume: Option<&[Section]>,
-) -> Result<ExitCode> {
+/// How `suffice train` runs a spec: the command line's settings and the ranks.
+pub(crate) struct Run<'a> {
+    pub(crate) out: Option<&'a Path>,
+    pub(crate) checkpoint_every: Option<u64>,
+    pub(crate) resume: Option<&'a [Section]>,
+    pub(crate) group: &'a super::group::Group,
+}
+
+pub(crate) fn train(cli: &Cli, spec: &Path, exp: &Experiment, run: Run<'_>) -> Result<ExitCode> {
+    let Run {
+        out,
+        checkpoint_every,
+        resume,
+        group,
+    } = run;
     let s = exp.spec();
     let out = match out {
         Some(o) => o.to_path_buf(),
         None => exp.output_dir()?,
     };
+    // Over ranks, rank 0 holds the folder and writes every output; the others train
+    // alike and print nothing.
+    let leads = group.leads();
+    let quiet = cli.quiet || !leads;
+    if group.collective.size() > 1
+        && matches!(
+            s.data,
+            crate::spec::schema::DataSpec::Episodes { in_place: true, .. }
+        )
+    {
+        return Err(Error::invalid(
+            "data.in_place",
+            "an episode log read in place is made into transition files in the run's folder \
+             by one process: under MPI, convert it first (`kind = \"safetensors\"`, \
+             `in_place = true` on the converted file) or read it into memory",
+        ));
+    }
     // Before any training: the device opens (before anything is written), the folder is
     // writable and no other run holds it, the spec fits its data and this machine's memory.
     let dev = exp.device()?;
-    let folder = crate::io::RunFolder::lock(&out)?;
+    let folder = if leads {
+        let folder = crate::io::RunFolder::lock(&out)?;
+        folder.check_outputs(
+            &[
+                "checkpoint.safetensors",
+                "metrics.csv",
+                "report.json",
+                "report.txt",
+                "training.png",
+                "best.safetensors",
+            ],
+            &["checkpoint.safetensors", "metrics.csv"],
+        )?;
+        Some(folder)
+    } else {
+        None
+    };
     catch_signals()?;
-    folder.check_outputs(
-        &[
-            "checkpoint.safetensors",
-            "metrics.csv",
-            "report.json",
-            "report.txt",
-            "training.png",
-            "best.safetensors",
-        ],
-        &["checkpoint.safetensors", "metrics.csv"],
-    )?;
+    let at = |name: &str| out.join(name);
     let crate::spec::RunData {
         train: train_set,
         held_out,
@@ -80,13 +110,14 @@ pub(crate) fn train(
         ModelLearning::from_varmap(exp.problem().clone(), model, &varmap, train_set)?
             .batch_size(s.solver.batch_size)
             .seed(s.solver.seed)
-            .device(&dev);
+            .device(&dev)
+            .collective(group.collective.clone());
     if s.solver.validation.is_some() {
         learning = learning.validation(held_out.clone());
     }
     let mut learning = learning.build()?;
     let mut solver = exp.solver().build()?;
-    let checkpoint = folder.join("checkpoint.safetensors");
+    let checkpoint = at("checkpoint.safetensors");
     let resumed = resume.is_some() && checkpoint.exists();
     let mut stored_validation = None;
     if let Some(allowed) = resume.filter(|_| resumed) {
@@ -105,8 +136,7 @@ pub(crate) fn train(
     let mut history = History::default();
     // The log is rewritten with every checkpoint (and before it), so a resumed run finds
     // every row up to its checkpoint.
-    let mut metrics =
-        CsvLog::new(folder.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
+    let mut metrics = CsvLog::new(at("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
     if resumed && s.outputs.metrics {
         // The steps before the checkpoint, from the log: the plot and the diagnosis of
         // the resumed run cover the whole run, as an uninterrupted one's do.
@@ -114,8 +144,8 @@ pub(crate) fn train(
         history.records = metrics.records().to_vec();
     }
     let earlier = history.records.clone();
-    let best = folder.join("best.safetensors");
-    if !resumed {
+    let best = at("best.safetensors");
+    if !resumed && leads {
         // A fresh run: an earlier run's best model would pass for this one's.
         if best.exists() {
             std::fs::remove_file(&best).map_err(|e| Error::io(&best, e))?;
@@ -132,7 +162,7 @@ pub(crate) fn train(
             }
             match stored_validation {
                 Some(state) => plan = plan.resume(state),
-                None if resumed && !cli.quiet => eprintln!(
+                None if resumed && !quiet => eprintln!(
                     "note: the checkpoint's run did not validate; validation starts at step {}",
                     solver.steps()
                 ),
@@ -142,7 +172,7 @@ pub(crate) fn train(
         }
         None => None,
     };
-    let mut bar = progress_bar(cli);
+    let mut bar = progress_bar(quiet || cli.json);
     let mut trainer = Trainer::new(&mut learning, &mut solver)
         .earlier(earlier)
         .fingerprint(fingerprint)
@@ -150,7 +180,7 @@ pub(crate) fn train(
         .duality_gap(s.solver.gap_steps)
         .observe(&mut history)
         .observe(&mut bar);
-    if s.outputs.metrics {
+    if s.outputs.metrics && leads {
         trainer = trainer.observe(&mut metrics);
     }
     if let Some(plan) = validation {
@@ -166,6 +196,9 @@ pub(crate) fn train(
         (None, None) => trainer.max_steps(1),
     };
     let report = trainer.stop_when(&STOP).run()?;
+    let Some(folder) = folder else {
+        return Ok(exit_code(&report));
+    };
     let held = (!held_out.is_empty())
         .then(|| exp.evaluate(learning.model(), &held_out, &dev))
         .transpose()?;
@@ -207,13 +240,19 @@ pub(crate) fn train(
                 "(no checkpoint: outputs.checkpoint is off)"
             }
         );
-        return Ok(ExitCode::from(130));
     }
-    Ok(if report.feasible() {
+    Ok(exit_code(&report))
+}
+
+/// 130 interrupted, 0 every constraint met, 3 not.
+fn exit_code(report: &Report) -> ExitCode {
+    if report.stop == crate::solver::StopReason::Interrupted {
+        ExitCode::from(130)
+    } else if report.feasible() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)
-    })
+    }
 }
 
 /// Set by SIGINT, SIGTERM or SIGHUP: the run stops before its next step and writes its
@@ -238,9 +277,9 @@ fn catch_signals() -> Result<()> {
         .map_err(|e| Error::invalid("signals", e))
 }
 
-/// The progress bar of a run, unless the output is quiet or JSON.
-fn progress_bar(cli: &Cli) -> Bar {
-    Bar((!cli.quiet && !cli.json).then(|| {
+/// The progress bar of a run, unless `hidden` (quiet or JSON output).
+fn progress_bar(hidden: bool) -> Bar {
+    Bar((!hidden).then(|| {
         let b = ProgressBar::new(0);
         b.set_style(
             ProgressStyle::with_template(

@@ -59,8 +59,24 @@ pub struct PointwiseValues {
     pub values: Tensor,
     /// Data-set index of each of those rows (the key of its multiplier).
     pub indices: Vec<usize>,
-    /// Rows in the whole batch (the estimate divides by it).
+    /// Rows in the whole batch (the estimate divides by it); over ranks, the global
+    /// batch's.
     pub rows: usize,
+    /// Each of those rows' position in the batch.
+    pub positions: Vec<u32>,
+    /// Over ranks: every rank's `(data-set index, h)` in the region, in the global
+    /// batch's order, for the multiplier update (every rank updates every multiplier
+    /// alike). `None` in one process: `indices` and `values` are all there is.
+    pub all_ranks: Option<Vec<(usize, f64)>>,
+}
+
+/// Every term's sums on one batch: `(estimator, Σ h·I_K, Σ I_K)`.
+pub(super) struct Sums {
+    pub(super) objective: (Tensor, Tensor),
+    pub(super) constraints: Vec<(Estimator, Tensor, Tensor)>,
+    /// The exact terms, in the order of the constraints that have one.
+    pub(super) exact: Vec<(Estimator, Tensor, Tensor)>,
+    pub(super) pointwise: Vec<PointwiseValues>,
 }
 
 impl Constraint {
@@ -99,6 +115,41 @@ impl ConstrainedProblem {
     /// does not grow with the number of terms.
     pub fn evaluate(&self, prediction: &Tensor, batch: &Batch) -> Result<Evaluation> {
         let n = batch.len();
+        let sums = self.sums(prediction, batch)?;
+        let (s, c) = sums.objective;
+        let objective = self.estimate(s, c, n)?;
+        let constraints = sums
+            .constraints
+            .into_iter()
+            .map(|(how, s, c)| Self::estimate_as(how, s, c, n))
+            .collect::<Result<Vec<_>>>()?;
+        let exact_values = sums
+            .exact
+            .into_iter()
+            .map(|(how, s, c)| Ok(Self::estimate_as(how, s, c, n)?.flatten_all()?))
+            .collect::<Result<Vec<_>>>()?;
+        let exact = if exact_values.is_empty() {
+            Vec::new()
+        } else {
+            let mut read = crate::transfer::to_host(&Tensor::cat(&exact_values, 0)?)?.into_iter();
+            self.constraints
+                .iter()
+                .map(|k| k.exact.as_ref().and_then(|_| read.next()))
+                .collect()
+        };
+        Ok(Evaluation {
+            objective,
+            constraints,
+            stacked: None,
+            exact,
+            pointwise: sums.pointwise,
+        })
+    }
+
+    /// Every term's `(Σ h·I_K, Σ I_K)` on one batch (the exact terms' detached), and the
+    /// pointwise constraints' values.
+    pub(super) fn sums(&self, prediction: &Tensor, batch: &Batch) -> Result<Sums> {
+        let n = batch.len();
         // In this order: objective, constraints, exact terms, pointwise terms.
         let terms: Vec<(&str, &Term)> = std::iter::once(("objective", &self.objective))
             .chain(self.constraints.iter().map(|k| (k.name.as_str(), &k.term)))
@@ -110,36 +161,26 @@ impl ConstrainedProblem {
             .chain(self.pointwise.iter().map(|p| (p.name.as_str(), &p.term)))
             .collect();
         let mut members = Term::memberships(&terms, batch)?.into_iter();
-        let (s, c) = self
+        let objective = self
             .objective
             .sums_with(prediction, batch, members.next())?;
-        let objective = self.estimate(s, c, n)?;
         let constraints = self
             .constraints
             .iter()
             .map(|k| {
                 let how = k.estimator.unwrap_or(self.estimator);
                 let (s, c) = k.term.sums_with(prediction, batch, members.next())?;
-                Self::estimate_as(how, s, c, n)
+                Ok((how, s, c))
             })
             .collect::<Result<Vec<_>>>()?;
-        let mut exact_values = Vec::new();
+        let mut exact = Vec::new();
         for k in &self.constraints {
             if let Some(term) = &k.exact {
                 let how = k.estimator.unwrap_or(self.estimator);
                 let (s, c) = term.sums_with(&prediction.detach(), batch, members.next())?;
-                exact_values.push(Self::estimate_as(how, s, c, n)?.flatten_all()?);
+                exact.push((how, s, c));
             }
         }
-        let exact = if exact_values.is_empty() {
-            Vec::new()
-        } else {
-            let mut read = crate::transfer::to_host(&Tensor::cat(&exact_values, 0)?)?.into_iter();
-            self.constraints
-                .iter()
-                .map(|k| k.exact.as_ref().and_then(|_| read.next()))
-                .collect()
-        };
         let pointwise = self
             .pointwise
             .iter()
@@ -160,13 +201,14 @@ impl ConstrainedProblem {
                     values,
                     indices,
                     rows: n,
+                    positions,
+                    all_ranks: None,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(Evaluation {
+        Ok(Sums {
             objective,
             constraints,
-            stacked: None,
             exact,
             pointwise,
         })

@@ -14,6 +14,7 @@ mod feasibility;
 mod rate;
 mod scores;
 mod sense;
+mod shard;
 mod term;
 
 pub use builder::ProblemBuilder;

@@ -36,6 +36,9 @@ const STATE_KEY: &str = "suffice";
 /// The header text's first line; the checksum of the rest and of the tensors follows.
 const CRC_LINE: &str = "# crc32 ";
 const ORDER: &str = "__sampler.order";
+/// The fingerprint key of the ranks a run was trained on, written where there were
+/// several (a one-process checkpoint has none).
+pub const WORLD_SIZE: &str = "world_size";
 
 /// What a checkpoint belongs to: named descriptions (model architecture, problem, data
 /// columns, …) written with it and compared when it is read back, so that a checkpoint is
@@ -382,11 +385,34 @@ pub fn load(
     solver: &mut PrimalDual,
     expected: &Fingerprint,
 ) -> Result<Option<Sampler>> {
+    load_on(path, varmap, solver, expected, None)
+}
+
+/// [`load`], refusing a checkpoint written on another number of ranks than `world`.
+fn load_on(
+    path: &Path,
+    varmap: &VarMap,
+    solver: &mut PrimalDual,
+    expected: &Fingerprint,
+    world: Option<usize>,
+) -> Result<Option<Sampler>> {
     let bad = |reason: String| Error::Checkpoint {
         path: path.to_path_buf(),
         reason,
     };
     let loaded = read(path, expected)?;
+    if let Some(world) = world {
+        let stored = loaded.header.fingerprint.get(WORLD_SIZE).unwrap_or("1");
+        if stored != world.to_string() {
+            return Err(bad(format!(
+                "`{WORLD_SIZE}`: it was written by a run on {} rank(s), this run has {world}; \
+                 resume it on as many (`mpirun -np {}`): each rank's share of a batch, and so \
+                 the run's bits, depend on the world size",
+                crate::io::quote(stored),
+                crate::io::quote(stored)
+            )));
+        }
+    }
     if solver.optimizer().is_none() {
         return Err(Error::invalid(
             "solver",
@@ -486,7 +512,8 @@ pub fn resume<P: StochasticProblem + ?Sized>(
     expected: &Fingerprint,
 ) -> Result<()> {
     solver.init(&*problem)?;
-    if let Some(sampler) = load(path, varmap, solver, expected)? {
+    let world = problem.collective().size();
+    if let Some(sampler) = load_on(path, varmap, solver, expected, Some(world))? {
         problem.restore_sampler(sampler)?;
     }
     Ok(())

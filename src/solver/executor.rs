@@ -209,15 +209,42 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
     }
 
+    /// Whether the stop flag is set: over ranks, on any rank (a signal reaches the ranks
+    /// at different steps; all must stop at the same one).
+    fn stopped(&self) -> Result<bool> {
+        let here = self
+            .stop
+            .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+        let group = self.problem.collective();
+        if group.is_single() || self.stop.is_none() {
+            return Ok(here);
+        }
+        let mut any = [f64::from(u8::from(here))];
+        group.sum_f64(&mut any)?;
+        Ok(any[0] > 0.0)
+    }
+
     /// The model in `varmap` and the solver's state (and validation's), as a checkpoint
-    /// at `path`.
+    /// at `path`. Over ranks, rank 0 writes it (the state is the same on every rank),
+    /// with the world size in its fingerprint: a resumed run must have the same.
     pub(super) fn write(&self, path: &std::path::Path, varmap: &candle_nn::VarMap) -> Result<()> {
+        let group = self.problem.collective();
+        if group.rank() != 0 {
+            return Ok(());
+        }
+        let fingerprint = match group.size() {
+            1 => self.fingerprint.clone(),
+            n => self
+                .fingerprint
+                .clone()
+                .with(super::checkpoint::WORLD_SIZE, n.to_string()),
+        };
         super::checkpoint::save_with(
             path,
             varmap,
             self.solver,
             self.problem.sampler(),
-            &self.fingerprint,
+            &fingerprint,
             self.validation.as_ref().map(|v| v.state()),
         )
     }
@@ -273,10 +300,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let mut last_scores = None;
         let started = std::time::Instant::now();
         while self.solver.steps() < max_steps {
-            if self
-                .stop
-                .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
-            {
+            if self.stopped()? {
                 stop = StopReason::Interrupted;
                 break;
             }

@@ -80,7 +80,7 @@ pub(super) fn estimate<P: StochasticProblem + ?Sized>(
                 let l = super::dual::multipliers(&lambda, &values)?;
                 loss = (loss + values.sub(&e)?.mul(&l)?.sum_all()?)?;
             }
-            opt.step(&loss.backward()?)?;
+            opt.step(&super::step::gradients(&*problem, &loss)?)?;
         }
         let (objective, dual, feasible) = whole(&*problem, &lambda, rule, &empty)?;
         if !dual.is_finite() {

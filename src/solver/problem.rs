@@ -1,11 +1,13 @@
 //! What the primal–dual solver needs of a problem, and its implementation for learning a
 //! candle model on a data set.
 
+use crate::collective::{Collective, Shard, SingleProcess, shard};
 use crate::data::{Batch, Dataset, Order, Rows, Sampler, Source, chunks};
 use crate::error::{Error, Result};
 use crate::problem::{ConstrainedProblem, Evaluation, Totals};
 use candle_core::{Device, Var};
 use candle_nn::Module;
+use std::sync::Arc;
 
 /// A constrained problem the solver can take stochastic steps on.
 ///
@@ -108,6 +110,12 @@ pub trait StochasticProblem {
     fn restore_sampler(&mut self, _sampler: Sampler) -> Result<()> {
         Ok(())
     }
+
+    /// The ranks whose gradients a step sums ([`crate::collective`]); by default one
+    /// process. [`evaluate`](Self::evaluate) must then give the global batch's estimates.
+    fn collective(&self) -> &dyn Collective {
+        &crate::collective::SINGLE
+    }
 }
 
 /// Learning a candle model `φ_θ` on a data set under a [`ConstrainedProblem`].
@@ -124,6 +132,9 @@ pub struct ModelLearning<M, D = Dataset> {
     batch: Option<Batch>,
     names: Vec<String>,
     validation: Option<Source>,
+    collective: Arc<dyn Collective>,
+    /// The global batch of the last draw (this rank's `batch` is a share of it).
+    global: Vec<usize>,
 }
 
 /// Rows per chunk when evaluating on a whole data set.
@@ -142,9 +153,18 @@ pub struct ModelLearningBuilder<M, D = Dataset> {
     device: Device,
     names: Vec<String>,
     validation: Option<Source>,
+    collective: Arc<dyn Collective>,
 }
 
 impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
+    /// Trains data-parallel over a group of ranks (default one process): each rank
+    /// evaluates its share of every batch (`batch_size` is the global batch), the
+    /// estimates and gradients are summed over ranks, and every rank takes the same step.
+    pub fn collective(mut self, collective: Arc<dyn Collective>) -> Self {
+        self.collective = collective;
+        self
+    }
+
     /// The parameters' names, in the order of `params` (parameter groups select by
     /// them; [`ModelLearning::from_varmap`] sets them).
     pub fn names(mut self, names: Vec<String>) -> Self {
@@ -202,6 +222,16 @@ impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
                 "the validation set has no rows",
             ));
         }
+        if self.batch_size < self.collective.size() {
+            return Err(Error::invalid(
+                "batch_size",
+                format!(
+                    "{} rows cannot be shared by {} ranks: at least one row each",
+                    self.batch_size,
+                    self.collective.size()
+                ),
+            ));
+        }
         let order = self.order.unwrap_or_else(|| self.data.preferred_order());
         let sampler = Sampler::with_order(self.data.len(), self.batch_size, self.seed, order)?;
         let mut learning = ModelLearning::with_sampler(
@@ -214,6 +244,7 @@ impl<M: Module, D: Rows> ModelLearningBuilder<M, D> {
         )?;
         learning.names = self.names;
         learning.validation = self.validation;
+        learning.collective = self.collective;
         Ok(learning)
     }
 }
@@ -238,6 +269,7 @@ impl<M: Module, D: Rows> ModelLearning<M, D> {
             device: Device::Cpu,
             names: Vec::new(),
             validation: None,
+            collective: Arc::new(SingleProcess),
         }
     }
 
@@ -289,6 +321,8 @@ impl<M: Module, D: Rows> ModelLearning<M, D> {
             batch: None,
             names: Vec::new(),
             validation: None,
+            collective: Arc::new(SingleProcess),
+            global: Vec::new(),
         })
     }
 
@@ -417,8 +451,13 @@ impl<M: Module, D: Rows> StochasticProblem for ModelLearning<M, D> {
     }
 
     fn draw(&mut self) -> Result<()> {
-        let idx = self.sampler.next_indices().to_vec();
-        self.batch = Some(self.data.batch(&idx, &self.device)?);
+        // Every rank draws the same global batch and keeps its share of it.
+        self.global.clear();
+        self.global.extend_from_slice(self.sampler.next_indices());
+        let group = &self.collective;
+        let (start, end) = shard(self.global.len(), group.rank(), group.size());
+        let mine = self.global.get(start..end).unwrap_or(&[]);
+        self.batch = Some(self.data.batch(mine, &self.device)?);
         Ok(())
     }
 
@@ -428,7 +467,14 @@ impl<M: Module, D: Rows> StochasticProblem for ModelLearning<M, D> {
             .as_ref()
             .ok_or_else(|| Error::invalid("batch", "evaluate() before the first draw()"))?;
         let pred = self.model.forward(batch.input())?;
-        self.problem.evaluate(&pred, batch)
+        let group = &*self.collective;
+        let shard = Shard {
+            collective: group,
+            rows: self.global.len(),
+            offset: shard(self.global.len(), group.rank(), group.size()).0,
+            indices: &self.global,
+        };
+        self.problem.evaluate_shard(&pred, batch, &shard)
     }
 
     fn evaluate_full(&self) -> Result<(f64, Vec<f64>)> {
@@ -444,7 +490,12 @@ impl<M: Module, D: Rows> StochasticProblem for ModelLearning<M, D> {
     }
 
     fn batch_len(&self) -> Option<usize> {
-        self.batch.as_ref().map(Batch::len)
+        // The global batch: the report's samples per second are the group's.
+        self.batch.as_ref().map(|_| self.global.len())
+    }
+
+    fn collective(&self) -> &dyn Collective {
+        &*self.collective
     }
 
     fn pointwise(&self) -> Vec<(String, f64, usize)> {

@@ -7,6 +7,20 @@ use crate::problem::Evaluation;
 use candle_core::Tensor;
 
 use crate::transfer::{from_host, to_host};
+use candle_core::backprop::GradStore;
+
+/// The gradients of `loss`, summed over the problem's ranks.
+pub(super) fn gradients<P: StochasticProblem + ?Sized>(
+    problem: &P,
+    loss: &Tensor,
+) -> Result<GradStore> {
+    let mut grads = loss.backward()?;
+    let group = problem.collective();
+    if !group.is_single() {
+        crate::collective::sum_gradients(group, &problem.params(), &mut grads)?;
+    }
+    Ok(grads)
+}
 
 /// The constraint estimates of `eval` as one `(m,)` tensor (`None` when there are none).
 pub(super) fn stacked(eval: &Evaluation, m: usize) -> Result<Option<Tensor>> {
@@ -190,11 +204,11 @@ impl PrimalDual {
         };
         let slacks = match self.order {
             UpdateOrder::Simultaneous => {
-                self.primal_step(&loss)?;
+                self.primal_step(&*problem, &loss)?;
                 slack_at(&est)
             }
             UpdateOrder::Alternating => {
-                self.primal_step(&loss)?;
+                self.primal_step(&*problem, &loss)?;
                 let after = problem.evaluate()?;
                 slack_at(&self.estimates(&after, m, &self.names, step)?)
             }
@@ -212,13 +226,8 @@ impl PrimalDual {
                 quantity: format!("lambda '{}'", self.names.get(i).map_or("?", String::as_str)),
             });
         }
-        for ((mu, p), slacks) in self
-            .mu
-            .iter_mut()
-            .zip(&eval.pointwise)
-            .zip(&pointwise_slacks)
-        {
-            for (&j, g) in p.indices.iter().zip(slacks) {
+        for (mu, slacks) in self.mu.iter_mut().zip(&pointwise_slacks) {
+            for &(j, g) in slacks {
                 if let Some(m) = mu.get_mut(j) {
                     *m = (*m + self.pointwise_lr * g).max(0.0);
                 }
@@ -251,7 +260,7 @@ impl PrimalDual {
             .iter()
             .map(|v| Ok(v.as_tensor().copy()?))
             .collect::<Result<Vec<_>>>()?;
-        self.primal_step(loss)?;
+        self.primal_step(&*problem, loss)?;
         let rules: Vec<Vec<f64>> = self.groups.iter().map(|g| g.rule.state()).collect();
         let mut trial = self.lambda.clone();
         let slacks: Vec<f64> = est.exact.iter().zip(eps).map(|(v, e)| v - e).collect();
@@ -262,7 +271,7 @@ impl PrimalDual {
         let eval2 = problem.evaluate()?;
         let est2 = self.estimates(&eval2, m, &self.names, step)?;
         let loss2 = self.loss(&eval2, &est2, eps, &trial)?;
-        let grads = loss2.backward()?;
+        let grads = gradients(&*problem, &loss2)?;
         for (v, t) in params.iter().zip(&saved) {
             v.set(t)?;
         }
@@ -289,22 +298,27 @@ impl PrimalDual {
         })
     }
 
-    fn primal_step(&mut self, loss: &Tensor) -> Result<()> {
-        let grads = loss.backward()?;
+    fn primal_step<P: StochasticProblem + ?Sized>(
+        &mut self,
+        problem: &P,
+        loss: &Tensor,
+    ) -> Result<()> {
+        let grads = gradients(problem, loss)?;
         self.optimizer
             .as_mut()
             .ok_or_else(|| Error::invalid("solver", "not initialised"))?
             .step(&grads)
     }
 
-    /// Adds the pointwise constraints' terms to `loss`; returns their slacks per sample.
+    /// Adds the pointwise constraints' terms to `loss`; returns their slacks per sample,
+    /// keyed by data-set index (over ranks, every rank's samples).
     fn pointwise_terms<P: StochasticProblem + ?Sized>(
         &self,
         problem: &P,
         eval: &Evaluation,
         loss: &mut Tensor,
         step: u64,
-    ) -> Result<Vec<Vec<f64>>> {
+    ) -> Result<Vec<Vec<(usize, f64)>>> {
         let pw = problem.pointwise();
         if pw.len() != eval.pointwise.len() || pw.len() != self.mu.len() {
             return Err(Error::invalid(
@@ -314,25 +328,28 @@ impl PrimalDual {
         }
         let mut out = Vec::with_capacity(pw.len());
         for (k, (p, (_, eps_k, _))) in eval.pointwise.iter().zip(&pw).enumerate() {
-            if p.indices.is_empty() {
-                out.push(Vec::new());
-                continue;
-            }
-            let mu = self.mu[k].as_slice();
-            let weights: Vec<f64> = p
-                .indices
-                .iter()
-                .map(|&j| mu.get(j).copied().unwrap_or(0.0))
-                .collect();
-            let w = from_host(&weights, p.indices.len(), &p.values)?;
             let slack = p.values.affine(1.0, -eps_k)?;
-            *loss = (&*loss
-                + slack
-                    .mul(&w)?
-                    .sum_all()?
-                    .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
-            let s = to_host(&slack)?;
-            if s.iter().any(|v| !v.is_finite()) {
+            if !p.indices.is_empty() {
+                let mu = self.mu[k].as_slice();
+                let weights: Vec<f64> = p
+                    .indices
+                    .iter()
+                    .map(|&j| mu.get(j).copied().unwrap_or(0.0))
+                    .collect();
+                let w = from_host(&weights, p.indices.len(), &p.values)?;
+                *loss = (&*loss
+                    + slack
+                        .mul(&w)?
+                        .sum_all()?
+                        .affine(1.0 / p.rows.max(1) as f64, 0.0)?)?;
+            }
+            // Over ranks the update covers every rank's rows, so the multipliers agree.
+            let s: Vec<(usize, f64)> = match &p.all_ranks {
+                Some(all) => all.iter().map(|&(j, h)| (j, h - eps_k)).collect(),
+                None if p.indices.is_empty() => Vec::new(),
+                None => p.indices.iter().copied().zip(to_host(&slack)?).collect(),
+            };
+            if s.iter().any(|(_, v)| !v.is_finite()) {
                 return Err(Error::NonFinite {
                     step,
                     quantity: format!("pointwise constraint '{}'", pw[k].0),

@@ -8,7 +8,7 @@ use std::path::Path;
 /// The layers, lowest first.
 const LAYERS: &[&[&str]] = &[
     &["error", "rng", "kernels"],
-    &["transfer", "device", "io"],
+    &["transfer", "device", "io", "collective"],
     &["data"],
     &["region", "function"],
     &["problem", "model"],

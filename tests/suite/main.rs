@@ -17,6 +17,8 @@ mod episodes_lerobot;
 mod fused;
 mod horizon;
 mod model;
+#[cfg(feature = "mpi")]
+mod mpi;
 mod nn;
 mod pointwise;
 mod problem;

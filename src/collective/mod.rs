@@ -1,0 +1,161 @@
+//! Data-parallel training across processes: what the solver needs of a group of ranks.
+//!
+//! Every rank holds the whole model, the whole sampler state and the same multipliers. A
+//! step draws the same global batch on every rank; each rank evaluates its contiguous
+//! share of it ([`shard`]), and sums over ranks give every rank the global estimates and
+//! the global gradient, so every rank takes the same step. [`SingleProcess`] is today's
+//! one-process run at no cost; `Mpi` (feature `mpi`) is the MPI implementation.
+//! docs/scaling.md gives the reduction of each estimator.
+
+#[cfg(feature = "mpi")]
+mod mpi;
+
+#[cfg(feature = "mpi")]
+pub use self::mpi::Mpi;
+
+use crate::error::{Error, Result};
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
+
+/// A group of ranks that sums numbers element-wise.
+///
+/// Every rank must make the same calls in the same order with buffers of the same
+/// lengths, and must get the same result: the solver's decisions (the multipliers, when to
+/// stop) are computed from these sums on every rank.
+pub trait Collective: Send + Sync {
+    /// This process's rank, `0..size()`.
+    fn rank(&self) -> usize;
+
+    /// Ranks in the group.
+    fn size(&self) -> usize;
+
+    /// Whether this is one process with nothing to reduce (then the step skips the
+    /// reductions entirely). An MPI group of one rank is not: it still reduces.
+    fn is_single(&self) -> bool {
+        false
+    }
+
+    /// Replaces each entry of `values` by its sum over all ranks.
+    fn sum_f64(&self, values: &mut [f64]) -> Result<()>;
+
+    /// Replaces each entry of `values` by its sum over all ranks.
+    fn sum_f32(&self, values: &mut [f32]) -> Result<()>;
+}
+
+/// One process: every sum is the value itself.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SingleProcess;
+
+impl Collective for SingleProcess {
+    fn rank(&self) -> usize {
+        0
+    }
+    fn size(&self) -> usize {
+        1
+    }
+    fn is_single(&self) -> bool {
+        true
+    }
+    fn sum_f64(&self, _: &mut [f64]) -> Result<()> {
+        Ok(())
+    }
+    fn sum_f32(&self, _: &mut [f32]) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// The one-process group, for defaults that return a reference.
+pub static SINGLE: SingleProcess = SingleProcess;
+
+/// One rank's share of a global batch: what the estimates need to be summed over ranks.
+#[derive(Clone, Copy)]
+pub struct Shard<'a> {
+    /// The group.
+    pub collective: &'a dyn Collective,
+    /// Rows in the global batch.
+    pub rows: usize,
+    /// Where this rank's rows start in it.
+    pub offset: usize,
+    /// The data-set index of every row of the global batch.
+    pub indices: &'a [usize],
+}
+
+/// The rows `[start, end)` of a global batch of `rows` that `rank` of `size` evaluates:
+/// contiguous shares in rank order, the first `rows % size` ranks one row more.
+pub fn shard(rows: usize, rank: usize, size: usize) -> (usize, usize) {
+    let size = size.max(1);
+    let (base, extra) = (rows / size, rows % size);
+    let start = rank * base + rank.min(extra);
+    (start, start + base + usize::from(rank < extra))
+}
+
+/// Sums the gradients of `params` over the ranks in one reduction, in place.
+///
+/// A variable with a gradient on no rank keeps none (the optimiser then treats it as one
+/// process would); one with a gradient on some rank gets the sum, zeros standing in for
+/// the ranks without. Gradients are flattened to `f32` on the host.
+pub fn sum_gradients(
+    collective: &dyn Collective,
+    params: &[Var],
+    grads: &mut GradStore,
+) -> Result<()> {
+    if collective.is_single() {
+        return Ok(());
+    }
+    let sizes: Vec<usize> = params.iter().map(|v| v.elem_count()).collect();
+    let total: usize = sizes.iter().sum();
+    // One flag per variable after the values: whether this rank has its gradient.
+    let mut buf = Vec::with_capacity(total + params.len());
+    for (v, &n) in params.iter().zip(&sizes) {
+        match grads.get(v.as_tensor()) {
+            Some(g) => buf.extend(
+                g.to_dtype(candle_core::DType::F32)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?,
+            ),
+            None => buf.resize(buf.len() + n, 0.0),
+        }
+    }
+    buf.extend(
+        params
+            .iter()
+            .map(|v| f32::from(u8::from(grads.get(v.as_tensor()).is_some()))),
+    );
+    collective.sum_f32(&mut buf)?;
+    let (values, flags) = buf.split_at(total);
+    let mut offset = 0;
+    for ((v, &n), &flag) in params.iter().zip(&sizes).zip(flags) {
+        let part = &values[offset..offset + n];
+        offset += n;
+        if flag == 0.0 {
+            continue;
+        }
+        let g = Tensor::from_slice(part, v.shape(), v.device())?.to_dtype(v.dtype())?;
+        grads.insert(v.as_tensor(), g);
+    }
+    if offset != total {
+        return Err(Error::invalid("gradients", "the reduction lost entries"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_cover_the_batch_in_order() {
+        for rows in 0..20 {
+            for size in 1..6 {
+                let mut next = 0;
+                for rank in 0..size {
+                    let (a, b) = shard(rows, rank, size);
+                    assert_eq!(a, next);
+                    assert!(b - a <= rows.div_ceil(size));
+                    next = b;
+                }
+                assert_eq!(next, rows);
+            }
+        }
+    }
+}
