@@ -108,11 +108,7 @@ pub fn sum_gradients(
     let mut buf = Vec::with_capacity(total + params.len());
     for (v, &n) in params.iter().zip(&sizes) {
         match grads.get(v.as_tensor()) {
-            Some(g) => buf.extend(
-                g.to_dtype(candle_core::DType::F32)?
-                    .flatten_all()?
-                    .to_vec1::<f32>()?,
-            ),
+            Some(g) => append(&mut buf, g)?,
             None => buf.resize(buf.len() + n, 0.0),
         }
     }
@@ -136,6 +132,26 @@ pub fn sum_gradients(
     if offset != total {
         return Err(Error::invalid("gradients", "the reduction lost entries"));
     }
+    Ok(())
+}
+
+/// Appends the values of `t` as `f32`: straight from its storage where it is a contiguous
+/// `f32` CPU tensor (a gradient almost always is), else through a copy.
+fn append(buf: &mut Vec<f32>, t: &Tensor) -> Result<()> {
+    if t.dtype() == candle_core::DType::F32 && t.device().is_cpu() {
+        let (storage, layout) = t.storage_and_layout();
+        if let candle_core::Storage::Cpu(cpu) = &*storage
+            && let Ok(v) = crate::kernels::values(cpu, layout, "gradient")
+        {
+            buf.extend_from_slice(v);
+            return Ok(());
+        }
+    }
+    buf.extend(
+        t.to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?,
+    );
     Ok(())
 }
 

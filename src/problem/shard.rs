@@ -1,11 +1,11 @@
 //! The estimates of one rank's share of a global batch, summed over the ranks.
 //!
 //! Every estimate is a ratio `Σ h·I_K / d`, with `d` the global batch's rows (joint) or
-//! its rows in `K` (conditional). So the denominators are summed first; then each rank's
-//! numerator over the global denominator is its share of the estimate, and the shares
-//! summed over ranks are the estimate itself. The tensors handed on hold that global
-//! value, with the gradient of this rank's share: summing the ranks' gradients then gives
-//! the gradient of the global estimate, for any penalty of it (docs/scaling.md).
+//! its rows in `K` (conditional): numerators and denominators are summed over the ranks
+//! separately, in one reduction, and divided after. The tensors handed on hold that
+//! global value, with the gradient of this rank's share `Σ_r h·I_K / d`: summing the
+//! ranks' gradients then gives the gradient of the global estimate, for any penalty of
+//! it (docs/scaling.md).
 
 use super::estimate::{Evaluation, PointwiseValues};
 use super::{ConstrainedProblem, Estimator};
@@ -13,20 +13,23 @@ use crate::collective::Shard;
 use crate::data::Batch;
 use crate::error::{Error, Result};
 use crate::transfer::to_host;
-use candle_core::Tensor;
+use candle_core::{DType, Tensor};
 
-/// `value` with the gradient of `share`: `(share − share.detach()) + value`, whose value
-/// is exactly `value` (rounded to the tensor's type) on every rank.
-fn carrying(share: &Tensor, value: f64) -> Result<Tensor> {
-    Ok(share.sub(&share.detach())?.affine(1.0, value)?)
+/// `value` with the gradient of this rank's share `s / d`: `(s − s.detach()) / d + value`,
+/// whose value is exactly `value` (rounded to the tensor's type) on every rank.
+fn carrying((s, d): (&Tensor, f64), value: f64) -> Result<Tensor> {
+    Ok(s.sub(&s.detach())?.affine(1.0 / d, value)?)
 }
 
-/// The scalars of `tensors` in one transfer.
-fn read(tensors: &[&Tensor]) -> Result<Vec<f64>> {
+/// The scalars of `tensors` in one transfer, as `f32` (`f64` for an `f64` model).
+fn read(tensors: &[&Tensor], dtype: DType) -> Result<Vec<f64>> {
     if tensors.is_empty() {
         return Ok(Vec::new());
     }
-    let dtype = tensors[0].dtype();
+    let dtype = match dtype {
+        DType::F64 => DType::F64,
+        _ => DType::F32,
+    };
     let flat = tensors
         .iter()
         .map(|t| Ok(t.flatten_all()?.to_dtype(dtype)?))
@@ -58,40 +61,44 @@ impl ConstrainedProblem {
                 .chain(sums.constraints.iter().map(|(_, s, c)| (s, c)))
                 .chain(sums.exact.iter().map(|(_, s, c)| (s, c)))
                 .collect();
-        // First the denominators: the global batch's rows and each region's count.
-        let mut counts = vec![batch.len() as f64];
-        counts.extend(read(&terms.iter().map(|t| t.1).collect::<Vec<_>>())?);
-        group.sum_f64(&mut counts)?;
-        if counts[0] as usize != shard.rows {
+        // One sum over ranks: the batch's rows, each region's count and each numerator.
+        let k = terms.len();
+        let mut totals = vec![batch.len() as f64];
+        totals.extend(read(
+            &terms
+                .iter()
+                .map(|t| t.1)
+                .chain(terms.iter().map(|t| t.0))
+                .collect::<Vec<_>>(),
+            prediction.dtype(),
+        )?);
+        group.sum_f64(&mut totals)?;
+        if totals[0] as usize != shard.rows {
             return Err(Error::Collective {
                 operation: "the sum of the batch's rows".into(),
                 reason: format!(
                     "the ranks hold {} rows of a {}-row batch: their samplers differ",
-                    counts[0], shard.rows
+                    totals[0], shard.rows
                 ),
             });
         }
-        let n = shard.rows;
-        let shares = terms
-            .iter()
-            .zip(&hows)
-            .zip(&counts[1..])
-            .map(|(((s, _), &how), &c)| {
-                // As `estimate_as`: an empty region gives 0, not 0/0.
-                let d = match how {
-                    Estimator::Joint => n.max(1) as f64,
-                    Estimator::Conditional => c.max(1.0),
-                };
-                Ok(s.affine(1.0 / d, 0.0)?)
-            })
-            .collect::<Result<Vec<_>>>()?;
-        // Then the shares, summed: every rank holds the global estimates.
-        let mut values = read(&shares.iter().collect::<Vec<_>>())?;
-        group.sum_f64(&mut values)?;
+        let (counts, numerators) = totals[1..].split_at(k);
+        // As `estimate_as`: an empty region gives 0, not 0/0.
+        let denominator = |how: Estimator, c: f64| match how {
+            Estimator::Joint => shard.rows.max(1) as f64,
+            Estimator::Conditional => c.max(1.0),
+        };
+        let mut values = Vec::with_capacity(k);
+        let mut shares = Vec::with_capacity(k);
+        for ((((s, _), &how), &c), &total) in terms.iter().zip(&hows).zip(counts).zip(numerators) {
+            let d = denominator(how, c);
+            values.push(total / d);
+            shares.push((*s, d));
+        }
         let m = sums.constraints.len();
-        let objective = carrying(&shares[0], values[0])?;
+        let objective = carrying(shares[0], values[0])?;
         let constraints = (1..=m)
-            .map(|i| carrying(&shares[i], values[i]))
+            .map(|i| carrying(shares[i], values[i]))
             .collect::<Result<Vec<_>>>()?;
         let mut exact_values = values[1 + m..].iter();
         let exact = if sums.exact.is_empty() {
