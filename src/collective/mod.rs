@@ -135,6 +135,29 @@ pub fn sum_gradients(
     Ok(())
 }
 
+/// Checks that every rank holds the same `hash` (of its weights and multipliers, say):
+/// ranks that drifted apart would each go on training a model of their own unseen.
+pub fn agree(collective: &dyn Collective, what: &str, hash: u32) -> Result<()> {
+    if collective.is_single() {
+        return Ok(());
+    }
+    // Twenty bits, so that the sums below are exact in f64; all ranks agree exactly when
+    // the variance of their values is zero.
+    let x = f64::from(hash & 0xF_FFFF);
+    let mut sums = [x, x * x];
+    collective.sum_f64(&mut sums)?;
+    let n = collective.size() as f64;
+    if n * sums[1] != sums[0] * sums[0] {
+        return Err(Error::Collective {
+            operation: format!("the check that every rank holds the same {what}"),
+            reason: "the ranks differ: their reductions did not give every rank the same \
+                     numbers"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
 /// Appends the values of `t` as `f32`: straight from its storage where it is a contiguous
 /// `f32` CPU tensor (a gradient almost always is), else through a copy.
 fn append(buf: &mut Vec<f32>, t: &Tensor) -> Result<()> {
@@ -158,6 +181,36 @@ fn append(buf: &mut Vec<f32>, t: &Tensor) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Plays this rank and one more, which holds `0` in `sum_f64`'s first entry and its
+    /// square in the second (what `agree` sends).
+    struct Twin(f64);
+
+    impl Collective for Twin {
+        fn rank(&self) -> usize {
+            0
+        }
+        fn size(&self) -> usize {
+            2
+        }
+        fn sum_f64(&self, values: &mut [f64]) -> Result<()> {
+            values[0] += self.0;
+            values[1] += self.0 * self.0;
+            Ok(())
+        }
+        fn sum_f32(&self, _: &mut [f32]) -> Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn ranks_agree_only_on_the_same_hash() {
+        assert!(agree(&Twin(77.0), "state", 77).is_ok());
+        let e = agree(&Twin(78.0), "state", 77).unwrap_err().to_string();
+        assert!(e.contains("the ranks differ"), "{e}");
+        // The hash is cut to twenty bits on every rank alike.
+        assert!(agree(&Twin(5.0), "state", (1 << 20) + 5).is_ok());
+    }
 
     #[test]
     fn shards_cover_the_batch_in_order() {

@@ -209,6 +209,23 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
     }
 
+    /// A checksum of the weights, the multipliers and the step: what every rank must hold
+    /// alike.
+    fn state_hash(&self, varmap: &candle_nn::VarMap) -> Result<u32> {
+        let mut h = crc32fast::Hasher::new();
+        for (_, var) in crate::model::vars_by_name(varmap)? {
+            for v in crate::transfer::to_host(var.as_tensor())? {
+                h.update(&v.to_le_bytes());
+            }
+        }
+        let mu = self.solver.pointwise_multipliers().iter().flatten();
+        for v in self.solver.lambda().iter().chain(mu) {
+            h.update(&v.to_le_bytes());
+        }
+        h.update(&self.solver.steps().to_le_bytes());
+        Ok(h.finalize())
+    }
+
     /// Whether the stop flag is set: over ranks, on any rank (a signal reaches the ranks
     /// at different steps; all must stop at the same one).
     fn stopped(&self) -> Result<bool> {
@@ -229,6 +246,9 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     /// with the world size in its fingerprint: a resumed run must have the same.
     pub(super) fn write(&self, path: &std::path::Path, varmap: &candle_nn::VarMap) -> Result<()> {
         let group = self.problem.collective();
+        if !group.is_single() {
+            crate::collective::agree(group, "weights and multipliers", self.state_hash(varmap)?)?;
+        }
         if group.rank() != 0 {
             return Ok(());
         }

@@ -184,6 +184,7 @@ fn two_ranks_with_half_a_batch_equal_one_process_for_every_kind_of_constraint() 
         );
         let ck = "checkpoint.safetensors";
         let worst = largest_difference(&one.join(ck), &two.join(ck));
+        eprintln!("joint {joint}: largest relative difference {worst:.3e}");
         assert!(
             worst <= 1e-6,
             "joint {joint}: the ranks' run is {worst:e} off"
