@@ -345,7 +345,17 @@ impl PrimalDual {
             }
             // Over ranks the update covers every rank's rows, so the multipliers agree.
             let s: Vec<(usize, f64)> = match &p.all_ranks {
-                Some(all) => all.iter().map(|&(j, h)| (j, h - eps_k)).collect(),
+                Some(all) => {
+                    // `h − ε` rounded as the tensor above rounds it (in f32 for an f32
+                    // model), so that one process and many ranks take the same steps.
+                    let narrow = p.values.dtype() == candle_core::DType::F32;
+                    all.iter()
+                        .map(|&(j, h)| match narrow {
+                            true => (j, f64::from(h as f32 + (-eps_k) as f32)),
+                            false => (j, h - eps_k),
+                        })
+                        .collect()
+                }
                 None if p.indices.is_empty() => Vec::new(),
                 None => p.indices.iter().copied().zip(to_host(&slack)?).collect(),
             };

@@ -6,6 +6,7 @@ mod common;
 mod architecture;
 mod attacks;
 mod cli;
+mod collective;
 mod components;
 mod contracts;
 mod decisions;
