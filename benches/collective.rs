@@ -25,14 +25,7 @@ use suffice::prelude::*;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn data(rows: usize, seed: u64) -> Result<Dataset> {
-    let mut rng = Rng::seed_from(seed);
-    let mut draw = |w: usize| -> Vec<Vec<f32>> {
-        (0..rows)
-            .map(|_| (0..w).map(|_| rng.uniform(-1.0, 1.0) as f32).collect())
-            .collect()
-    };
-    let (s, a, f) = (draw(3), draw(5), draw(3));
-    Dataset::from_rows(&s, &a, &f)
+    lab::train::uniform_data(rows, [3, 5, 3], seed)
 }
 
 type Run = (ModelLearning<Mlp>, PrimalDual);

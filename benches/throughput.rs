@@ -30,14 +30,7 @@ use suffice::control::{ActionSolver, input_gradient};
 use suffice::prelude::*;
 
 fn data(rows: usize, seed: u64) -> Result<Dataset> {
-    let mut rng = Rng::seed_from(seed);
-    let mut draw = |w: usize| -> Vec<Vec<f32>> {
-        (0..rows)
-            .map(|_| (0..w).map(|_| rng.uniform(-1.0, 1.0) as f32).collect())
-            .collect()
-    };
-    let (s, a, f) = (draw(3), draw(5), draw(3));
-    Dataset::from_rows(&s, &a, &f)
+    lab::train::uniform_data(rows, [3, 5, 3], seed)
 }
 
 fn train_throughput(batch: usize, steps: u64) -> Result<f64> {

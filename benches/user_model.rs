@@ -62,14 +62,7 @@ fn our_net(vm: &VarMap) -> Result<Ours> {
 }
 
 fn data(rows: usize) -> Result<Dataset> {
-    let mut rng = Rng::seed_from(3);
-    let mut draw = |w: usize| -> Vec<Vec<f32>> {
-        (0..rows)
-            .map(|_| (0..w).map(|_| rng.uniform(-1.0, 1.0) as f32).collect())
-            .collect()
-    };
-    let (s, a, f) = (draw(5), draw(3), draw(3));
-    Dataset::from_rows(&s, &a, &f)
+    lab::train::uniform_data(rows, [5, 3, 3], 3)
 }
 
 /// Samples per second of `steps` training steps at batch 256 (after 20 to warm up).

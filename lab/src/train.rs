@@ -168,6 +168,19 @@ impl Recipe<'_> {
     }
 }
 
+/// The benches' data: `rows` rows of `(state, action, target)` widths `widths`, every
+/// entry uniform in `[−1, 1)` from `seed` (the step's cost, not what it learns).
+pub fn uniform_data(rows: usize, widths: [usize; 3], seed: u64) -> Result<Dataset> {
+    let mut rng = Rng::seed_from(seed);
+    let mut draw = |w: usize| -> Vec<Vec<f32>> {
+        (0..rows)
+            .map(|_| (0..w).map(|_| rng.uniform(-1.0, 1.0) as f32).collect())
+            .collect()
+    };
+    let (s, a, f) = (draw(widths[0]), draw(widths[1]), draw(widths[2]));
+    Dataset::from_rows(&s, &a, &f)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
