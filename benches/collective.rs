@@ -43,7 +43,8 @@ fn run(group: Arc<dyn Collective>, batch: usize) -> Result<Run> {
         .objective(SquaredError, everywhere())
         .constraint("error", ErrorNorm, everywhere(), 0.1)
         .build()?;
-    let mut learning = ModelLearning::builder(problem, net, vm.all_vars(), data(16_384, 2)?)
+    // By name: the same order of variables on every rank (`all_vars` is a hash map's).
+    let mut learning = ModelLearning::from_varmap(problem, net, &vm, data(16_384, 2)?)?
         .batch_size(batch)
         .seed(3)
         .collective(group)

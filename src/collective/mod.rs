@@ -89,11 +89,13 @@ pub fn shard(rows: usize, rank: usize, size: usize) -> (usize, usize) {
     (start, start + base + usize::from(rank < extra))
 }
 
-/// Sums the gradients of `params` over the ranks in one reduction, in place.
+/// Sums the gradients of `params` over the ranks in one reduction, in place. Every rank
+/// must list the same variables in the same order (the sum is by position; the
+/// [`crate::solver::Trainer`] checks that the ranks start alike).
 ///
 /// A variable with a gradient on no rank keeps none (the optimiser then treats it as one
 /// process would); one with a gradient on some rank gets the sum, zeros standing in for
-/// the ranks without. Gradients are flattened to `f32` on the host.
+/// the ranks without. Gradients are summed as `f32`, or as `f64` where a variable is.
 pub fn sum_gradients(
     collective: &dyn Collective,
     params: &[Var],
@@ -102,35 +104,50 @@ pub fn sum_gradients(
     if collective.is_single() {
         return Ok(());
     }
+    if params.iter().any(|v| v.dtype() == candle_core::DType::F64) {
+        sum_as::<f64>(params, grads, |b| collective.sum_f64(b))
+    } else {
+        sum_as::<f32>(params, grads, |b| collective.sum_f32(b))
+    }
+}
+
+fn sum_as<T: candle_core::WithDType>(
+    params: &[Var],
+    grads: &mut GradStore,
+    sum: impl Fn(&mut [T]) -> Result<()>,
+) -> Result<()> {
     let sizes: Vec<usize> = params.iter().map(|v| v.elem_count()).collect();
     let total: usize = sizes.iter().sum();
     // One flag per variable after the values: whether this rank has its gradient.
     let mut buf = Vec::with_capacity(total + params.len());
     for (v, &n) in params.iter().zip(&sizes) {
         match grads.get(v.as_tensor()) {
-            Some(g) => append(&mut buf, g)?,
-            None => buf.resize(buf.len() + n, 0.0),
+            Some(g) if g.elem_count() == n => append(&mut buf, g)?,
+            Some(g) => {
+                return Err(Error::Shape {
+                    context: "the gradients' sum over ranks".into(),
+                    reason: format!("a gradient of {} entries for {n}", g.elem_count()),
+                });
+            }
+            None => buf.resize(buf.len() + n, T::zero()),
         }
     }
     buf.extend(
         params
             .iter()
-            .map(|v| f32::from(u8::from(grads.get(v.as_tensor()).is_some()))),
+            .map(|v| T::from_f64(f64::from(u8::from(grads.get(v.as_tensor()).is_some())))),
     );
-    collective.sum_f32(&mut buf)?;
+    sum(&mut buf)?;
     let (values, flags) = buf.split_at(total);
     let mut offset = 0;
-    for ((v, &n), &flag) in params.iter().zip(&sizes).zip(flags) {
+    for ((v, &n), flag) in params.iter().zip(&sizes).zip(flags) {
         let part = &values[offset..offset + n];
         offset += n;
-        if flag == 0.0 {
+        if flag.to_f64() == 0.0 {
             continue;
         }
         let g = Tensor::from_slice(part, v.shape(), v.device())?.to_dtype(v.dtype())?;
         grads.insert(v.as_tensor(), g);
-    }
-    if offset != total {
-        return Err(Error::invalid("gradients", "the reduction lost entries"));
     }
     Ok(())
 }
@@ -158,23 +175,20 @@ pub fn agree(collective: &dyn Collective, what: &str, hash: u32) -> Result<()> {
     Ok(())
 }
 
-/// Appends the values of `t` as `f32`: straight from its storage where it is a contiguous
-/// `f32` CPU tensor (a gradient almost always is), else through a copy.
-fn append(buf: &mut Vec<f32>, t: &Tensor) -> Result<()> {
-    if t.dtype() == candle_core::DType::F32 && t.device().is_cpu() {
+/// Appends the values of `t` as `T`: straight from its storage where it is a contiguous
+/// CPU tensor of that type (a gradient almost always is), else through a copy.
+fn append<T: candle_core::WithDType>(buf: &mut Vec<T>, t: &Tensor) -> Result<()> {
+    if t.dtype() == T::DTYPE && t.device().is_cpu() {
         let (storage, layout) = t.storage_and_layout();
         if let candle_core::Storage::Cpu(cpu) = &*storage
-            && let Ok(v) = crate::kernels::values(cpu, layout, "gradient")
+            && let Ok(all) = cpu.as_slice::<T>()
+            && let Some((a, b)) = layout.contiguous_offsets()
         {
-            buf.extend_from_slice(v);
+            buf.extend_from_slice(&all[a..b]);
             return Ok(());
         }
     }
-    buf.extend(
-        t.to_dtype(candle_core::DType::F32)?
-            .flatten_all()?
-            .to_vec1::<f32>()?,
-    );
+    buf.extend(t.to_dtype(T::DTYPE)?.flatten_all()?.to_vec1::<T>()?);
     Ok(())
 }
 

@@ -92,15 +92,17 @@ impl Mpi {
         }
         let count = c_int::try_from(values.len())
             .map_err(|_| collective_error(what, format!("{} entries is too many", values.len())))?;
+        // Both buffers are ours: after a timeout they are leaked, and a late answer can
+        // only land in memory nobody else uses.
         let send = values.to_vec();
+        let mut recv = values.to_vec();
         let mut request = std::mem::MaybeUninit::<ffi::MPI_Request>::uninit();
         // SAFETY: both buffers hold `count` elements of `datatype` and outlive the request:
-        // it completes below, or on timeout `send` is leaked and no MPI call follows that
-        // could write into `values` (progress happens only inside MPI calls).
+        // it completes below, or both are leaked.
         let rc = unsafe {
             ffi::MPI_Iallreduce(
                 send.as_ptr().cast::<c_void>(),
-                values.as_mut_ptr().cast::<c_void>(),
+                recv.as_mut_ptr().cast::<c_void>(),
                 count,
                 datatype,
                 ffi::RSMPI_SUM,
@@ -125,15 +127,16 @@ impl Mpi {
             let rc = unsafe { ffi::MPI_Test(&mut request, &mut done, ffi::RSMPI_STATUS_IGNORE) };
             if rc != 0 {
                 self.broken.store(true, Ordering::SeqCst);
-                std::mem::forget(send);
+                std::mem::forget((send, recv));
                 return Err(collective_error(what, format!("MPI_Test returned {rc}")));
             }
             if done != 0 {
+                values.copy_from_slice(&recv);
                 return Ok(());
             }
             if start.elapsed() > self.timeout {
                 self.broken.store(true, Ordering::SeqCst);
-                std::mem::forget(send);
+                std::mem::forget((send, recv));
                 return Err(collective_error(
                     what,
                     format!(
@@ -183,7 +186,9 @@ impl Collective for Mpi {
 
 impl Drop for Mpi {
     fn drop(&mut self) {
-        if !self.broken.load(Ordering::SeqCst) {
+        // Finalising waits for the other ranks: not after a failed collective, nor while
+        // a panic unwinds (they would wait out their timeout).
+        if !self.broken.load(Ordering::SeqCst) && !std::thread::panicking() {
             // SAFETY: dropped once, here, and never used after.
             unsafe { ManuallyDrop::drop(&mut self.universe) };
         }

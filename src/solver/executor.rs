@@ -209,11 +209,11 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
     }
 
-    /// A checksum of the weights, the multipliers and the step: what every rank must hold
-    /// alike.
-    fn state_hash(&self, varmap: &candle_nn::VarMap) -> Result<u32> {
+    /// A checksum of the variables in the problem's order (the order the gradients are
+    /// summed in), the multipliers and the step: what every rank must hold alike.
+    fn state_hash(&self) -> Result<u32> {
         let mut h = crc32fast::Hasher::new();
-        for (_, var) in crate::model::vars_by_name(varmap)? {
+        for var in self.problem.params() {
             for v in crate::transfer::to_host(var.as_tensor())? {
                 h.update(&v.to_le_bytes());
             }
@@ -247,7 +247,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
     pub(super) fn write(&self, path: &std::path::Path, varmap: &candle_nn::VarMap) -> Result<()> {
         let group = self.problem.collective();
         if !group.is_single() {
-            crate::collective::agree(group, "weights and multipliers", self.state_hash(varmap)?)?;
+            crate::collective::agree(group, "weights and multipliers", self.state_hash()?)?;
         }
         if group.rank() != 0 {
             return Ok(());
@@ -284,6 +284,14 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let rule = MetRule::new(self.feasibility, self.problem.feasibilities());
         rule.check()?;
         self.solver.init(&*self.problem)?;
+        let group = self.problem.collective();
+        if !group.is_single() {
+            // The same model, initialised (or resumed) alike, its variables listed in the
+            // same order: the gradients are summed by position.
+            let what = "weights (in the order of `params`, the same on every rank), \
+                        multipliers and step at the start";
+            crate::collective::agree(group, what, self.state_hash()?)?;
+        }
         let names = self.problem.constraint_names();
         let tolerances = self.problem.tolerances();
         let senses = self.problem.senses();

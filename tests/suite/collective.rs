@@ -152,3 +152,53 @@ fn a_batch_smaller_than_the_world_is_refused_by_name() {
         .to_string();
     assert!(e.contains("batch_size") && e.contains("3 ranks"), "{e}");
 }
+
+#[test]
+fn ranks_that_list_their_variables_in_another_order_are_refused_at_the_start() {
+    let results: Vec<String> = std::thread::scope(|s| {
+        let handles: Vec<_> = Threads::group(2)
+            .into_iter()
+            .map(|g| {
+                s.spawn(move || {
+                    let dev = Device::Cpu;
+                    let vm = VarMap::new();
+                    let cfg = MlpConfig {
+                        hidden: vec![8],
+                        ..MlpConfig::paper(3, 3)
+                    };
+                    let net = Mlp::seeded(&cfg, &vm, "net", 4, &dev).unwrap();
+                    let mut vars: Vec<_> = suffice::model::vars_by_name(&vm)
+                        .unwrap()
+                        .into_iter()
+                        .map(|(_, v)| v)
+                        .collect();
+                    // Rank 1 sums its gradients by another order than rank 0's.
+                    if g.rank() == 1 {
+                        vars.reverse();
+                    }
+                    let data = suffice::data::synthetic::multiscale(64, 5).unwrap();
+                    let mut learning =
+                        ModelLearning::builder(problem(Estimator::Joint, false), net, vars, data)
+                            .batch_size(16)
+                            .collective(Arc::new(g))
+                            .build()
+                            .unwrap();
+                    let mut solver = PrimalDualConfig::default().build().unwrap();
+                    Trainer::new(&mut learning, &mut solver)
+                        .max_steps(5)
+                        .run()
+                        .err()
+                        .map(|e| e.to_string())
+                        .unwrap_or_default()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for e in results {
+        assert!(
+            e.contains("at the start") && e.contains("the ranks differ"),
+            "{e}"
+        );
+    }
+}

@@ -42,7 +42,9 @@ impl Threads {
             .collect()
     }
 
-    fn sum(&self, values: &mut [f64]) {
+    /// The sum in rank order, each addition rounded to `f32` where `narrow` (as MPI sums
+    /// `f32` buffers).
+    fn sum(&self, values: &mut [f64], narrow: bool) {
         let s = &self.shared;
         let mut r = s.round.lock().unwrap();
         if r.arrived == 0 {
@@ -57,7 +59,10 @@ impl Threads {
                 let slot = slot.as_ref().unwrap();
                 assert_eq!(slot.len(), total.len(), "the ranks' calls differ");
                 for (t, v) in total.iter_mut().zip(slot) {
-                    *t += v;
+                    *t = match narrow {
+                        true => f64::from(*t as f32 + *v as f32),
+                        false => *t + v,
+                    };
                 }
             }
             r.result = total;
@@ -92,12 +97,12 @@ impl Collective for Threads {
         self.shared.size
     }
     fn sum_f64(&self, values: &mut [f64]) -> Result<()> {
-        self.sum(values);
+        self.sum(values, false);
         Ok(())
     }
     fn sum_f32(&self, values: &mut [f32]) -> Result<()> {
         let mut wide: Vec<f64> = values.iter().map(|&v| f64::from(v)).collect();
-        self.sum(&mut wide);
+        self.sum(&mut wide, true);
         for (v, w) in values.iter_mut().zip(wide) {
             *v = w as f32;
         }
