@@ -3,7 +3,7 @@
 //! that dies or hangs.
 #![allow(clippy::unwrap_used)]
 
-use crate::common::cli::{stderr, suffice, tmp};
+use crate::common::cli::{stderr, suffice, tmp, train_with as train};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
@@ -103,16 +103,6 @@ dir = "runs"
     });
     std::fs::write(&path, text).unwrap();
     path
-}
-
-fn train(c: &mut Command, spec: &Path, out: &Path, extra: &[&str]) -> Output {
-    c.args(["--quiet", "train"])
-        .arg(spec)
-        .arg("--out")
-        .arg(out)
-        .args(extra)
-        .output()
-        .unwrap()
 }
 
 /// A checkpoint's weights and pointwise multipliers by name, and its λ.

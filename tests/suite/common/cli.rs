@@ -43,7 +43,12 @@ pub fn spec(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
 }
 
 pub fn train(spec: &Path, out: &Path, extra: &[&str]) -> Output {
-    suffice()
+    train_with(&mut suffice(), spec, out, extra)
+}
+
+/// `train` through a launcher (`mpirun … suffice`) or any command ending in the binary.
+pub fn train_with(command: &mut Command, spec: &Path, out: &Path, extra: &[&str]) -> Output {
+    command
         .args(["--quiet", "train"])
         .arg(spec)
         .arg("--out")
