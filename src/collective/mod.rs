@@ -120,8 +120,11 @@ fn sum_as<T: candle_core::WithDType>(
     let total: usize = sizes.iter().sum();
     // One flag per variable after the values: whether this rank has its gradient.
     let mut buf = Vec::with_capacity(total + params.len());
+    let mut flags = Vec::with_capacity(params.len());
     for (v, &n) in params.iter().zip(&sizes) {
-        match grads.get(v.as_tensor()) {
+        let g = grads.get(v.as_tensor());
+        flags.push(T::from_f64(f64::from(u8::from(g.is_some()))));
+        match g {
             Some(g) if g.elem_count() == n => append(&mut buf, g)?,
             Some(g) => {
                 return Err(Error::Shape {
@@ -132,11 +135,7 @@ fn sum_as<T: candle_core::WithDType>(
             None => buf.resize(buf.len() + n, T::zero()),
         }
     }
-    buf.extend(
-        params
-            .iter()
-            .map(|v| T::from_f64(f64::from(u8::from(grads.get(v.as_tensor()).is_some())))),
-    );
+    buf.extend(flags);
     sum(&mut buf)?;
     let (values, flags) = buf.split_at(total);
     let mut offset = 0;

@@ -204,12 +204,9 @@ impl<P: super::StochasticProblem + ?Sized> super::Trainer<'_, P> {
             return Ok(None);
         };
         let outcome = v.consider(step, &scores);
-        let group = self.problem.collective();
-        if !group.is_single() {
-            // Each rank scored the rows itself: its decisions must be the others'.
-            let decided = u32::from(outcome.keep) | (u32::from(outcome.stop) << 1);
-            crate::collective::agree(group, "validation decision", decided)?;
-        }
+        // Over ranks, each scored the rows itself: its decisions must be the others'.
+        let decided = u32::from(outcome.keep) | (u32::from(outcome.stop) << 1);
+        crate::collective::agree(self.problem.collective(), "validation decision", decided)?;
         if outcome.keep
             && let Some((path, varmap)) = v.keep.clone()
         {
