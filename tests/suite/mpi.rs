@@ -299,7 +299,8 @@ fn a_rank_that_hangs_or_dies_ends_the_run_with_an_error_and_the_checkpoint_stays
 #[test]
 fn a_stopped_run_resumes_bit_exact_on_as_many_ranks_and_is_refused_on_another_number() {
     let dir = tmp("mpi-resume");
-    let s = spec(&dir, true, 2000);
+    // Long enough that the signal lands before the end, even on a fast machine.
+    let s = spec(&dir, true, 8_000);
     let (whole, stopped) = (dir.join("whole"), dir.join("stopped"));
     let every = ["--checkpoint-every", "20"];
     let o = train(&mut mpirun(2), &s, &whole, &every);
