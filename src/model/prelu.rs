@@ -83,7 +83,9 @@ impl Kernel for MaskLoop<'_> {
         let h = self.a.len();
         for (gr, xr) in self.g.chunks_exact_mut(h).zip(self.x.chunks_exact(h)) {
             for ((g, &x), &a) in gr.iter_mut().zip(xr).zip(self.a) {
-                *g = if x > 0.0 { *g } else { a * *g };
+                // A factor of 1 keeps `g`'s bits; a store on both branches keeps LLVM
+                // from masked stores, which are microcoded and slow on AMD's cores.
+                *g *= if x > 0.0 { 1.0 } else { a };
             }
         }
     }
@@ -104,8 +106,9 @@ impl Kernel for MaskGradLoop<'_> {
         for (gr, xr) in self.g.chunks_exact_mut(h).zip(self.x.chunks_exact(h)) {
             for (((g, s), &x), &a) in gr.iter_mut().zip(self.ga.iter_mut()).zip(xr).zip(self.a) {
                 let positive = x > 0.0;
-                *s += if positive { 0.0 } else { *g * x };
-                *g = if positive { *g } else { a * *g };
+                let gv = *g;
+                *s += if positive { 0.0 } else { gv * x };
+                *g = gv * if positive { 1.0 } else { a };
             }
         }
     }
