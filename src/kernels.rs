@@ -79,6 +79,20 @@ pub(crate) fn matmul_serial(
     product(dst, a, b, accumulate, gemm::Parallelism::None)
 }
 
+/// `a · b` on the calling thread, into a fresh buffer that is never zero-filled: `gemm`
+/// writes every element without reading it, so a fill would be one more pass.
+pub(crate) fn product_new(a: View, b: View) -> candle_core::Result<Vec<f32>> {
+    let len = a.rows * b.cols;
+    let mut dst: Vec<f32> = Vec::with_capacity(len);
+    let spare = &mut dst.spare_capacity_mut()[..len];
+    // SAFETY: `spare` holds `len` elements (`MaybeUninit<f32>` has `f32`'s layout), and
+    // with `accumulate` off the product writes each of them before anything reads it.
+    unsafe { product_raw(spare.as_mut_ptr().cast(), len, a, b, false, gemm::Parallelism::None)? };
+    // SAFETY: `product_raw` returned `Ok`, so it initialised all `len` elements.
+    unsafe { dst.set_len(len) };
+    Ok(dst)
+}
+
 fn product(
     dst: &mut [f32],
     a: View,
@@ -86,12 +100,29 @@ fn product(
     accumulate: bool,
     parallelism: gemm::Parallelism,
 ) -> candle_core::Result<()> {
+    // SAFETY: `dst` is an initialised, exclusively borrowed buffer of `dst.len()` values.
+    unsafe { product_raw(dst.as_mut_ptr(), dst.len(), a, b, accumulate, parallelism) }
+}
+
+/// `dst = a · b` (or `+=`), `dst` row-major `(a.rows, b.cols)`; on `Ok` every element of
+/// `dst` has been written.
+///
+/// # Safety
+/// `dst` must be valid for writes of `len` `f32`s and not alias `a` or `b`; with
+/// `accumulate` it must also be initialised (the product reads it).
+unsafe fn product_raw(
+    dst: *mut f32,
+    len: usize,
+    a: View,
+    b: View,
+    accumulate: bool,
+    parallelism: gemm::Parallelism,
+) -> candle_core::Result<()> {
     let (m, k, n) = (a.rows, a.cols, b.cols);
-    if b.rows != k || dst.len() != m * n || !a.fits() || !b.fits() {
+    if b.rows != k || len != m * n || !a.fits() || !b.fits() {
         candle_core::bail!(
-            "matmul: shapes ({m}, {k}) · ({}, {n}) into {} elements do not fit",
+            "matmul: shapes ({m}, {k}) · ({}, {n}) into {len} elements do not fit",
             b.rows,
-            dst.len()
         );
     }
     if m == 0 || n == 0 {
@@ -99,19 +130,21 @@ fn product(
     }
     if k == 0 {
         if !accumulate {
-            dst.fill(0.0);
+            // SAFETY: the caller gives `len` writable elements.
+            unsafe { std::ptr::write_bytes(dst, 0, len) };
         }
         return Ok(());
     }
     // SAFETY: every index the product reads or writes was checked above: `a` and `b`
-    // cover their last element (`fits`) and `dst` holds exactly m × n row-major values.
-    // The three slices are distinct borrows, so they do not alias.
+    // cover their last element (`fits`) and `dst` holds exactly m × n row-major values
+    // (the caller's promise), distinct from the operands. Without `accumulate` gemm
+    // does not read `dst` and writes all of it.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             n as isize,
             accumulate,

@@ -9,8 +9,8 @@
 //! and gradients (checked in `tests/suite/fused.rs`).
 
 use super::Activation;
-use super::prelu::{ForwardLoop, MaskGradLoop, MaskLoop};
-use crate::kernels::{ColumnSums, View, dispatch, matmul_serial as matmul, values};
+use super::prelu::{ForwardPush, MaskGradLoop, MaskLoop};
+use crate::kernels::{ColumnSums, View, dispatch, matmul_serial as matmul, product_new, values};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
@@ -103,16 +103,19 @@ fn forward(
         if k == last {
             return Ok((z, saved));
         }
-        let mut h = vec![0.0; n * o];
-        match (plan.activation, ao) {
-            (Activation::Prelu, Some(ao)) => dispatch(ForwardLoop {
-                x: &z,
-                a: &p[ao..ao + o],
-                y: &mut h,
-            }),
-            (Activation::Tanh, _) => h.iter_mut().zip(&z).for_each(|(h, z)| *h = z.tanh()),
-            _ => h.iter_mut().zip(&z).for_each(|(h, z)| *h = z.max(0.0)),
-        }
+        let h = match (plan.activation, ao) {
+            (Activation::Prelu, Some(ao)) => {
+                let mut h = Vec::new();
+                dispatch(ForwardPush {
+                    x: &z,
+                    a: &p[ao..ao + o],
+                    y: &mut h,
+                });
+                h
+            }
+            (Activation::Tanh, _) => z.iter().map(|z| z.tanh()).collect(),
+            _ => z.iter().map(|z| z.max(0.0)).collect(),
+        };
         saved.z.push(z);
         saved.h.push(h);
     }
@@ -149,8 +152,7 @@ fn backward(
             }
             break;
         }
-        let mut gh = vec![0.0f32; n * i];
-        matmul(&mut gh, View::rows(&g, n, o), w, false)?;
+        let mut gh = product_new(View::rows(&g, n, o), w)?;
         // Through the activation that made this layer's input; the expressions are
         // candle's backward ones (ReLU's mask is `z ≥ 0`, tanh's `1 − h²`).
         let (z, h) = (&saved.z[k - 1], &saved.h[k - 1]);

@@ -34,6 +34,26 @@ impl Kernel for ForwardLoop<'_> {
     }
 }
 
+/// [`ForwardLoop`] appended to `y`: the same values, without zero-filling `y` first.
+pub(crate) struct ForwardPush<'a> {
+    pub x: &'a [f32],
+    pub a: &'a [f32],
+    pub y: &'a mut Vec<f32>,
+}
+
+impl Kernel for ForwardPush<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let h = self.a.len();
+        self.y.reserve(self.x.len());
+        for xr in self.x.chunks_exact(h) {
+            let row = xr.iter().zip(self.a);
+            self.y
+                .extend(row.map(|(&x, &a)| if x > 0.0 { x } else { a * x }));
+        }
+    }
+}
+
 impl CustomOp2 for Forward {
     fn name(&self) -> &'static str {
         "suffice-prelu"
@@ -49,8 +69,8 @@ impl CustomOp2 for Forward {
         if a.is_empty() || x.len() % a.len() != 0 {
             candle_core::bail!("prelu: {} values for {} slopes", x.len(), a.len());
         }
-        let mut y = vec![0.0; x.len()];
-        dispatch(ForwardLoop { x, a, y: &mut y });
+        let mut y = Vec::new();
+        dispatch(ForwardPush { x, a, y: &mut y });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
