@@ -51,6 +51,18 @@ pub(crate) fn threads() -> usize {
     *THREADS.get_or_init(candle_core::utils::get_num_threads)
 }
 
+/// Runs `f` on one of rayon's threads when there are several: a `rayon::join` from
+/// outside the pool hands both halves over and waits (about 10 µs on the development
+/// machine), one from inside hands over one and is nearly free. So an operation that
+/// joins several times enters the pool once.
+pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if threads() > 1 && rayon::current_thread_index().is_none() {
+        rayon::scope(|_| f())
+    } else {
+        f()
+    }
+}
+
 /// `dst = a · b` (or `dst += a · b` with `accumulate`), `dst` row-major `(a.rows, b.cols)`.
 /// Threads as candle's matmul does (`RAYON_NUM_THREADS`).
 pub(crate) fn matmul(
@@ -87,7 +99,16 @@ pub(crate) fn product_new(a: View, b: View) -> candle_core::Result<Vec<f32>> {
     let spare = &mut dst.spare_capacity_mut()[..len];
     // SAFETY: `spare` holds `len` elements (`MaybeUninit<f32>` has `f32`'s layout), and
     // with `accumulate` off the product writes each of them before anything reads it.
-    unsafe { product_raw(spare.as_mut_ptr().cast(), len, a, b, false, gemm::Parallelism::None)? };
+    unsafe {
+        product_raw(
+            spare.as_mut_ptr().cast(),
+            len,
+            a,
+            b,
+            false,
+            gemm::Parallelism::None,
+        )?
+    };
     // SAFETY: `product_raw` returned `Ok`, so it initialised all `len` elements.
     unsafe { dst.set_len(len) };
     Ok(dst)

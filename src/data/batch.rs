@@ -24,12 +24,12 @@ impl Batch {
                 format!("index {bad} is out of range for {} samples", data.len()),
             ));
         }
-        Batch::from_host(
-            [&data.state, &data.action, &data.target].map(|t| t.gather(indices)),
-            [&data.state, &data.action, &data.target].map(|t| t.dim()),
-            indices.to_vec(),
-            device,
-        )
+        let dims = [&data.state, &data.action, &data.target].map(|t| t.dim());
+        let values = [&data.state, &data.action, &data.target].map(|t| t.gather(indices));
+        // The input gathered side by side in one pass, rather than a `cat` of the two.
+        let input =
+            (dims[0] > 0 && dims[1] > 0).then(|| data.state.gather_beside(&data.action, indices));
+        Batch::assemble(values, dims, input, indices.to_vec(), device)
     }
 
     /// A batch from rows on the host: state, action and target row-major with their
@@ -40,14 +40,26 @@ impl Batch {
         indices: Vec<usize>,
         device: &Device,
     ) -> Result<Self> {
+        Batch::assemble(values, dims, None, indices, device)
+    }
+
+    /// [`Batch::from_host`] with the input's rows given where the caller has them.
+    fn assemble(
+        values: [Vec<f32>; 3],
+        dims: [usize; 3],
+        input: Option<Vec<f32>>,
+        indices: Vec<usize>,
+        device: &Device,
+    ) -> Result<Self> {
         let n = indices.len();
         let [s, a, t] = values;
         let state = Tensor::from_vec(s, (n, dims[0]), device)?;
         let action = Tensor::from_vec(a, (n, dims[1]), device)?;
         let target = Tensor::from_vec(t, (n, dims[2]), device)?;
-        let input = match (dims[0], dims[1]) {
-            (_, 0) => state.clone(),
-            (0, _) => action.clone(),
+        let input = match (dims[0], dims[1], input) {
+            (_, 0, _) => state.clone(),
+            (0, _, _) => action.clone(),
+            (_, _, Some(x)) => Tensor::from_vec(x, (n, dims[0] + dims[1]), device)?,
             _ => Tensor::cat(&[&state, &action], 1)?,
         };
         Ok(Batch {

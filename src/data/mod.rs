@@ -131,11 +131,54 @@ impl Table {
     }
 
     fn gather(&self, indices: &[usize]) -> Vec<f32> {
-        let mut out = Vec::with_capacity(indices.len() * self.dim());
-        for &i in indices {
-            out.extend_from_slice(self.row(i));
-        }
+        let mut out = vec![0.0; indices.len() * self.dim()];
+        self.gather_into(indices, &mut out, 0);
         out
+    }
+
+    /// Rows `indices` of `self` and `other` side by side, `(n, dim + other.dim)`
+    /// row-major: what concatenating the two gathers along the columns gives.
+    fn gather_beside(&self, other: &Table, indices: &[usize]) -> Vec<f32> {
+        let mut out = vec![0.0; indices.len() * (self.dim() + other.dim())];
+        self.gather_into(indices, &mut out, 0);
+        other.gather_into(indices, &mut out, self.dim());
+        out
+    }
+
+    /// Copies row `indices[r]` into row `r` of `out` (of `indices.len()` equal rows) at
+    /// column `at`. Rows are a few values wide, and a `memcpy` call per row costs more
+    /// than its copy, so widths up to 16 copy as fixed-size arrays, inline.
+    fn gather_into(&self, indices: &[usize], out: &mut [f32], at: usize) {
+        let stride = out.len().checked_div(indices.len()).unwrap_or(0);
+        if stride == 0 {
+            return;
+        }
+        fn fixed<const W: usize>(
+            values: &[f32],
+            ix: &[usize],
+            out: &mut [f32],
+            s: usize,
+            at: usize,
+        ) {
+            let (rows, _) = values.as_chunks::<W>();
+            for (dst, &i) in out.chunks_exact_mut(s).zip(ix) {
+                dst[at..at + W].copy_from_slice(&rows[i]);
+            }
+        }
+        macro_rules! widths {
+            ($($w:literal)*) => {
+                match self.dim() {
+                    0 => {}
+                    $($w => fixed::<$w>(&self.values, indices, out, stride, at),)*
+                    d => {
+                        for (dst, &i) in out.chunks_exact_mut(stride).zip(indices) {
+                            dst[at..at + d].copy_from_slice(self.row(i));
+                        }
+                    }
+                }
+            };
+        }
+        widths!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
     }
 }
 

@@ -10,7 +10,9 @@
 
 use super::Activation;
 use super::prelu::{ForwardPush, MaskGradLoop, MaskLoop};
-use crate::kernels::{ColumnSums, View, dispatch, matmul_serial as matmul, product_new, values};
+use crate::kernels::{
+    ColumnSums, View, dispatch, in_pool, matmul_serial as matmul, product_new, values,
+};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
@@ -94,12 +96,21 @@ fn forward(
         for _ in 0..n {
             z.extend_from_slice(&p[bo..bo + o]);
         }
-        matmul(
-            &mut z,
-            View::rows(input, n, i),
-            View::rows(&p[wo..wo + o * i], o, i).t(),
-            true,
-        )?;
+        let w = View::rows(&p[wo..wo + o * i], o, i).t();
+        if n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+            // Row halves: each output row depends on its own input row only, and gemm
+            // takes the same path for either half as for the whole, so the bits are one
+            // product's (tests/suite/fused.rs) and do not depend on the threads.
+            let half = n / 2;
+            let (zt, zb) = z.split_at_mut(half * o);
+            let (xt, xb) = input.split_at(half * i);
+            both(
+                || matmul(zt, View::rows(xt, half, i), w, true),
+                || matmul(zb, View::rows(xb, n - half, i), w, true),
+            )?;
+        } else {
+            matmul(&mut z, View::rows(input, n, i), w, true)?;
+        }
         if k == last {
             return Ok((z, saved));
         }
@@ -140,19 +151,34 @@ fn backward(
         let (i, o) = (plan.widths[k], plan.widths[k + 1]);
         let input: &[f32] = if k == 0 { x } else { &saved.h[k - 1] };
         let w = View::rows(&p[wo..wo + o * i], o, i);
-        if want_p {
-            let gw = &mut gp[wo..wo + o * i];
-            matmul(gw, View::rows(&g, n, o).t(), View::rows(input, n, i), false)?;
-            let gb = &mut gp[bo..bo + o];
+        // The weights' and bias's gradients, independent of the input's: the two run side
+        // by side where there are threads (each is computed whole, so the bits are the
+        // same either way).
+        let gv = View::rows(&g, n, o);
+        let params = |gp: &mut [f32]| -> candle_core::Result<()> {
+            let (gw, gb) = gp.split_at_mut(o * i);
+            matmul(gw, gv.t(), View::rows(input, n, i), false)?;
             dispatch(ColumnSums { m: &g, out: gb });
-        }
+            Ok(())
+        };
         if k == 0 {
+            if want_p {
+                params(&mut gp[wo..bo + o])?;
+            }
             if want_x {
-                matmul(gx, View::rows(&g, n, o), w, false)?;
+                matmul(gx, gv, w, false)?;
             }
             break;
         }
-        let mut gh = product_new(View::rows(&g, n, o), w)?;
+        let mut gh = if want_p && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+            let gpk = &mut gp[wo..bo + o];
+            both(|| params(gpk), || product_new(gv, w))?.1
+        } else {
+            if want_p {
+                params(&mut gp[wo..bo + o])?;
+            }
+            product_new(gv, w)?
+        };
         // Through the activation that made this layer's input; the expressions are
         // candle's backward ones (ReLU's mask is `z ≥ 0`, tanh's `1 − h²`).
         let (z, h) = (&saved.z[k - 1], &saved.h[k - 1]);
@@ -186,6 +212,26 @@ fn backward(
         g = gh;
     }
     Ok(out)
+}
+
+/// From this many rows, the products of layers with at least [`SPLIT_WEIGHTS`] weights
+/// are cut in two that can run on two threads; below, handing work over costs more
+/// than it saves.
+const SPLIT_ROWS: usize = 256;
+const SPLIT_WEIGHTS: usize = 4096;
+
+/// `a` and `b`, side by side on rayon's threads where there are several; both errors
+/// are kept apart, the first one returned.
+fn both<A: Send, B: Send>(
+    a: impl FnOnce() -> candle_core::Result<A> + Send,
+    b: impl FnOnce() -> candle_core::Result<B> + Send,
+) -> candle_core::Result<(A, B)> {
+    let (ra, rb) = if crate::kernels::threads() > 1 {
+        rayon::join(a, b)
+    } else {
+        (a(), b())
+    };
+    Ok((ra?, rb?))
 }
 
 /// Rows per shard for big batches. Shards run on rayon's threads; the split depends on
@@ -313,7 +359,7 @@ impl CustomOp2 for Forward {
         let op = self.name();
         let n = check(&self.plan, xl, pl, op)?;
         let (x, p) = (values(xs, xl, op)?, values(ps, pl, op)?);
-        let (y, saved) = forward_sharded(&self.plan, (x, n, p))?;
+        let (y, saved) = in_pool(|| forward_sharded(&self.plan, (x, n, p)))?;
         if let Ok(mut slot) = self.saved.lock() {
             *slot = Some(Arc::new(saved));
         }
@@ -384,7 +430,7 @@ impl CustomOp3 for Backward {
         if g.len() != n * self.plan.widths[self.plan.layers()] {
             candle_core::bail!("{op}: {} output gradients for {n} rows", g.len());
         }
-        let out = backward_sharded(&self.plan, (x, n, p), &self.saved, g, self.want)?;
+        let out = in_pool(|| backward_sharded(&self.plan, (x, n, p), &self.saved, g, self.want))?;
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))
     }

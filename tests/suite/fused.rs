@@ -163,6 +163,35 @@ fn whole_network_operation_matches_the_layer_by_layer_path() {
     assert_same_grads(&g, &g2, [x.as_tensor()], 0.0);
 }
 
+#[test]
+fn products_cut_in_row_halves_give_the_bits_of_one_product() {
+    // From 256 rows the big layers' products run as two row halves (on two threads
+    // where there are); the layer-by-layer path never cuts them. Same bits, at widths
+    // up to 512, for odd row counts too, and below the shard size.
+    for hidden in [128, 256, 512] {
+        let cfg = MlpConfig {
+            hidden: vec![hidden, hidden],
+            ..MlpConfig::paper(8, 3)
+        };
+        let vm = VarMap::new();
+        let net = Mlp::seeded(&cfg, &vm, "net", 5, &Device::Cpu).unwrap();
+        for rows in [256, 301, 2047] {
+            let x = Var::from_tensor(&input(rows, 8, 70 + rows as u64)).unwrap();
+            let whole = net.forward(x.as_tensor()).unwrap();
+            let layered = net.forward_by_layer(x.as_tensor()).unwrap();
+            assert_eq!(
+                max_diff(&whole, &layered),
+                0.0,
+                "width {hidden}, {rows} rows"
+            );
+            let r = input(rows, 3, 71);
+            let vars = vm.all_vars();
+            let ts = vars.iter().map(|v| v.as_tensor()).chain([x.as_tensor()]);
+            assert_same_grads(&grads(&whole, &r), &grads(&layered, &r), ts, 0.0);
+        }
+    }
+}
+
 fn frozen(cfg: &MlpConfig) -> Mlp {
     let vm = VarMap::new();
     Mlp::seeded(cfg, &vm, "", 9, &Device::Cpu).unwrap();
