@@ -9,9 +9,9 @@
 //! and gradients (checked in `tests/suite/fused.rs`).
 
 use super::Activation;
-use super::prelu::{ForwardPush, MaskGradLoop, MaskLoop};
+use super::prelu::{ForwardLoop, ForwardPush, MaskGradLoop, MaskLoop};
 use crate::kernels::{
-    ColumnSums, View, dispatch, in_pool, matmul_serial as matmul, product_new, values,
+    ColumnSums, View, dispatch, matmul_serial as matmul, pair, product_new, values,
 };
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
@@ -80,9 +80,12 @@ struct Saved {
     h: Vec<Vec<f32>>,
 }
 
+/// `split`: whether the big products may run in two parts side by side (the bits are
+/// the same either way).
 fn forward(
     plan: &Plan,
     (x, n, p): (&[f32], usize, &[f32]),
+    split: bool,
 ) -> candle_core::Result<(Vec<f32>, Saved)> {
     let last = plan.layers() - 1;
     let mut saved = Saved {
@@ -97,29 +100,52 @@ fn forward(
             z.extend_from_slice(&p[bo..bo + o]);
         }
         let w = View::rows(&p[wo..wo + o * i], o, i).t();
-        if n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+        let slopes = ao.map(|ao| &p[ao..ao + o]);
+        if split && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
             // Row halves: each output row depends on its own input row only, and gemm
             // takes the same path for either half as for the whole, so the bits are one
-            // product's (tests/suite/fused.rs) and do not depend on the threads.
+            // product's (tests/suite/fused.rs) and do not depend on the threads. Each
+            // half goes on through the activation.
             let half = n / 2;
             let (zt, zb) = z.split_at_mut(half * o);
             let (xt, xb) = input.split_at(half * i);
+            let hidden = k < last;
+            let mut h = vec![0.0; if hidden { n * o } else { 0 }];
+            let (ht, hb) = h.split_at_mut(if hidden { half * o } else { 0 });
+            let (act, rows) = (plan.activation, n - half);
             both(
-                || matmul(zt, View::rows(xt, half, i), w, true),
-                || matmul(zb, View::rows(xb, n - half, i), w, true),
+                || {
+                    matmul(zt, View::rows(xt, half, i), w, true)?;
+                    if hidden {
+                        activate(act, zt, slopes, ht);
+                    }
+                    Ok(())
+                },
+                || {
+                    matmul(zb, View::rows(xb, rows, i), w, true)?;
+                    if hidden {
+                        activate(act, zb, slopes, hb);
+                    }
+                    Ok(())
+                },
             )?;
-        } else {
-            matmul(&mut z, View::rows(input, n, i), w, true)?;
+            if !hidden {
+                return Ok((z, saved));
+            }
+            saved.z.push(z);
+            saved.h.push(h);
+            continue;
         }
+        matmul(&mut z, View::rows(input, n, i), w, true)?;
         if k == last {
             return Ok((z, saved));
         }
-        let h = match (plan.activation, ao) {
-            (Activation::Prelu, Some(ao)) => {
+        let h = match (plan.activation, slopes) {
+            (Activation::Prelu, Some(a)) => {
                 let mut h = Vec::new();
                 dispatch(ForwardPush {
                     x: &z,
-                    a: &p[ao..ao + o],
+                    a,
                     y: &mut h,
                 });
                 h
@@ -140,6 +166,7 @@ fn backward(
     saved: &Saved,
     gy: &[f32],
     (want_p, want_x): (bool, bool),
+    split: bool,
 ) -> candle_core::Result<Vec<f32>> {
     let i0 = plan.widths[0];
     let np = if want_p { plan.len } else { 0 };
@@ -170,48 +197,61 @@ fn backward(
             }
             break;
         }
-        let mut gh = if want_p && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
-            let gpk = &mut gp[wo..bo + o];
-            both(|| params(gpk), || product_new(gv, w))?.1
-        } else {
-            if want_p {
-                params(&mut gp[wo..bo + o])?;
-            }
-            product_new(gv, w)?
-        };
-        // Through the activation that made this layer's input; the expressions are
-        // candle's backward ones (ReLU's mask is `z ≥ 0`, tanh's `1 − h²`).
+        // Then through the activation that made this layer's input; the expressions are
+        // candle's backward ones (ReLU's mask is `z ≥ 0`, tanh's `1 − h²`). PReLU's
+        // slopes are layer k − 1's last parameters, just before layer k's weights.
         let (z, h) = (&saved.z[k - 1], &saved.h[k - 1]);
-        match (plan.activation, plan.offsets[k - 1].2) {
-            (Activation::Prelu, Some(ao)) if want_p => {
-                let (a, ga) = (&p[ao..ao + i], &mut gp[ao..ao + i]);
-                dispatch(MaskGradLoop {
+        let ao = plan.offsets[k - 1].2;
+        let input_grad = |slopes: Option<&mut [f32]>| -> candle_core::Result<Vec<f32>> {
+            let mut gh = product_new(gv, w)?;
+            match (plan.activation, ao, slopes) {
+                (Activation::Prelu, Some(ao), Some(ga)) => dispatch(MaskGradLoop {
                     x: z,
-                    a,
+                    a: &p[ao..ao + i],
                     g: &mut gh,
                     ga,
-                });
-            }
-            (Activation::Prelu, Some(ao)) => {
-                let a = &p[ao..ao + i];
-                dispatch(MaskLoop {
+                }),
+                (Activation::Prelu, Some(ao), None) => dispatch(MaskLoop {
                     x: z,
-                    a,
+                    a: &p[ao..ao + i],
                     g: &mut gh,
-                });
+                }),
+                (Activation::Tanh, ..) => gh
+                    .iter_mut()
+                    .zip(h)
+                    .for_each(|(g, &h)| *g = 0.0 - *g * (h * h - 1.0)),
+                _ => gh
+                    .iter_mut()
+                    .zip(z)
+                    .for_each(|(g, &z)| *g *= if z >= 0.0 { 1.0 } else { 0.0 }),
             }
-            (Activation::Tanh, _) => gh
-                .iter_mut()
-                .zip(h)
-                .for_each(|(g, &h)| *g = 0.0 - *g * (h * h - 1.0)),
-            _ => gh
-                .iter_mut()
-                .zip(z)
-                .for_each(|(g, &z)| *g *= if z >= 0.0 { 1.0 } else { 0.0 }),
-        }
+            Ok(gh)
+        };
+        let (before, this) = gp.split_at_mut(wo.min(gp.len()));
+        let slopes = match ao {
+            Some(ao) if want_p => Some(&mut before[ao..ao + i]),
+            _ => None,
+        };
+        let gh = if !want_p {
+            input_grad(None)?
+        } else if split && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+            both(|| params(&mut this[..o * i + o]), || input_grad(slopes))?.1
+        } else {
+            params(&mut this[..o * i + o])?;
+            input_grad(slopes)?
+        };
         g = gh;
     }
     Ok(out)
+}
+
+/// `h = act(z)`, the activation of a hidden layer, into a buffer of `z`'s length.
+fn activate(activation: Activation, z: &[f32], slopes: Option<&[f32]>, h: &mut [f32]) {
+    match (activation, slopes) {
+        (Activation::Prelu, Some(a)) => dispatch(ForwardLoop { x: z, a, y: h }),
+        (Activation::Tanh, _) => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.tanh()),
+        _ => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.max(0.0)),
+    }
 }
 
 /// From this many rows, the products of layers with at least [`SPLIT_WEIGHTS`] weights
@@ -220,17 +260,13 @@ fn backward(
 const SPLIT_ROWS: usize = 256;
 const SPLIT_WEIGHTS: usize = 4096;
 
-/// `a` and `b`, side by side on rayon's threads where there are several; both errors
-/// are kept apart, the first one returned.
-fn both<A: Send, B: Send>(
-    a: impl FnOnce() -> candle_core::Result<A> + Send,
+/// `a` and `b`, side by side where there is a second thread ([`pair`]); the first
+/// error is returned.
+fn both<A, B: Send>(
+    a: impl FnOnce() -> candle_core::Result<A>,
     b: impl FnOnce() -> candle_core::Result<B> + Send,
 ) -> candle_core::Result<(A, B)> {
-    let (ra, rb) = if crate::kernels::threads() > 1 {
-        rayon::join(a, b)
-    } else {
-        (a(), b())
-    };
+    let (ra, rb) = pair(a, b);
     Ok((ra?, rb?))
 }
 
@@ -256,12 +292,13 @@ fn forward_sharded(
 ) -> candle_core::Result<(Vec<f32>, Vec<Saved>)> {
     let parts = shards(n);
     if parts.len() == 1 {
-        let (y, saved) = forward(plan, (x, n, p))?;
+        let (y, saved) = forward(plan, (x, n, p), crate::kernels::threads() > 1)?;
         return Ok((y, vec![saved]));
     }
     let i0 = plan.widths[0];
-    let run =
-        |r: &std::ops::Range<usize>| forward(plan, (&x[r.start * i0..r.end * i0], r.len(), p));
+    let run = |r: &std::ops::Range<usize>| {
+        forward(plan, (&x[r.start * i0..r.end * i0], r.len(), p), false)
+    };
     let done: Vec<_> = if crate::kernels::threads() > 1 {
         parts
             .par_iter()
@@ -291,13 +328,14 @@ fn backward_sharded(
         candle_core::bail!("suffice-mlp: {} saved shards for {} rows", saved.len(), n);
     }
     if parts.len() == 1 {
-        return backward(plan, (x, n, p), &saved[0], gy, want);
+        let split = crate::kernels::threads() > 1;
+        return backward(plan, (x, n, p), &saved[0], gy, want, split);
     }
     let (i0, out) = (plan.widths[0], plan.widths[plan.layers()]);
     let run = |(r, s): (&std::ops::Range<usize>, &Saved)| {
         let xs = &x[r.start * i0..r.end * i0];
         let gs = &gy[r.start * out..r.end * out];
-        backward(plan, (xs, r.len(), p), s, gs, want)
+        backward(plan, (xs, r.len(), p), s, gs, want, false)
     };
     let done: Vec<Vec<f32>> = if crate::kernels::threads() > 1 {
         let work = parts.par_iter().zip(saved);
@@ -359,7 +397,7 @@ impl CustomOp2 for Forward {
         let op = self.name();
         let n = check(&self.plan, xl, pl, op)?;
         let (x, p) = (values(xs, xl, op)?, values(ps, pl, op)?);
-        let (y, saved) = in_pool(|| forward_sharded(&self.plan, (x, n, p)))?;
+        let (y, saved) = forward_sharded(&self.plan, (x, n, p))?;
         if let Ok(mut slot) = self.saved.lock() {
             *slot = Some(Arc::new(saved));
         }
@@ -430,7 +468,7 @@ impl CustomOp3 for Backward {
         if g.len() != n * self.plan.widths[self.plan.layers()] {
             candle_core::bail!("{op}: {} output gradients for {n} rows", g.len());
         }
-        let out = in_pool(|| backward_sharded(&self.plan, (x, n, p), &self.saved, g, self.want))?;
+        let out = backward_sharded(&self.plan, (x, n, p), &self.saved, g, self.want)?;
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))
     }

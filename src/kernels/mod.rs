@@ -1,7 +1,10 @@
 //! CPU `f32` building blocks of the fused layers and optimiser: a bounds-checked matrix product on
 //! the `gemm` crate (the one candle's CPU matmul uses) and storage access helpers.
 
+mod pair;
+
 use candle_core::{CpuStorage, Layout};
+pub(crate) use pair::pair;
 
 /// A read-only strided matrix view: element `(r, c)` is `data[r * rs + c * cs]`.
 #[derive(Clone, Copy)]
@@ -49,18 +52,6 @@ impl<'a> View<'a> {
 pub(crate) fn threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     *THREADS.get_or_init(candle_core::utils::get_num_threads)
-}
-
-/// Runs `f` on one of rayon's threads when there are several: a `rayon::join` from
-/// outside the pool hands both halves over and waits (about 10 µs on the development
-/// machine), one from inside hands over one and is nearly free. So an operation that
-/// joins several times enters the pool once.
-pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    if threads() > 1 && rayon::current_thread_index().is_none() {
-        rayon::scope(|_| f())
-    } else {
-        f()
-    }
 }
 
 /// `dst = a · b` (or `dst += a · b` with `accumulate`), `dst` row-major `(a.rows, b.cols)`.
