@@ -101,7 +101,7 @@ fn forward(
         }
         let w = View::rows(&p[wo..wo + o * i], o, i).t();
         let slopes = ao.map(|ao| &p[ao..ao + o]);
-        if split && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+        if split && n >= SPLIT_ROWS {
             // Row halves: each output row depends on its own input row only, and gemm
             // takes the same path for either half as for the whole, so the bits are one
             // product's (tests/suite/fused.rs) and do not depend on the threads. Each
@@ -234,7 +234,7 @@ fn backward(
         };
         let gh = if !want_p {
             input_grad(None)?
-        } else if split && n >= SPLIT_ROWS && i * o >= SPLIT_WEIGHTS {
+        } else if split && n >= SPLIT_ROWS {
             both(|| params(&mut this[..o * i + o]), || input_grad(slopes))?.1
         } else {
             params(&mut this[..o * i + o])?;
@@ -254,11 +254,9 @@ fn activate(activation: Activation, z: &[f32], slopes: Option<&[f32]>, h: &mut [
     }
 }
 
-/// From this many rows, the products of layers with at least [`SPLIT_WEIGHTS`] weights
-/// are cut in two that can run on two threads; below, handing work over costs more
-/// than it saves.
+/// From this many rows, each layer's work is cut in two that can run on two threads;
+/// below, handing work over costs more than it saves.
 const SPLIT_ROWS: usize = 256;
-const SPLIT_WEIGHTS: usize = 4096;
 
 /// `a` and `b`, side by side where there is a second thread ([`pair`]); the first
 /// error is returned.
