@@ -33,12 +33,16 @@ fn data(rows: usize, seed: u64) -> Result<Dataset> {
     lab::train::uniform_data(rows, [3, 5, 3], seed)
 }
 
+/// The best of `ROUNDS` rounds of `steps` steps: this machine's slow spells only ever
+/// lower a round, and `compiled.py` and `torch_bench.py` time their steps the same way.
+const ROUNDS: usize = 5;
+
 fn train_throughput(batch: usize, steps: u64) -> Result<f64> {
-    train_throughput_width(batch, 128, steps)
+    train_throughput_with(batch, 128, 1, steps, ROUNDS)
 }
 
 fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64> {
-    train_throughput_with(batch, width, 1, steps)
+    train_throughput_with(batch, width, 1, steps, 1)
 }
 
 /// Training samples/s of the MLP `8 → width → width → 3` with `constraints` error-norm
@@ -48,6 +52,7 @@ fn train_throughput_with(
     width: usize,
     constraints: usize,
     steps: u64,
+    rounds: usize,
 ) -> Result<f64> {
     let dev = Device::Cpu;
     let vm = VarMap::new();
@@ -79,11 +84,15 @@ fn train_throughput_with(
     for _ in 0..10 {
         solver.step(&mut learning)?;
     }
-    let t = Instant::now();
-    for _ in 0..steps {
-        solver.step(&mut learning)?;
+    let mut best = 0f64;
+    for _ in 0..rounds {
+        let t = Instant::now();
+        for _ in 0..steps {
+            solver.step(&mut learning)?;
+        }
+        best = best.max(steps as f64 * batch as f64 / t.elapsed().as_secs_f64());
     }
-    Ok(steps as f64 * batch as f64 / t.elapsed().as_secs_f64())
+    Ok(best)
 }
 
 fn frozen_mlp() -> Result<Mlp> {
@@ -473,7 +482,7 @@ fn scaling() -> Result<()> {
         println!();
     }
     for k in [1usize, 10, 100] {
-        let rate = train_throughput_with(256, 128, k, 400)?;
+        let rate = train_throughput_with(256, 128, k, 400, 1)?;
         let micros = 256.0 / rate * 1e6;
         json.push(format!("\"k{k}_step_us\":{micros:.2}"));
         println!("{k:>4} constraints, batch 256, width 128: {micros:.1} µs per step");
@@ -501,8 +510,8 @@ fn main() -> Result<()> {
     if let Some(i) = std::env::args().position(|a| a == "--profile") {
         let what = std::env::args().nth(i + 1).unwrap_or_default();
         let rate = match what.as_str() {
-            "train256" => train_throughput(256, 4000)?,
-            "train4096" => train_throughput(4096, 400)?,
+            "train256" => train_throughput_with(256, 128, 1, 4000, 1)?,
+            "train4096" => train_throughput_with(4096, 128, 1, 400, 1)?,
             "grad" => input_gradient_rate(30_000)?,
             "hostgrad" => host_input_gradient_rate(100_000)?,
             "hostdecision" => host_decision_latency(5000)?.1,

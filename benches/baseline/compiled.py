@@ -24,17 +24,22 @@ os.environ["XLA_FLAGS"] = (
 ROWS, EPS, DUAL_LR, LR = 16384, 0.1, 0.01, 1e-3
 
 
-def timed(step, batch, steps):
+def timed(step, batch, steps, rounds=1):
+    """Samples/s: the best of `rounds` rounds of `steps` steps (the machine's slow spells
+    only ever lower a round; the Rust bench and torch_bench.py time theirs the same way)."""
     for i in range(20):  # compiles, then warms up
         step(i)
-    t = time.perf_counter()
-    for i in range(steps):
-        step(i)
-    step.sync()
-    return steps * batch / (time.perf_counter() - t)
+    best = 0.0
+    for r in range(rounds):
+        t = time.perf_counter()
+        for i in range(steps):
+            step(20 + r * steps + i)
+        step.sync()
+        best = max(best, steps * batch / (time.perf_counter() - t))
+    return best
 
 
-def torch_compile(batch, steps):
+def torch_compile(batch, steps, rounds=1):
     import torch
 
     torch.set_num_threads(threads)
@@ -73,10 +78,10 @@ def torch_compile(batch, steps):
         lam = torch.clamp(lam + DUAL_LR * (constraint - EPS), min=0.0)
 
     step.sync = lambda: float(lam)
-    return timed(step, batch, steps)
+    return timed(step, batch, steps, rounds)
 
 
-def jax_jit(batch, steps, width=128, k=1):
+def jax_jit(batch, steps, width=128, k=1, rounds=1):
     import jax
     import jax.numpy as jnp
 
@@ -136,7 +141,7 @@ def jax_jit(batch, steps, width=128, k=1):
         state = step_fn(state, i)
 
     step.sync = lambda: jax.block_until_ready(state)
-    return timed(step, batch, steps)
+    return timed(step, batch, steps, rounds)
 
 
 def scaling():
@@ -157,9 +162,10 @@ def main():
         return scaling()
     out = {}
     for name, run in (("torch_compile", torch_compile), ("jax_jit", jax_jit)):
-        for batch, steps in ((256, 2000), (4096, 300)):
+        # The Rust bench's rounds: 5 of 400 steps at batch 256, 5 of 40 at 4096.
+        for batch, steps in ((256, 400), (4096, 40)):
             try:
-                out[f"{name}_{batch}"] = run(batch, steps)
+                out[f"{name}_{batch}"] = run(batch, steps, rounds=5)
             except Exception as e:  # a missing package or compiler: say so, go on
                 print(f"{name} at batch {batch}: {e}", file=sys.stderr)
     print(json.dumps(out))

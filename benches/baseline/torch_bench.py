@@ -45,10 +45,14 @@ def train_throughput(batch, steps):
 
     for i in range(10):
         step(i)
-    t = time.perf_counter()
-    for i in range(steps):
-        step(i)
-    return steps * batch / (time.perf_counter() - t)
+    # The best of 5 rounds, as the Rust bench and compiled.py time theirs.
+    best = 0.0
+    for r in range(5):
+        t = time.perf_counter()
+        for i in range(steps):
+            step(10 + r * steps + i)
+        best = max(best, steps * batch / (time.perf_counter() - t))
+    return best
 
 
 def input_gradient_rate(calls):
