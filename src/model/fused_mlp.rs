@@ -80,8 +80,8 @@ struct Saved {
     h: Vec<Vec<f32>>,
 }
 
-/// `split`: whether the big products may run in two parts side by side (the bits are
-/// the same either way).
+/// `split`: whether each layer's work may run as two row halves side by side (the bits
+/// are the same either way).
 fn forward(
     plan: &Plan,
     (x, n, p): (&[f32], usize, &[f32]),
@@ -270,8 +270,8 @@ fn both<A, B: Send>(
 
 /// Rows per shard for big batches. Shards run on rayon's threads; the split depends on
 /// the batch size only, never on the thread count, so results do not either. Batches
-/// under two shards run as one, on the calling thread (handing a product this small to
-/// other threads costs more than it saves), and give the layer-by-layer path's bits.
+/// under two shards run as one (from [`SPLIT_ROWS`] rows in row halves, on the caller
+/// and [`pair`]'s helper) and give the layer-by-layer path's bits.
 const SHARD_ROWS: usize = 1024;
 
 fn shards(n: usize) -> Vec<std::ops::Range<usize>> {
