@@ -2,9 +2,11 @@
 //! the `gemm` crate (the one candle's CPU matmul uses) and storage access helpers.
 
 mod pair;
+mod pool;
 
 use candle_core::{CpuStorage, Layout};
 pub(crate) use pair::pair;
+pub(crate) use pool::Pool;
 
 /// A read-only strided matrix view: element `(r, c)` is `data[r * rs + c * cs]`.
 #[derive(Clone, Copy)]
@@ -87,22 +89,73 @@ pub(crate) fn matmul_serial(
 pub(crate) fn product_new(a: View, b: View) -> candle_core::Result<Vec<f32>> {
     let len = a.rows * b.cols;
     let mut dst: Vec<f32> = Vec::with_capacity(len);
-    let spare = &mut dst.spare_capacity_mut()[..len];
-    // SAFETY: `spare` holds `len` elements (`MaybeUninit<f32>` has `f32`'s layout), and
-    // with `accumulate` off the product writes each of them before anything reads it.
-    unsafe {
-        product_raw(
-            spare.as_mut_ptr().cast(),
-            len,
-            a,
-            b,
-            false,
-            gemm::Parallelism::None,
-        )?
-    };
-    // SAFETY: `product_raw` returned `Ok`, so it initialised all `len` elements.
+    product_uninit(&mut dst.spare_capacity_mut()[..len], a, b)?;
+    // SAFETY: `product_uninit` returned `Ok`, so it initialised all `len` elements.
     unsafe { dst.set_len(len) };
     Ok(dst)
+}
+
+/// `a · b` on the calling thread into `dst` (row-major `(a.rows, b.cols)`), which need
+/// not be initialised; on `Ok` all of it is, and is returned as values.
+pub(crate) fn product_uninit<'d>(
+    dst: &'d mut [std::mem::MaybeUninit<f32>],
+    a: View,
+    b: View,
+) -> candle_core::Result<&'d mut [f32]> {
+    let len = dst.len();
+    if narrow(a, b) {
+        let t = product_new(b.t(), a.t())?;
+        if t.len() != len {
+            candle_core::bail!("matmul: {} values into {len} elements", t.len());
+        }
+        let (m, n) = (a.rows, b.cols);
+        for (r, row) in dst.chunks_exact_mut(n).enumerate() {
+            for (j, d) in row.iter_mut().enumerate() {
+                d.write(t[j * m + r]);
+            }
+        }
+    } else {
+        // SAFETY: `dst` holds `len` writable elements (`MaybeUninit<f32>` has `f32`'s
+        // layout), and with `accumulate` off the product writes each of them before
+        // anything reads it.
+        unsafe {
+            product_raw(
+                dst.as_mut_ptr().cast(),
+                len,
+                a,
+                b,
+                false,
+                gemm::Parallelism::None,
+            )?
+        };
+    }
+    // SAFETY: every element was written above (`product_raw` returned `Ok`, or the loop
+    // wrote `len / n` rows of `n`, `len` being `m · n` as checked).
+    Ok(unsafe { std::slice::from_raw_parts_mut(dst.as_mut_ptr().cast(), len) })
+}
+
+/// Below this many columns a row-major product's rows are shorter than one AVX-512
+/// register (16 `f32` lanes): `gemm` vectorises along them, so a 3-wide output layer or
+/// the weight gradient of an 8-wide input used a fifth to a half of each vector.
+const NARROW: usize = 16;
+
+/// Whether `a · b` is computed as `(bᵀ · aᵀ)ᵀ`: its rows are narrow, it has enough of
+/// them to fill a vector, and `a` is column-major (a weight gradient's `gᵀ`), so `gemm`
+/// reads it as it is. A row-major `a` (an output layer's input) it would copy into
+/// panels first, which cost as much as the lanes saved (measured). Each element is the
+/// same sum over `k` in the same order (`gemm`'s depth blocks depend on `k` and the
+/// cache only), so the bits do not change (`kernels::tests`).
+fn narrow(a: View, b: View) -> bool {
+    (1..NARROW).contains(&b.cols) && a.rows >= NARROW && a.rs == 1
+}
+
+/// The transpose of row-major `(rows, cols)` `m`, row-major.
+fn transposed(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = Vec::with_capacity(m.len());
+    for c in 0..cols {
+        t.extend(m.iter().skip(c).step_by(cols.max(1)).take(rows));
+    }
+    t
 }
 
 fn product(
@@ -112,6 +165,24 @@ fn product(
     accumulate: bool,
     parallelism: gemm::Parallelism,
 ) -> candle_core::Result<()> {
+    if narrow(a, b) && dst.len() == a.rows * b.cols {
+        let (m, n) = (a.rows, b.cols);
+        let t = if accumulate {
+            let mut t = transposed(dst, m, n);
+            product(&mut t, b.t(), a.t(), true, parallelism)?;
+            t
+        } else {
+            product_new(b.t(), a.t())?
+        };
+        for (j, col) in t.chunks_exact(m).enumerate() {
+            dst.iter_mut()
+                .skip(j)
+                .step_by(n)
+                .zip(col)
+                .for_each(|(d, &v)| *d = v);
+        }
+        return Ok(());
+    }
     // SAFETY: `dst` is an initialised, exclusively borrowed buffer of `dst.len()` values.
     unsafe { product_raw(dst.as_mut_ptr(), dst.len(), a, b, accumulate, parallelism) }
 }
@@ -294,6 +365,73 @@ impl Kernel for ColumnSums<'_> {
             for (s, &v) in self.out.iter_mut().zip(row) {
                 *s += v;
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..len)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            })
+            .collect()
+    }
+
+    /// The product as `gemm` computes it for the row-major output directly.
+    fn direct(a: View, b: View, start: &[f32], accumulate: bool) -> Vec<f32> {
+        let mut d = start.to_vec();
+        // SAFETY: `d` is an initialised buffer of `a.rows × b.cols` values.
+        unsafe {
+            product_raw(
+                d.as_mut_ptr(),
+                d.len(),
+                a,
+                b,
+                accumulate,
+                gemm::Parallelism::None,
+            )
+            .unwrap()
+        };
+        d
+    }
+
+    #[test]
+    fn narrow_products_computed_transposed_give_the_bits_of_the_direct_product() {
+        // The weight gradient of an 8-wide input, gᵀ · x, over as many rows as a batch
+        // or a shard has (depths past 512 take more than one of gemm's depth blocks).
+        for (m, k, n) in [(128, 256, 8), (128, 1024, 8), (128, 2047, 8), (64, 300, 15)] {
+            let a_data = values(m * k, 1);
+            let b_data = values(k * n, 2);
+            let a = View::rows(&a_data, k, m).t();
+            let b = View::rows(&b_data, k, n);
+            assert!(narrow(a, b) && !narrow(View::rows(&a_data, m, k), b));
+            let start = values(m * n, 3);
+            for accumulate in [false, true] {
+                let expect = direct(a, b, &start, accumulate);
+                let mut got = start.clone();
+                product(&mut got, a, b, accumulate, gemm::Parallelism::None).unwrap();
+                let same = got
+                    .iter()
+                    .zip(&expect)
+                    .all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same, "({m}, {k}, {n}), accumulate {accumulate}");
+            }
+            let fresh = product_new(a, b).unwrap();
+            let expect = direct(a, b, &start, false);
+            assert!(
+                fresh
+                    .iter()
+                    .zip(&expect)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
         }
     }
 }

@@ -9,12 +9,13 @@
 //! and gradients (checked in `tests/suite/fused.rs`).
 
 use super::Activation;
-use super::prelu::{ForwardLoop, ForwardPush, MaskGradLoop, MaskLoop};
+use super::prelu::{MaskGradLoop, MaskLoop};
 use crate::kernels::{
-    ColumnSums, View, dispatch, matmul_serial as matmul, pair, product_new, values,
+    ColumnSums, Kernel, Pool, View, dispatch, matmul_serial as matmul, pair, product_uninit, values,
 };
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 use std::sync::{Arc, Mutex};
 
 /// Layer widths, activation, and where each layer's parameters sit in the flat vector:
@@ -27,6 +28,8 @@ pub(crate) struct Plan {
     /// (weight, bias, slopes) offsets per layer.
     offsets: Vec<(usize, usize, Option<usize>)>,
     len: usize,
+    /// The activations' buffers between steps, shared by the plan's clones.
+    pool: Arc<Pool>,
 }
 
 impl Plan {
@@ -49,6 +52,7 @@ impl Plan {
             activation,
             offsets,
             len: at,
+            pool: Arc::default(),
         }
     }
 
@@ -78,6 +82,16 @@ impl Plan {
 struct Saved {
     z: Vec<Vec<f32>>,
     h: Vec<Vec<f32>>,
+    /// Where the buffers go back when the backward pass no longer needs them.
+    pool: Arc<Pool>,
+}
+
+impl Drop for Saved {
+    fn drop(&mut self) {
+        for b in self.z.drain(..).chain(self.h.drain(..)) {
+            self.pool.give(b);
+        }
+    }
 }
 
 /// `split`: whether each layer's work may run as two row halves side by side (the bits
@@ -91,68 +105,60 @@ fn forward(
     let mut saved = Saved {
         z: Vec::with_capacity(last),
         h: Vec::with_capacity(last),
+        pool: plan.pool.clone(),
     };
     for (k, &(wo, bo, ao)) in plan.offsets.iter().enumerate() {
         let (i, o) = (plan.widths[k], plan.widths[k + 1]);
         let input: &[f32] = if k == 0 { x } else { &saved.h[k - 1] };
-        let mut z = Vec::with_capacity(n * o);
-        for _ in 0..n {
-            z.extend_from_slice(&p[bo..bo + o]);
-        }
         let w = View::rows(&p[wo..wo + o * i], o, i).t();
-        let slopes = ao.map(|ao| &p[ao..ao + o]);
+        let (bias, slopes) = (&p[bo..bo + o], ao.map(|ao| &p[ao..ao + o]));
+        let hidden = k < last;
+        // The output goes to candle; the hidden layers' buffers come back to the pool.
+        let (mut z, mut h) = if hidden {
+            (plan.pool.take(n * o), plan.pool.take(n * o))
+        } else {
+            (Vec::with_capacity(n * o), Vec::new())
+        };
+        // The product into `z` unfilled, then the bias and the activation in one pass
+        // over it (`acc + b` is the bits of `gemm` adding into a bias-filled `z`).
+        let layer = |z: &mut [MaybeUninit<f32>],
+                     h: &mut [MaybeUninit<f32>],
+                     x: &[f32],
+                     rows: usize|
+         -> candle_core::Result<()> {
+            let z = product_uninit(z, View::rows(x, rows, i), w)?;
+            dispatch(BiasActivate {
+                activation: plan.activation,
+                z,
+                bias,
+                slopes,
+                h,
+            });
+            Ok(())
+        };
+        let zs = &mut z.spare_capacity_mut()[..n * o];
+        let hs = &mut h.spare_capacity_mut()[..if hidden { n * o } else { 0 }];
         if split && n >= SPLIT_ROWS {
             // Row halves: each output row depends on its own input row only, and gemm
             // takes the same path for either half as for the whole, so the bits are one
-            // product's (tests/suite/fused.rs) and do not depend on the threads. Each
-            // half goes on through the activation.
+            // product's (tests/suite/fused.rs) and do not depend on the threads.
             let half = n / 2;
-            let (zt, zb) = z.split_at_mut(half * o);
+            let (zt, zb) = zs.split_at_mut(half * o);
+            let (ht, hb) = hs.split_at_mut(if hidden { half * o } else { 0 });
             let (xt, xb) = input.split_at(half * i);
-            let hidden = k < last;
-            let mut h = vec![0.0; if hidden { n * o } else { 0 }];
-            let (ht, hb) = h.split_at_mut(if hidden { half * o } else { 0 });
-            let (act, rows) = (plan.activation, n - half);
-            both(
-                || {
-                    matmul(zt, View::rows(xt, half, i), w, true)?;
-                    if hidden {
-                        activate(act, zt, slopes, ht);
-                    }
-                    Ok(())
-                },
-                || {
-                    matmul(zb, View::rows(xb, rows, i), w, true)?;
-                    if hidden {
-                        activate(act, zb, slopes, hb);
-                    }
-                    Ok(())
-                },
-            )?;
-            if !hidden {
-                return Ok((z, saved));
-            }
-            saved.z.push(z);
-            saved.h.push(h);
-            continue;
+            both(|| layer(zt, ht, xt, half), || layer(zb, hb, xb, n - half))?;
+        } else {
+            layer(zs, hs, input, n)?;
         }
-        matmul(&mut z, View::rows(input, n, i), w, true)?;
-        if k == last {
+        // SAFETY: every `layer` call returned `Ok`: `product_uninit` wrote all of its
+        // part of `z`, and `BiasActivate` all of its part of `h` (of the same length).
+        unsafe {
+            z.set_len(n * o);
+            h.set_len(if hidden { n * o } else { 0 });
+        }
+        if !hidden {
             return Ok((z, saved));
         }
-        let h = match (plan.activation, slopes) {
-            (Activation::Prelu, Some(a)) => {
-                let mut h = Vec::new();
-                dispatch(ForwardPush {
-                    x: &z,
-                    a,
-                    y: &mut h,
-                });
-                h
-            }
-            (Activation::Tanh, _) => z.iter().map(|z| z.tanh()).collect(),
-            _ => z.iter().map(|z| z.max(0.0)).collect(),
-        };
         saved.z.push(z);
         saved.h.push(h);
     }
@@ -172,7 +178,8 @@ fn backward(
     let np = if want_p { plan.len } else { 0 };
     let mut out = vec![0.0f32; np + if want_x { n * i0 } else { 0 }];
     let (gp, gx) = out.split_at_mut(np);
-    let mut g = gy.to_vec();
+    let mut g = plan.pool.take(gy.len());
+    g.extend_from_slice(gy);
     for k in (0..plan.layers()).rev() {
         let (wo, bo, _) = plan.offsets[k];
         let (i, o) = (plan.widths[k], plan.widths[k + 1]);
@@ -203,7 +210,10 @@ fn backward(
         let (z, h) = (&saved.z[k - 1], &saved.h[k - 1]);
         let ao = plan.offsets[k - 1].2;
         let input_grad = |slopes: Option<&mut [f32]>| -> candle_core::Result<Vec<f32>> {
-            let mut gh = product_new(gv, w)?;
+            let mut gh = plan.pool.take(n * i);
+            product_uninit(&mut gh.spare_capacity_mut()[..n * i], gv, w)?;
+            // SAFETY: `product_uninit` returned `Ok`: all `n · i` values are written.
+            unsafe { gh.set_len(n * i) };
             match (plan.activation, ao, slopes) {
                 (Activation::Prelu, Some(ao), Some(ga)) => dispatch(MaskGradLoop {
                     x: z,
@@ -240,17 +250,60 @@ fn backward(
             params(&mut this[..o * i + o])?;
             input_grad(slopes)?
         };
-        g = gh;
+        plan.pool.give(std::mem::replace(&mut g, gh));
     }
+    plan.pool.give(g);
     Ok(out)
 }
 
-/// `h = act(z)`, the activation of a hidden layer, into a buffer of `z`'s length.
-fn activate(activation: Activation, z: &[f32], slopes: Option<&[f32]>, h: &mut [f32]) {
-    match (activation, slopes) {
-        (Activation::Prelu, Some(a)) => dispatch(ForwardLoop { x: z, a, y: h }),
-        (Activation::Tanh, _) => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.tanh()),
-        _ => h.iter_mut().zip(z).for_each(|(h, z)| *h = z.max(0.0)),
+/// `z += bias` row by row and, for a hidden layer (`h` as long as `z`), `h = act(z)`
+/// written into `h`; the output layer passes an empty `h`.
+struct BiasActivate<'a> {
+    activation: Activation,
+    z: &'a mut [f32],
+    bias: &'a [f32],
+    slopes: Option<&'a [f32]>,
+    h: &'a mut [MaybeUninit<f32>],
+}
+
+impl Kernel for BiasActivate<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let o = self.bias.len().max(1);
+        if self.h.len() != self.z.len() {
+            for zr in self.z.chunks_exact_mut(o) {
+                zr.iter_mut().zip(self.bias).for_each(|(z, &b)| *z += b);
+            }
+            return;
+        }
+        let rows = self.z.chunks_exact_mut(o).zip(self.h.chunks_exact_mut(o));
+        match (self.activation, self.slopes) {
+            (Activation::Prelu, Some(a)) => {
+                for (zr, hr) in rows {
+                    for (((z, h), &b), &a) in zr.iter_mut().zip(hr).zip(self.bias).zip(a) {
+                        let v = *z + b;
+                        *z = v;
+                        h.write(if v > 0.0 { v } else { a * v });
+                    }
+                }
+            }
+            (Activation::Tanh, _) => {
+                for (zr, hr) in rows {
+                    for ((z, h), &b) in zr.iter_mut().zip(hr).zip(self.bias) {
+                        *z += b;
+                        h.write(z.tanh());
+                    }
+                }
+            }
+            _ => {
+                for (zr, hr) in rows {
+                    for ((z, h), &b) in zr.iter_mut().zip(hr).zip(self.bias) {
+                        *z += b;
+                        h.write(z.max(0.0));
+                    }
+                }
+            }
+        }
     }
 }
 
