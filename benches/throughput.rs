@@ -38,22 +38,24 @@ fn data(rows: usize, seed: u64) -> Result<Dataset> {
 const ROUNDS: usize = 5;
 
 fn train_throughput(batch: usize, steps: u64) -> Result<f64> {
-    train_throughput_with(batch, 128, 1, steps, ROUNDS)
+    train_throughput_with(batch, 128, (1, false), steps, ROUNDS)
 }
 
 fn train_throughput_width(batch: usize, width: usize, steps: u64) -> Result<f64> {
-    train_throughput_with(batch, width, 1, steps, 1)
+    train_throughput_with(batch, width, (1, false), steps, 1)
 }
 
-/// Training samples/s of the MLP `8 → width → width → 3` with `constraints` error-norm
-/// constraints (tolerances 0.1, 0.11, …: the same function, distinct multipliers).
+/// Training samples/s of the MLP `8 → width → width → 3` with `constraints.0` error-norm
+/// constraints (tolerances 0.1, 0.11, …: the same function, distinct multipliers); with
+/// `constraints.1` they share one `Arc` of it, so each batch evaluates it once.
 fn train_throughput_with(
     batch: usize,
     width: usize,
-    constraints: usize,
+    constraints: (usize, bool),
     steps: u64,
     rounds: usize,
 ) -> Result<f64> {
+    let (constraints, share) = constraints;
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let cfg = MlpConfig {
@@ -61,6 +63,7 @@ fn train_throughput_with(
         ..MlpConfig::paper(8, 3)
     };
     let net = Mlp::seeded(&cfg, &vm, "net", 1, &dev)?;
+    let shared: suffice::function::SharedFn = std::sync::Arc::new(ErrorNorm);
     let mut builder = ConstrainedProblem::builder().objective(SquaredError, everywhere());
     for i in 0..constraints {
         let name = if i == 0 {
@@ -68,7 +71,11 @@ fn train_throughput_with(
         } else {
             format!("error{i}")
         };
-        builder = builder.constraint(name, ErrorNorm, everywhere(), 0.1 + 0.01 * i as f64);
+        let h: suffice::function::SharedFn = match share {
+            true => shared.clone(),
+            false => std::sync::Arc::new(ErrorNorm),
+        };
+        builder = builder.constraint(name, h, everywhere(), 0.1 + 0.01 * i as f64);
     }
     let problem = builder.build()?;
     let mut learning = ModelLearning::new(
@@ -482,10 +489,16 @@ fn scaling() -> Result<()> {
         println!();
     }
     for k in [1usize, 10, 100] {
-        let rate = train_throughput_with(256, 128, k, 400, 1)?;
-        let micros = 256.0 / rate * 1e6;
-        json.push(format!("\"k{k}_step_us\":{micros:.2}"));
-        println!("{k:>4} constraints, batch 256, width 128: {micros:.1} µs per step");
+        let micros = |share| -> Result<f64> {
+            Ok(256.0 / train_throughput_with(256, 128, (k, share), 400, 1)? * 1e6)
+        };
+        let (own, shared) = (micros(false)?, micros(true)?);
+        json.push(format!("\"k{k}_step_us\":{own:.2}"));
+        json.push(format!("\"k{k}_shared_step_us\":{shared:.2}"));
+        println!(
+            "{k:>4} constraints, batch 256, width 128: {own:.1} µs per step, \
+             {shared:.1} with one shared function"
+        );
     }
     suffice::io::write_atomic(
         std::path::Path::new("target/suffice/scaling.json"),
@@ -506,12 +519,15 @@ fn main() -> Result<()> {
         );
         return Ok(());
     }
-    // `-- --profile train256|train4096|grad|hostgrad|hostdecision|horizon`: one workload alone, long enough for `perf`.
+    // `-- --profile train256|train4096|k100|k100shared|grad|hostgrad|hostdecision|horizon`:
+    // one workload alone, long enough for `perf`.
     if let Some(i) = std::env::args().position(|a| a == "--profile") {
         let what = std::env::args().nth(i + 1).unwrap_or_default();
         let rate = match what.as_str() {
-            "train256" => train_throughput_with(256, 128, 1, 4000, 1)?,
-            "train4096" => train_throughput_with(4096, 128, 1, 400, 1)?,
+            "train256" => train_throughput_with(256, 128, (1, false), 4000, 1)?,
+            "train4096" => train_throughput_with(4096, 128, (1, false), 400, 1)?,
+            "k100" => train_throughput_with(256, 128, (100, false), 400, 1)?,
+            "k100shared" => train_throughput_with(256, 128, (100, true), 400, 1)?,
             "grad" => input_gradient_rate(30_000)?,
             "hostgrad" => host_input_gradient_rate(100_000)?,
             "hostdecision" => host_decision_latency(5000)?.1,
@@ -519,7 +535,7 @@ fn main() -> Result<()> {
             _ => {
                 return Err(Error::invalid(
                     "--profile",
-                    "train256, train4096, grad, hostgrad, hostdecision or horizon",
+                    "train256, train4096, k100, k100shared, grad, hostgrad, hostdecision or horizon",
                 ));
             }
         };

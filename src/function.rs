@@ -23,6 +23,14 @@ pub trait SampleFn: Send + Sync {
     fn describe(&self) -> String {
         "custom function".into()
     }
+
+    /// The address that names this function: constraints whose functions have the same
+    /// identity, on the same region, are evaluated once per batch (share one `Arc` to
+    /// get that). Wrappers such as `Arc` forward their contents'; there is no reason to
+    /// override it.
+    fn identity(&self) -> *const () {
+        (self as *const Self).cast()
+    }
 }
 
 impl<F> SampleFn for F
@@ -40,6 +48,9 @@ impl<S: SampleFn + ?Sized> SampleFn for Arc<S> {
     }
     fn describe(&self) -> String {
         (**self).describe()
+    }
+    fn identity(&self) -> *const () {
+        (**self).identity()
     }
 }
 

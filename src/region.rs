@@ -31,6 +31,15 @@ pub trait Region: Send + Sync {
     fn is_everywhere(&self) -> bool {
         false
     }
+
+    /// The address that names this region (see [`SampleFn::identity`]); every region
+    /// that [`is_everywhere`](Self::is_everywhere) holds the same rows whatever its
+    /// identity.
+    ///
+    /// [`SampleFn::identity`]: crate::function::SampleFn::identity
+    fn identity(&self) -> *const () {
+        (self as *const Self).cast()
+    }
 }
 
 impl<F> Region for F
@@ -51,6 +60,9 @@ impl<R: Region + ?Sized> Region for Arc<R> {
     }
     fn is_everywhere(&self) -> bool {
         (**self).is_everywhere()
+    }
+    fn identity(&self) -> *const () {
+        (**self).identity()
     }
 }
 

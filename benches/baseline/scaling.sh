@@ -32,5 +32,7 @@ for b in (64, 256, 1024, 4096, 16384):
 print("µs per step at batch 256, width 128, better thread count: suffice / jax.jit")
 for k in (1, 10, 100):
     a, c = best(s, f"k{k}_step_us", min), best(j, f"k{k}_step_us", min)
-    print(f"  {k:>3} constraints: {a:8.1f} / {c:8.1f} ({c / a:4.2f}x)")
+    sh = best(s, f"k{k}_shared_step_us", min)
+    print(f"  {k:>3} constraints: {a:8.1f} / {c:8.1f} ({c / a:4.2f}x); "
+          f"one shared function {sh:8.1f} ({c / sh:4.2f}x)")
 PY

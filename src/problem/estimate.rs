@@ -118,11 +118,21 @@ impl ConstrainedProblem {
         let sums = self.sums(prediction, batch)?;
         let (s, c) = sums.objective;
         let objective = self.estimate(s, c, n)?;
-        let constraints = sums
-            .constraints
-            .into_iter()
-            .map(|(how, s, c)| Self::estimate_as(how, s, c, n))
-            .collect::<Result<Vec<_>>>()?;
+        // Shared sums (see `sums`) give one estimate per estimator.
+        let mut made: Vec<((Estimator, candle_core::TensorId), Tensor)> = Vec::new();
+        let mut constraints = Vec::with_capacity(sums.constraints.len());
+        for (how, s, c) in sums.constraints {
+            let key = (how, s.id());
+            let estimate = match made.iter().find(|(k, _)| *k == key) {
+                Some((_, e)) => e.clone(),
+                None => {
+                    let e = Self::estimate_as(how, s, c, n)?;
+                    made.push((key, e.clone()));
+                    e
+                }
+            };
+            constraints.push(estimate);
+        }
         let exact_values = sums
             .exact
             .into_iter()
@@ -164,15 +174,23 @@ impl ConstrainedProblem {
         let objective = self
             .objective
             .sums_with(prediction, batch, members.next())?;
-        let constraints = self
-            .constraints
-            .iter()
-            .map(|k| {
-                let how = k.estimator.unwrap_or(self.estimator);
-                let (s, c) = k.term.sums_with(prediction, batch, members.next())?;
-                Ok((how, s, c))
-            })
-            .collect::<Result<Vec<_>>>()?;
+        // Terms with the same function on the same region have the same sums: each is
+        // computed once (many tolerances or estimators on one `h` cost one evaluation).
+        let mut done: Vec<(&Term, (Tensor, Tensor))> = vec![(&self.objective, objective.clone())];
+        let mut constraints = Vec::with_capacity(self.constraints.len());
+        for k in &self.constraints {
+            let how = k.estimator.unwrap_or(self.estimator);
+            let member = members.next();
+            let (s, c) = match done.iter().find(|(t, _)| t.same_as(&k.term)) {
+                Some((_, sums)) => sums.clone(),
+                None => {
+                    let sums = k.term.sums_with(prediction, batch, member)?;
+                    done.push((&k.term, sums.clone()));
+                    sums
+                }
+            };
+            constraints.push((how, s, c));
+        }
         let mut exact = Vec::new();
         for k in &self.constraints {
             if let Some(term) = &k.exact {

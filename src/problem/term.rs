@@ -34,6 +34,14 @@ pub struct Term {
 }
 
 impl Term {
+    /// Whether `self` and `other` have the same sums on every batch: the same function
+    /// (by [`SampleFn::identity`]) on the same region (by identity, or both everywhere).
+    pub(crate) fn same_as(&self, other: &Term) -> bool {
+        self.function.identity() == other.function.identity()
+            && (self.region.identity() == other.region.identity()
+                || (self.region.is_everywhere() && other.region.is_everywhere()))
+    }
+
     /// A term from a function and a region.
     pub fn new(function: impl SampleFn + 'static, region: impl Region + 'static) -> Self {
         Term {

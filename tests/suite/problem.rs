@@ -273,3 +273,63 @@ fn a_region_holding_every_row_skips_its_mask_and_counts_as_the_mask_would() {
         .unwrap();
     assert!(p.evaluate(&pred, &batch()).is_err());
 }
+
+/// `‖φ − f‖`, counting its evaluations.
+struct Counted(std::sync::atomic::AtomicUsize);
+
+impl SampleFn for Counted {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> suffice::Result<Tensor> {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        ErrorNorm.eval(prediction, batch)
+    }
+}
+
+#[test]
+fn constraints_on_one_shared_function_and_region_are_evaluated_once_per_batch() {
+    let b = batch();
+    let prediction = candle_core::Var::from_tensor(&(b.target() * 0.5).unwrap()).unwrap();
+    let shared = std::sync::Arc::new(Counted(Default::default()));
+    let big: std::sync::Arc<dyn Region> =
+        std::sync::Arc::new(norm_at_least(Block::Target, 0.1).unwrap());
+    let problem = |h: &dyn Fn() -> std::sync::Arc<Counted>| {
+        ConstrainedProblem::builder()
+            .objective(SquaredError, everywhere())
+            .constraint("a", h(), everywhere(), 0.1)
+            .constraint("b", h(), everywhere(), 0.2)
+            .constraint("c", h(), big.clone(), 0.3)
+            .constraint("d", h(), big.clone(), 0.4)
+            .build()
+            .unwrap()
+    };
+    let one = problem(&|| shared.clone());
+    let eval = one.evaluate(prediction.as_tensor(), &b).unwrap();
+    // Once everywhere, once on `big`: two evaluations for four constraints.
+    assert_eq!(shared.0.load(std::sync::atomic::Ordering::Relaxed), 2);
+    let own = problem(&|| std::sync::Arc::new(Counted(Default::default())));
+    let apart = own.evaluate(prediction.as_tensor(), &b).unwrap();
+    let values = |e: &suffice::problem::Evaluation| -> Vec<f32> {
+        e.constraints
+            .iter()
+            .map(|t| t.to_scalar::<f32>().unwrap())
+            .collect()
+    };
+    assert_eq!(values(&eval), values(&apart));
+    assert_ne!(values(&eval)[0], values(&eval)[2]);
+    // The same gradient, up to the order its parts are added in.
+    let grad = |e: &suffice::problem::Evaluation| -> Vec<f32> {
+        let sum = e
+            .constraints
+            .iter()
+            .fold(e.objective.clone(), |a, t| (a + t).unwrap());
+        let g = sum.backward().unwrap();
+        g.get(prediction.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    for (x, y) in grad(&eval).iter().zip(grad(&apart)) {
+        assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0), "{x} vs {y}");
+    }
+}
