@@ -337,6 +337,30 @@ fn shards(n: usize) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
+/// `f` of every shard `0..count`, in order. On two threads the first half runs on the
+/// caller and the second on [`pair`]'s helper, which stays awake between the forward and
+/// the backward pass (rayon's workers fall asleep during the loss in between and take
+/// long to wake); on more, rayon shares the shards out. The results are the same.
+fn each_shard<T: Send>(
+    count: usize,
+    f: impl Fn(usize) -> candle_core::Result<T> + Sync,
+) -> candle_core::Result<Vec<T>> {
+    let threads = crate::kernels::threads();
+    if threads == 1 {
+        return (0..count).map(f).collect();
+    }
+    if threads == 2 && rayon::current_thread_index().is_none() {
+        let half = count.div_ceil(2);
+        let (mut first, second) = both(
+            || (0..half).map(&f).collect::<candle_core::Result<Vec<T>>>(),
+            || (half..count).map(&f).collect::<candle_core::Result<Vec<T>>>(),
+        )?;
+        first.extend(second);
+        return Ok(first);
+    }
+    (0..count).into_par_iter().map(&f).collect()
+}
+
 fn forward_sharded(
     plan: &Plan,
     (x, n, p): (&[f32], usize, &[f32]),
@@ -347,17 +371,10 @@ fn forward_sharded(
         return Ok((y, vec![saved]));
     }
     let i0 = plan.widths[0];
-    let run = |r: &std::ops::Range<usize>| {
+    let done = each_shard(parts.len(), |k| {
+        let r = &parts[k];
         forward(plan, (&x[r.start * i0..r.end * i0], r.len(), p), false)
-    };
-    let done: Vec<_> = if crate::kernels::threads() > 1 {
-        parts
-            .par_iter()
-            .map(run)
-            .collect::<candle_core::Result<_>>()?
-    } else {
-        parts.iter().map(run).collect::<candle_core::Result<_>>()?
-    };
+    })?;
     let mut y = Vec::with_capacity(n * plan.widths[plan.layers()]);
     let mut saved = Vec::with_capacity(done.len());
     for (ys, s) in done {
@@ -383,18 +400,12 @@ fn backward_sharded(
         return backward(plan, (x, n, p), &saved[0], gy, want, split);
     }
     let (i0, out) = (plan.widths[0], plan.widths[plan.layers()]);
-    let run = |(r, s): (&std::ops::Range<usize>, &Saved)| {
+    let done = each_shard(parts.len(), |k| {
+        let r = &parts[k];
         let xs = &x[r.start * i0..r.end * i0];
         let gs = &gy[r.start * out..r.end * out];
-        backward(plan, (xs, r.len(), p), s, gs, want, false)
-    };
-    let done: Vec<Vec<f32>> = if crate::kernels::threads() > 1 {
-        let work = parts.par_iter().zip(saved);
-        work.map(run).collect::<candle_core::Result<_>>()?
-    } else {
-        let work = parts.iter().zip(saved);
-        work.map(run).collect::<candle_core::Result<_>>()?
-    };
+        backward(plan, (xs, r.len(), p), &saved[k], gs, want, false)
+    })?;
     // Parameter gradients: the shards' sums, added in shard order; input gradients: the
     // shards' rows, in order.
     let np = if want.0 { plan.len } else { 0 };
