@@ -25,10 +25,16 @@ impl Batch {
             ));
         }
         let dims = [&data.state, &data.action, &data.target].map(|t| t.dim());
-        let values = [&data.state, &data.action, &data.target].map(|t| t.gather(indices));
-        // The input gathered side by side in one pass, rather than a `cat` of the two.
-        let input =
-            (dims[0] > 0 && dims[1] > 0).then(|| data.state.gather_beside(&data.action, indices));
+        // The input gathered side by side in one pass, rather than a `cat` of the two,
+        // and beside the blocks where there is a second thread (`kernels::pair`, whose
+        // helper is awake from the step before): rows at random places are slow to read.
+        let (values, input) = crate::kernels::pair(
+            || [&data.state, &data.action, &data.target].map(|t| t.gather(indices)),
+            || {
+                (dims[0] > 0 && dims[1] > 0)
+                    .then(|| data.state.gather_beside(&data.action, indices))
+            },
+        );
         Batch::assemble(values, dims, input, indices.to_vec(), device)
     }
 
