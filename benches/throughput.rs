@@ -542,6 +542,19 @@ fn main() -> Result<()> {
         println!("{what}: {rate:.0} per second");
         return Ok(());
     }
+    // `-- --train`: the two training rows alone, into `target/suffice/bench_train.json`,
+    // for `run.sh`'s rounds interleaved with the compiled anchors.
+    if std::env::args().any(|a| a == "--train") {
+        let (b256, b4096) = (train_throughput(256, 400)?, train_throughput(4096, 40)?);
+        println!("train step, batch 256 {b256:.0} samples/s, batch 4096 {b4096:.0}");
+        return suffice::io::write_atomic(
+            std::path::Path::new("target/suffice/bench_train.json"),
+            format!(
+                "{{\"train_256_samples_per_s\":{b256:.1},\"train_4096_samples_per_s\":{b4096:.1}}}\n"
+            )
+            .as_bytes(),
+        );
+    }
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
     let quick = std::env::args().any(|a| a == "--quick");
     let k = if quick { 10 } else { 1 };

@@ -25,7 +25,21 @@ for threads in 1 2; do
   THREADS=$threads "$venv/bin/python" benches/baseline/compiled.py > "target/suffice/bench_compiled_$threads.json"
 done
 cargo bench --bench peak --quiet > /dev/null
-python3 - <<'PY'
+# Then ROUNDS rounds of the training step alone, ours and the compiled anchors' at 1 and 2
+# threads, and the peak, interleaved: this machine's phases last minutes and move each
+# side by up to a third, so a ratio is only read within a round, and the median of the
+# rounds is the figure to quote.
+rounds=${ROUNDS:-3}
+for round in $(seq "$rounds"); do
+  for threads in 1 2; do
+    RAYON_NUM_THREADS=$threads cargo bench --bench throughput --quiet -- --train > /dev/null
+    cp target/suffice/bench_train.json "target/suffice/round${round}_suffice_$threads.json"
+    THREADS=$threads "$venv/bin/python" benches/baseline/compiled.py > "target/suffice/round${round}_compiled_$threads.json"
+  done
+  cargo bench --bench peak --quiet > /dev/null
+  cp target/suffice/peak.json "target/suffice/round${round}_peak.json"
+done
+ROUNDS=$rounds python3 - <<'PY'
 import json
 rows = [("train_256_samples_per_s", "train b=256, samples/s", True),
         ("train_4096_samples_per_s", "train b=4096, samples/s", True),
@@ -84,6 +98,29 @@ for b in (256, 4096):
           f"{ours / best if best else float('nan'):>20.2f}x {100 * share:>12.1f} %")
 print(f"  gemm peak, GFLOP/s: 4096x128x128 {peak['layer_1']:.1f} (1 thread) {peak['layer_2']:.1f} (2); "
       f"1024^3 {peak['square_1']:.1f} / {peak['square_2']:.1f}")
+import os, statistics
+rounds = int(os.environ.get("ROUNDS", "3"))
+print(f"the same, in {rounds} interleaved rounds (each: ours, the anchors and the peak, one after the other)")
+print(f"  {'round':<6} {'b256 ours':>10} {'best anchor':>12} {'ratio':>6} {'share':>7}"
+      f" {'b4096 ours':>11} {'best anchor':>12} {'ratio':>6} {'share':>7} {'peak':>6}")
+ratios = {256: [], 4096: []}
+shares = {256: [], 4096: []}
+for r in range(1, rounds + 1):
+    pk = max(json.load(open(f"target/suffice/round{r}_peak.json")).values())
+    cells = []
+    for b in (256, 4096):
+        ours = max(json.load(open(f"target/suffice/round{r}_suffice_{t}.json"))[f"train_{b}_samples_per_s"]
+                   for t in (1, 2))
+        anchors = [json.load(open(f"target/suffice/round{r}_compiled_{t}.json")) for t in (1, 2)]
+        best = max(a.get(f"{k}_{b}", 0) for a in anchors for k in ("torch_compile", "jax_jit"))
+        ratios[b].append(ours / best if best else float("nan"))
+        shares[b].append(ours * FLOP / (pk * 1e9))
+        cells.append(f"{ours:>10.0f} {best:>12.0f} {ratios[b][-1]:>5.2f}x {100 * shares[b][-1]:>6.1f}%")
+    print(f"  {r:<6} {cells[0]} {cells[1]} {pk:>6.1f}")
+for b in (256, 4096):
+    print(f"  batch {b}: ours / best compiled anchor, median of the rounds {statistics.median(ratios[b]):.2f}x "
+          f"(rounds {min(ratios[b]):.2f}-{max(ratios[b]):.2f}x); share of peak median "
+          f"{100 * statistics.median(shares[b]):.1f} %")
 d = json.load(open("target/suffice/bench_suffice_default.json"))
 lib = json.load(open("target/suffice/bench_suffice_library.json"))
 best = [json.load(open(f"target/suffice/bench_suffice_{t}.json")) for t in (1, 2)]

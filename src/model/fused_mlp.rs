@@ -353,7 +353,11 @@ fn each_shard<T: Send>(
         let half = count.div_ceil(2);
         let (mut first, second) = both(
             || (0..half).map(&f).collect::<candle_core::Result<Vec<T>>>(),
-            || (half..count).map(&f).collect::<candle_core::Result<Vec<T>>>(),
+            || {
+                (half..count)
+                    .map(&f)
+                    .collect::<candle_core::Result<Vec<T>>>()
+            },
         )?;
         first.extend(second);
         return Ok(first);
