@@ -26,8 +26,11 @@ pub trait SampleFn: Send + Sync {
 
     /// The address that names this function: constraints whose functions have the same
     /// identity, on the same region, are evaluated once per batch (share one `Arc` to
-    /// get that). Wrappers such as `Arc` forward their contents'; there is no reason to
-    /// override it.
+    /// get that), so one evaluation stands for all of them. `Arc` forwards its
+    /// contents'. An override must name the computation: a wrapper may return
+    /// its inner function's identity only if it gives exactly the inner function's
+    /// values (a wrapper that scales them must not), and a function with state that
+    /// changes between calls should not be shared.
     fn identity(&self) -> *const () {
         (self as *const Self).cast()
     }

@@ -32,9 +32,9 @@ pub trait Region: Send + Sync {
         false
     }
 
-    /// The address that names this region (see [`SampleFn::identity`]); every region
-    /// that [`is_everywhere`](Self::is_everywhere) holds the same rows whatever its
-    /// identity.
+    /// The address that names this region (see [`SampleFn::identity`]: an override
+    /// must name the membership, not only the type); every region that
+    /// [`is_everywhere`](Self::is_everywhere) holds the same rows whatever its identity.
     ///
     /// [`SampleFn::identity`]: crate::function::SampleFn::identity
     fn identity(&self) -> *const () {

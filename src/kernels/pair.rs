@@ -141,8 +141,12 @@ where
     let Some(h) = helper else {
         return (a(), b());
     };
-    let Ok(_posting) = h.post.try_lock() else {
-        return (a(), b());
+    // A panic in either half poisons the lock (it unwinds while the lock is held); the
+    // slot is `IDLE` again by then (`Wait`), so a poisoned lock is as good as a free one.
+    let _posting = match h.post.try_lock() {
+        Ok(guard) => guard,
+        Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+        Err(std::sync::TryLockError::WouldBlock) => return (a(), b()),
     };
     let mut b = Some(b);
     let mut out: Option<std::thread::Result<B>> = None;
@@ -221,8 +225,18 @@ mod tests {
         assert!(finished.load(Ordering::SeqCst));
         let caught = std::panic::catch_unwind(|| with_helper(|| 1, || -> u8 { panic!("second") }));
         assert!(caught.is_err());
-        // The helper serves the next call.
-        assert_eq!(with_helper(|| 2, || 3), (2, 3));
+        // The helper, not the caller, serves later calls (tries, as another test may
+        // hold it for a moment).
+        let caller = std::thread::current().id();
+        let on_helper = (0..1000).any(|_| {
+            let (a, on) = with_helper(|| 2, || std::thread::current().id());
+            assert_eq!(a, 2);
+            on != caller || {
+                std::thread::sleep(Duration::from_millis(1));
+                false
+            }
+        });
+        assert!(on_helper, "after a panic every second half ran inline");
     }
 
     #[test]

@@ -127,6 +127,14 @@ fn forward(
                      rows: usize|
          -> candle_core::Result<()> {
             let z = product_uninit(z, View::rows(x, rows, i), w)?;
+            // `BiasActivate` writes all of `h` only with these lengths (the `set_len`
+            // below relies on it); the plan gives them, checked here all the same.
+            if bias.len() != o
+                || slopes.is_some_and(|a| a.len() != o)
+                || !(h.is_empty() || h.len() == z.len())
+            {
+                candle_core::bail!("suffice-mlp: layer {k} of {o} outputs, parameters misplaced");
+            }
             dispatch(BiasActivate {
                 activation: plan.activation,
                 z,
