@@ -25,16 +25,28 @@ impl Batch {
             ));
         }
         let dims = [&data.state, &data.action, &data.target].map(|t| t.dim());
-        // The input gathered side by side in one pass, rather than a `cat` of the two,
-        // and beside the blocks where there is a second thread (`kernels::pair`, whose
-        // helper is awake from the step before): rows at random places are slow to read.
-        let (values, input) = crate::kernels::pair(
-            || [&data.state, &data.action, &data.target].map(|t| t.gather(indices)),
-            || {
-                (dims[0] > 0 && dims[1] > 0)
-                    .then(|| data.state.gather_beside(&data.action, indices))
-            },
-        );
+        let (n, wide) = (indices.len(), dims[0] > 0 && dims[1] > 0);
+        let mut values = dims.map(|d| vec![0.0f32; n * d]);
+        let mut input = vec![0.0f32; if wide { n * (dims[0] + dims[1]) } else { 0 }];
+        // Rows at random places are slow to read: each half of the rows is gathered whole
+        // (its input from the rows just read) on one of two threads where there are two
+        // (`kernels::pair`, whose helper is awake from the step before).
+        {
+            let half = n / 2;
+            let [s, a, t] = &mut values;
+            let ((s0, s1), (a0, a1)) = (
+                s.split_at_mut(half * dims[0]),
+                a.split_at_mut(half * dims[1]),
+            );
+            let (t0, t1) = t.split_at_mut(half * dims[2]);
+            let (x0, x1) = input.split_at_mut(if wide { half * (dims[0] + dims[1]) } else { 0 });
+            let (i0, i1) = indices.split_at(half);
+            crate::kernels::pair(
+                || data.gather_rows(i0, [s0, a0, t0], x0),
+                || data.gather_rows(i1, [s1, a1, t1], x1),
+            );
+        }
+        let input = wide.then_some(input);
         Batch::assemble(values, dims, input, indices.to_vec(), device)
     }
 
@@ -439,6 +451,38 @@ impl Sampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_gathered_batch_holds_the_rows_it_names_in_every_block() {
+        // Widths 17 and 1 take `gather_into`'s general and fixed-width paths; odd and
+        // even sizes cut the rows into unequal and equal halves.
+        let rows = 40;
+        let row = |i: usize, w: usize, k: f32| (0..w).map(|j| k * i as f32 + j as f32).collect();
+        let (s, a, t): (Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<Vec<f32>>) = (0..rows)
+            .map(|i| (row(i, 17, 100.0), row(i, 1, -1.0), row(i, 3, 10.0)))
+            .collect();
+        let data = Dataset::from_rows(&s, &a, &t).unwrap();
+        for indices in [
+            vec![],
+            vec![7],
+            vec![3, 3, 39, 0],
+            vec![5, 1, 2, 9, 30, 11, 8],
+        ] {
+            let b = Batch::gather(&data, &indices, &Device::Cpu).unwrap();
+            let got = |block| b.block(block).to_vec2::<f32>().unwrap();
+            let want = |rows: &[Vec<f32>]| -> Vec<Vec<f32>> {
+                indices.iter().map(|&i| rows[i].clone()).collect()
+            };
+            assert_eq!(got(Block::State), want(&s));
+            assert_eq!(got(Block::Action), want(&a));
+            assert_eq!(got(Block::Target), want(&t));
+            let input: Vec<Vec<f32>> = indices
+                .iter()
+                .map(|&i| [s[i].clone(), a[i].clone()].concat())
+                .collect();
+            assert_eq!(got(Block::Input), input, "indices {indices:?}");
+        }
+    }
 
     #[test]
     fn each_epoch_is_a_permutation() {

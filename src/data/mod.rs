@@ -136,15 +136,6 @@ impl Table {
         out
     }
 
-    /// Rows `indices` of `self` and `other` side by side, `(n, dim + other.dim)`
-    /// row-major: what concatenating the two gathers along the columns gives.
-    fn gather_beside(&self, other: &Table, indices: &[usize]) -> Vec<f32> {
-        let mut out = vec![0.0; indices.len() * (self.dim() + other.dim())];
-        self.gather_into(indices, &mut out, 0);
-        other.gather_into(indices, &mut out, self.dim());
-        out
-    }
-
     /// Copies row `indices[r]` into row `r` of `out` (of `indices.len()` equal rows) at
     /// column `at`. Rows are a few values wide, and a `memcpy` call per row costs more
     /// than its copy, so widths up to 16 copy as fixed-size arrays, inline.
@@ -353,6 +344,21 @@ impl Dataset {
             target: pick(&self.target),
             origin: self.origin.clone(),
         })
+    }
+
+    /// Rows `indices` of the state, action and target into `out` (each
+    /// `(indices.len(), dim)` row-major) and, unless `input` is empty, state and action
+    /// side by side into `input`: what concatenating the two along the columns gives.
+    /// `input`'s passes run last, on the rows the first two have just brought into cache.
+    pub(crate) fn gather_rows(&self, indices: &[usize], out: [&mut [f32]; 3], input: &mut [f32]) {
+        let [state, action, target] = out;
+        self.state.gather_into(indices, state, 0);
+        self.action.gather_into(indices, action, 0);
+        self.target.gather_into(indices, target, 0);
+        if !input.is_empty() {
+            self.state.gather_into(indices, input, 0);
+            self.action.gather_into(indices, input, self.state.dim());
+        }
     }
 
     /// A seeded random split into `(train, held_out)` with `held_out_fraction` of the
