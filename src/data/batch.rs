@@ -458,9 +458,9 @@ mod tests {
         // even sizes cut the rows into unequal and equal halves.
         let rows = 40;
         let row = |i: usize, w: usize, k: f32| (0..w).map(|j| k * i as f32 + j as f32).collect();
-        let (s, a, t): (Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<Vec<f32>>) = (0..rows)
-            .map(|i| (row(i, 17, 100.0), row(i, 1, -1.0), row(i, 3, 10.0)))
-            .collect();
+        let block =
+            |w: usize, k: f32| -> Vec<Vec<f32>> { (0..rows).map(|i| row(i, w, k)).collect() };
+        let (s, a, t) = (block(17, 100.0), block(1, -1.0), block(3, 10.0));
         let data = Dataset::from_rows(&s, &a, &t).unwrap();
         for indices in [
             vec![],
