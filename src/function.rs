@@ -10,6 +10,7 @@
 
 use crate::data::Batch;
 use crate::error::{Error, Result};
+use crate::kernels::{RowNorm, row_norm};
 use candle_core::Tensor;
 use std::sync::Arc;
 
@@ -65,6 +66,11 @@ pub type SharedFn = Arc<dyn SampleFn>;
 const NORM_EPS: f64 = 1e-12;
 
 fn residual(prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+    same_shape(prediction, batch)?;
+    Ok(prediction.sub(batch.target())?)
+}
+
+fn same_shape(prediction: &Tensor, batch: &Batch) -> Result<()> {
     let target = batch.target();
     if prediction.dims() != target.dims() {
         return Err(Error::Shape {
@@ -76,11 +82,31 @@ fn residual(prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
             ),
         });
     }
-    Ok(prediction.sub(target)?)
+    Ok(())
 }
 
 fn norm(x: &Tensor) -> Result<Tensor> {
     Ok(x.sqr()?.sum(1)?.affine(1.0, NORM_EPS)?.sqrt()?)
+}
+
+/// `‖φ − f‖` (with [`NORM_EPS`]) or `‖φ − f‖²` per row: one fused operation where it
+/// gives candle's bits (`kernels::row_norm`), else candle's ops.
+fn residual_norm(prediction: &Tensor, batch: &Batch, squared: bool) -> Result<Tensor> {
+    let kind = match squared {
+        true => RowNorm::Squared,
+        false => RowNorm::Norm {
+            eps: NORM_EPS as f32,
+        },
+    };
+    same_shape(prediction, batch)?;
+    if let Some(y) = row_norm(prediction, batch.target(), kind) {
+        return Ok(y?);
+    }
+    let r = residual(prediction, batch)?;
+    match squared {
+        true => Ok(r.sqr()?.sum(1)?),
+        false => norm(&r),
+    }
 }
 
 /// `‖φ − f‖`, the paper's Eq. 1 loss.
@@ -89,7 +115,7 @@ pub struct ErrorNorm;
 
 impl SampleFn for ErrorNorm {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        norm(&residual(prediction, batch)?)
+        residual_norm(prediction, batch, false)
     }
     fn describe(&self) -> String {
         "‖φ − f‖".into()
@@ -102,7 +128,7 @@ pub struct SquaredError;
 
 impl SampleFn for SquaredError {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        Ok(residual(prediction, batch)?.sqr()?.sum(1)?)
+        residual_norm(prediction, batch, true)
     }
     fn describe(&self) -> String {
         "‖φ − f‖²".into()
@@ -144,7 +170,7 @@ impl Default for NormalizedError {
 
 impl SampleFn for NormalizedError {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        let err = norm(&residual(prediction, batch)?)?;
+        let err = residual_norm(prediction, batch, false)?;
         let scale = batch
             .target()
             .sqr()?

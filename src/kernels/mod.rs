@@ -3,10 +3,12 @@
 
 mod pair;
 mod pool;
+mod rows;
 
 use candle_core::{CpuStorage, Layout};
 pub(crate) use pair::pair;
 pub(crate) use pool::Pool;
+pub(crate) use rows::{RowNorm, row_norm};
 
 /// A read-only strided matrix view: element `(r, c)` is `data[r * rs + c * cs]`.
 #[derive(Clone, Copy)]

@@ -264,3 +264,66 @@ fn fused_network_handles_no_hidden_layer_and_an_empty_batch() {
     let empty = Tensor::zeros((0, 8), DType::F32, &Device::Cpu).unwrap();
     assert_eq!(net.forward(&empty).unwrap().dims(), [0, 3]);
 }
+
+/// `(value bits, ∂/∂prediction bits, ∂/∂target bits)` of `Σ w ⊙ (ErrorNorm + 3 SquaredError
+/// + NormalizedError)` on one prediction, with the target a variable too.
+/// (A gradient candle does not give, as for an empty batch's target, is `None`.)
+type Bits = (Vec<u32>, Option<Vec<u32>>, Option<Vec<u32>>);
+
+fn row_function_bits(p: &Var, t: &Var, w: &Tensor) -> Bits {
+    let bits = |t: &Tensor| -> Vec<u32> {
+        let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+        v.iter().map(|x| x.to_bits()).collect()
+    };
+    let state = Tensor::zeros((p.dim(0).unwrap(), 1), DType::F32, &Device::Cpu).unwrap();
+    let batch = Batch::from_tensors(state.clone(), state, t.as_tensor().clone()).unwrap();
+    let fns: [&dyn SampleFn; 3] = [&ErrorNorm, &SquaredError, &NormalizedError::new()];
+    let ys: Vec<Tensor> = fns
+        .iter()
+        .map(|f| f.eval(p.as_tensor(), &batch).unwrap())
+        .collect();
+    let total = ((&ys[0] + (&ys[1] * 3.0).unwrap()).unwrap() + &ys[2]).unwrap();
+    let g = grads(&total, w);
+    let values = Tensor::cat(&ys, 0).unwrap();
+    (
+        bits(&values),
+        g.get(p.as_tensor()).map(bits),
+        g.get(t.as_tensor()).map(bits),
+    )
+}
+
+#[test]
+fn fused_row_norms_give_candles_bits_in_value_and_gradient() {
+    // Widths 1 and 3 and 15 take the fused operation, 16 and 40 candle's ops on both
+    // sides (a row that wide candle sums in vector lanes); zero and equal rows give
+    // `±0` gradients, which candle's backward turns into `+0`.
+    for (rows, width) in [(1, 1), (7, 3), (64, 15), (5, 16), (3, 40), (0, 3)] {
+        let flat = |seed| -> Vec<f32> {
+            input(rows, width, seed)
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let (mut p, mut t) = (flat(11), flat(12));
+        // Row 0: prediction −0, target 0; row 1: prediction equal to the target.
+        for v in p.iter_mut().take(width) {
+            *v = -0.0;
+        }
+        for v in t.iter_mut().take(width) {
+            *v = 0.0;
+        }
+        if rows > 1 {
+            let (a, b) = (width, 2 * width);
+            t[a..b].copy_from_slice(&p[a..b]);
+        }
+        let matrix = |v: Vec<f32>| Tensor::from_vec(v, (rows, width), &Device::Cpu).unwrap();
+        let (p, t) = (matrix(p), matrix(t));
+        let w = input(rows, 1, 13).flatten_all().unwrap();
+        let (pv, tv) = (Var::from_tensor(&p).unwrap(), Var::from_tensor(&t).unwrap());
+        let fused = row_function_bits(&pv, &tv, &w);
+        let plain = suffice::model::generic_ops(|| row_function_bits(&pv, &tv, &w));
+        assert_eq!(fused, plain, "rows {rows}, width {width}");
+        assert!(rows == 0 || (fused.1.is_some() && fused.2.is_some()));
+    }
+}
