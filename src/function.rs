@@ -85,28 +85,24 @@ fn same_shape(prediction: &Tensor, batch: &Batch) -> Result<()> {
     Ok(())
 }
 
-fn norm(x: &Tensor) -> Result<Tensor> {
-    Ok(x.sqr()?.sum(1)?.affine(1.0, NORM_EPS)?.sqrt()?)
-}
+/// [`ErrorNorm`]'s row norm: `√(‖φ − f‖² + NORM_EPS)`.
+const NORM: RowNorm = RowNorm::Norm {
+    eps: NORM_EPS as f32,
+};
 
-/// `‖φ − f‖` (with [`NORM_EPS`]) or `‖φ − f‖²` per row: one fused operation where it
-/// gives candle's bits (`kernels::row_norm`), else candle's ops.
-fn residual_norm(prediction: &Tensor, batch: &Batch, squared: bool) -> Result<Tensor> {
-    let kind = match squared {
-        true => RowNorm::Squared,
-        false => RowNorm::Norm {
-            eps: NORM_EPS as f32,
-        },
-    };
+/// The row norm `kind` of `φ − f`: one fused operation where it gives candle's bits
+/// (`kernels::row_norm`), else candle's ops.
+fn residual_norm(prediction: &Tensor, batch: &Batch, kind: RowNorm) -> Result<Tensor> {
     same_shape(prediction, batch)?;
     if let Some(y) = row_norm(prediction, batch.target(), kind) {
         return Ok(y?);
     }
-    let r = residual(prediction, batch)?;
-    match squared {
-        true => Ok(r.sqr()?.sum(1)?),
-        false => norm(&r),
-    }
+    let squares = prediction.sub(batch.target())?.sqr()?.sum(1)?;
+    Ok(match kind {
+        RowNorm::Squared => squares,
+        // `eps` is an `f32`: widened, it rounds back to itself in `affine`.
+        RowNorm::Norm { eps } => squares.affine(1.0, f64::from(eps))?.sqrt()?,
+    })
 }
 
 /// `‖φ − f‖`, the paper's Eq. 1 loss.
@@ -115,7 +111,7 @@ pub struct ErrorNorm;
 
 impl SampleFn for ErrorNorm {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        residual_norm(prediction, batch, false)
+        residual_norm(prediction, batch, NORM)
     }
     fn describe(&self) -> String {
         "‖φ − f‖".into()
@@ -128,7 +124,7 @@ pub struct SquaredError;
 
 impl SampleFn for SquaredError {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        residual_norm(prediction, batch, true)
+        residual_norm(prediction, batch, RowNorm::Squared)
     }
     fn describe(&self) -> String {
         "‖φ − f‖²".into()
@@ -170,7 +166,7 @@ impl Default for NormalizedError {
 
 impl SampleFn for NormalizedError {
     fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        let err = residual_norm(prediction, batch, false)?;
+        let err = residual_norm(prediction, batch, NORM)?;
         let scale = batch
             .target()
             .sqr()?

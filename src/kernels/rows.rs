@@ -19,7 +19,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 const SEQUENTIAL: usize = 16;
 
 /// Which norm of the residual.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 pub(crate) enum RowNorm {
     /// `Σ_j r_j²`: `r.sqr().sum(1)`.
     Squared,
