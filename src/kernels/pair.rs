@@ -210,19 +210,33 @@ mod tests {
 
     #[test]
     fn a_panic_in_either_half_reaches_the_caller_after_both_finished() {
-        let finished = AtomicBool::new(false);
-        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            with_helper(
-                || panic!("first half"),
-                || {
-                    std::thread::sleep(Duration::from_millis(20));
-                    finished.store(true, Ordering::SeqCst);
-                },
-            )
-        }));
-        assert!(caught.is_err());
-        // The second half borrowed `finished`: it had run to the end before the unwind.
-        assert!(finished.load(Ordering::SeqCst));
+        // Another test may hold the helper for a moment; then both halves run inline and
+        // the first half's panic comes before the second starts. Tries until the helper
+        // took the second half.
+        let mut served = false;
+        for _ in 0..1000 {
+            let (started, finished) = (AtomicBool::new(false), AtomicBool::new(false));
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                with_helper(
+                    || panic!("first half"),
+                    || {
+                        started.store(true, Ordering::SeqCst);
+                        std::thread::sleep(Duration::from_millis(20));
+                        finished.store(true, Ordering::SeqCst);
+                    },
+                )
+            }));
+            assert!(caught.is_err());
+            if started.load(Ordering::SeqCst) {
+                // The second half borrowed `finished`: it had run to the end before the
+                // unwind.
+                assert!(finished.load(Ordering::SeqCst));
+                served = true;
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert!(served, "the helper never took the second half");
         let caught = std::panic::catch_unwind(|| with_helper(|| 1, || -> u8 { panic!("second") }));
         assert!(caught.is_err());
         // The helper, not the caller, serves later calls (tries, as another test may
