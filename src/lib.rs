@@ -18,6 +18,7 @@ pub mod prelude;
 pub mod problem;
 pub mod region;
 pub mod rng;
+pub mod run;
 pub mod solver;
 pub mod spec;
 mod transfer;

@@ -15,12 +15,14 @@
 //! }
 //! ```
 
+mod bar;
 mod eval;
 mod group;
 mod train;
 
 use crate::device::DeviceSpec;
 use crate::prelude::*;
+use crate::run::Section;
 use crate::spec::{Experiment, Registry};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -117,33 +119,6 @@ macro_rules! say {
 }
 pub(crate) use say;
 
-/// A part of a run that `--resume --allow-changed` may let differ from the checkpoint's.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub(crate) enum Section {
-    /// The problem: objective, constraints, tolerances, regions.
-    Problem,
-    /// The solver settings that shape the iterates (optimiser, dual rule, batch size, …).
-    Solver,
-    /// The training rows' content.
-    Data,
-    /// The held-out fraction and the seed of the split.
-    Split,
-    /// The device (another one computes other bits).
-    Device,
-}
-
-impl Section {
-    pub(crate) fn key(self) -> &'static str {
-        match self {
-            Section::Problem => "problem",
-            Section::Solver => "solver",
-            Section::Data => "data",
-            Section::Split => "split",
-            Section::Device => "device",
-        }
-    }
-}
-
 /// Runs the command line on this process's arguments with the names in `registry`;
 /// the exit code: 0 done (every constraint met), 1 a spec failed `check`, 2 an error,
 /// 3 trained or evaluated but a constraint is not met, 130 interrupted.
@@ -176,7 +151,7 @@ where
             data,
             device,
             collective_timeout,
-        } => load(spec, data.as_deref(), *device, &registry).and_then(|(spec, exp)| {
+        } => load(spec, data.as_deref(), *device, &registry).and_then(|(_, exp)| {
             let resume = resume.then_some(allow_changed.as_slice());
             let group = group::Group::launch(*collective_timeout)?;
             let run = train::Run {
@@ -185,7 +160,7 @@ where
                 resume,
                 group: &group,
             };
-            let result = train::train(&cli, &spec, &exp, run);
+            let result = train::train(&cli, &exp, run);
             group.finish(result)
         }),
         Command::Eval {

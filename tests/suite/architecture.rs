@@ -14,6 +14,7 @@ const LAYERS: &[&[&str]] = &[
     &["problem", "model"],
     &["solver", "control", "nn"],
     &["spec", "plot"],
+    &["run"],
     &["prelude"],
     &["cli"],
 ];

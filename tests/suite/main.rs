@@ -27,6 +27,7 @@ mod promises;
 mod reliability;
 mod resilient;
 mod row_file;
+mod run;
 mod second_order;
 mod solver_step;
 mod spec;

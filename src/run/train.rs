@@ -1,0 +1,191 @@
+//! [`Experiment::run`](crate::spec::Experiment::run): the steps of a run, in order.
+
+use super::{RunOptions, RunRecord};
+use crate::data::Rows;
+use crate::error::{Error, Result};
+use crate::io::RunFolder;
+use crate::solver::{CsvLog, History, ModelLearning, Trainer, Validation, checkpoint};
+use crate::spec::Experiment;
+use crate::spec::schema::DataSpec;
+use candle_nn::VarMap;
+
+/// Every file a run may write, and those it reads back when it resumes.
+const OUTPUTS: [&str; 6] = [
+    "checkpoint.safetensors",
+    "metrics.csv",
+    "report.json",
+    "report.txt",
+    "training.png",
+    "best.safetensors",
+];
+const READ_BACK: [&str; 2] = ["checkpoint.safetensors", "metrics.csv"];
+
+impl Experiment {
+    /// Trains the spec's model as `suffice train` does and returns the record it wrote.
+    ///
+    /// Before any training: the device opens (before anything is written), the folder is
+    /// writable and no other run holds it, the data pass the spec's gate and fit this
+    /// machine's memory, and the test file is read, so a bad one fails before any work.
+    /// With [`RunOptions::resume`], a checkpoint in the folder is refused unless its run
+    /// matches this one's [fingerprint](Experiment::fingerprint) (less the parts allowed
+    /// to change). Over several ranks, rank 0 holds the folder and writes every output;
+    /// the others train alike and return a record with `written == false`.
+    pub fn run(&self, options: RunOptions<'_>) -> Result<RunRecord> {
+        let RunOptions {
+            out,
+            checkpoint_every,
+            resume,
+            collective,
+            stop,
+            mut observers,
+        } = options;
+        let s = self.spec();
+        let out = match out {
+            Some(o) => o,
+            None => self.output_dir()?,
+        };
+        let leads = collective.rank() == 0;
+        if collective.size() > 1 && matches!(s.data, DataSpec::Episodes { in_place: true, .. }) {
+            return Err(Error::invalid(
+                "data.in_place",
+                "an episode log read in place is made into transition files in the run's folder \
+                 by one process: under MPI, convert it first (`kind = \"safetensors\"`, \
+                 `in_place = true` on the converted file) or read it into memory",
+            ));
+        }
+        let dev = self.device()?;
+        let folder = if leads {
+            let folder = RunFolder::lock(&out)?;
+            folder.check_outputs(&OUTPUTS, &READ_BACK)?;
+            Some(folder)
+        } else {
+            None
+        };
+        let crate::spec::RunData {
+            train,
+            held_out,
+            episodes,
+        } = self.load_source_checked(&out)?;
+        let test_set = self.load_test()?;
+        let fingerprint = self.fingerprint(&train)?;
+        let varmap = VarMap::new();
+        let model = self.build_model(&train, &varmap, &dev)?;
+        let mut learning =
+            ModelLearning::from_varmap(self.problem().clone(), model, &varmap, train)?
+                .batch_size(s.solver.batch_size)
+                .seed(s.solver.seed)
+                .device(&dev)
+                .collective(collective);
+        if s.solver.validation.is_some() {
+            learning = learning.validation(held_out.clone());
+        }
+        let mut learning = learning.build()?;
+        let mut solver = self.solver().build()?;
+
+        let path = out.join("checkpoint.safetensors");
+        let resumed = resume.is_some() && path.exists();
+        let mut stored_validation = None;
+        if let Some(allowed) = resume.filter(|_| resumed) {
+            let expected = allowed
+                .iter()
+                .fold(fingerprint.clone(), |fp, s| fp.without(s.key()));
+            checkpoint::resume(&path, &varmap, &mut solver, &mut learning, &expected)?;
+            stored_validation = checkpoint::stored_validation(&path, &expected)?;
+        }
+        let mut notes = Vec::new();
+        let mut history = History::default();
+        // The log is rewritten with every checkpoint (and before it), so a resumed run
+        // finds every row up to its checkpoint.
+        let mut metrics =
+            CsvLog::new(out.join("metrics.csv")).every(checkpoint_every.unwrap_or(1000));
+        if resumed && s.outputs.metrics {
+            // The steps before the checkpoint, from the log: the plot and the diagnosis of
+            // the resumed run cover the whole run, as an uninterrupted one's do.
+            metrics = metrics.resume_from(solver.steps())?;
+            history.records = metrics.records().to_vec();
+        }
+        let earlier = history.records.clone();
+        let best = out.join("best.safetensors");
+        if !resumed && leads && best.exists() {
+            // A fresh run: an earlier run's best model would pass for this one's.
+            std::fs::remove_file(&best).map_err(|e| Error::io(&best, e))?;
+        }
+        let validation = match &s.solver.validation {
+            Some(v) => {
+                let mut plan = Validation::every(v.every);
+                if let Some(p) = v.patience {
+                    plan = plan.patience(p);
+                }
+                if v.keep_best {
+                    plan = plan.keep_best(&best, &varmap);
+                }
+                match stored_validation {
+                    Some(state) => plan = plan.resume(state),
+                    None if resumed => notes.push(format!(
+                        "the checkpoint's run did not validate; validation starts at step {}",
+                        solver.steps()
+                    )),
+                    None => {}
+                }
+                Some(plan)
+            }
+            None => None,
+        };
+
+        let mut trainer = Trainer::new(&mut learning, &mut solver)
+            .earlier(earlier)
+            .fingerprint(fingerprint)
+            .feasibility(s.solver.feasibility)
+            .duality_gap(s.solver.gap_steps)
+            .observe(&mut history);
+        for o in observers.iter_mut() {
+            trainer = trainer.observe(&mut **o);
+        }
+        if s.outputs.metrics && leads {
+            trainer = trainer.observe(&mut metrics);
+        }
+        if let Some(plan) = validation {
+            trainer = trainer.validate(plan);
+        }
+        if s.outputs.checkpoint {
+            trainer =
+                trainer.checkpoint_every(checkpoint_every.unwrap_or(u64::MAX), &path, &varmap);
+        }
+        trainer = match (s.solver.steps, s.solver.epochs) {
+            (Some(n), _) => trainer.max_steps(n),
+            (None, Some(e)) => trainer.max_epochs(e),
+            (None, None) => trainer.max_steps(1),
+        };
+        if let Some(flag) = stop {
+            trainer = trainer.stop_when(flag);
+        }
+        let report = trainer.run()?;
+
+        let score = |rows: Option<&dyn Rows>| {
+            rows.filter(|_| leads)
+                .map(|r| self.evaluate(learning.model(), r, &dev))
+                .transpose()
+        };
+        let held = score(Some(&held_out as &dyn Rows).filter(|r| !r.is_empty()))?;
+        let test = score(test_set.as_ref().map(|t| t as &dyn Rows))?;
+        let mut record = RunRecord {
+            spec: self.file().to_path_buf(),
+            out,
+            report,
+            held_out: held,
+            test,
+            episodes,
+            resumed,
+            written: folder.is_some(),
+            checkpoint: s.outputs.checkpoint.then_some(path),
+            notes,
+            history,
+            model: learning.into_model(),
+            varmap,
+        };
+        if let Some(folder) = &folder {
+            record.write(folder, s.outputs.plot)?;
+        }
+        Ok(record)
+    }
+}

@@ -1,0 +1,144 @@
+//! `Experiment::run`, the library's one run of a spec: the same files as `suffice train`,
+//! the record it returns equal to the one it writes, resume and stop through options.
+
+#![allow(clippy::unwrap_used)]
+
+use crate::common::cli::{spec, stderr, tmp, train};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use suffice::run::{RunOptions, Section};
+use suffice::spec::{Experiment, Registry};
+
+fn load(path: &Path) -> Experiment {
+    Experiment::load(path, &Registry::default()).unwrap()
+}
+
+fn read(path: &Path) -> Vec<u8> {
+    std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A folder's `report.json` without what differs between two identical runs: the
+/// folder's name and the wall-clock timings.
+fn untimed(folder: &Path) -> serde_json::Value {
+    let text = String::from_utf8(read(&folder.join("report.json"))).unwrap();
+    let text = text.replace(&folder.display().to_string(), "<out>");
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let report = v["report"].as_object_mut().unwrap();
+    report.remove("seconds");
+    report.remove("samples_per_second");
+    v
+}
+
+#[test]
+fn the_library_run_writes_what_suffice_train_writes() {
+    let dir = tmp("run-same-files");
+    // Validation with the best model kept, so every output is written.
+    let s = spec(
+        &dir,
+        "run",
+        &[("steps = 5", "steps = 30\nvalidation = { every = 10 }")],
+    );
+    let text = std::fs::read_to_string(&s).unwrap();
+    assert!(text.contains("held_out"), "the small spec holds rows out");
+    let (cli, lib) = (dir.join("cli"), dir.join("lib"));
+    let o = train(&s, &cli, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let record = load(&s).run(RunOptions::default().out(&lib)).unwrap();
+    for f in [
+        "checkpoint.safetensors",
+        "metrics.csv",
+        "best.safetensors",
+        "training.png",
+    ] {
+        assert_eq!(read(&cli.join(f)), read(&lib.join(f)), "{f}");
+    }
+    assert_eq!(untimed(&cli), untimed(&lib));
+    // What the program reads is what the folder holds.
+    assert_eq!(
+        serde_json::to_string_pretty(&record.json())
+            .unwrap()
+            .as_bytes(),
+        read(&lib.join("report.json"))
+    );
+    assert_eq!(record.text().as_bytes(), read(&lib.join("report.txt")));
+    assert!(record.written && !record.resumed && !record.interrupted());
+    assert_eq!(record.report.steps, 30);
+    assert_eq!(record.history.records.len(), 30);
+    assert_eq!(
+        record.checkpoint.as_deref(),
+        Some(lib.join("checkpoint.safetensors").as_path())
+    );
+    let held = record.held_out.as_ref().expect("held-out scores");
+    assert!(held.rows > 0);
+    // The model returned is the trained one: it scores on the held-out rows as recorded.
+    let exp = load(&s);
+    let (_, rows) = exp.load_checked().unwrap();
+    let scored = exp
+        .evaluate(&record.model, &rows, &candle_core::Device::Cpu)
+        .unwrap();
+    assert_eq!(&scored, held);
+}
+
+#[test]
+fn a_library_run_resumes_to_the_uninterrupted_runs_bytes() {
+    let dir = tmp("run-resume");
+    let short = spec(&dir, "short", &[("steps = 5", "steps = 20")]);
+    let long = spec(&dir, "long", &[("steps = 5", "steps = 40")]);
+    let (once, twice) = (dir.join("once"), dir.join("twice"));
+    load(&long).run(RunOptions::default().out(&once)).unwrap();
+    let first = load(&short).run(RunOptions::default().out(&twice)).unwrap();
+    assert_eq!(first.report.steps, 20);
+    // Resuming without a checkpoint's changed parts allowed is refused, naming the field.
+    let changed = spec(
+        &dir,
+        "changed",
+        &[
+            ("steps = 5", "steps = 40"),
+            ("batch_size = ", "batch_size = 1"),
+        ],
+    );
+    let err = load(&changed)
+        .run(RunOptions::default().out(&twice).resume(&[]))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("solver.batch_size"), "{err}");
+    let resumed = load(&long)
+        .run(RunOptions::default().out(&twice).resume(&[]))
+        .unwrap();
+    assert!(resumed.resumed);
+    assert_eq!(resumed.report.steps, 40);
+    assert_eq!(
+        resumed.history.records.len(),
+        40,
+        "the log's steps before the checkpoint"
+    );
+    for f in ["checkpoint.safetensors", "metrics.csv"] {
+        assert_eq!(read(&once.join(f)), read(&twice.join(f)), "{f}");
+    }
+    // A part allowed to change is let through.
+    let device = load(&long)
+        .run(RunOptions::default().out(&twice).resume(&[Section::Device]))
+        .unwrap();
+    assert!(device.resumed);
+}
+
+#[test]
+fn a_stop_flag_ends_the_run_with_its_record_written() {
+    let dir = tmp("run-stop");
+    let s = spec(&dir, "run", &[("steps = 5", "steps = 1000")]);
+    let out = dir.join("out");
+    let stop = AtomicBool::new(true);
+    let record = load(&s)
+        .run(RunOptions::default().out(&out).stop_when(&stop))
+        .unwrap();
+    assert!(record.interrupted());
+    assert!(record.report.steps < 1000);
+    for f in ["checkpoint.safetensors", "report.json", "report.txt"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    // A second run in the same folder while none holds it is fine; the record says fresh.
+    let again = load(&s)
+        .run(RunOptions::default().out(&out).stop_when(&stop))
+        .unwrap();
+    assert!(!again.resumed);
+}
