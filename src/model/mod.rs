@@ -33,7 +33,9 @@ pub use seeded::{seeded_var_builder, vars_by_name};
 
 /// Any model behind a box: candle implements `Module` for closures but not for
 /// `Box<dyn Module>`, so a model chosen at run time (from a spec, say) goes in one of these.
-pub struct BoxModel(pub Box<dyn candle_nn::Module>);
+/// `Send` and `Sync`, as candle's tensors are: a run can train on another thread (a
+/// binding releases its interpreter's lock while it trains).
+pub struct BoxModel(pub Box<dyn candle_nn::Module + Send + Sync>);
 
 impl candle_nn::Module for BoxModel {
     fn forward(&self, xs: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {

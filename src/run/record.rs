@@ -1,6 +1,7 @@
 //! What a run leaves: the report, the scores on the held-out and test rows, the trained
 //! model, and the record files written from them.
 
+use crate::data::Columns;
 use crate::data::episodes::EpisodeSummary;
 use crate::error::{Error, Result};
 use crate::model::BoxModel;
@@ -29,6 +30,9 @@ pub struct RunRecord {
     pub test: Option<Scores>,
     /// For an episode log: what was made into transitions.
     pub episodes: Option<EpisodeSummary>,
+    /// The names of the state, action and target columns the model was trained on (its
+    /// input is the state then the action).
+    pub columns: Columns,
     /// Whether the run continued from the folder's checkpoint.
     pub resumed: bool,
     /// Whether this process wrote the folder's outputs (rank 0 of a data-parallel run).
@@ -113,6 +117,13 @@ impl RunRecord {
     }
 }
 
+/// A record crosses threads: a binding trains with its interpreter's lock released.
+const _: () = {
+    const fn send<T: Send>() {}
+    send::<RunRecord>();
+    send::<crate::spec::Experiment>();
+};
+
 impl std::fmt::Debug for RunRecord {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RunRecord")
@@ -122,6 +133,7 @@ impl std::fmt::Debug for RunRecord {
             .field("held_out", &self.held_out)
             .field("test", &self.test)
             .field("episodes", &self.episodes)
+            .field("columns", &self.columns)
             .field("resumed", &self.resumed)
             .field("written", &self.written)
             .field("checkpoint", &self.checkpoint)

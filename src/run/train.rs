@@ -1,7 +1,7 @@
 //! [`Experiment::run`](crate::spec::Experiment::run): the steps of a run, in order.
 
 use super::{RunOptions, RunRecord};
-use crate::data::Rows;
+use crate::data::{Block, Columns, Rows};
 use crate::error::{Error, Result};
 use crate::io::RunFolder;
 use crate::solver::{CsvLog, History, ModelLearning, Trainer, Validation, checkpoint};
@@ -68,6 +68,12 @@ impl Experiment {
         } = self.load_source_checked(&out)?;
         let test_set = self.load_test()?;
         let fingerprint = self.fingerprint(&train)?;
+        let names = |b| train.names(b).to_vec();
+        let columns = Columns {
+            state: names(Block::State),
+            action: names(Block::Action),
+            target: names(Block::Target),
+        };
         let varmap = VarMap::new();
         let model = self.build_model(&train, &varmap, &dev)?;
         let mut learning =
@@ -175,6 +181,7 @@ impl Experiment {
             held_out: held,
             test,
             episodes,
+            columns,
             resumed,
             written: folder.is_some(),
             checkpoint: s.outputs.checkpoint.then_some(path),

@@ -579,7 +579,10 @@ impl Experiment {
     ) -> Result<BoxModel> {
         self.check_memory(data, 0.0)?;
         let seed = self.spec.solver.seed;
-        let net: Box<dyn candle_nn::Module> = match (&self.spec.model.kind, &self.spec.model.name) {
+        let net: Box<dyn candle_nn::Module + Send + Sync> = match (
+            &self.spec.model.kind,
+            &self.spec.model.name,
+        ) {
             (ModelKind::Custom, Some(name)) => {
                 let build = self
                     .registry

@@ -44,7 +44,8 @@ impl ModelContext<'_> {
 }
 
 /// A model builder: [`ModelContext`] → the model.
-pub type ModelBuilder = Arc<dyn Fn(&ModelContext) -> Result<Box<dyn Module>> + Send + Sync>;
+pub type ModelBuilder =
+    Arc<dyn Fn(&ModelContext) -> Result<Box<dyn Module + Send + Sync>> + Send + Sync>;
 
 /// An analytic model shared between specs.
 #[derive(Clone)]
@@ -171,11 +172,11 @@ impl Registry {
     /// returns the model; the crate's layers in [`crate::nn`] are the fast ones.
     pub fn register_model<M, F>(&mut self, name: impl Into<String>, build: F) -> &mut Self
     where
-        M: Module + 'static,
+        M: Module + Send + Sync + 'static,
         F: Fn(&ModelContext) -> Result<M> + Send + Sync + 'static,
     {
         let build: ModelBuilder =
-            Arc::new(move |ctx| build(ctx).map(|m| Box::new(m) as Box<dyn Module>));
+            Arc::new(move |ctx| build(ctx).map(|m| Box::new(m) as Box<dyn Module + Send + Sync>));
         self.models.insert(name.into(), build);
         self
     }

@@ -1,0 +1,32 @@
+//! `suffice._native`: the Python module over the Rust core. The Python package `suffice`
+//! (`python/suffice/__init__.py`) wraps it in plain classes; every function here calls the
+//! library as a Rust program would (`Experiment::run` for training), so a run from Python
+//! writes the bytes `suffice train` writes.
+
+mod convert;
+mod model;
+mod train;
+
+use pyo3::prelude::*;
+
+pyo3::create_exception!(
+    suffice,
+    SufficeError,
+    pyo3::exceptions::PyException,
+    "A refused spec, data set, option or array: the message names the file, field, row or argument."
+);
+
+/// A library error as a Python exception, with the library's message (file, line, field).
+pub(crate) fn error(e: suffice::Error) -> PyErr {
+    SufficeError::new_err(e.to_string())
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("SufficeError", m.py().get_type::<SufficeError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(train::train, m)?)?;
+    m.add_function(wrap_pyfunction!(train::check, m)?)?;
+    m.add_class::<model::Model>()?;
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! A trained model in Python: predictions on NumPy arrays, its weights in and out as a
+//! dict of arrays.
+
+use crate::convert::rows;
+use crate::{SufficeError, error};
+use candle_core::{Device, Tensor};
+use candle_nn::{Module, VarMap};
+use numpy::{PyArray1, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use suffice::data::Columns;
+use suffice::model::BoxModel;
+
+/// A model trained by `suffice.train`: `predict(state, action)` and its weights.
+#[pyclass(module = "suffice._native", frozen)]
+pub struct Model {
+    model: BoxModel,
+    varmap: VarMap,
+    columns: Columns,
+    device: Device,
+}
+
+impl Model {
+    pub(crate) fn new(model: BoxModel, varmap: VarMap, columns: Columns, device: Device) -> Self {
+        Model {
+            model,
+            varmap,
+            columns,
+            device,
+        }
+    }
+}
+
+fn candle(e: candle_core::Error) -> PyErr {
+    error(suffice::Error::from(e))
+}
+
+#[pymethods]
+impl Model {
+    /// The predicted target of each row of `state` (rows, state columns) and `action`
+    /// (rows, action columns), float32 or float64: a float32 array (rows, target columns).
+    fn predict<'py>(
+        &self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+        action: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (ns, na) = (self.columns.state.len(), self.columns.action.len());
+        let (n, _, s) = rows("state", state, Some(ns))?;
+        let (m, _, a) = rows("action", action, Some(na))?;
+        if n != m {
+            return Err(SufficeError::new_err(format!(
+                "state has {n} rows and action {m}: one action per state"
+            )));
+        }
+        // The model's input is each row's state, then its action.
+        let mut input = Vec::with_capacity(n * (ns + na));
+        for i in 0..n {
+            input.extend_from_slice(&s[i * ns..(i + 1) * ns]);
+            input.extend_from_slice(&a[i * na..(i + 1) * na]);
+        }
+        let width = self.columns.target.len();
+        let out = py.detach(|| -> candle_core::Result<Vec<f32>> {
+            let x = Tensor::from_vec(input, (n, ns + na), &self.device)?;
+            self.model.forward(&x)?.flatten_all()?.to_vec1::<f32>()
+        });
+        let out = out.map_err(candle)?;
+        Ok(PyArray1::from_vec(py, out).reshape([n, width])?.into_any())
+    }
+
+    /// The weights by name (`net.l0.weight`, `net.a0.alpha`, …), each a float32 array of
+    /// the variable's shape (linear weights `(out, in)`, as `torch.nn.Linear`'s).
+    fn state_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let dict = PyDict::new(py);
+        for (name, var) in suffice::model::vars_by_name(&self.varmap).map_err(error)? {
+            let t = var.as_tensor();
+            let values = t
+                .to_dtype(candle_core::DType::F32)
+                .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
+                .map_err(candle)?;
+            let array = PyArray1::from_vec(py, values).reshape(t.dims())?;
+            dict.set_item(name, array)?;
+        }
+        Ok(dict)
+    }
+
+    /// Sets every weight from `weights` (a dict as `state_dict` gives): the same names,
+    /// each array of the variable's shape, every value finite; nothing is set unless all are.
+    fn load_state_dict(&self, weights: &Bound<'_, PyDict>) -> PyResult<()> {
+        let vars = suffice::model::vars_by_name(&self.varmap).map_err(error)?;
+        let mut unknown: Vec<String> = Vec::new();
+        for key in weights.keys() {
+            let key: String = key.extract()?;
+            if !vars.iter().any(|(n, _)| *n == key) {
+                unknown.push(key);
+            }
+        }
+        if !unknown.is_empty() {
+            return Err(SufficeError::new_err(format!(
+                "weights: no variable named {unknown:?} in this model"
+            )));
+        }
+        let mut new = Vec::with_capacity(vars.len());
+        for (name, var) in &vars {
+            let Some(array) = weights.get_item(name)? else {
+                return Err(SufficeError::new_err(format!(
+                    "weights: `{name}` is missing"
+                )));
+            };
+            let dims = var.as_tensor().dims().to_vec();
+            let flat = array.call_method1("reshape", (-1, 1))?;
+            let (count, _, values) = rows(&format!("weights[{name:?}]"), &flat, Some(1))?;
+            let shape: Vec<usize> = array.getattr("shape")?.extract()?;
+            if shape != dims || count != dims.iter().product::<usize>() {
+                return Err(SufficeError::new_err(format!(
+                    "weights[{name:?}]: expected shape {dims:?}, got {shape:?}"
+                )));
+            }
+            let t = Tensor::from_vec(values, dims, var.as_tensor().device())
+                .and_then(|t| t.to_dtype(var.as_tensor().dtype()))
+                .map_err(candle)?;
+            new.push((var, t));
+        }
+        for (var, t) in new {
+            var.set(&t).map_err(candle)?;
+        }
+        Ok(())
+    }
+
+    /// The column names the model was trained on: `{"state": […], "action": […],
+    /// "target": […]}`.
+    #[getter]
+    fn columns<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let dict = PyDict::new(py);
+        dict.set_item("state", &self.columns.state)?;
+        dict.set_item("action", &self.columns.action)?;
+        dict.set_item("target", &self.columns.target)?;
+        Ok(dict)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Model(state={:?}, action={:?}, target={:?})",
+            self.columns.state, self.columns.action, self.columns.target
+        )
+    }
+}

@@ -1,0 +1,115 @@
+"""Sufficiently accurate model learning from Python: the Rust core of ``suffice`` with
+NumPy at the edges.
+
+``suffice.train("spec.toml")`` runs a TOML spec exactly as ``suffice train spec.toml``
+does (the same checkpoint, metrics and report bytes) and returns a :class:`Run` whose
+``model`` predicts on NumPy arrays and gives its weights as a dict of arrays.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional, Sequence, Union
+
+from . import _native
+from ._native import Model, SufficeError
+
+__all__ = ["Model", "Run", "SufficeError", "check", "train", "__version__"]
+__version__ = _native.__version__
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+@dataclass(frozen=True)
+class Run:
+    """A finished (or interrupted) run: what ``report.json`` holds, and the model."""
+
+    #: The spec file.
+    spec: str
+    #: The run's folder (checkpoint, metrics, report, plot).
+    out: str
+    #: The solver's report: steps, stop reason, objective, each constraint's value, λ
+    #: and whether it is met (``report["constraints"]``), the infeasibility diagnosis.
+    report: dict
+    #: Scores on the held-out rows (``None`` when nothing is held out).
+    held_out: Optional[dict]
+    #: Scores on the spec's test rows (``None`` without ``data.test``).
+    test: Optional[dict]
+    #: ``report.txt``: the report as the command line prints it.
+    text: str
+    #: Whether the run continued from the folder's checkpoint.
+    resumed: bool
+    #: Whether it was stopped (Ctrl-C) before its step limit.
+    interrupted: bool
+    #: Whether every constraint is met on the training rows, as the report judges it
+    #: (the command line's exit code 0).
+    feasible: bool
+    #: The trained model.
+    model: Model
+    #: What to know about how the run went.
+    notes: list = field(default_factory=list)
+    #: For an episode log: episodes, rows, transitions and what was dropped.
+    episodes: Optional[dict] = None
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def train(
+    spec: PathLike,
+    out: Optional[PathLike] = None,
+    *,
+    resume: bool = False,
+    allow_changed: Sequence[str] = (),
+    checkpoint_every: Optional[int] = None,
+    data: Optional[PathLike] = None,
+    device: Optional[str] = None,
+    progress: Optional[Callable[[dict], Any]] = None,
+    progress_every: int = 100,
+) -> Run:
+    """Trains the spec's model as ``suffice train`` does and returns the :class:`Run`.
+
+    ``out`` replaces the spec's ``outputs.dir/<name>``; ``resume`` continues from the
+    folder's checkpoint (refused if the run differs, unless the part is named in
+    ``allow_changed``: ``"problem"``, ``"solver"``, ``"data"``, ``"split"``,
+    ``"device"``); ``data`` reads another data file; ``device`` is ``"cpu"``,
+    ``"cuda:N"`` or ``"metal"``. ``progress`` is called every ``progress_every`` steps
+    with the step's record (``step``, ``objective``, ``lagrangian``, ``constraints``,
+    ``lambda``); an exception it raises stops the run (its record is written) and is
+    raised here. The interpreter's lock is released while training; Ctrl-C stops the run
+    before its next step, writes its checkpoint and record, and raises
+    ``KeyboardInterrupt``.
+    """
+    doc, model = _native.train(
+        os.fspath(spec),
+        None if out is None else os.fspath(out),
+        resume=resume,
+        allow_changed=list(allow_changed),
+        checkpoint_every=checkpoint_every,
+        data=None if data is None else os.fspath(data),
+        device=device,
+        progress=progress,
+        progress_every=progress_every,
+    )
+    return Run(
+        spec=doc["spec"],
+        out=doc["out"],
+        report=doc["report"],
+        held_out=doc.get("held_out"),
+        test=doc.get("test"),
+        text=doc["text"],
+        resumed=doc["resumed"],
+        interrupted=doc["interrupted"],
+        feasible=doc["feasible"],
+        model=model,
+        notes=list(doc["notes"]),
+        episodes=doc.get("episodes"),
+    )
+
+
+def check(spec: PathLike, *, data: Optional[PathLike] = None) -> dict:
+    """Checks a spec as ``suffice check`` does; ``{"rows", "parameters", "bytes",
+    "data_found"}`` on success, :class:`SufficeError` naming the file, line and field
+    otherwise."""
+    return _native.check(os.fspath(spec), data=None if data is None else os.fspath(data))
