@@ -3,7 +3,7 @@
 use crate::SufficeError;
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
 /// A JSON value as the Python object `json.loads` would give (non-finite numbers cannot
 /// occur: the library's records serialise them as `null`).
@@ -86,4 +86,53 @@ pub(crate) fn rows(
         )));
     }
     Ok((n, d, values))
+}
+
+/// A Python value as TOML: dicts as tables, lists and tuples as arrays, `str`, `bool`,
+/// `int`, `float`. `at` is the key path so far, for the error (`None` has no TOML form).
+pub(crate) fn toml(at: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
+    let refuse = |what: String| SufficeError::new_err(format!("spec: `{at}`: {what}"));
+    Ok(if let Ok(d) = v.cast::<PyDict>() {
+        let mut table = toml::Table::new();
+        for (k, x) in d.iter() {
+            let key: String = k
+                .extract()
+                .map_err(|_| refuse(format!("the key {k} is not a string")))?;
+            let path = if at.is_empty() {
+                key.clone()
+            } else {
+                format!("{at}.{key}")
+            };
+            table.insert(key, toml(&path, &x)?);
+        }
+        toml::Value::Table(table)
+    } else if v.is_instance_of::<PyList>() || v.is_instance_of::<PyTuple>() {
+        let items = v
+            .try_iter()?
+            .enumerate()
+            .map(|(i, x)| toml(&format!("{at}[{i}]"), &x?))
+            .collect::<PyResult<Vec<_>>>()?;
+        toml::Value::Array(items)
+    } else if v.is_instance_of::<PyString>() {
+        toml::Value::String(v.extract()?)
+    } else if v.is_instance_of::<PyBool>() {
+        toml::Value::Boolean(v.extract()?)
+    } else if v.is_instance_of::<PyInt>() {
+        toml::Value::Integer(
+            v.extract()
+                .map_err(|_| refuse(format!("{v} does not fit a 64-bit integer")))?,
+        )
+    } else if v.is_instance_of::<PyFloat>() {
+        toml::Value::Float(v.extract()?)
+    } else if let Ok(i) = v.extract::<i64>() {
+        // NumPy's integers (they have `__index__`).
+        toml::Value::Integer(i)
+    } else if let Ok(f) = v.extract::<f64>() {
+        toml::Value::Float(f)
+    } else {
+        return Err(refuse(format!(
+            "a {} has no TOML form (give a dict, list, str, bool, int or float)",
+            v.get_type()
+        )));
+    })
 }

@@ -5,6 +5,7 @@
 
 mod convert;
 mod model;
+mod spec;
 mod train;
 
 use pyo3::prelude::*;

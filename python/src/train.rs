@@ -3,6 +3,7 @@
 
 use crate::convert::json;
 use crate::model::Model;
+use crate::spec::{Given, Spec, dataset, load};
 use crate::{SufficeError, error};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -12,7 +13,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use suffice::run::{RunOptions, Section};
 use suffice::solver::{Observer, StepRecord};
-use suffice::spec::{Experiment, Registry};
 
 /// How often a run looks for Ctrl-C: often enough to feel immediate, rarely enough that
 /// taking the interpreter's lock costs nothing measurable.
@@ -83,43 +83,45 @@ fn section(name: &str) -> PyResult<Section> {
     })
 }
 
-fn load(
-    spec: &PathBuf,
-    data: Option<&PathBuf>,
-    device: Option<&str>,
-) -> suffice::Result<Experiment> {
-    let mut exp = Experiment::load(spec, &Registry::default())?;
-    if let Some(d) = data {
-        exp.set_data_path(d)?;
-    }
-    if let Some(d) = device {
-        exp.set_device(
-            d.parse()
-                .map_err(|e: suffice::Error| suffice::Error::invalid("device", e.to_string()))?,
-        );
-    }
-    Ok(exp)
-}
-
 /// Trains a spec as `suffice train SPEC` does (the same files, byte for byte) and returns
 /// `(record, model)`: the record as `report.json` holds it, plus `text`, `resumed`,
 /// `interrupted` and `notes`. Ctrl-C stops the run before its next step; its checkpoint
 /// and record are written, then `KeyboardInterrupt` is raised.
 #[pyfunction]
-#[pyo3(signature = (spec, out=None, *, resume=false, allow_changed=Vec::new(), checkpoint_every=None, data=None, device=None, progress=None, progress_every=100))]
+#[pyo3(signature = (spec, out=None, *, resume=false, allow_changed=Vec::new(), checkpoint_every=None, data=None, device=None, state=None, action=None, target=None, test=None, columns=None, progress=None, progress_every=100))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn train<'py>(
     py: Python<'py>,
-    spec: PathBuf,
+    spec: &Bound<'py, PyAny>,
     out: Option<PathBuf>,
     resume: bool,
     allow_changed: Vec<String>,
     checkpoint_every: Option<u64>,
     data: Option<PathBuf>,
     device: Option<String>,
+    state: Option<&Bound<'py, PyAny>>,
+    action: Option<&Bound<'py, PyAny>>,
+    target: Option<&Bound<'py, PyAny>>,
+    test: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)>,
+    columns: Option<&Bound<'py, PyDict>>,
     progress: Option<Py<PyAny>>,
     progress_every: u64,
 ) -> PyResult<(Bound<'py, PyDict>, Model)> {
+    let spec = Spec::from_python(spec)?;
+    let given = match (state, action, target) {
+        (Some(s), Some(a), Some(f)) => Some(Given {
+            rows: dataset([s, a, f], columns, "")?,
+            test: test
+                .map(|(s, a, f)| dataset([&s, &a, &f], columns, "test."))
+                .transpose()?,
+        }),
+        (None, None, None) if test.is_none() => None,
+        _ => {
+            return Err(SufficeError::new_err(
+                "state, action, target: give all three arrays (and `test` only with them)",
+            ));
+        }
+    };
     let allowed = allow_changed
         .iter()
         .map(|s| section(s))
@@ -135,7 +137,7 @@ pub(crate) fn train<'py>(
     let stop = AtomicBool::new(false);
     let failure = Mutex::new(None);
     let run = py.detach(|| {
-        let exp = load(&spec, data.as_ref(), device.as_deref())?;
+        let exp = load(&spec, data.as_ref(), given, device.as_deref())?;
         let mut watch = Watch {
             stop: &stop,
             failure: &failure,
@@ -177,12 +179,13 @@ pub(crate) fn train<'py>(
 #[pyo3(signature = (spec, *, data=None))]
 pub(crate) fn check<'py>(
     py: Python<'py>,
-    spec: PathBuf,
+    spec: &Bound<'py, PyAny>,
     data: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let spec = Spec::from_python(spec)?;
     let pre = py
         .detach(|| {
-            let exp = load(&spec, data.as_ref(), None)?;
+            let exp = load(&spec, data.as_ref(), None, None)?;
             exp.output_dir()?;
             exp.device()?;
             exp.preflight()

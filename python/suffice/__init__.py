@@ -56,8 +56,12 @@ class Run:
         return self.text
 
 
+def _spec(spec: Union[PathLike, dict]):
+    return dict(spec) if isinstance(spec, dict) else os.fspath(spec)
+
+
 def train(
-    spec: PathLike,
+    spec: Union[PathLike, dict],
     out: Optional[PathLike] = None,
     *,
     resume: bool = False,
@@ -65,10 +69,22 @@ def train(
     checkpoint_every: Optional[int] = None,
     data: Optional[PathLike] = None,
     device: Optional[str] = None,
+    state: Any = None,
+    action: Any = None,
+    target: Any = None,
+    test: Optional[tuple] = None,
+    columns: Optional[dict] = None,
     progress: Optional[Callable[[dict], Any]] = None,
     progress_every: int = 100,
 ) -> Run:
     """Trains the spec's model as ``suffice train`` does and returns the :class:`Run`.
+
+    ``spec`` is a TOML file or a dict with the same tables and names (relative paths and
+    ``outputs.dir`` are then taken from the working folder). ``state``, ``action`` and
+    ``target`` (2-D float arrays with one row per sample) are the rows of a spec whose
+    data is ``{"kind": "given", "held_out": …}`` (a dict spec without ``data`` gets
+    ``{"kind": "given"}``); ``test`` is ``(state, action, target)`` of its test rows, and
+    ``columns`` may name the columns (``{"state": [...], ...}``).
 
     ``out`` replaces the spec's ``outputs.dir/<name>``; ``resume`` continues from the
     folder's checkpoint (refused if the run differs, unless the part is named in
@@ -81,14 +97,21 @@ def train(
     before its next step, writes its checkpoint and record, and raises
     ``KeyboardInterrupt``.
     """
+    if isinstance(spec, dict) and state is not None and "data" not in spec:
+        spec = {**spec, "data": {"kind": "given"}}
     doc, model = _native.train(
-        os.fspath(spec),
+        _spec(spec),
         None if out is None else os.fspath(out),
         resume=resume,
         allow_changed=list(allow_changed),
         checkpoint_every=checkpoint_every,
         data=None if data is None else os.fspath(data),
         device=device,
+        state=state,
+        action=action,
+        target=target,
+        test=test,
+        columns=columns,
         progress=progress,
         progress_every=progress_every,
     )
@@ -108,8 +131,8 @@ def train(
     )
 
 
-def check(spec: PathLike, *, data: Optional[PathLike] = None) -> dict:
+def check(spec: Union[PathLike, dict], *, data: Optional[PathLike] = None) -> dict:
     """Checks a spec as ``suffice check`` does; ``{"rows", "parameters", "bytes",
     "data_found"}`` on success, :class:`SufficeError` naming the file, line and field
     otherwise."""
-    return _native.check(os.fspath(spec), data=None if data is None else os.fspath(data))
+    return _native.check(_spec(spec), data=None if data is None else os.fspath(data))

@@ -195,3 +195,59 @@ def test_ctrl_c_stops_the_run_with_its_record_written_and_the_lock_is_released(t
     spec.write_text(spec.read_text().replace("steps = 10000000", f"steps = {record['report']['steps'] + 5}"))
     again = suffice.train(spec, out=tmp_path / "out", resume=True)
     assert again.resumed and again.report["steps"] == record["report"]["steps"] + 5
+
+
+def small_dict(steps: int) -> dict:
+    """constraints/small_csv.toml as a dict, its rows given by the program."""
+    import tomllib
+
+    spec = tomllib.loads((ROOT / "constraints" / "small_csv.toml").read_text())
+    spec["data"] = {"kind": "given", "held_out": 0.25}
+    del spec["solver"]["epochs"]
+    spec["solver"]["steps"] = steps
+    return spec
+
+
+def test_a_dict_spec_on_numpy_rows_is_the_run_of_the_file(tmp_path):
+    s, a, f = rows(ROOT / "constraints" / "data" / "small.csv")
+    by_arrays = suffice.train(small_dict(40), out=tmp_path / "arrays", state=s, action=a, target=f)
+    by_file = suffice.train(small_spec(tmp_path, 40), out=tmp_path / "file")
+    # The same rows, split and problem: the same run, to the checkpoint's bytes.
+    for name in ["checkpoint.safetensors", "metrics.csv"]:
+        assert (tmp_path / "arrays" / name).read_bytes() == (tmp_path / "file" / name).read_bytes(), name
+    assert by_arrays.held_out == by_file.held_out
+    # Test rows are scored, under the names given.
+    named = {"state": ["x", "v"], "action": ["u"], "target": ["dx", "dv"]}
+    run = suffice.train(
+        small_dict(5), out=tmp_path / "test", state=s[:300], action=a[:300], target=f[:300],
+        test=(s[300:], a[300:], f[300:]), columns=named,
+    )
+    assert run.test["rows"] == 100 and run.model.columns == named
+
+
+def test_dict_specs_and_given_rows_are_refused_by_name(tmp_path):
+    s, a, f = rows(ROOT / "constraints" / "data" / "small.csv")
+    bad = small_dict(5)
+    bad["solver"]["primal"]["lr"] = -1.0
+    with pytest.raises(suffice.SufficeError, match=r"<spec dict>:\d+:\d+.*solver\.primal"):
+        suffice.train(bad, out=tmp_path / "a", state=s, action=a, target=f)
+    with pytest.raises(suffice.SufficeError, match=r"spec: `solver\.seed`: a <class 'NoneType'> has no TOML form"):
+        suffice.train({**small_dict(5), "solver": {**small_dict(5)["solver"], "seed": None}})
+    with pytest.raises(suffice.SufficeError, match=r"none were given"):
+        suffice.train(small_dict(5), out=tmp_path / "b")
+    with pytest.raises(suffice.SufficeError, match=r"names its own data"):
+        suffice.train(small_spec(tmp_path, 5), out=tmp_path / "c", state=s, action=a, target=f)
+    with pytest.raises(suffice.SufficeError, match=r"target: 399 rows, state 400"):
+        suffice.train(small_dict(5), out=tmp_path / "d", state=s, action=a, target=f[1:])
+    with pytest.raises(suffice.SufficeError, match=r"give all three"):
+        suffice.train(small_dict(5), out=tmp_path / "e", state=s, action=a)
+    nan = f.copy()
+    nan[7, 1] = np.inf
+    with pytest.raises(suffice.SufficeError, match=r"target: row 7, column 1: inf is not a finite"):
+        suffice.train(small_dict(5), out=tmp_path / "f", state=s, action=a, target=nan)
+    with pytest.raises(suffice.SufficeError, match=r"test\.action: expected a 2-D array"):
+        suffice.train(small_dict(5), out=tmp_path / "g", state=s, action=a, target=f, test=(s, a[:, 0], f))
+    # A test set whose widths differ from the data's is refused before training.
+    with pytest.raises(suffice.SufficeError, match=r"data\.test.*target has 1 columns"):
+        suffice.train(small_dict(5), out=tmp_path / "h", state=s, action=a, target=f, test=(s, a, f[:, :1]))
+    assert not (tmp_path / "h" / "checkpoint.safetensors").exists()

@@ -67,6 +67,9 @@ impl Experiment {
             episodes,
         } = self.load_source_checked(&out)?;
         let test_set = self.load_test()?;
+        if let Some(t) = &test_set {
+            self.check_test_widths(t, &train)?;
+        }
         let fingerprint = self.fingerprint(&train)?;
         let names = |b| train.names(b).to_vec();
         let columns = Columns {

@@ -15,6 +15,7 @@ pub(super) fn held_out(spec: &DataSpec) -> f64 {
         DataSpec::Csv { held_out, .. }
         | DataSpec::Safetensors { held_out, .. }
         | DataSpec::Episodes { held_out, .. }
+        | DataSpec::Given { held_out }
         | DataSpec::Generated { held_out, .. } => *held_out,
     }
 }
@@ -46,21 +47,52 @@ impl Experiment {
             DataSpec::Csv { path, .. }
             | DataSpec::Safetensors { path, .. }
             | DataSpec::Episodes { path, .. } => Some(self.beside_spec(path)),
-            DataSpec::Generated { .. } => None,
+            DataSpec::Generated { .. } | DataSpec::Given { .. } => None,
         }
     }
 
     /// Reads the data from `path` instead of the spec's file: the user's explicit choice,
     /// so the rule that a spec's data stay inside its folder does not apply.
     pub fn set_data_path(&mut self, path: impl Into<PathBuf>) -> Result<()> {
-        if matches!(self.spec.data, DataSpec::Generated { .. }) {
-            return Err(Error::invalid(
+        let why = match self.spec.data {
+            DataSpec::Generated { .. } => "this spec generates its data",
+            DataSpec::Given { .. } => "this spec's rows are given by the program",
+            _ => {
+                self.data_override = Some(path.into());
+                return Ok(());
+            }
+        };
+        Err(Error::invalid(
+            "data",
+            format!("{why}; there is no file to replace"),
+        ))
+    }
+
+    /// The rows of a `kind = "given"` spec, and its test rows if any (the same columns).
+    /// Their values were checked finite when the [`Dataset`]s were made; the split, the
+    /// memory check and the dry run are the spec's, as for a file.
+    pub fn set_rows(&mut self, rows: Dataset, test: Option<Dataset>) -> Result<()> {
+        if !matches!(self.spec.data, DataSpec::Given { .. }) {
+            return Err(self.located(
                 "data",
-                "this spec generates its data; there is no file to replace",
+                "the spec names its own data; rows are given to a `kind = \"given\"` spec".into(),
             ));
         }
-        self.data_override = Some(path.into());
+        self.given = Some((rows, test));
         Ok(())
+    }
+
+    /// The rows given to a `kind = "given"` spec, or the error that names what is missing.
+    fn given(&self) -> Result<&(Dataset, Option<Dataset>)> {
+        self.given.as_ref().ok_or_else(|| {
+            self.located(
+                "data",
+                "`kind = \"given\"`: the rows come from the program (`Experiment::set_rows`, \
+                 `suffice.train(spec, state=…, action=…, target=…)` in Python), and none were \
+                 given"
+                    .into(),
+            )
+        })
     }
 
     /// The first rows of the test set, for a dry run (a CSV file is not read whole).
@@ -72,7 +104,8 @@ impl Experiment {
                 SAMPLE_ROWS,
             )?)),
             DataSpec::Safetensors { test: Some(_), .. }
-            | DataSpec::Episodes { test: Some(_), .. } => self.load_test(),
+            | DataSpec::Episodes { test: Some(_), .. }
+            | DataSpec::Given { .. } => self.load_test(),
             _ => Ok(None),
         }
     }
@@ -213,6 +246,7 @@ impl Experiment {
                     .map_err(|m| Error::invalid("data.generator", m))?;
                 g(t.samples, t.seed).map(Some)
             }
+            DataSpec::Given { .. } => Ok(self.given()?.1.clone()),
             _ => Ok(None),
         }
     }
@@ -281,6 +315,7 @@ impl Experiment {
                     *seed,
                 )
             }
+            (DataSpec::Given { .. }, _) => Ok(self.given()?.0.clone()),
             _ => Err(Error::invalid("data", "the spec names no data file")),
         }
     }

@@ -63,6 +63,8 @@ pub struct Experiment {
     file: PathBuf,
     text: String,
     data_override: Option<PathBuf>,
+    /// A `kind = "given"` spec's rows and test rows.
+    given: Option<(crate::data::Dataset, Option<crate::data::Dataset>)>,
     device_override: Option<crate::device::DeviceSpec>,
     problem: ConstrainedProblem,
     solver: PrimalDualConfig,
@@ -448,6 +450,7 @@ impl Experiment {
             file: file.to_path_buf(),
             text: text.to_string(),
             data_override: None,
+            given: None,
             device_override: None,
             problem,
             solver,

@@ -375,19 +375,26 @@ impl Experiment {
         let test = self
             .test_head()
             .map_err(|e| self.located("data.test", e.to_string()))?;
-        if let Some(t) = test {
-            for block in [Block::State, Block::Action, Block::Target] {
-                if t.dim(block) != sample.dim(block) {
-                    return Err(self.located(
-                        "data.test",
-                        format!(
-                            "its {} has {} columns, the data's {}",
-                            block.name(),
-                            t.dim(block),
-                            sample.dim(block)
-                        ),
-                    ));
-                }
+        match test {
+            Some(t) => self.check_test_widths(&t, sample),
+            None => Ok(()),
+        }
+    }
+
+    /// Refuses test rows whose blocks are not as wide as the data's (before a run trains,
+    /// not when it scores them at its end).
+    pub fn check_test_widths<R: Rows + ?Sized>(&self, test: &Dataset, data: &R) -> Result<()> {
+        for block in [Block::State, Block::Action, Block::Target] {
+            if test.dim(block) != data.dim(block) {
+                return Err(self.located(
+                    "data.test",
+                    format!(
+                        "its {} has {} columns, the data's {}",
+                        block.name(),
+                        test.dim(block),
+                        data.dim(block)
+                    ),
+                ));
             }
         }
         Ok(())

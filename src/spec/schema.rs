@@ -130,6 +130,14 @@ pub enum DataSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         test: Option<PathBuf>,
     },
+    /// Rows the program passes with [`Experiment::set_rows`](super::Experiment::set_rows)
+    /// (NumPy arrays from Python), not a file: a spec file with nothing passed is refused
+    /// by `check` and `train`.
+    Given {
+        /// Fraction held out for evaluation.
+        #[serde(default)]
+        held_out: f64,
+    },
     /// Data made by a generator registered under `generator`.
     Generated {
         /// The generator's name (built in: `multiscale`).

@@ -142,3 +142,74 @@ fn a_stop_flag_ends_the_run_with_its_record_written() {
         .unwrap();
     assert!(!again.resumed);
 }
+
+/// `constraints/small_csv.toml` with its rows given by the program (`kind = "given"`).
+fn given_spec(dir: &Path) -> Experiment {
+    let text = std::fs::read_to_string(spec(dir, "file", &[])).unwrap();
+    let start = text.find("[data]").unwrap();
+    let end = text.find("[model]").unwrap();
+    let text = format!(
+        "{}[data]\nkind = \"given\"\nheld_out = 0.25\n\n{}",
+        &text[..start],
+        &text[end..]
+    );
+    Experiment::parse(&text, &dir.join("given.toml"), &Registry::default()).unwrap()
+}
+
+#[test]
+fn given_rows_train_as_the_file_and_are_gated_as_a_file_is() {
+    let dir = tmp("run-given");
+    let file = spec(&dir, "file", &[]);
+    let rows = suffice::data::Dataset::from_csv(
+        "constraints/data/small.csv",
+        &suffice::data::Columns {
+            state: vec!["s0".into(), "s1".into()],
+            action: vec!["a0".into()],
+            target: vec!["f0".into(), "f1".into()],
+        },
+    )
+    .unwrap();
+    let mut exp = given_spec(&dir);
+    // Nothing given: refused, naming the data section.
+    let err = exp
+        .run(RunOptions::default().out(dir.join("none")))
+        .unwrap_err();
+    assert!(err.to_string().contains("none were given"), "{err}");
+    exp.set_rows(rows.clone(), None).unwrap();
+    exp.run(RunOptions::default().out(dir.join("given")))
+        .unwrap();
+    load(&file)
+        .run(RunOptions::default().out(dir.join("file")))
+        .unwrap();
+    let ck = "checkpoint.safetensors";
+    assert_eq!(
+        read(&dir.join("given").join(ck)),
+        read(&dir.join("file").join(ck))
+    );
+    // Rows for a spec that names its own data file are refused.
+    let err = load(&file).set_rows(rows.clone(), None).unwrap_err();
+    assert!(err.to_string().contains("names its own data"), "{err}");
+    // Test rows of other widths are refused before training, not when scored at the end.
+    let (s, a) = (
+        rows.table(suffice::data::Block::State),
+        rows.table(suffice::data::Block::Action),
+    );
+    let narrow = suffice::data::Dataset::new(
+        s.clone(),
+        a.clone(),
+        suffice::data::Table::new(vec!["f0".into()], vec![0.5; rows.len()]).unwrap(),
+    )
+    .unwrap();
+    let mut exp = given_spec(&dir);
+    exp.set_rows(rows, Some(narrow)).unwrap();
+    let out = dir.join("narrow");
+    let err = exp
+        .run(RunOptions::default().out(&out))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("data.test") && err.contains("target has 1 columns"),
+        "{err}"
+    );
+    assert!(!out.join(ck).exists());
+}
