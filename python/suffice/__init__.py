@@ -96,6 +96,12 @@ def train(
     raised here. The interpreter's lock is released while training; Ctrl-C stops the run
     before its next step, writes its checkpoint and record, and raises
     ``KeyboardInterrupt``.
+
+    >>> run = train("constraints/small_csv.toml", out="target/suffice/python-doc")
+    >>> run.report["stop"], run.report["steps"], [c["name"] for c in run.report["constraints"]]
+    ('max_steps', 100, ['small_label_error', 'edge_huber'])
+    >>> run.resumed, run.interrupted, sorted(run.held_out)
+    (False, False, ['all_met', 'rows', 'terms', 'unmeasured'])
     """
     if isinstance(spec, dict) and state is not None and "data" not in spec:
         spec = {**spec, "data": {"kind": "given"}}
@@ -134,5 +140,13 @@ def train(
 def check(spec: Union[PathLike, dict], *, data: Optional[PathLike] = None) -> dict:
     """Checks a spec as ``suffice check`` does; ``{"rows", "parameters", "bytes",
     "data_found"}`` on success, :class:`SufficeError` naming the file, line and field
-    otherwise."""
+    otherwise.
+
+    >>> check("constraints/small_csv.toml")["rows"]
+    400
+    >>> check({"name": "x"})
+    Traceback (most recent call last):
+      ...
+    suffice.SufficeError: ...missing field `data`...
+    """
     return _native.check(_spec(spec), data=None if data is None else os.fspath(data))
