@@ -10,6 +10,11 @@ mod train;
 
 use pyo3::prelude::*;
 
+/// The Rust allocations of the module (not Python's) go through mimalloc, as in the
+/// `suffice` binary: training from Python runs at the command line's speed.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pyo3::create_exception!(
     suffice,
     SufficeError,

@@ -21,6 +21,36 @@ pub struct Model {
 }
 
 impl Model {
+    /// The model's input from `state` and `action` arrays: each row's state, then its
+    /// action; `(rows, values)`.
+    fn input(
+        &self,
+        state: &Bound<'_, PyAny>,
+        action: &Bound<'_, PyAny>,
+    ) -> PyResult<(usize, Vec<f32>)> {
+        let (ns, na) = (self.columns.state.len(), self.columns.action.len());
+        let (n, _, s) = rows("state", state, Some(ns))?;
+        let (m, _, a) = rows("action", action, Some(na))?;
+        if n != m {
+            return Err(SufficeError::new_err(format!(
+                "state has {n} rows and action {m}: one action per state"
+            )));
+        }
+        let mut input = Vec::with_capacity(n * (ns + na));
+        for i in 0..n {
+            input.extend_from_slice(&s[i * ns..(i + 1) * ns]);
+            input.extend_from_slice(&a[i * na..(i + 1) * na]);
+        }
+        Ok((n, input))
+    }
+
+    /// The model on `n` rows of input: its outputs, row-major.
+    fn forward(&self, input: Vec<f32>, n: usize) -> candle_core::Result<Vec<f32>> {
+        let width = self.columns.state.len() + self.columns.action.len();
+        let x = Tensor::from_vec(input, (n, width), &self.device)?;
+        self.model.forward(&x)?.flatten_all()?.to_vec1::<f32>()
+    }
+
     pub(crate) fn new(model: BoxModel, varmap: VarMap, columns: Columns, device: Device) -> Self {
         Model {
             model,
@@ -45,27 +75,29 @@ impl Model {
         state: &Bound<'py, PyAny>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let (ns, na) = (self.columns.state.len(), self.columns.action.len());
-        let (n, _, s) = rows("state", state, Some(ns))?;
-        let (m, _, a) = rows("action", action, Some(na))?;
-        if n != m {
-            return Err(SufficeError::new_err(format!(
-                "state has {n} rows and action {m}: one action per state"
-            )));
-        }
-        // The model's input is each row's state, then its action.
-        let mut input = Vec::with_capacity(n * (ns + na));
-        for i in 0..n {
-            input.extend_from_slice(&s[i * ns..(i + 1) * ns]);
-            input.extend_from_slice(&a[i * na..(i + 1) * na]);
-        }
+        let (n, input) = self.input(state, action)?;
+        let out = py.detach(|| self.forward(input, n)).map_err(candle)?;
         let width = self.columns.target.len();
-        let out = py.detach(|| -> candle_core::Result<Vec<f32>> {
-            let x = Tensor::from_vec(input, (n, ns + na), &self.device)?;
-            self.model.forward(&x)?.flatten_all()?.to_vec1::<f32>()
-        });
-        let out = out.map_err(candle)?;
         Ok(PyArray1::from_vec(py, out).reshape([n, width])?.into_any())
+    }
+
+    /// For the overhead benchmark (`benches/baseline/python_overhead.py`): seconds per call of what
+    /// `predict` does in Rust for these rows (rows to a tensor, forward, back to the
+    /// host), timed over `calls` calls inside Rust.
+    fn _time_predict(
+        &self,
+        state: &Bound<'_, PyAny>,
+        action: &Bound<'_, PyAny>,
+        calls: usize,
+    ) -> PyResult<f64> {
+        let (n, input) = self.input(state, action)?;
+        let calls = calls.max(1);
+        let start = std::time::Instant::now();
+        for _ in 0..calls {
+            let rows = std::hint::black_box(input.clone());
+            std::hint::black_box(self.forward(rows, n).map_err(candle)?);
+        }
+        Ok(start.elapsed().as_secs_f64() / calls as f64)
     }
 
     /// The weights by name (`net.l0.weight`, `net.a0.alpha`, …), each a float32 array of

@@ -1,0 +1,88 @@
+"""The Python binding's overhead, each figure measured side by side in one run:
+
+1. ``Model.predict`` on one row, called from Python, against the same work timed inside
+   Rust (rows to a tensor, the forward pass, back to the host): the difference per call.
+   Issue #40's bound: at most 20 µs.
+2. Training samples/s of ``suffice.train`` against ``suffice train`` (the binary) on the
+   same spec, in interleaved rounds: the ratio per round and its median. The bound: at
+   least 0.97.
+
+Both sides are the builds ``python/test.sh`` makes (the dev profile: dependencies
+optimised, the crate's own code at opt-level 1), so the ratio is the binding's cost, not
+a profile's. Run (after ``cargo build && bash python/test.sh``):
+
+    target/python/bin/python benches/baseline/python_overhead.py [--rounds 5] [--steps 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+
+import suffice
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def spec_copy(folder: pathlib.Path, steps: int) -> pathlib.Path:
+    """constraints/normalized_error.toml (the paper's network, batch 256) with `steps`."""
+    text = (ROOT / "constraints" / "normalized_error.toml").read_text()
+    lines = [f"steps = {steps}" if line.startswith("steps = ") else line for line in text.splitlines()]
+    path = folder / "bench.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def per_call(f, calls: int) -> float:
+    start = time.perf_counter()
+    for _ in range(calls):
+        f()
+    return (time.perf_counter() - start) / calls
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--calls", type=int, default=20000)
+    args = ap.parse_args()
+    binary = ROOT / "target" / "debug" / "suffice"
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = pathlib.Path(tmp)
+        spec = spec_copy(tmp, args.steps)
+        ratios, py_rates, cli_rates = [], [], []
+        run = None
+        for r in range(args.rounds):
+            cli_out = tmp / f"cli{r}"
+            subprocess.run([binary, "--quiet", "train", spec, "--out", cli_out], check=False)
+            cli = json.loads((cli_out / "report.json").read_text())["report"]["samples_per_second"]
+            run = suffice.train(spec, out=tmp / f"py{r}")
+            py = run.report["samples_per_second"]
+            cli_rates.append(cli)
+            py_rates.append(py)
+            ratios.append(py / cli)
+            print(f"round {r + 1}: training samples/s  python {py:,.0f}  cli {cli:,.0f}  ratio {py / cli:.3f}")
+        model = run.model
+        widths = model.columns
+        s = np.zeros((1, len(widths["state"])), dtype=np.float32)
+        a = np.zeros((1, len(widths["action"])), dtype=np.float32)
+        python, rust = [], []
+        for _ in range(args.rounds):
+            python.append(per_call(lambda: model.predict(s, a), args.calls))
+            rust.append(model._time_predict(s, a, args.calls))
+        py_us, rust_us = statistics.median(python) * 1e6, statistics.median(rust) * 1e6
+    print(f"training from Python: median ratio {statistics.median(ratios):.3f} of the CLI's samples/s "
+          f"(rounds {min(ratios):.3f}-{max(ratios):.3f}; bound >= 0.97)")
+    print(f"predict, one row: {py_us:.2f} us from Python, {rust_us:.2f} us inside Rust, "
+          f"overhead {py_us - rust_us:.2f} us per call (medians of {args.rounds} x {args.calls} calls; bound <= 20 us)")
+
+
+if __name__ == "__main__":
+    main()
