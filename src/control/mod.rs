@@ -14,6 +14,7 @@ mod qp;
 mod second_order;
 mod sqp;
 mod status;
+mod tracking;
 mod warm;
 
 pub use horizon::{
@@ -24,6 +25,7 @@ pub use host::{HostActionProblem, HostDecision};
 pub use second_order::{Expansion, JetDynamics, ModuleDynamics, SecondOrderHorizon};
 pub use sqp::{SqpConfig, SqpPolicy};
 pub use status::{Kkt, Outcome, Status};
+pub use tracking::{Tracking, TrackingCost};
 
 use crate::error::{Error, Result};
 use candle_core::{Tensor, Var};

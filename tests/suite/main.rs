@@ -32,5 +32,6 @@ mod second_order;
 mod solver_step;
 mod spec;
 mod toolkit;
+mod tracking;
 mod training_controls;
 mod user_code;
