@@ -3,6 +3,7 @@
 //! library as a Rust program would (`Experiment::run` for training), so a run from Python
 //! writes the bytes `suffice train` writes.
 
+mod control;
 mod convert;
 mod model;
 mod spec;
@@ -34,5 +35,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(train::train, m)?)?;
     m.add_function(wrap_pyfunction!(train::check, m)?)?;
     m.add_class::<model::Model>()?;
+    m.add_class::<control::SqpPolicy>()?;
     Ok(())
 }

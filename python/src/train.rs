@@ -156,20 +156,23 @@ pub(crate) fn train<'py>(
             options = options.resume(&allowed);
         }
         let record = exp.run(options)?;
-        Ok::<_, suffice::Error>((record, exp.device()?))
+        let m = &exp.spec().model;
+        let mlp = (m.kind == suffice::spec::schema::ModelKind::Mlp && m.residual.is_none())
+            .then_some(m.activation);
+        Ok::<_, suffice::Error>((record, exp.device()?, mlp))
     });
     // A callback's exception or Ctrl-C comes first: the run stopped for it.
     if let Some(e) = failure.into_inner().ok().flatten() {
         return Err(e);
     }
-    let (record, dev) = run.map_err(error)?;
+    let (record, dev, mlp) = run.map_err(error)?;
     let doc = json(py, &record.json())?.cast_into::<PyDict>()?;
     doc.set_item("text", record.text())?;
     doc.set_item("resumed", record.resumed)?;
     doc.set_item("interrupted", record.interrupted())?;
     doc.set_item("feasible", record.report.feasible())?;
     doc.set_item("notes", &record.notes)?;
-    let model = Model::new(record.model, record.varmap, record.columns, dev);
+    let model = Model::new(record.model, record.varmap, record.columns, dev, mlp);
     Ok((doc, model))
 }
 

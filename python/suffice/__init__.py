@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence, Union
 
 from . import _native
-from ._native import Model, SufficeError
+from ._native import Model, SqpPolicy, SufficeError
 
-__all__ = ["Model", "Run", "SufficeError", "check", "train", "__version__"]
+__all__ = ["Model", "Run", "SqpPolicy", "SufficeError", "check", "train", "__version__"]
 __version__ = _native.__version__
 
 PathLike = Union[str, "os.PathLike[str]"]

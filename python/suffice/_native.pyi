@@ -21,6 +21,38 @@ class Model:
     def state_dict(self) -> dict[str, npt.NDArray[np.float32]]: ...
     def load_state_dict(self, weights: dict[str, npt.ArrayLike]) -> None: ...
 
+class SqpPolicy:
+    """Receding-horizon control through a trained MLP by SQP, its problem declared by
+    keyword: quadratic tracking costs, action bounds, state boxes and linear rows on every
+    step, a final box."""
+
+    def __init__(
+        self,
+        model: Model,
+        horizon: int,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        *,
+        reference: Sequence[float],
+        state_weight: Sequence[float],
+        action_weight: Sequence[float],
+        final_weight: Sequence[float],
+        state_lower: Optional[Sequence[float]] = None,
+        state_upper: Optional[Sequence[float]] = None,
+        linear: Optional[Sequence[Sequence[float]]] = None,
+        linear_bound: Optional[Sequence[float]] = None,
+        final_lower: Optional[Sequence[float]] = None,
+        final_upper: Optional[Sequence[float]] = None,
+        increment: bool = False,
+        smoothing: Optional[float] = None,
+        iterations: int = 50,
+        kkt_tol: float = 1e-6,
+    ) -> None: ...
+    @property
+    def horizon(self) -> int: ...
+    def decide(self, state: Sequence[float], guess: Optional[Sequence[float]] = None) -> dict: ...
+    def reset(self) -> None: ...
+
 def train(
     spec: Union[str, PathLike[str], dict],
     out: Optional[Union[str, PathLike[str]]] = None,

@@ -49,12 +49,14 @@ def test_function_and_method_parameters_match():
         if isinstance(node, ast.FunctionDef):
             assert stub_params(node) == runtime_params(getattr(_native, node.name)), node.name
             checked += 1
-        elif isinstance(node, ast.ClassDef) and node.name == "Model":
+        elif isinstance(node, ast.ClassDef) and node.name != "SufficeError":
+            cls = getattr(_native, node.name)
             for item in node.body:
                 if isinstance(item, ast.FunctionDef) and not any(
                     isinstance(d, ast.Name) and d.id == "property" for d in item.decorator_list
                 ):
-                    method = getattr(_native.Model, item.name)
-                    assert stub_params(item) == runtime_params(method), item.name
+                    # The constructor's signature is the class's own.
+                    method = cls if item.name == "__init__" else getattr(cls, item.name)
+                    assert stub_params(item) == runtime_params(method), f"{node.name}.{item.name}"
                     checked += 1
-    assert checked == 5
+    assert checked == 8

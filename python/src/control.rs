@@ -1,0 +1,152 @@
+//! The second-order receding-horizon controller over a trained model, its problem
+//! declared by keyword (the core's `control::Tracking`): decisions from a simulation
+//! loop, each with its plan and its KKT status.
+
+use crate::convert::json;
+use crate::model::Model;
+use crate::{SufficeError, error};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use suffice::control::{JetDynamics, SqpConfig, Tracking, TrackingCost};
+use suffice::model::JetMlp;
+
+/// `SqpPolicy(model, horizon, lower, upper, reference, state_weight, action_weight,
+/// final_weight, …)`: SQP over the plan through `model`, to a KKT residual of `kkt_tol`.
+#[pyclass(module = "suffice._native")]
+pub struct SqpPolicy {
+    policy: suffice::control::SqpPolicy,
+    problem: Tracking,
+    state_dim: usize,
+}
+
+fn bound(v: Option<Vec<f64>>) -> Vec<f64> {
+    v.unwrap_or_default()
+}
+
+#[pymethods]
+impl SqpPolicy {
+    #[new]
+    #[pyo3(signature = (model, horizon, lower, upper, *, reference, state_weight, action_weight, final_weight, state_lower=None, state_upper=None, linear=None, linear_bound=None, final_lower=None, final_upper=None, increment=false, smoothing=None, iterations=50, kkt_tol=1e-6))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        model: &Model,
+        horizon: usize,
+        lower: Vec<f64>,
+        upper: Vec<f64>,
+        reference: Vec<f64>,
+        state_weight: Vec<f64>,
+        action_weight: Vec<f64>,
+        final_weight: Vec<f64>,
+        state_lower: Option<Vec<f64>>,
+        state_upper: Option<Vec<f64>>,
+        linear: Option<Vec<Vec<f64>>>,
+        linear_bound: Option<Vec<f64>>,
+        final_lower: Option<Vec<f64>>,
+        final_upper: Option<Vec<f64>>,
+        increment: bool,
+        smoothing: Option<f64>,
+        iterations: usize,
+        kkt_tol: f64,
+    ) -> PyResult<Self> {
+        let (ns, na, nt) = model.widths();
+        if nt != ns {
+            return Err(SufficeError::new_err(format!(
+                "model: predicts {nt} values for a state of {ns}: a controller needs the next \
+                 state (or its change, increment=True)"
+            )));
+        }
+        if lower.len() != na {
+            return Err(SufficeError::new_err(format!(
+                "lower: the model's actions have {na} components, got {} bounds",
+                lower.len()
+            )));
+        }
+        let mut net = JetMlp::from_host(&model.host()?);
+        if let Some(tau) = smoothing {
+            net = net.smoothed(tau).map_err(error)?;
+        }
+        let dynamics = if increment {
+            JetDynamics::increment(net)
+        } else {
+            JetDynamics::next_state(net)
+        };
+        let cost = TrackingCost {
+            reference,
+            state_weight,
+            action_weight,
+            final_weight,
+            state_lower: bound(state_lower),
+            state_upper: bound(state_upper),
+            linear: linear.unwrap_or_default(),
+            linear_bound: bound(linear_bound),
+            final_lower: bound(final_lower),
+            final_upper: bound(final_upper),
+        };
+        if cost.reference.len() != ns {
+            return Err(SufficeError::new_err(format!(
+                "reference: the model's state has {ns} components, got {}",
+                cost.reference.len()
+            )));
+        }
+        let problem = Tracking::new(cost, dynamics, na).map_err(error)?;
+        let config = SqpConfig {
+            iterations,
+            kkt_tol,
+            lower,
+            upper,
+            ..SqpConfig::default()
+        };
+        let policy = suffice::control::SqpPolicy::new(config, horizon).map_err(error)?;
+        Ok(SqpPolicy {
+            policy,
+            problem,
+            state_dim: ns,
+        })
+    }
+
+    /// One decision from `state` (a sequence of floats): `{"action", "plan", "lambda",
+    /// "cost", "constraints", "iterations", "status"}`, the status with `outcome`
+    /// (`converged`, `iteration_cap`, `stalled`, `oscillating`, `infeasible`), `kkt` (its
+    /// four parts) and `unreachable`. The next decision starts from this plan shifted.
+    #[pyo3(signature = (state, guess=None))]
+    fn decide<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: Vec<f64>,
+        guess: Option<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if state.len() != self.state_dim {
+            return Err(SufficeError::new_err(format!(
+                "state: expected {} values, got {}",
+                self.state_dim,
+                state.len()
+            )));
+        }
+        let (policy, problem) = (&mut self.policy, &mut self.problem);
+        let d = py
+            .detach(|| policy.decide(problem, &state, guess.as_deref()))
+            .map_err(error)?;
+        let status =
+            serde_json::to_value(&d.status).map_err(|e| SufficeError::new_err(e.to_string()))?;
+        let out = PyDict::new(py);
+        out.set_item("action", d.action)?;
+        out.set_item("plan", d.plan)?;
+        out.set_item("lambda", d.lambda)?;
+        out.set_item("cost", d.cost)?;
+        out.set_item("constraints", d.constraints)?;
+        out.set_item("iterations", d.iterations)?;
+        out.set_item("status", json(py, &status)?)?;
+        Ok(out)
+    }
+
+    /// Forgets the warm start (a new episode).
+    fn reset(&mut self) {
+        self.policy.reset();
+    }
+
+    /// `T`, the horizon in steps.
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.policy.horizon()
+    }
+}

@@ -1,0 +1,86 @@
+"""SqpPolicy from Python: a pendulum held upright in a closed loop through a model
+learned from NumPy arrays, every decision within its bounds and solved to its KKT
+tolerance; refusals by name."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import suffice
+
+DT, GRAVITY, FRICTION, TORQUE = 0.05, 9.81, 0.1, 3.0
+
+
+def pendulum(s, u):
+    """One Euler step of θ'' = g sin θ − b ω + u (θ = 0 upright, unstable)."""
+    th, om = s
+    return np.array([th + DT * om, om + DT * (GRAVITY * math.sin(th) - FRICTION * om + u)])
+
+
+def learned(tmp_path):
+    rng = np.random.default_rng(0)
+    s = np.column_stack([rng.uniform(-1, 1, 4000), rng.uniform(-3, 3, 4000)])
+    a = rng.uniform(-TORQUE, TORQUE, (4000, 1))
+    f = np.array([pendulum(x, u[0]) - x for x, u in zip(s, a)])
+    spec = {
+        "name": "pendulum",
+        "data": {"kind": "given", "held_out": 0.1},
+        "model": {"hidden": [32, 32], "activation": "tanh"},
+        "problem": {"objective": {"function": {"kind": "squared_error"}}},
+        "solver": {"primal": {"kind": "adam", "lr": 3e-3}, "batch_size": 128, "steps": 3000, "seed": 1},
+        "outputs": {"plot": False},
+    }
+    return suffice.train(spec, out=tmp_path / "model", state=s, action=a, target=f).model
+
+
+def policy(model, **extra):
+    settings = dict(
+        reference=[0.0, 0.0], state_weight=[1.0, 0.1], action_weight=[0.01], final_weight=[10.0, 1.0],
+        increment=True,
+    )
+    settings.update(extra)
+    return suffice.SqpPolicy(model, 15, [-TORQUE], [TORQUE], **settings)
+
+
+def test_a_learned_pendulum_is_held_upright_in_a_closed_loop(tmp_path):
+    model = learned(tmp_path)
+    ctrl = policy(model, state_lower=[-math.inf, -2.5], state_upper=[math.inf, 2.5])
+    assert ctrl.horizon == 15
+    s, converged, lost = np.array([0.2, 0.0]), 0, np.array([0.2, 0.0])
+    for _ in range(60):
+        d = ctrl.decide(list(s))
+        u = d["action"][0]
+        assert -TORQUE <= u <= TORQUE and len(d["plan"]) == 15
+        if d["status"]["outcome"] == "converged":
+            converged += 1
+            kkt = d["status"]["kkt"]
+            assert max(kkt.values()) <= 1e-6, kkt
+        s = pendulum(s, u)
+        lost = pendulum(lost, 0.0)
+    assert abs(s[0]) < 0.05 and abs(s[1]) < 0.2, s  # upright and nearly still
+    assert abs(lost[0]) > 1.0  # without control it falls
+    assert converged >= 50, converged
+    # A new episode forgets the warm start: the first decision is the same as before.
+    ctrl.reset()
+    first = ctrl.decide([0.2, 0.0])
+    ctrl.reset()
+    assert ctrl.decide([0.2, 0.0])["plan"] == first["plan"]
+
+
+def test_control_arguments_are_refused_by_name(tmp_path):
+    model = learned(tmp_path)
+    with pytest.raises(suffice.SufficeError, match=r"state_weight\[1\]`: must be finite and ≥ 0"):
+        policy(model, state_weight=[1.0, -1.0])
+    with pytest.raises(suffice.SufficeError, match=r"reference: the model's state has 2"):
+        policy(model, reference=[0.0])
+    with pytest.raises(suffice.SufficeError, match=r"state_lower\[0\]"):
+        policy(model, state_lower=[1.0, -1.0], state_upper=[0.0, 1.0])
+    with pytest.raises(suffice.SufficeError, match=r"lower: the model's actions have 1"):
+        suffice.SqpPolicy(model, 10, [-1.0, -1.0], [1.0, 1.0], reference=[0, 0],
+                          state_weight=[1, 1], action_weight=[1], final_weight=[1, 1])
+    ctrl = policy(model)
+    with pytest.raises(suffice.SufficeError, match=r"state: expected 2 values, got 3"):
+        ctrl.decide([0.0, 0.0, 0.0])
