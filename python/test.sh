@@ -11,7 +11,9 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
 py="$venv/bin/python"
-"$py" -m pip install -q --disable-pip-version-check "maturin>=1.8,<2" "numpy>=1.21" "pytest>=7"
+# gymnasium with MuJoCo: the closed-loop test on InvertedPendulum-v5.
+"$py" -m pip install -q --disable-pip-version-check "maturin>=1.8,<2" "numpy>=1.21" "pytest>=7" \
+  "gymnasium[mujoco]>=1.0"
 wheels=$(mktemp -d)
 trap 'rm -rf "$wheels"' EXIT
 "$py" -m maturin build --profile dev -m python/Cargo.toml -o "$wheels" --interpreter "$py"

@@ -1,8 +1,9 @@
 """The Python binding's overhead, each figure measured side by side in one run:
 
 1. ``Model.predict`` on one row, called from Python, against the same work timed inside
-   Rust (rows to a tensor, the forward pass, back to the host): the difference per call.
-   Issue #40's bound: at most 20 µs.
+   Rust (rows to a tensor, the forward pass, back to the host), and a cold-started
+   ``SqpPolicy.decide`` (horizons 1 and 10, a 3 -> 32 -> 32 -> 2 tanh network) against the same
+   decision timed inside Rust: the difference per call. Issue #40's bound: at most 20 µs.
 2. Training samples/s of ``suffice.train`` against ``suffice train`` (the binary) on the
    same spec, in interleaved rounds: the ratio per round and its median. The bound: at
    least 0.97.
@@ -78,11 +79,44 @@ def main() -> None:
             python.append(per_call(lambda: model.predict(s, a), args.calls))
             rust.append(model._time_predict(s, a, args.calls))
         py_us, rust_us = statistics.median(python) * 1e6, statistics.median(rust) * 1e6
+        # A decision: SqpPolicy through a 3 -> 32 -> 32 -> 2 tanh network, cold-started.
+        rng = np.random.default_rng(0)
+        xs, us = rng.uniform(-1, 1, (2000, 2)), rng.uniform(-1, 1, (2000, 1))
+        fs = np.column_stack([0.1 * xs[:, 1], 0.1 * (np.sin(xs[:, 0]) + us[:, 0])])
+        small = {
+            "name": "bench_decide",
+            "data": {"kind": "given"},
+            "model": {"hidden": [32, 32], "activation": "tanh"},
+            "problem": {"objective": {"function": {"kind": "squared_error"}}},
+            "solver": {"primal": {"kind": "adam", "lr": 3e-3}, "batch_size": 128, "steps": 500},
+            "outputs": {"plot": False},
+        }
+        net = suffice.train(small, out=tmp / "decide", state=xs, action=us, target=fs).model
+        state = [0.3, 0.0]
+        calls = max(args.calls // 100, 50)
+        decisions = {}
+        for horizon in (1, 10):
+            ctrl = suffice.SqpPolicy(
+                net, horizon, [-1.0], [1.0], reference=[0.0, 0.0], state_weight=[1.0, 0.1],
+                action_weight=[0.01], final_weight=[10.0, 1.0], increment=True,
+            )
+
+            def decide():
+                ctrl.reset()
+                ctrl.decide(state)
+
+            py_d, rust_d = [], []
+            for _ in range(args.rounds):
+                py_d.append(per_call(decide, calls))
+                rust_d.append(ctrl._time_decide(state, calls))
+            decisions[horizon] = (statistics.median(py_d) * 1e6, statistics.median(rust_d) * 1e6)
     print(f"training from Python: median ratio {statistics.median(ratios):.3f} of the CLI's samples/s "
           f"(rounds {min(ratios):.3f}-{max(ratios):.3f}; bound >= 0.97)")
     print(f"predict, one row: {py_us:.2f} us from Python, {rust_us:.2f} us inside Rust, "
           f"overhead {py_us - rust_us:.2f} us per call (medians of {args.rounds} x {args.calls} calls; bound <= 20 us)")
-
+    for horizon, (pyd_us, rustd_us) in decisions.items():
+        print(f"decide, cold start, T = {horizon}: {pyd_us:.1f} us from Python, {rustd_us:.1f} us inside Rust, "
+              f"overhead {pyd_us - rustd_us:.2f} us per call (medians of {args.rounds} x {calls} calls; bound <= 20 us)")
 
 if __name__ == "__main__":
     main()

@@ -139,6 +139,20 @@ impl SqpPolicy {
         Ok(out)
     }
 
+    /// For the overhead benchmark (`benches/baseline/python_overhead.py`): seconds per
+    /// call of a cold-started decision from `state` (`reset`, then `decide`), timed over
+    /// `calls` calls inside Rust.
+    fn _time_decide(&mut self, state: Vec<f64>, calls: usize) -> PyResult<f64> {
+        let calls = calls.max(1);
+        let start = std::time::Instant::now();
+        for _ in 0..calls {
+            self.policy.reset();
+            let d = self.policy.decide(&mut self.problem, &state, None);
+            std::hint::black_box(d.map_err(error)?);
+        }
+        Ok(start.elapsed().as_secs_f64() / calls as f64)
+    }
+
     /// Forgets the warm start (a new episode).
     fn reset(&mut self) {
         self.policy.reset();
