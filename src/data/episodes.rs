@@ -3,7 +3,8 @@
 //! episode's end.
 //!
 //! Within an episode the rows are taken in the order of the `order` column (a frame
-//! index) or of the file. A row pairs with the one `horizon` steps later in the same
+//! index: whole numbers, consecutive, no repeats; a gap is refused, naming the episode
+//! and the frames on either side) or of the file. A row pairs with the one `horizon` steps later in the same
 //! episode, unless one of the rows from it up to the one before has `done` set: a done
 //! flag means the step it starts is the episode's last, so nothing after it follows from
 //! it. With `horizon` k > 1 the action of a row is the k actions from it on, side by side.
@@ -199,7 +200,7 @@ pub fn transitions(
         rows: n,
         ..Default::default()
     };
-    for (k, rows) in by_episode.values_mut().enumerate() {
+    for (k, (id, rows)) in by_episode.iter_mut().enumerate() {
         rows.sort_by_key(|&(at, _)| at);
         if let Some(w) = rows.windows(2).find(|w| w[0].0 == w[1].0) {
             return Err(Error::Data {
@@ -209,6 +210,24 @@ pub fn transitions(
                 reason: format!(
                     "frame {} of this episode appears twice (also row {})",
                     w[1].0,
+                    w[0].1 + base
+                ),
+            });
+        }
+        // A gap would pair the frames on either side of it as one step.
+        if let (Some(name), Some(w)) = (
+            &columns.order,
+            rows.windows(2).find(|w| w[1].0 != w[0].0 + 1),
+        ) {
+            return Err(Error::Data {
+                origin: origin.to_string(),
+                row: w[1].1 + base,
+                column: name.clone(),
+                reason: format!(
+                    "episode {id}: frame {} follows frame {} (row {}): the frames of an episode \
+                     are consecutive, and a step across the gap would be a wrong transition",
+                    w[1].0,
+                    w[0].0,
                     w[0].1 + base
                 ),
             });

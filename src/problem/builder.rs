@@ -170,6 +170,18 @@ impl ProblemBuilder {
             .ok_or_else(|| Error::invalid("objective", "a problem needs an objective"))?;
         check_named("constraints", &self.constraints)?;
         check_named("pointwise", &self.pointwise)?;
+        for (i, p) in self.pointwise.iter().enumerate() {
+            if let Some(j) = self
+                .constraints
+                .iter()
+                .position(|c| same_name(&c.name, &p.name))
+            {
+                return Err(Error::invalid(
+                    format!("pointwise[{i}].name"),
+                    format!("`{}` is also the name of constraints[{j}]", p.name),
+                ));
+            }
+        }
         for (i, c) in self.constraints.iter().enumerate() {
             if c.exact.is_some() && c.epsilon > 1.0 {
                 return Err(Error::invalid(
@@ -211,10 +223,10 @@ fn check_named(list: &str, items: &[Constraint]) -> Result<()> {
                 "must not be empty",
             ));
         }
-        if items[..i].iter().any(|d| d.name == c.name) {
+        if let Some(j) = items[..i].iter().position(|d| same_name(&d.name, &c.name)) {
             return Err(Error::invalid(
                 format!("{list}[{i}].name"),
-                format!("`{}` is used twice", c.name),
+                format!("`{}` is used twice (also {list}[{j}])", c.name),
             ));
         }
         if let Err(reason) = printable_name(&c.name) {
@@ -283,6 +295,13 @@ pub(crate) fn printable_name(name: &str) -> std::result::Result<(), String> {
         )),
         None => Ok(()),
     }
+}
+
+/// Whether two names read the same: equal after Unicode normalisation (NFC), so that a
+/// composed "é" and "e" with a combining accent are one name.
+pub(crate) fn same_name(a: &str, b: &str) -> bool {
+    use unicode_normalization::UnicodeNormalization;
+    a.nfc().eq(b.nfc())
 }
 
 /// A character a reader would not see: a control character, a byte-order mark, or a mark

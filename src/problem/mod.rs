@@ -18,7 +18,7 @@ mod shard;
 mod term;
 
 pub use builder::ProblemBuilder;
-pub(crate) use builder::{printable_name, shown};
+pub(crate) use builder::{printable_name, same_name, shown};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
 pub use feasibility::{Feasibility, MetRule, sig};
 pub use rate::{Exceeds, HingeAbove};

@@ -372,6 +372,14 @@ impl PrimalOptimizer {
                     ));
                 }
             }
+            // A running mean of squares: a negative entry is a damaged file, not a state
+            // training could reach (it would end the run at a NaN step later).
+            if let Some(i) = crate::transfer::to_host(v)?.iter().position(|x| *x < 0.0) {
+                return Err(Error::invalid(
+                    format!("optimizer.v[{k}]"),
+                    format!("Adam's second moment is a mean of squares, but entry {i} is negative"),
+                ));
+            }
         }
         Ok(())
     }

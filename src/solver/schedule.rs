@@ -137,6 +137,21 @@ pub(crate) fn check_groups(groups: &[ParamGroup]) -> Result<()> {
                 format!("must be finite and ≥ 0, got {w}"),
             ));
         }
+        // The first group a name matches applies: a later, narrower prefix never would.
+        if let Some(j) = groups[..i]
+            .iter()
+            .position(|e| g.prefix.starts_with(&e.prefix))
+        {
+            return Err(Error::invalid(
+                format!("groups[{i}].prefix"),
+                format!(
+                    "every parameter under `{}` is in groups[{j}] (`{}`) already: a parameter \
+                     takes the first group whose prefix its name starts with, so put the \
+                     narrower group first",
+                    g.prefix, groups[j].prefix
+                ),
+            ));
+        }
     }
     Ok(())
 }
@@ -161,7 +176,26 @@ pub(crate) fn resolve_groups(
         ));
     }
     check_groups(groups)?;
+    let first = |n: &String| groups.iter().position(|g| n.starts_with(&g.prefix));
     for (i, g) in groups.iter().enumerate() {
+        let taken = names
+            .iter()
+            .filter(|n| n.starts_with(&g.prefix))
+            .map(first)
+            .collect::<Vec<_>>();
+        if let Some(&Some(j)) = taken
+            .first()
+            .filter(|_| taken.iter().all(|&k| k != Some(i)))
+        {
+            return Err(Error::invalid(
+                format!("groups[{i}].prefix"),
+                format!(
+                    "every parameter under `{}` is in groups[{j}] already (the first group \
+                     whose prefix a name starts with applies)",
+                    g.prefix
+                ),
+            ));
+        }
         if !names.iter().any(|n| n.starts_with(&g.prefix)) {
             let mut known = names.to_vec();
             known.sort();
@@ -230,5 +264,21 @@ mod tests {
             e.to_string().contains("groups[0].prefix") && e.to_string().contains("net.a.weight")
         );
         assert!(resolve_groups(&[g("net")], &[], 2, 0.0).is_err());
+        // A narrower group after a wider one would change nothing: refused, both named.
+        let e = resolve_groups(&[g("net"), g("net.a")], &names, 2, 0.0).unwrap_err();
+        assert!(
+            e.to_string().contains("groups[1].prefix") && e.to_string().contains("groups[0]"),
+            "{e}"
+        );
+        // First the narrower one: it applies to its parameters, the wider to the rest.
+        let wide = ParamGroup {
+            lr_scale: 0.5,
+            ..g("net")
+        };
+        let r = resolve_groups(&[g("net.a"), wide.clone()], &names, 2, 0.0).unwrap();
+        assert_eq!(r, [(0.1, 0.5), (0.5, 0.5)]);
+        // A group every one of whose parameters an earlier group took is refused too.
+        let e = resolve_groups(&[g("net.b.w"), g("net.b")], &names[1..], 1, 0.0).unwrap_err();
+        assert!(e.to_string().contains("groups[1].prefix"), "{e}");
     }
 }

@@ -128,6 +128,22 @@ fn check(
     };
     let constraints = constraints_of(&p.constraints, "problem.constraints", reg)?;
     let pointwise = constraints_of(&p.pointwise, "problem.pointwise", reg)?;
+    for (i, q) in p.pointwise.iter().enumerate() {
+        if let Some(j) = p
+            .constraints
+            .iter()
+            .position(|c| crate::problem::same_name(&c.name, &q.name))
+        {
+            return Err(bad(
+                format!("problem.pointwise[{i}].name"),
+                format!(
+                    "`{}` names problem.constraints[{j}] too: every term's name is its own \
+                     in reports and scores",
+                    q.name
+                ),
+            ));
+        }
+    }
     let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
 
     let solver = check_solver(spec)?;
@@ -324,6 +340,20 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
                 "scores the held-out rows: set `data.held_out` (a fraction in (0, 1))",
             ));
         }
+    }
+    let warmup = match s.schedule {
+        crate::solver::Schedule::Constant { warmup }
+        | crate::solver::Schedule::Step { warmup, .. }
+        | crate::solver::Schedule::Cosine { warmup, .. } => warmup,
+    };
+    if let Some(n) = s.steps.filter(|&n| warmup >= n && warmup > 0) {
+        return Err(bad(
+            "solver.schedule.warmup",
+            format!(
+                "a warm-up of {warmup} steps in a run of {n}: the rate would never reach \
+                 `solver.primal.lr` (shorten the warm-up or train longer)"
+            ),
+        ));
     }
     match (s.steps, s.epochs) {
         (None, None) => return Err(bad("solver.steps", "expected `steps` or `epochs`")),

@@ -149,10 +149,13 @@ pub(super) fn constraints_of(
         if c.name.trim().is_empty() {
             return Err(bad(format!("{at}.name"), "expected a non-empty name"));
         }
-        if specs[..i].iter().any(|d| d.name == c.name) {
+        if let Some(j) = specs[..i]
+            .iter()
+            .position(|d| crate::problem::same_name(&d.name, &c.name))
+        {
             return Err(bad(
                 format!("{at}.name"),
-                format!("`{}` names two constraints", c.name),
+                format!("`{}` names two constraints (also {list}[{j}])", c.name),
             ));
         }
         crate::problem::printable_name(&c.name).map_err(|m| bad(format!("{at}.name"), m))?;

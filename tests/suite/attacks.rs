@@ -79,6 +79,29 @@ fn attack_1_a_nan_weight_is_refused_by_eval_not_printed_as_zero() {
 }
 
 #[test]
+fn attack_1_negative_adam_second_moments_are_refused_at_resume_naming_the_tensor() {
+    let (s, out, ck) = trained("negative-moments");
+    reseal(
+        &ck,
+        |name, t| {
+            if name.starts_with("__adam.v.") {
+                (t.ones_like().unwrap() * -1.0).unwrap()
+            } else {
+                t
+            }
+        },
+        |h| h,
+    );
+    let o = train(&s, &out, &["--resume"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("optimizer.v[0]") && e.contains("second moment") && e.contains("negative"),
+        "{e}"
+    );
+}
+
+#[test]
 fn attack_1_a_diverging_last_step_is_an_error_and_saves_nothing() {
     let dir = tmp("diverge");
     let s = spec(

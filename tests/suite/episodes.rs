@@ -135,6 +135,18 @@ fn malformed_logs_get_located_errors() {
         e.contains("row 3") && e.contains("appears twice") && e.contains("row 2"),
         "{e}"
     );
+    // Frames 0, 1, 3, 4: frames 1 and 3 are no step of the log.
+    let e = bad(
+        "gap",
+        "episode_index,frame_index,x,v,u\n7,0,1,2,3\n7,1,1,2,3\n7,3,1,2,3\n7,4,1,2,3\n",
+        cols(true, false),
+    );
+    assert!(
+        e.contains("row 4")
+            && e.contains("`frame_index`")
+            && e.contains("episode 7: frame 3 follows frame 1 (row 3)"),
+        "{e}"
+    );
     let e = bad(
         "flag",
         "episode_index,x,v,u,next.done\n0,1,2,3,0.5\n0,1,2,3,0\n",

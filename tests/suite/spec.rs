@@ -277,10 +277,34 @@ const MALFORMED: &[(&str, &str, &str, usize)] = &[
 ];
 
 #[test]
+fn controls_that_cannot_take_effect_are_refused_by_field() {
+    let warm = BASE.replacen(
+        "steps = 5\n",
+        "steps = 5\nschedule = { kind = \"constant\", warmup = 5 }\n",
+        1,
+    );
+    let e = parse(&warm).unwrap_err().to_string();
+    assert!(
+        e.contains("solver.schedule.warmup") && e.contains("run of 5"),
+        "{e}"
+    );
+    let groups = BASE.replacen(
+        "steps = 5\n",
+        "steps = 5\ngroups = [{ prefix = \"net\", lr_scale = 0.5 }, { prefix = \"net.l0\", lr_scale = 2.0 }]\n",
+        1,
+    );
+    let e = parse(&groups).unwrap_err().to_string();
+    assert!(
+        e.contains("groups[1].prefix") && e.contains("groups[0]"),
+        "{e}"
+    );
+}
+
+#[test]
 fn the_training_controls_parse_round_trip_and_reach_the_solver() {
     let text = BASE.replacen(
         "steps = 5\n",
-        "steps = 5\nschedule = { kind = \"cosine\", steps = 100, floor = 0.1, warmup = 5 }\n\
+        "steps = 6\nschedule = { kind = \"cosine\", steps = 100, floor = 0.1, warmup = 5 }\n\
          clip_grad_norm = 2.0\ngroups = [{ prefix = \"net.l0\", lr_scale = 0.5 }]\n\
          validation = { every = 2, patience = 3 }\n",
         1,
@@ -455,4 +479,53 @@ fn an_empty_solver_section_has_the_solvers_own_defaults() {
         toml::from_str("primal = { kind = \"adam\", lr = 1e-3 }\nbatch_size = 8\nsteps = 1\n")
             .unwrap();
     assert_eq!(s.config(&[]), PrimalDualConfig::default());
+}
+
+/// Names are compared as a reader sees them: NFC "é" and NFD "e\u{301}" are one name,
+/// and a pointwise constraint may not take an expected constraint's name.
+#[test]
+fn term_names_are_unique_after_normalisation_and_across_kinds() {
+    let twice = BASE.replace(
+        "[solver]",
+        "[[problem.constraints]]\nname = \"sma\u{6c}l\u{65}\u{301}\"\nfunction = { kind = \"error_norm\" }\nepsilon = 0.1\n\n[solver]",
+    );
+    let composed = twice.replace("name = \"small\"", "name = \"small\u{e9}\"");
+    let e = parse(&composed).unwrap_err().to_string();
+    assert!(
+        e.contains("problem.constraints[1].name") && e.contains("also problem.constraints[0]"),
+        "{e}"
+    );
+    let pointwise = BASE.replace(
+        "[solver]",
+        "[[problem.pointwise]]\nname = \"small\"\nfunction = { kind = \"error_norm\" }\nregion = { kind = \"norm_below\", block = \"target\", delta = 0.1 }\nepsilon = 0.5\n\n[solver]",
+    );
+    let e = parse(&pointwise).unwrap_err().to_string();
+    assert!(
+        e.contains("problem.pointwise[0].name") && e.contains("names problem.constraints[0] too"),
+        "{e}"
+    );
+    // The builder refuses both as well.
+    let k = norm_at_least(Block::Target, 0.1).unwrap();
+    let e = ConstrainedProblem::builder()
+        .objective(SquaredError, everywhere())
+        .constraint("caf\u{e9}", ErrorNorm, k, 0.1)
+        .constraint("cafe\u{301}", ErrorNorm, k, 0.1)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("constraints[1].name") && e.contains("also constraints[0]"),
+        "{e}"
+    );
+    let e = ConstrainedProblem::builder()
+        .objective(SquaredError, everywhere())
+        .constraint("small", ErrorNorm, k, 0.1)
+        .pointwise("small", ErrorNorm, k.not(), 0.5)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("pointwise[0].name") && e.contains("also the name of constraints[0]"),
+        "{e}"
+    );
 }
