@@ -93,13 +93,14 @@ impl Experiment {
 
         let path = out.join("checkpoint.safetensors");
         let resumed = resume.is_some() && path.exists();
-        let mut stored_validation = None;
+        let (mut stored_validation, mut ended) = (None, None);
         if let Some(allowed) = resume.filter(|_| resumed) {
             let expected = allowed
                 .iter()
                 .fold(fingerprint.clone(), |fp, s| fp.without(s.key()));
             checkpoint::resume(&path, &varmap, &mut solver, &mut learning, &expected)?;
             stored_validation = checkpoint::stored_validation(&path, &expected)?;
+            ended = checkpoint::stored_end(&path, &expected)?;
         }
         let mut notes = Vec::new();
         let mut history = History::default();
@@ -141,11 +142,13 @@ impl Experiment {
             None => None,
         };
 
+        let start = solver.steps();
         let mut trainer = Trainer::new(&mut learning, &mut solver)
             .earlier(earlier)
             .fingerprint(fingerprint)
             .feasibility(s.solver.feasibility)
             .duality_gap(s.solver.gap_steps)
+            .resumed_end(ended)
             .observe(&mut history);
         for o in observers.iter_mut() {
             trainer = trainer.observe(&mut **o);
@@ -169,6 +172,13 @@ impl Experiment {
             trainer = trainer.stop_when(flag);
         }
         let report = trainer.run()?;
+        if let Some(e) = ended.filter(|_| report.steps == start) {
+            notes.push(format!(
+                "the checkpoint's run had ended ({:?} at step {start}, under a limit of {} \
+                 steps): nothing was trained; raise the step limit to extend it",
+                e.reason, e.limit
+            ));
+        }
 
         let score = |rows: Option<&dyn Rows>| {
             rows.filter(|_| leads)

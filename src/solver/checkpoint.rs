@@ -124,6 +124,19 @@ struct Header {
     /// Where validation stood at this step, for a run that validates.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     validation: Option<super::ValidationState>,
+    /// How the run ended, when this is its last checkpoint (none: it can go on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ended: Option<Ended>,
+}
+
+/// How a run ended, kept in its last checkpoint: a resumed run under the same limit has
+/// nothing left to do, and says so instead of training on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ended {
+    /// Why it stopped: its step limit, convergence or early stopping.
+    pub reason: super::StopReason,
+    /// The step limit it ran under.
+    pub limit: u64,
 }
 
 fn variables(varmap: &VarMap) -> Result<Vec<(String, candle_core::Var)>> {
@@ -165,11 +178,11 @@ pub fn save(
     sampler: Option<&Sampler>,
     fingerprint: &Fingerprint,
 ) -> Result<()> {
-    save_with(path, varmap, solver, sampler, fingerprint, None)
+    save_with(path, varmap, solver, sampler, fingerprint, None, None)
 }
 
-/// [`save`], with where validation stands in the same file (one write: the two cannot
-/// come apart).
+/// [`save`], with where validation stands and, for a run's last checkpoint, how it
+/// ended, in the same file (one write: they cannot come apart).
 pub fn save_with(
     path: &Path,
     varmap: &VarMap,
@@ -177,6 +190,7 @@ pub fn save_with(
     sampler: Option<&Sampler>,
     fingerprint: &Fingerprint,
     validation: Option<&super::ValidationState>,
+    ended: Option<Ended>,
 ) -> Result<()> {
     let vars = variables(varmap)?;
     let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
@@ -226,6 +240,7 @@ pub fn save_with(
         pointwise: state.pointwise.len(),
         fingerprint: fingerprint.clone(),
         validation: validation.cloned(),
+        ended,
     };
     let text = toml::to_string(&header).map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
     let crc = checksum(&text, tensors.iter().map(|(k, t)| (k.as_str(), t)));
@@ -365,6 +380,12 @@ pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Res
     let loaded = read(path, expected)?;
     set_weights(checked_weights(&loaded, varmap, path)?)?;
     Ok(loaded.header.fingerprint)
+}
+
+/// How the run of the checkpoint at `path` ended (`None`: it was stopped before its
+/// limit, or the file predates this field), read and checked as [`load`] reads the rest.
+pub fn stored_end(path: &Path, expected: &Fingerprint) -> Result<Option<Ended>> {
+    Ok(read(path, expected)?.header.ended)
 }
 
 /// The validation state a checkpoint keeps (`None` for a run that did not validate),

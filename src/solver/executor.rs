@@ -62,6 +62,10 @@ pub struct Trainer<'a, P: StochasticProblem + ?Sized> {
     earlier: Vec<super::StepRecord>,
     stop: Option<&'a std::sync::atomic::AtomicBool>,
     pub(super) validation: Option<super::Validation<'a>>,
+    /// How the resumed checkpoint's run ended, if it did.
+    resumed_end: Option<super::checkpoint::Ended>,
+    /// How this run ended, for its last checkpoint.
+    ended: Option<super::checkpoint::Ended>,
 }
 
 #[derive(Default)]
@@ -89,7 +93,17 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             earlier: Vec::new(),
             stop: None,
             validation: None,
+            resumed_end: None,
+            ended: None,
         }
+    }
+
+    /// The run resumed here had ended ([`checkpoint::stored_end`](super::checkpoint::stored_end)):
+    /// under a step limit no higher than its own, no step is taken and the report gives
+    /// its reason again; a higher limit extends it.
+    pub fn resumed_end(mut self, ended: Option<super::checkpoint::Ended>) -> Self {
+        self.resumed_end = ended;
+        self
     }
 
     /// Stops before the next step once `flag` is set (by a signal handler, say), then
@@ -266,6 +280,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             self.problem.sampler(),
             &fingerprint,
             self.validation.as_ref().map(|v| v.state()),
+            self.ended,
         )
     }
 
@@ -325,9 +340,14 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
         let mut window = Window::default();
         let mut stop = StopReason::MaxSteps;
+        // A finished run under the same limit: nothing to do.
+        let finished = self.resumed_end.filter(|e| max_steps <= e.limit);
+        if let Some(e) = finished {
+            stop = e.reason;
+        }
         let mut last_scores = None;
         let started = std::time::Instant::now();
-        while self.solver.steps() < max_steps {
+        while finished.is_none() && self.solver.steps() < max_steps {
             if self.stopped()? {
                 stop = StopReason::Interrupted;
                 break;
@@ -361,6 +381,13 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         }
         let seconds = started.elapsed().as_secs_f64();
         let (objective, values) = self.final_values(&names)?;
+        self.ended = match stop {
+            StopReason::Interrupted => None,
+            _ => Some(super::checkpoint::Ended {
+                reason: stop,
+                limit: finished.map_or(max_steps, |e| e.limit),
+            }),
+        };
         self.save()?;
         let mut report = Report::new(
             self.solver.steps(),

@@ -213,3 +213,50 @@ fn given_rows_train_as_the_file_and_are_gated_as_a_file_is() {
     );
     assert!(!out.join(ck).exists());
 }
+
+#[test]
+fn a_finished_run_resumed_does_nothing_and_says_so() {
+    let dir = tmp("run-finished");
+    let edit = "steps = 3000\nvalidation = { every = 5, patience = 1 }";
+    let s = spec(&dir, "run", &[("steps = 5", edit)]);
+    let out = dir.join("out");
+    let first = load(&s).run(RunOptions::default().out(&out)).unwrap();
+    assert_eq!(first.report.stop, suffice::solver::StopReason::EarlyStopped);
+    assert!(first.report.steps < 3000);
+    let files = ["checkpoint.safetensors", "metrics.csv", "best.safetensors"];
+    let before: Vec<Vec<u8>> = files.iter().map(|f| read(&out.join(f))).collect();
+    for _ in 0..2 {
+        let again = load(&s)
+            .run(RunOptions::default().out(&out).resume(&[]))
+            .unwrap();
+        assert!(again.resumed);
+        assert_eq!(again.report.steps, first.report.steps, "no step is taken");
+        assert_eq!(again.report.stop, suffice::solver::StopReason::EarlyStopped);
+        assert!(
+            again
+                .notes
+                .iter()
+                .any(|n| n.contains("nothing was trained")),
+            "{:?}",
+            again.notes
+        );
+        let after: Vec<Vec<u8>> = files.iter().map(|f| read(&out.join(f))).collect();
+        assert_eq!(before, after, "the finished run's files are as they were");
+    }
+    // A raised limit extends it: training goes on from the checkpoint.
+    let longer = spec(
+        &dir,
+        "longer",
+        &[("steps = 5", &edit.replace("3000", "5000"))],
+    );
+    let extended = load(&longer)
+        .run(RunOptions::default().out(&out).resume(&[]))
+        .unwrap();
+    assert!(extended.report.steps > first.report.steps);
+    assert!(
+        extended
+            .notes
+            .iter()
+            .all(|n| !n.contains("nothing was trained"))
+    );
+}
