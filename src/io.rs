@@ -57,6 +57,75 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// The memory the system says is available (`MemAvailable`), where it says.
+pub(crate) fn available_memory() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// The process's address-space limit (`ulimit -v`, `prlimit --as`), where one is set.
+fn address_limit() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/limits").ok()?;
+    let line = text.lines().find(|l| l.starts_with("Max address space"))?;
+    line.split_whitespace().nth(3)?.parse().ok()
+}
+
+/// What one input may take in memory, given what is `available`: no more than that, the
+/// address-space limit, and `isize::MAX`.
+pub(crate) fn memory_budget_of(available: Option<f64>) -> f64 {
+    available
+        .unwrap_or(f64::INFINITY)
+        .min(address_limit().unwrap_or(f64::INFINITY))
+        .min(isize::MAX as f64)
+}
+
+/// [`memory_budget_of`] what the system says is available now.
+pub(crate) fn memory_budget() -> f64 {
+    memory_budget_of(available_memory())
+}
+
+/// Refuses `path` unless it is a regular file (following links), before any reader opens
+/// it: for readers that open paths themselves (candle's NumPy reader), where
+/// [`open_regular`] cannot hand them the file.
+pub fn check_regular(path: &Path) -> Result<()> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_file() {
+        return Ok(());
+    }
+    let what = match meta.file_type().is_dir() {
+        true => "a folder",
+        false => "not a regular file (a FIFO, socket or device)",
+    };
+    Err(Error::io(
+        path,
+        std::io::Error::new(ErrorKind::InvalidInput, what),
+    ))
+}
+
+/// `path` resolved (links followed), refused unless it lies inside `root` (resolved too):
+/// a link in a data folder to a file elsewhere would have a run read what the folder the
+/// spec names does not hold.
+pub fn contained_in(root: &Path, path: &Path) -> Result<PathBuf> {
+    let real_root = std::fs::canonicalize(root).map_err(|e| Error::io(root, e))?;
+    let real = std::fs::canonicalize(path).map_err(|e| Error::io(path, e))?;
+    if real.starts_with(&real_root) {
+        return Ok(real);
+    }
+    Err(Error::io(
+        path,
+        std::io::Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "resolves to {}, outside the data folder {}: a link out of it is not followed",
+                real.display(),
+                real_root.display()
+            ),
+        ),
+    ))
+}
+
 /// Opens `path` for reading if it is a regular file of at most `max_bytes` bytes (a FIFO
 /// would block, a device never ends, a folder is no input).
 pub fn open_regular(path: &Path, max_bytes: u64) -> Result<File> {

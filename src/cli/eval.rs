@@ -22,7 +22,7 @@ pub(crate) fn eval(
             // An in-place episode log's transitions are in the checkpoint's folder.
             let folder = checkpoint.parent().unwrap_or(Path::new("."));
             let (train_set, held_out) = exp.load_source(folder)?;
-            let split = exp.split_fingerprint(Default::default(), &train_set);
+            let split = exp.split_fingerprint(Default::default(), &train_set, &held_out);
             match held_out.is_empty() {
                 true => (train_set, Some(split), "training"),
                 false => (held_out, Some(split), "held-out"),

@@ -117,6 +117,7 @@ impl Transitions {
                 out[k] = true;
             }
         }
+        super::episodes::check_horizon(horizon, info.total_frames, &dir.display().to_string())?;
         let mut writers: Option<(RowWriter, Option<RowWriter>)> = None;
         let mut summary = EpisodeSummary::default();
         for (file, ids) in files.iter().zip(&mut ids_in) {

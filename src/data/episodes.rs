@@ -148,6 +148,21 @@ pub struct Origin<'a> {
 }
 
 /// Builds transitions from a log's tables: `states` and `actions` per row, the episode
+/// Refuses a horizon no row of a whole log of `rows` rows can have a label at, before
+/// anything is built per step (the action's column names are: a horizon of 10¹² would
+/// ask for as many).
+pub(crate) fn check_horizon(horizon: usize, rows: usize, origin: &str) -> Result<()> {
+    if horizon > rows {
+        return Err(Error::invalid(
+            "horizon",
+            format!(
+                "{horizon} steps, but {origin} has {rows} rows: no row has a label that far on"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// id, the order and the done flag per row; `origin` names the log and numbers its rows
 /// in errors.
 #[allow(clippy::too_many_arguments)]
@@ -319,6 +334,7 @@ impl Transitions {
             col(j - 1)
         });
         let done = columns.done.as_ref().map(|_| col(j));
+        check_horizon(horizon, episode.len(), &path.display().to_string())?;
         transitions(
             read.table(super::Block::State),
             read.table(super::Block::Action),
@@ -348,6 +364,11 @@ impl Transitions {
     ) -> Result<Self> {
         let path = path.as_ref();
         let arrays = super::npz::Arrays::open(path)?;
+        check_horizon(
+            horizon,
+            arrays.len_of(&columns.episode)?,
+            &path.display().to_string(),
+        )?;
         let origin = format!("{} (rows are array indices from 0)", path.display());
         Self::from_arrays(&arrays, &origin, columns, label, horizon)
     }

@@ -53,6 +53,8 @@ impl Transitions {
     ) -> Result<Self> {
         let dir = dir.as_ref();
         let (arrays, episodes) = open(dir, &columns.names())?;
+        let rows = arrays.len_of(&columns.episode)?;
+        super::episodes::check_horizon(horizon, rows, &dir.display().to_string())?;
         let origin = format!(
             "{} (rows are frames from 0, the data files taken in name order)",
             dir.display()
@@ -95,7 +97,15 @@ pub fn is_dataset(dir: &Path) -> bool {
 /// order.
 pub(crate) fn info_and_files(dir: &Path, names: &[String]) -> Result<(Info, Vec<PathBuf>)> {
     let info_path = dir.join("meta").join("info.json");
-    let text = std::fs::read_to_string(&info_path).map_err(|e| Error::io(&info_path, e))?;
+    crate::io::contained_in(dir, &info_path)?;
+    // A metadata file, not data: a megabyte is far more than one holds.
+    let bytes = crate::io::read_bytes(&info_path, 1 << 20)?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        Error::invalid(
+            info_path.display().to_string(),
+            format!("not UTF-8 text: {e}"),
+        )
+    })?;
     let bad_info = |reason: String| Error::invalid(info_path.display().to_string(), reason);
     let info: Info = serde_json::from_str(&text).map_err(|e| bad_info(e.to_string()))?;
     if !["v2", "v3"]
@@ -120,7 +130,7 @@ pub(crate) fn info_and_files(dir: &Path, names: &[String]) -> Result<(Info, Vec<
         }
     }
     let mut files = Vec::new();
-    parquet_files(&dir.join("data"), &mut files)?;
+    parquet_files(dir, &dir.join("data"), &mut files)?;
     files.sort();
     if files.is_empty() {
         return Err(Error::invalid(
@@ -173,13 +183,18 @@ pub(crate) fn open(dir: &Path, names: &[String]) -> Result<(Arrays, usize)> {
     Ok((arrays, info.total_episodes))
 }
 
-fn parquet_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+/// The `.parquet` files under `dir`, each (and each folder on the way) inside the data
+/// set's `root` once links are resolved, and each a regular file.
+fn parquet_files(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    crate::io::contained_in(root, dir)?;
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     for entry in entries {
         let p = entry.map_err(|e| Error::io(dir, e))?.path();
         if p.is_dir() {
-            parquet_files(&p, out)?;
+            parquet_files(root, &p, out)?;
         } else if p.extension().is_some_and(|e| e == "parquet") {
+            crate::io::contained_in(root, &p)?;
+            crate::io::check_regular(&p)?;
             out.push(p);
         }
     }

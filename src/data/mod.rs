@@ -11,6 +11,7 @@ mod csv;
 pub mod episodes;
 #[cfg(feature = "parquet")]
 pub mod lerobot;
+mod npy_size;
 mod npz;
 #[cfg(feature = "parquet")]
 mod parquet;

@@ -23,6 +23,9 @@ impl Arrays {
             for entry in entries {
                 let p = entry.map_err(|e| Error::io(path, e))?.path();
                 if p.extension().is_some_and(|e| e == "npy") {
+                    crate::io::contained_in(path, &p)?;
+                    crate::io::check_regular(&p)?;
+                    super::npy_size::check_file(&p)?;
                     let name = p
                         .file_stem()
                         .map(|s| s.to_string_lossy().into_owned())
@@ -35,6 +38,8 @@ impl Arrays {
             found.sort_by(|a, b| a.0.cmp(&b.0));
             found
         } else {
+            crate::io::check_regular(path)?;
+            super::npy_size::check_archive(path)?;
             Tensor::read_npz(path).map_err(|e| {
                 bad(format!(
                     "not a NumPy archive this build reads ({e}); np.savez writes one, np.savez_compressed one it does not"

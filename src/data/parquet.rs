@@ -69,13 +69,32 @@ pub(crate) fn read(files: &[PathBuf], names: &[String]) -> Result<Read> {
 
 /// Appends one file's rows to `columns`; its number of rows.
 fn read_file(path: &Path, columns: &mut [Column]) -> Result<usize> {
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    read_file_within(path, columns, crate::io::memory_budget())
+}
+
+/// [`read_file`] with the memory the declared rows are judged against.
+fn read_file_within(path: &Path, columns: &mut [Column], budget: f64) -> Result<usize> {
+    let file = crate::io::open_regular(path, u64::MAX)?;
     let reader = SerializedFileReader::new(file).map_err(|e| {
         bad(
             path,
             format!("not a Parquet file this build reads (uncompressed or Snappy): {e}"),
         )
     })?;
+    // The rows the footer declares, judged before any is read: each becomes at least one
+    // f32 per column picked, in memory.
+    let declared = reader.metadata().file_metadata().num_rows().max(0) as f64;
+    let need = declared * columns.len().max(1) as f64 * 4.0;
+    if need > budget {
+        return Err(bad(
+            path,
+            format!(
+                "its footer declares {declared} rows, at least {need:.3e} bytes in memory, more \
+                 than the {budget:.3e} this process can have: a damaged file or one too large \
+                 to read whole (convert it a file at a time, `in_place = true`)"
+            ),
+        ));
+    }
     let root = reader
         .metadata()
         .file_metadata()
@@ -164,4 +183,33 @@ fn push(c: &mut Column, field: &Field, row: usize, origin: &str) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The footer's row count is judged against the memory budget before any row is read.
+    #[test]
+    fn declared_rows_beyond_the_budget_are_refused_before_reading() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/lerobot/data/chunk-000/episode_000000.parquet");
+        let column = || Column {
+            name: "episode_index".into(),
+            values: Vec::new(),
+            width: 0,
+        };
+        let mut columns = vec![column()];
+        let rows = read_file_within(&file, &mut columns, f64::INFINITY).unwrap();
+        assert!(rows > 0 && columns[0].values.len() == rows);
+        let mut columns = vec![column()];
+        let e = read_file_within(&file, &mut columns, 8.0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("declares {rows} rows")) && e.contains("more than"),
+            "{e}"
+        );
+        assert!(columns[0].values.is_empty(), "nothing read");
+    }
 }

@@ -70,7 +70,7 @@ impl Experiment {
         if let Some(t) = &test_set {
             self.check_test_widths(t, &train)?;
         }
-        let fingerprint = self.fingerprint(&train)?;
+        let fingerprint = self.fingerprint(&train, &held_out)?;
         let names = |b| train.names(b).to_vec();
         let columns = Columns {
             state: names(Block::State),

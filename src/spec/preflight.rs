@@ -138,16 +138,13 @@ fn bytes(b: f64) -> String {
 
 /// `MemAvailable` from `/proc/meminfo`, in bytes.
 fn available_memory() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024.0)
+    crate::io::available_memory()
 }
 
-/// What an allocation can have: the memory available where the system says, and beyond
-/// `isize::MAX` nothing whatever it says.
+/// What an allocation can have: the memory available where the system says, no more
+/// than the process's address-space limit, and beyond `isize::MAX` nothing.
 fn memory_limit(available: Option<f64>) -> f64 {
-    available.unwrap_or(f64::INFINITY).min(isize::MAX as f64)
+    crate::io::memory_budget_of(available)
 }
 
 impl Experiment {
@@ -439,13 +436,17 @@ impl Experiment {
     }
 
     /// What a resumed run must share with the checkpoint's: the model and columns
-    /// ([`Experiment::model_fingerprint`]), the training rows (their checksum) and how they
-    /// were split off, every field of the problem, every solver setting that shapes the
+    /// ([`Experiment::model_fingerprint`]), the training and held-out rows (their
+    /// checksums) and how they were split, every field of the problem, every solver setting that shapes the
     /// iterates or the report (`solver.primal.lr`, `split.seed`, …; not the step limit, so
     /// a run can be extended) and the device, one entry per field so that a difference
     /// names the field.
-    pub fn fingerprint<R: Rows + ?Sized>(&self, train: &R) -> Result<Fingerprint> {
-        let mut fp = self.split_fingerprint(self.model_fingerprint(train)?, train);
+    pub fn fingerprint<R: Rows + ?Sized, H: Rows + ?Sized>(
+        &self,
+        train: &R,
+        held_out: &H,
+    ) -> Result<Fingerprint> {
+        let mut fp = self.split_fingerprint(self.model_fingerprint(train)?, train, held_out);
         fp = flatten_into(fp, "problem", &self.spec.problem)?;
         let s = &self.spec.solver;
         let shaping = SolverShape {
@@ -465,18 +466,27 @@ impl Experiment {
         Ok(flatten_into(fp, "solver", &shaping)?.with("device", device))
     }
 
-    /// `fingerprint` entries for the training rows: their count and checksum, the held-out
-    /// fraction and the seed of the split (`eval` checks them before it calls rows held out).
-    pub fn split_fingerprint<R: Rows + ?Sized>(&self, fp: Fingerprint, train: &R) -> Fingerprint {
-        fp.with(
-            "data.training_rows",
-            format!("{} rows, crc32 {:08x}", train.len(), train.checksum()),
-        )
-        .with(
-            "split.held_out",
-            super::data::held_out(&self.spec.data).to_string(),
-        )
-        .with("split.seed", self.spec.solver.seed.to_string())
+    /// `fingerprint` entries for the rows: the training rows' and the held-out rows' counts
+    /// and checksums, the held-out fraction and the seed of the split (`eval` checks them
+    /// before it calls rows held out: held-out rows replaced by training rows, say, would
+    /// pass for held out).
+    pub fn split_fingerprint<R: Rows + ?Sized, H: Rows + ?Sized>(
+        &self,
+        fp: Fingerprint,
+        train: &R,
+        held_out: &H,
+    ) -> Fingerprint {
+        let rows = |r: usize, crc: u32| format!("{r} rows, crc32 {crc:08x}");
+        fp.with("data.training_rows", rows(train.len(), train.checksum()))
+            .with(
+                "data.held_out_rows",
+                rows(held_out.len(), held_out.checksum()),
+            )
+            .with(
+                "split.held_out",
+                super::data::held_out(&self.spec.data).to_string(),
+            )
+            .with("split.seed", self.spec.solver.seed.to_string())
     }
 
     /// The part of [`Experiment::fingerprint`] that evaluating a checkpoint depends on: the

@@ -507,3 +507,37 @@ fn a_data_file_larger_than_memory_is_refused_before_it_is_read() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn attack_6_held_out_rows_replaced_by_training_rows_are_refused() {
+    let dir = tmp("held-out-swap");
+    let csv = dir.join("data.csv");
+    std::fs::copy("constraints/data/small.csv", &csv).unwrap();
+    let shipped = std::fs::canonicalize("constraints/data/small.csv").unwrap();
+    let s = spec(
+        &dir,
+        "run",
+        &[(&shipped.display().to_string(), &csv.display().to_string())],
+    );
+    let out = dir.join("out");
+    let o = train(&s, &out, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let ck = out.join("checkpoint.safetensors");
+    let o = eval(&s, &ck);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    // The spec's split (seed 3, a quarter of 400 rows held out), and every held-out row
+    // overwritten with a training row: the training rows are unchanged.
+    let mut order: Vec<usize> = (0..400).collect();
+    Rng::seed_from(3).shuffle(&mut order);
+    let (held, kept) = order.split_at(100);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    for (&h, &t) in held.iter().zip(kept) {
+        lines[1 + h] = lines[1 + t].clone();
+    }
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+    for o in [eval(&s, &ck), train(&s, &out, &["--resume"])] {
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("data.held_out_rows"), "{}", stderr(&o));
+    }
+}

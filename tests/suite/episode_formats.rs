@@ -296,3 +296,82 @@ steps = 30
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+fn mkfifo(path: &std::path::Path) {
+    let ok = std::process::Command::new("mkfifo")
+        .arg(path)
+        .status()
+        .unwrap();
+    assert!(ok.success(), "mkfifo {}", path.display());
+}
+
+/// A FIFO where a file should be is refused at once (it would block the reader), and a
+/// link out of a data folder is not followed; in every format that reads a folder or a
+/// file by itself.
+#[test]
+fn fifos_and_links_out_of_data_folders_are_refused() {
+    let dir = temp("gate");
+    write_logs(&dir);
+    let c = cols(&["x", "v"]);
+    let refused = |p: &std::path::Path, c: &EpisodeColumns| {
+        Transitions::from_path(p, c, Label::Delta, 1)
+            .unwrap_err()
+            .to_string()
+    };
+    let err = |p: &std::path::Path| refused(p, &c);
+    // A FIFO as the .npz archive, as one .npy of a folder, and as a LeRobot chunk file.
+    let fifo = dir.join("fifo.npz");
+    mkfifo(&fifo);
+    assert!(err(&fifo).contains("not a regular file"), "{}", err(&fifo));
+    let npy = dir.join("log_npy");
+    std::fs::rename(npy.join("x.npy"), dir.join("x_outside.npy")).unwrap();
+    mkfifo(&npy.join("x.npy"));
+    assert!(err(&npy).contains("not a regular file"), "{}", err(&npy));
+    // The same .npy as a link to a file outside the folder.
+    std::fs::remove_file(npy.join("x.npy")).unwrap();
+    std::os::unix::fs::symlink(dir.join("x_outside.npy"), npy.join("x.npy")).unwrap();
+    assert!(
+        err(&npy).contains("outside the data folder"),
+        "{}",
+        err(&npy)
+    );
+    #[cfg(feature = "parquet")]
+    {
+        let lc = with_action(&["observation.state"], "action");
+        let err = |p: &std::path::Path| refused(p, &lc);
+        let set = dir.join("lerobot");
+        let chunk = set.join("data/chunk-000");
+        let file = std::fs::read_dir(&chunk)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
+        let outside = dir.join("outside.parquet");
+        std::fs::rename(&file, &outside).unwrap();
+        std::os::unix::fs::symlink(&outside, &file).unwrap();
+        assert!(
+            err(&set).contains("outside the data folder"),
+            "{}",
+            err(&set)
+        );
+        // The chunk folder itself as a link out.
+        std::fs::remove_file(&file).unwrap();
+        std::fs::rename(&outside, &file).unwrap();
+        let moved = dir.join("chunk-elsewhere");
+        std::fs::rename(&chunk, &moved).unwrap();
+        std::os::unix::fs::symlink(&moved, &chunk).unwrap();
+        assert!(
+            err(&set).contains("outside the data folder"),
+            "{}",
+            err(&set)
+        );
+        std::fs::remove_file(&chunk).unwrap();
+        std::fs::rename(&moved, &chunk).unwrap();
+        assert!(Transitions::from_path(&set, &lc, Label::Delta, 1).is_ok());
+        // A FIFO as a chunk file.
+        std::fs::remove_file(&file).unwrap();
+        mkfifo(&file);
+        assert!(err(&set).contains("not a regular file"), "{}", err(&set));
+    }
+}

@@ -158,6 +158,15 @@ fn malformed_logs_get_located_errors() {
     let p = write("h0", LOG);
     let e = Transitions::from_csv(&p, &cols(true, true), Label::Delta, 0).unwrap_err();
     assert!(e.to_string().contains("horizon"), "{e}");
+    // A horizon past the log's end is refused before one column per step is named
+    // (10¹² steps had asked for as many names).
+    let e = Transitions::from_csv(&p, &cols(true, true), Label::Delta, 1_000_000_000_000)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("horizon") && e.contains("no row has a label that far on"),
+        "{e}"
+    );
     std::fs::remove_file(p).unwrap();
 }
 

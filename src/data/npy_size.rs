@@ -1,0 +1,175 @@
+//! What an `.npy` header declares, judged against the bytes there are before candle's
+//! reader allocates the array: a 100-byte file whose header says shape (10¹², 2) would
+//! otherwise ask for 8 TB.
+
+use crate::error::{Error, Result};
+use std::io::Read;
+use std::path::Path;
+
+/// The longest header read: NumPy's own are a few hundred bytes.
+const MAX_HEADER: usize = 1 << 16;
+
+/// `(data bytes declared, the shape as written)` from the start of an `.npy` stream;
+/// `None` where it is no header this reads (candle's reader then says why).
+fn declared(reader: &mut impl Read) -> Option<(u128, String)> {
+    let mut lead = [0u8; 8];
+    reader.read_exact(&mut lead).ok()?;
+    if &lead[..6] != b"\x93NUMPY" {
+        return None;
+    }
+    let len = match lead[6] {
+        1 => {
+            let mut n = [0u8; 2];
+            reader.read_exact(&mut n).ok()?;
+            usize::from(u16::from_le_bytes(n))
+        }
+        _ => {
+            let mut n = [0u8; 4];
+            reader.read_exact(&mut n).ok()?;
+            usize::try_from(u32::from_le_bytes(n)).ok()?
+        }
+    };
+    if len > MAX_HEADER {
+        return None;
+    }
+    let mut text = vec![0u8; len];
+    reader.read_exact(&mut text).ok()?;
+    let text = String::from_utf8(text).ok()?;
+    let after = |key: &str| text.find(key).map(|i| &text[i + key.len()..]);
+    let descr = after("'descr'")?;
+    let descr = descr.split('\'').nth(1)?;
+    let digits: String = descr
+        .chars()
+        .rev()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    let item: u128 = digits.chars().rev().collect::<String>().parse().ok()?;
+    let shape = after("'shape'")?;
+    let shape = &shape[shape.find('(')?..=shape.find(')')?];
+    let mut bytes = item;
+    for d in shape[1..shape.len() - 1]
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+    {
+        bytes = bytes.saturating_mul(d.parse().ok()?);
+    }
+    Some((bytes, shape.to_string()))
+}
+
+/// The header bytes an `.npy` stream of this version has before its data.
+fn header_len(file: &[u8]) -> u64 {
+    match (file.get(6), file.get(8..12)) {
+        (Some(1), Some(n)) => 10 + u64::from(u16::from_le_bytes([n[0], n[1]])),
+        (Some(_), Some(n)) => 12 + u64::from(u32::from_le_bytes([n[0], n[1], n[2], n[3]])),
+        _ => 0,
+    }
+}
+
+/// Refuses the `.npy` file at `path` if its header declares more data than the file holds.
+pub(crate) fn check_file(path: &Path) -> Result<()> {
+    let size = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len();
+    let mut file = crate::io::open_regular(path, u64::MAX)?;
+    let mut head = Vec::new();
+    (&mut file)
+        .take(MAX_HEADER as u64 + 12)
+        .read_to_end(&mut head)
+        .map_err(|e| Error::io(path, e))?;
+    if let Some((bytes, shape)) = declared(&mut head.as_slice()) {
+        let held = size.saturating_sub(header_len(&head));
+        refuse_beyond(&path.display().to_string(), bytes, &shape, held)?;
+    }
+    Ok(())
+}
+
+/// Refuses every array of the `.npz` archive at `path` whose header declares more data
+/// than the archive's member (and the archive itself) holds.
+pub(crate) fn check_archive(path: &Path) -> Result<()> {
+    let size = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len();
+    let file = crate::io::open_regular(path, u64::MAX)?;
+    // Not an archive this reads: candle's reader says why.
+    let Ok(mut zip) = zip::ZipArchive::new(std::io::BufReader::new(file)) else {
+        return Ok(());
+    };
+    for i in 0..zip.len() {
+        let Ok(mut member) = zip.by_index(i) else {
+            continue;
+        };
+        let member_name = member.name().map(|n| n.into_owned()).unwrap_or_default();
+        let name = format!("{} ({member_name})", path.display());
+        let held = member.size().min(size);
+        if let Some((bytes, shape)) = declared(&mut member) {
+            refuse_beyond(&name, bytes, &shape, held)?;
+        }
+    }
+    Ok(())
+}
+
+fn refuse_beyond(what: &str, bytes: u128, shape: &str, held: u64) -> Result<()> {
+    if bytes <= u128::from(held) {
+        return Ok(());
+    }
+    Err(Error::invalid(
+        what,
+        format!(
+            "its header declares shape {shape}, {bytes} bytes of data, but only {held} bytes \
+             follow: a damaged or truncated array (nothing was allocated for it)"
+        ),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn npy(shape: &str, data: usize) -> Vec<u8> {
+        let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
+        let mut head = dict.into_bytes();
+        while (10 + head.len() + 1) % 64 != 0 {
+            head.push(b' ');
+        }
+        head.push(b'\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend((head.len() as u16).to_le_bytes());
+        out.extend(head);
+        out.extend(vec![0u8; data]);
+        out
+    }
+
+    #[test]
+    fn headers_are_read_and_judged_by_the_bytes_behind_them() {
+        assert_eq!(
+            declared(&mut npy("(3, 2)", 24).as_slice()),
+            Some((24, "(3, 2)".into()))
+        );
+        assert_eq!(
+            declared(&mut npy("(5,)", 20).as_slice()),
+            Some((20, "(5,)".into()))
+        );
+        assert_eq!(
+            declared(&mut npy("()", 4).as_slice()),
+            Some((4, "()".into()))
+        );
+        assert_eq!(declared(&mut b"not numpy".as_slice()), None);
+        let dir = std::env::temp_dir().join(format!("suffice-npy-size-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ok = dir.join("ok.npy");
+        std::fs::write(&ok, npy("(3, 2)", 24)).unwrap();
+        assert!(check_file(&ok).is_ok());
+        let bomb = dir.join("bomb.npy");
+        std::fs::write(&bomb, npy("(1000000000000, 2)", 8)).unwrap();
+        let e = check_file(&bomb).unwrap_err().to_string();
+        assert!(
+            e.contains("(1000000000000, 2)") && e.contains("8000000000000 bytes"),
+            "{e}"
+        );
+        let short = dir.join("short.npy");
+        std::fs::write(&short, npy("(3, 2)", 20)).unwrap();
+        assert!(check_file(&short).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
