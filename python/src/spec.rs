@@ -32,6 +32,22 @@ impl Spec {
     }
 }
 
+/// `overrides` (`{"solver.steps": 800}`) as the core's `(key, value)` pairs.
+pub(crate) fn overrides(d: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<(String, toml::Value)>> {
+    let Some(d) = d else {
+        return Ok(Vec::new());
+    };
+    d.iter()
+        .map(|(k, v)| {
+            let key: String = k.extract().map_err(|_| {
+                SufficeError::new_err(format!("overrides: the key {k} is not a string"))
+            })?;
+            let value = crate::convert::toml(&format!("overrides[{key:?}]"), &v)?;
+            Ok((key, value))
+        })
+        .collect()
+}
+
 /// NumPy rows for a `kind = "given"` spec: the training rows and the test rows.
 pub(crate) struct Given {
     pub(crate) rows: Dataset,
@@ -90,16 +106,17 @@ pub(crate) fn dataset(
 /// given rows, another device.
 pub(crate) fn load(
     spec: &Spec,
+    overrides: &[(String, toml::Value)],
     data: Option<&PathBuf>,
     given: Option<Given>,
     device: Option<&str>,
 ) -> suffice::Result<Experiment> {
     let registry = Registry::default();
     let mut exp = match spec {
-        Spec::File(path) => Experiment::load(path, &registry)?,
+        Spec::File(path) => Experiment::load_with(path, &registry, overrides)?,
         Spec::Text(text) => {
             let here = std::env::current_dir().map_err(|e| suffice::Error::io(".", e))?;
-            Experiment::parse(text, &here.join("<spec dict>"), &registry)?
+            Experiment::parse_with(text, &here.join("<spec dict>"), &registry, overrides)?
         }
     };
     if let Some(d) = data {

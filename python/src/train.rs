@@ -88,12 +88,13 @@ fn section(name: &str) -> PyResult<Section> {
 /// `interrupted` and `notes`. Ctrl-C stops the run before its next step; its checkpoint
 /// and record are written, then `KeyboardInterrupt` is raised.
 #[pyfunction]
-#[pyo3(signature = (spec, out=None, *, resume=false, allow_changed=Vec::new(), checkpoint_every=None, data=None, device=None, state=None, action=None, target=None, test=None, columns=None, progress=None, progress_every=100))]
+#[pyo3(signature = (spec, out=None, *, overrides=None, resume=false, allow_changed=Vec::new(), checkpoint_every=None, data=None, device=None, state=None, action=None, target=None, test=None, columns=None, progress=None, progress_every=100))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn train<'py>(
     py: Python<'py>,
     spec: &Bound<'py, PyAny>,
     out: Option<PathBuf>,
+    overrides: Option<&Bound<'py, PyDict>>,
     resume: bool,
     allow_changed: Vec<String>,
     checkpoint_every: Option<u64>,
@@ -108,6 +109,7 @@ pub(crate) fn train<'py>(
     progress_every: u64,
 ) -> PyResult<(Bound<'py, PyDict>, Model)> {
     let spec = Spec::from_python(spec)?;
+    let overrides = crate::spec::overrides(overrides)?;
     let given = match (state, action, target) {
         (Some(s), Some(a), Some(f)) => Some(Given {
             rows: dataset([s, a, f], columns, "")?,
@@ -137,7 +139,7 @@ pub(crate) fn train<'py>(
     let stop = AtomicBool::new(false);
     let failure = Mutex::new(None);
     let run = py.detach(|| {
-        let exp = load(&spec, data.as_ref(), given, device.as_deref())?;
+        let exp = load(&spec, &overrides, data.as_ref(), given, device.as_deref())?;
         let mut watch = Watch {
             stop: &stop,
             failure: &failure,
@@ -179,16 +181,18 @@ pub(crate) fn train<'py>(
 /// Checks a spec as `suffice check SPEC` does (schema, values, names, the data against
 /// the problem, memory): `{"rows", "parameters", "bytes", "data_found"}`.
 #[pyfunction]
-#[pyo3(signature = (spec, *, data=None))]
+#[pyo3(signature = (spec, *, overrides=None, data=None))]
 pub(crate) fn check<'py>(
     py: Python<'py>,
     spec: &Bound<'py, PyAny>,
+    overrides: Option<&Bound<'py, PyDict>>,
     data: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let spec = Spec::from_python(spec)?;
+    let overrides = crate::spec::overrides(overrides)?;
     let pre = py
         .detach(|| {
-            let exp = load(&spec, data.as_ref(), None, None)?;
+            let exp = load(&spec, &overrides, data.as_ref(), None, None)?;
             exp.output_dir()?;
             exp.device()?;
             exp.preflight()

@@ -64,6 +64,7 @@ def train(
     spec: Union[PathLike, dict],
     out: Optional[PathLike] = None,
     *,
+    overrides: Optional[dict] = None,
     resume: bool = False,
     allow_changed: Sequence[str] = (),
     checkpoint_every: Optional[int] = None,
@@ -80,7 +81,9 @@ def train(
     """Trains the spec's model as ``suffice train`` does and returns the :class:`Run`.
 
     ``spec`` is a TOML file or a dict with the same tables and names (relative paths and
-    ``outputs.dir`` are then taken from the working folder). ``state``, ``action`` and
+    ``outputs.dir`` are then taken from the working folder). ``overrides`` sets values by
+    dotted key first, as ``suffice train --set`` does: ``{"solver.seed": 4, "name":
+    "seed-4", "problem.constraints[0].epsilon": 0.05}``. ``state``, ``action`` and
     ``target`` (2-D float arrays with one row per sample) are the rows of a spec whose
     data is ``{"kind": "given", "held_out": …}`` (a dict spec without ``data`` gets
     ``{"kind": "given"}``); ``test`` is ``(state, action, target)`` of its test rows, and
@@ -108,6 +111,7 @@ def train(
     doc, model = _native.train(
         _spec(spec),
         None if out is None else os.fspath(out),
+        overrides=overrides,
         resume=resume,
         allow_changed=list(allow_changed),
         checkpoint_every=checkpoint_every,
@@ -137,7 +141,9 @@ def train(
     )
 
 
-def check(spec: Union[PathLike, dict], *, data: Optional[PathLike] = None) -> dict:
+def check(
+    spec: Union[PathLike, dict], *, overrides: Optional[dict] = None, data: Optional[PathLike] = None
+) -> dict:
     """Checks a spec as ``suffice check`` does; ``{"rows", "parameters", "bytes",
     "data_found"}`` on success, :class:`SufficeError` naming the file, line and field
     otherwise.
@@ -149,4 +155,4 @@ def check(spec: Union[PathLike, dict], *, data: Optional[PathLike] = None) -> di
       ...
     suffice.SufficeError: ...missing field `data`...
     """
-    return _native.check(_spec(spec), data=None if data is None else os.fspath(data))
+    return _native.check(_spec(spec), overrides=overrides, data=None if data is None else os.fspath(data))

@@ -57,6 +57,7 @@ def train(
     spec: Union[str, PathLike[str], dict],
     out: Optional[Union[str, PathLike[str]]] = None,
     *,
+    overrides: Optional[dict] = None,
     resume: bool = False,
     allow_changed: Sequence[str] = ...,
     checkpoint_every: Optional[int] = None,
@@ -73,5 +74,6 @@ def train(
 def check(
     spec: Union[str, PathLike[str], dict],
     *,
+    overrides: Optional[dict] = None,
     data: Optional[Union[str, PathLike[str]]] = None,
 ) -> dict: ...

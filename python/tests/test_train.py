@@ -251,3 +251,24 @@ def test_dict_specs_and_given_rows_are_refused_by_name(tmp_path):
     with pytest.raises(suffice.SufficeError, match=r"data\.test.*target has 1 columns"):
         suffice.train(small_dict(5), out=tmp_path / "h", state=s, action=a, target=f, test=(s, a, f[:, :1]))
     assert not (tmp_path / "h" / "checkpoint.safetensors").exists()
+
+
+def test_overrides_set_spec_values_as_the_command_lines_set_does(tmp_path):
+    spec = small_spec(tmp_path, 40)
+    run = suffice.train(spec, out=tmp_path / "py", overrides={"solver.steps": 7, "solver.seed": 4})
+    assert run.report["steps"] == 7
+    cli = subprocess.run(
+        [binary(), "--quiet", "train", spec, "--out", tmp_path / "cli", "--set", "solver.steps=7",
+         "--set", "solver.seed=4"],
+        capture_output=True, text=True,
+    )
+    assert cli.returncode in (0, 3), cli.stderr
+    ck = "checkpoint.safetensors"
+    assert (tmp_path / "py" / ck).read_bytes() == (tmp_path / "cli" / ck).read_bytes()
+    # On a dict spec too, and refused by key.
+    s, a, f = rows(ROOT / "constraints" / "data" / "small.csv")
+    eps = suffice.train(small_dict(5), out=tmp_path / "d", state=s, action=a, target=f,
+                        overrides={"problem.constraints[0].epsilon": 0.5})
+    assert eps.report["constraints"][0]["epsilon"] == 0.5
+    with pytest.raises(suffice.SufficeError, match=r"index 5 of an array of 2"):
+        suffice.check(spec, overrides={"problem.constraints[5].epsilon": 1.0})

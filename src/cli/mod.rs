@@ -55,6 +55,10 @@ enum Command {
         /// Read the data from this file instead of the spec's (outside its folder, too).
         #[arg(long, value_name = "PATH")]
         data: Option<PathBuf>,
+        /// Set a value of the spec: `--set solver.steps=800` (repeatable; the value in
+        /// TOML, a bare word as a string).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Train the spec's model on its data; write checkpoint, metrics, report and plot.
     Train {
@@ -84,6 +88,10 @@ enum Command {
         /// with an error.
         #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
         collective_timeout: f64,
+        /// Set a value of the spec: `--set solver.seed=4 --set name=seed-4` (repeatable;
+        /// the value in TOML, a bare word as a string).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -98,6 +106,9 @@ enum Command {
         /// Evaluate here instead of on the spec's `device`: cpu, cuda:N or metal.
         #[arg(long, value_name = "DEVICE")]
         device: Option<DeviceSpec>,
+        /// Set a value of the spec, as `train --set` did.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
 }
 
@@ -141,7 +152,7 @@ where
         }
     };
     let result = match &cli.command {
-        Command::Check { specs, data } => check(&cli, specs, data.as_deref(), &registry),
+        Command::Check { specs, data, set } => check(&cli, specs, data.as_deref(), set, &registry),
         Command::Train {
             spec,
             out,
@@ -151,7 +162,8 @@ where
             data,
             device,
             collective_timeout,
-        } => load(spec, data.as_deref(), *device, &registry).and_then(|(_, exp)| {
+            set,
+        } => load(spec, data.as_deref(), *device, set, &registry).and_then(|(_, exp)| {
             let resume = resume.then_some(allow_changed.as_slice());
             let group = group::Group::launch(*collective_timeout)?;
             let run = train::Run {
@@ -168,7 +180,8 @@ where
             checkpoint,
             data,
             device,
-        } => load(spec, data.as_deref(), *device, &registry)
+            set,
+        } => load(spec, data.as_deref(), *device, set, &registry)
             .and_then(|(spec, exp)| eval::eval(&cli, &spec, &exp, checkpoint)),
     };
     match result {
@@ -190,9 +203,14 @@ fn load(
     spec: &Path,
     data: Option<&Path>,
     device: Option<DeviceSpec>,
+    set: &[String],
     registry: &Registry,
 ) -> Result<(PathBuf, Experiment)> {
-    let mut exp = Experiment::load(spec, registry)?;
+    let overrides = set
+        .iter()
+        .map(|s| crate::spec::parse_override(s))
+        .collect::<Result<Vec<_>>>()?;
+    let mut exp = Experiment::load_with(spec, registry, &overrides)?;
     if let Some(d) = data {
         exp.set_data_path(d)?;
     }
@@ -213,12 +231,13 @@ fn check(
     cli: &Cli,
     specs: &[PathBuf],
     data: Option<&Path>,
+    set: &[String],
     registry: &Registry,
 ) -> Result<ExitCode> {
     let mut results = Vec::new();
     let mut failed = 0;
     for path in specs {
-        let checked = load(path, data, None, registry).and_then(|(_, exp)| {
+        let checked = load(path, data, None, set, registry).and_then(|(_, exp)| {
             exp.output_dir()?;
             exp.device()?;
             exp.preflight().map(|pre| (exp, pre))

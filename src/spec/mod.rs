@@ -32,6 +32,7 @@
 mod data;
 mod in_place;
 mod locate;
+mod overrides;
 mod preflight;
 mod registry;
 pub mod schema;
@@ -42,6 +43,7 @@ mod terms;
 pub mod guide {}
 
 pub use in_place::RunData;
+pub use overrides::parse_override;
 pub use preflight::Preflight;
 pub use registry::{Base, ModelBuilder, ModelContext, Registry};
 pub use schema::Spec;

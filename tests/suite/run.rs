@@ -260,3 +260,42 @@ fn a_finished_run_resumed_does_nothing_and_says_so() {
             .all(|n| !n.contains("nothing was trained"))
     );
 }
+
+/// `suffice train SPEC --set …` trains the spec with those values, as the library's
+/// `load_with` reads it: a seed sweep without edited copies.
+#[test]
+fn the_command_line_sets_spec_values() {
+    let dir = tmp("run-set");
+    let s = spec(&dir, "run", &[]);
+    let o = train(
+        &s,
+        &dir.join("cli"),
+        &["--set", "solver.steps=7", "--set", "solver.seed=4"],
+    );
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let overrides = [
+        suffice::spec::parse_override("solver.steps=7").unwrap(),
+        suffice::spec::parse_override("solver.seed=4").unwrap(),
+    ];
+    let exp = Experiment::load_with(&s, &Registry::default(), &overrides).unwrap();
+    let record = exp.run(RunOptions::default().out(dir.join("lib"))).unwrap();
+    assert_eq!(record.report.steps, 7);
+    let ck = "checkpoint.safetensors";
+    assert_eq!(
+        read(&dir.join("cli").join(ck)),
+        read(&dir.join("lib").join(ck))
+    );
+    // The seed is the spec's 3 otherwise: another checkpoint.
+    let steps = [suffice::spec::parse_override("solver.steps=7").unwrap()];
+    Experiment::load_with(&s, &Registry::default(), &steps)
+        .unwrap()
+        .run(RunOptions::default().out(dir.join("plain")))
+        .unwrap();
+    assert_ne!(
+        read(&dir.join("plain").join(ck)),
+        read(&dir.join("lib").join(ck))
+    );
+    let o = train(&s, &dir.join("bad"), &["--set", "solver.batch_size=0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("solver.batch_size"), "{}", stderr(&o));
+}

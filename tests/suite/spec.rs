@@ -529,3 +529,57 @@ fn term_names_are_unique_after_normalisation_and_across_kinds() {
         "{e}"
     );
 }
+
+/// `--set KEY=VALUE` and `Experiment::load_with`: values by dotted key, into tables that
+/// exist or not and into arrays by index, then every check of a spec file.
+#[test]
+fn overrides_set_values_by_key_and_are_checked_like_the_file() {
+    let dir = std::env::temp_dir().join(format!("suffice-overrides-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("base.toml");
+    std::fs::write(&path, BASE).unwrap();
+    let set = |args: &[&str]| {
+        let o: Vec<_> = args
+            .iter()
+            .map(|a| suffice::spec::parse_override(a).unwrap())
+            .collect();
+        Experiment::load_with(&path, &Registry::default(), &o)
+    };
+    let exp = set(&[
+        "solver.steps=800",
+        "solver.seed=4",
+        "name=sweep-4",
+        "model.hidden=[64, 64]",
+        "problem.constraints[0].epsilon=0.25",
+        "solver.schedule={ kind = \"cosine\", steps = 800 }",
+    ])
+    .unwrap();
+    let s = exp.spec();
+    assert_eq!(
+        (s.solver.steps, s.solver.seed, s.name.as_str()),
+        (Some(800), 4, "sweep-4")
+    );
+    assert_eq!(s.model.hidden, [64, 64]);
+    assert_eq!(exp.problem().constraints()[0].epsilon, 0.25);
+    assert!(exp.output_dir().unwrap().ends_with("sweep-4"));
+    // Each refusal names what it refuses.
+    let e = set(&["solver.primal.lr=-1"]).unwrap_err().to_string();
+    assert!(
+        e.contains("solver.primal") && e.contains("--set applied"),
+        "{e}"
+    );
+    let e = set(&["problem.constraints[3].epsilon=1"])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--set problem.constraints[3].epsilon")
+            && e.contains("index 3 of an array of 1"),
+        "{e}"
+    );
+    let e = set(&["solver.unknown_field=1"]).unwrap_err().to_string();
+    assert!(e.contains("unknown_field"), "{e}");
+    assert!(suffice::spec::parse_override("no-equals").is_err());
+    // No overrides: the file as it is.
+    assert_eq!(set(&[]).unwrap().spec(), parse(BASE).unwrap().spec());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
