@@ -105,7 +105,7 @@ fn run(
                 continue;
             }
             let t = Instant::now();
-            let e = alg2.decide_host(&mut problem, &x, None)?;
+            let e = alg2.decide(&mut problem, &x, None)?;
             b.ms.push(t.elapsed().as_secs_f64() * 1e3);
             b.solved += usize::from(e.status.outcome == Outcome::Converged);
             b.kkt.push(e.status.kkt.max());

@@ -256,7 +256,7 @@ fn horizon_decision_latency(decisions: usize) -> Result<(f64, f64, usize, f64)> 
     for _ in 0..decisions {
         let s0 = [rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5)];
         let t = Instant::now();
-        let d = policy.decide_host(&mut problem, &s0, None)?;
+        let d = policy.decide(&mut problem, &s0, None)?;
         times.push(t.elapsed().as_secs_f64());
         assert_eq!(d.iterations, 30);
         solved += d.status.converged() as usize;

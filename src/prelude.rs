@@ -1,5 +1,6 @@
 //! What a user of `suffice` needs in one import.
 
+pub use crate::control::{HostHorizonProblem, Policy};
 pub use crate::data::{Batch, Block, Columns, Dataset, Sampler, Table};
 pub use crate::error::{Error, Result};
 pub use crate::function::{

@@ -58,7 +58,7 @@ pub fn collect(s: &Settings, seed: u64) -> Result<Dataset> {
         controller.reset();
         let mut x = [rng.uniform(-1.2, 1.2), rng.uniform(-2.0, 2.0)];
         for _ in 0..s.episode_steps {
-            let planned = controller.decide_host(&mut problem, &x, None)?.action[0];
+            let planned = controller.decide(&mut problem, &x, None)?.action[0];
             let u = if rng.uniform(0.0, 1.0) < s.explore {
                 rng.uniform(-U_MAX, U_MAX)
             } else {
@@ -134,21 +134,18 @@ pub struct Episode {
 /// Runs the controller through `net` from `start` for `task_steps` steps.
 pub fn episode(s: &Settings, net: &HostMlp, start: [f64; 2]) -> Result<Episode> {
     let real = Pendulum::real();
-    let mut controller = policy()?;
-    let mut second = sqp_policy()?;
-    let mut problem = Balance {
-        model: match s.controller {
-            Controller::Algorithm2 => Model::learned(net),
-            Controller::Sqp => Model::learned_smoothed(net, SMOOTHING)?,
-        },
+    let (mut controller, model): (Box<dyn Policy>, _) = match s.controller {
+        Controller::Algorithm2 => (Box::new(policy()?), Model::learned(net)),
+        Controller::Sqp => (
+            Box::new(sqp_policy()?),
+            Model::learned_smoothed(net, SMOOTHING)?,
+        ),
     };
+    let mut problem = Balance { model };
     let mut x = start;
     let (mut angles, mut cost, mut left_box, mut solved) = (vec![x[0]], 0.0, false, 0);
     for _ in 0..s.task_steps {
-        let d = match s.controller {
-            Controller::Algorithm2 => controller.decide_host(&mut problem, &x, None)?,
-            Controller::Sqp => second.decide(&mut problem, &x, None)?,
-        };
+        let d = controller.decide(&mut problem, &x, None)?;
         solved += usize::from(d.status.converged());
         let u = d.action[0];
         cost += x[0] * x[0] + 0.1 * x[1] * x[1] + 0.01 * u * u;

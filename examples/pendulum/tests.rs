@@ -2,7 +2,7 @@
 
 use lab::pendulum::mpc::{Balance, Model};
 use lab::pendulum::system::{DT, Pendulum};
-use suffice::control::{HostHorizonProblem, host_lagrangian};
+use suffice::control::{HostHorizonProblem, Policy, host_lagrangian};
 
 #[test]
 fn the_real_pendulum_falls_from_upright_and_friction_slows_it() {
@@ -51,9 +51,9 @@ fn the_analytic_models_horizon_gradient_matches_finite_differences() {
     assert_eq!(b.state_dim(), 2);
 }
 
-/// The second-order problem (`SecondOrderHorizon for Balance`) and the first-order one
-/// (`HostHorizonProblem`) are the same problem: the SQP's solution through the analytic
-/// model is a KKT point by the first-order path's own gradient.
+/// What SQP reads of `Balance` (Jacobians, Hessians) and what Algorithm 2 reads (the
+/// Jacobian's products by default) state one problem: the SQP's solution through the
+/// analytic model is a KKT point by the first-order path's gradient.
 #[test]
 fn the_second_order_controller_solves_the_problem_the_first_order_path_states() {
     use suffice::control::Kkt;

@@ -14,7 +14,9 @@ use lab::ball_paddle::second_order::{PaddleHorizon, STATE_DIM, sqp_policy, state
 use lab::ball_paddle::sim::Physics;
 use lab::ball_paddle::tasks::{MAX_OBSTACLES, Task};
 use nalgebra::{Vector2, Vector3};
-use suffice::control::{ActionSolver, Expansion, HostActionProblem, Outcome, SecondOrderHorizon};
+use suffice::control::{
+    ActionSolver, Expansion, HostActionProblem, HostHorizonProblem, Outcome, Policy,
+};
 use suffice::model::{HostMlp, Mlp, MlpConfig};
 use suffice::rng::Rng;
 

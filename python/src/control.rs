@@ -7,7 +7,7 @@ use crate::model::Model;
 use crate::{SufficeError, error};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use suffice::control::{JetDynamics, SqpConfig, Tracking, TrackingCost};
+use suffice::control::{JetDynamics, Policy, SqpConfig, Tracking, TrackingCost};
 use suffice::model::JetMlp;
 
 /// `SqpPolicy(model, horizon, lower, upper, reference, state_weight, action_weight,

@@ -7,62 +7,16 @@
 //! shifted by one step.
 //!
 //! Two ways to give the problem: [`HorizonProblem`] with candle tensors (any model, the
-//! gradient by autograd through the rolled-out model), or [`HostHorizonProblem`] on the host
-//! with the model's vector–Jacobian products (the fast path, for example a
-//! [`HostMlp`](crate::model::HostMlp) through [`MlpDynamics`]).
+//! gradient by autograd through the rolled-out model, [`HorizonPolicy::decide_autograd`]),
+//! or [`HostHorizonProblem`] on the host with the model's vector–Jacobian products (the
+//! fast path, [`Policy::decide`]; for example a [`HostMlp`](crate::model::HostMlp) through
+//! [`MlpDynamics`](super::MlpDynamics)).
 
-use super::host::HostActionProblem;
-use super::{ActionProblem, ActionSolver, ControlConfig};
+use super::decision::{HorizonDecision, HostDecision, Policy};
+use super::problem::{ActionProblem, HorizonProblem, HostActionProblem, HostHorizonProblem};
+use super::{ActionSolver, ControlConfig};
 use crate::error::{Error, Result};
 use candle_core::Tensor;
-
-pub use super::horizon_host::{HostHorizonProblem, MlpDynamics};
-
-/// A horizon problem on tensors: states `(1, n)`, actions `(1, d)`.
-pub trait HorizonProblem {
-    /// Constraints per step (`g_s`).
-    fn stage_constraints(&self) -> usize;
-    /// Constraints on the final state (`g_f`).
-    fn final_constraints(&self) -> usize;
-    /// The model: `s_{t+1} = φ(s_t, a_t)`.
-    fn dynamics(&self, state: &Tensor, action: &Tensor) -> Result<Tensor>;
-    /// `(c_s, g_s)` at step `t`: a scalar and `(stage_constraints,)` values.
-    fn stage(&self, t: usize, state: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)>;
-    /// `(c_f, g_f)`: a scalar and `(final_constraints,)` values.
-    fn terminal(&self, state: &Tensor) -> Result<(Tensor, Tensor)>;
-}
-
-/// One receding-horizon decision.
-#[derive(Clone, Debug, PartialEq)]
-pub struct HorizonDecision {
-    /// The action to apply now, `a_0`.
-    pub action: Vec<f64>,
-    /// The whole plan, `T × d` row-major.
-    pub plan: Vec<f64>,
-    /// Multipliers: `T × m_s` stage ones row-major, then the `m_f` final ones.
-    pub lambda: Vec<f64>,
-    /// Iterations taken.
-    pub iterations: usize,
-    /// `c_f + Σ c_s` of the plan.
-    pub cost: f64,
-    /// Constraint values of the plan, laid out as `lambda`.
-    pub constraints: Vec<f64>,
-    /// Whether the plan is solved: the KKT residual at `(plan, lambda)` and what ended
-    /// the iterations. A stage constraint that no action can change (one on the given
-    /// state at `t = 0`, say) is listed in `status.unreachable` and its multiplier is 0,
-    /// so it does not grow from one warm start to the next.
-    pub status: super::Status,
-}
-
-impl HorizonDecision {
-    /// The largest constraint value (`≤ 0` when the plan meets them all; `-∞` if none).
-    pub fn max_violation(&self) -> f64 {
-        self.constraints
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max)
-    }
-}
 
 /// Receding-horizon control with Algorithm 2: the solver, the horizon and the warm start.
 #[derive(Clone, Debug)]
@@ -92,19 +46,9 @@ impl HorizonPolicy {
         })
     }
 
-    /// `T`.
-    pub fn horizon(&self) -> usize {
-        self.warm.horizon
-    }
-
     /// The solver over the stacked actions.
     pub fn solver(&self) -> &ActionSolver {
         &self.solver
-    }
-
-    /// Forgets the warm start (a new episode).
-    pub fn reset(&mut self) {
-        self.warm.reset();
     }
 
     /// The next decision's starting plan and multipliers: the last solution moved one step
@@ -125,7 +69,7 @@ impl HorizonPolicy {
             .start(guess, (m_s, m_f), (&c.lower[..d], &c.upper[..d]))
     }
 
-    fn finish(&mut self, d: super::HostDecision) -> HorizonDecision {
+    fn finish(&mut self, d: HostDecision) -> HorizonDecision {
         self.warm.keep(&d.action, &d.lambda);
         HorizonDecision {
             action: d.action[..self.warm.width].to_vec(),
@@ -138,9 +82,9 @@ impl HorizonPolicy {
         }
     }
 
-    /// One decision from `state` (`(1, n)`) through autograd. `guess` replaces the warm
-    /// start's plan (the first decision starts at the middle of the bounds, or 0).
-    pub fn decide(
+    /// One decision from `state` (`(1, n)`) through autograd, for a model only candle
+    /// can differentiate; `guess` as in [`Policy::decide`].
+    pub fn decide_autograd(
         &mut self,
         problem: &dyn HorizonProblem,
         state: &Tensor,
@@ -177,7 +121,7 @@ impl HorizonPolicy {
             .first()
             .cloned()
             .ok_or_else(|| Error::invalid("horizon", "no decision was made"))?;
-        Ok(self.finish(super::HostDecision {
+        Ok(self.finish(HostDecision {
             action: crate::transfer::to_host(&d.action)?,
             lambda: crate::transfer::to_host(&d.lambda)?,
             iterations: d.iterations,
@@ -186,9 +130,19 @@ impl HorizonPolicy {
             status,
         }))
     }
+}
 
-    /// [`decide`](Self::decide) on the host: the problem gives its own gradients.
-    pub fn decide_host(
+/// Algorithm 2 over the plan, the problem giving its own gradients.
+impl Policy for HorizonPolicy {
+    fn horizon(&self) -> usize {
+        self.warm.horizon
+    }
+
+    fn reset(&mut self) {
+        self.warm.reset();
+    }
+
+    fn decide(
         &mut self,
         problem: &mut dyn HostHorizonProblem,
         state: &[f64],

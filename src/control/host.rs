@@ -8,41 +8,11 @@
 //! `tests/suite/horizon.rs` (the same iterates) and the ball-paddle tests (the same decision)
 //! hold the two together.
 
+use super::decision::HostDecision;
+use super::problem::HostActionProblem;
 use super::status::{CYCLE_MEMORY, Cycle, Kkt, Status, outcome};
 use super::{ActionSolver, ActionStep};
 use crate::error::{Error, Result};
-
-/// One decision whose Lagrangian gradient the problem computes itself.
-pub trait HostActionProblem {
-    /// Number of constraints.
-    fn num_constraints(&self) -> usize;
-
-    /// The cost and the constraint values at `action`; writes
-    /// `∇_a (cost + Σ_k lambda_k g_k)` into `grad`.
-    fn evaluate(
-        &mut self,
-        action: &[f64],
-        lambda: &[f64],
-        grad: &mut [f64],
-    ) -> Result<(f64, Vec<f64>)>;
-}
-
-/// The solution of one host decision.
-#[derive(Clone, Debug, PartialEq)]
-pub struct HostDecision {
-    /// The action, within the bounds.
-    pub action: Vec<f64>,
-    /// The multipliers, for a warm start.
-    pub lambda: Vec<f64>,
-    /// Iterations taken.
-    pub iterations: usize,
-    /// Cost at the action.
-    pub cost: f64,
-    /// Constraint values at the action.
-    pub constraints: Vec<f64>,
-    /// Whether it is solved: the KKT residual at `(action, lambda)` and what ended it.
-    pub status: Status,
-}
 
 impl ActionSolver {
     fn project_host(&self, a: &mut [f64]) {

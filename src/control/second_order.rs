@@ -1,175 +1,15 @@
-//! The horizon problem with second derivatives, for [`SqpPolicy`](super::SqpPolicy): the
-//! model gives its Jacobian (and, if it can, its curvature), the stages their gradients,
-//! Hessians and constraint Jacobians; [`Linearization`] rolls a plan out and assembles
-//! the reduced problem in the actions alone (single shooting: the states follow).
+//! The reduced problem of a plan, for [`SqpPolicy`](super::SqpPolicy): the model gives
+//! its Jacobian (and, if it can, its curvature), the stages their gradients, Hessians and
+//! constraint Jacobians; [`Linearization`] rolls a plan out and assembles the reduced
+//! problem in the actions alone (single shooting: the states follow).
 //!
 //! With `z_t = (s_t, a_t)` and `Z_t = ∂z_t/∂plan`, the Lagrangian's Hessian in the plan is
 //! `Σ_t Z_tᵀ (∇²ℓ_t + Σ_k p_{t+1,k} ∇²φ_k) Z_t + S_Tᵀ ∇²ℓ_f S_T`, where `ℓ` are the stage
 //! and final Lagrangians and `p` the costates of the adjoint recursion: exact when the
 //! model gives its curvature, Gauss–Newton when it does not.
 
+use super::problem::{Expansion, HostHorizonProblem};
 use crate::error::{Error, Result};
-use crate::model::{Jet, JetMlp};
-
-/// A stage's (or the final state's) values and derivatives at one point, in
-/// `z = (s, a)` (`z = s` for the final state). The solver zeroes it before each call.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Expansion {
-    /// The cost.
-    pub cost: f64,
-    /// `∇_z cost`.
-    pub gradient: Vec<f64>,
-    /// `∇²_z (cost + λ·g)`, row-major: the constraints' curvature weighted by the
-    /// multipliers the call is given.
-    pub hessian: Vec<f64>,
-    /// The constraint values `g` (met when `≤ 0`).
-    pub constraints: Vec<f64>,
-    /// `∂g/∂z`, row-major `(constraints, z)`.
-    pub jacobian: Vec<f64>,
-}
-
-impl Expansion {
-    fn sized(width: usize, constraints: usize) -> Self {
-        Expansion {
-            cost: 0.0,
-            gradient: vec![0.0; width],
-            hessian: vec![0.0; width * width],
-            constraints: vec![0.0; constraints],
-            jacobian: vec![0.0; constraints * width],
-        }
-    }
-
-    fn clear(&mut self) {
-        self.cost = 0.0;
-        for v in [
-            &mut self.gradient,
-            &mut self.hessian,
-            &mut self.constraints,
-            &mut self.jacobian,
-        ] {
-            v.iter_mut().for_each(|x| *x = 0.0);
-        }
-    }
-}
-
-/// A horizon problem with second-order information, in `f64`: the same problem as
-/// [`HostHorizonProblem`](super::HostHorizonProblem) (`min c_f(s_T) + Σ c_s` subject to
-/// `g_s ≤ 0`, `g_f ≤ 0` and the model), given by Jacobians instead of products.
-pub trait SecondOrderHorizon {
-    /// State width `n`.
-    fn state_dim(&self) -> usize;
-    /// Constraints per step (`g_s`).
-    fn stage_constraints(&self) -> usize;
-    /// Constraints on the final state (`g_f`).
-    fn final_constraints(&self) -> usize;
-    /// `s_{t+1} = φ(s_t, a_t)` into `next` and `[∂φ/∂s ∂φ/∂a]` (row-major
-    /// `(n, n + d)`) into `jac`; may keep what [`curvature`](Self::curvature) needs for
-    /// this `t`.
-    fn linearize(
-        &mut self,
-        t: usize,
-        state: &[f64],
-        action: &[f64],
-        next: &mut [f64],
-        jac: &mut [f64],
-    ) -> Result<()>;
-    /// Adds `Σ_k p_k ∇²φ_k` (row-major `(n + d, n + d)`) at the point of the latest
-    /// [`linearize`](Self::linearize) for this `t`. The default adds nothing: the solver
-    /// is then Gauss–Newton in the model (exact for piecewise-linear networks).
-    fn curvature(&mut self, t: usize, p: &[f64], hess: &mut [f64]) -> Result<()> {
-        let _ = (t, p, hess);
-        Ok(())
-    }
-    /// Stage `t` at `(state, action)` with its multipliers `lambda`.
-    fn stage(
-        &mut self,
-        t: usize,
-        state: &[f64],
-        action: &[f64],
-        lambda: &[f64],
-        out: &mut Expansion,
-    ) -> Result<()>;
-    /// The final state with its multipliers `mu`.
-    fn terminal(&mut self, state: &[f64], mu: &[f64], out: &mut Expansion) -> Result<()>;
-}
-
-/// A [`JetMlp`] as the model: `s_{t+1} = φ([s_t, a_t])`, or `s_t + φ(…)` for a network
-/// trained on increments; exact curvature for tanh networks.
-#[derive(Clone, Debug)]
-pub struct JetDynamics {
-    net: JetMlp,
-    increment: bool,
-    jets: Vec<Jet>,
-    input: Vec<f64>,
-}
-
-impl JetDynamics {
-    /// The network predicts the next state.
-    pub fn next_state(net: JetMlp) -> Self {
-        JetDynamics {
-            net,
-            increment: false,
-            jets: Vec::new(),
-            input: Vec::new(),
-        }
-    }
-
-    /// The network predicts the change of state.
-    pub fn increment(net: JetMlp) -> Self {
-        JetDynamics {
-            increment: true,
-            ..Self::next_state(net)
-        }
-    }
-
-    /// [`SecondOrderHorizon::linearize`] through the network.
-    pub fn linearize(
-        &mut self,
-        t: usize,
-        state: &[f64],
-        action: &[f64],
-        next: &mut [f64],
-        jac: &mut [f64],
-    ) -> Result<()> {
-        let (n, w) = (state.len(), state.len() + action.len());
-        if self.net.output_dim() != n || self.net.input_dim() != w {
-            return Err(Error::Shape {
-                context: "JetDynamics".into(),
-                reason: format!(
-                    "a {} → {} network for states of width {n} and actions of width {}",
-                    self.net.input_dim(),
-                    self.net.output_dim(),
-                    action.len()
-                ),
-            });
-        }
-        if self.jets.len() <= t {
-            self.jets.resize(t + 1, Jet::default());
-        }
-        self.input.clear();
-        self.input.extend_from_slice(state);
-        self.input.extend_from_slice(action);
-        self.net
-            .linearize(&self.input, next, jac, &mut self.jets[t])?;
-        if self.increment {
-            for i in 0..n {
-                next[i] += state[i];
-                jac[i * w + i] += 1.0;
-            }
-        }
-        Ok(())
-    }
-
-    /// [`SecondOrderHorizon::curvature`] through the network (the increment's identity
-    /// adds none).
-    pub fn curvature(&mut self, t: usize, p: &[f64], hess: &mut [f64]) -> Result<()> {
-        let jet = self
-            .jets
-            .get(t)
-            .ok_or_else(|| Error::invalid("JetDynamics", format!("no step {t} linearised")))?;
-        self.net.curvature(jet, p, hess)
-    }
-}
 
 /// A plan rolled out with every step's expansion: what an iteration of the second-order
 /// solver needs, and what its line search compares.
@@ -191,7 +31,7 @@ pub(super) struct Linearization {
 impl Linearization {
     /// Rolls `plan` out from `s0` and expands every stage at multipliers `lambda`.
     pub(super) fn at(
-        problem: &mut dyn SecondOrderHorizon,
+        problem: &mut dyn HostHorizonProblem,
         s0: &[f64],
         plan: &[f64],
         lambda: &[f64],
@@ -220,7 +60,7 @@ impl Linearization {
     /// [`at`](Self::at) into this one's buffers (the line search's trial points).
     pub(super) fn refill(
         &mut self,
-        problem: &mut dyn SecondOrderHorizon,
+        problem: &mut dyn HostHorizonProblem,
         s0: &[f64],
         plan: &[f64],
         lambda: &[f64],
@@ -282,7 +122,7 @@ impl Linearization {
             // Rebuilt at the next call.
             self.stages.clear();
             return Err(Error::Shape {
-                context: "SecondOrderHorizon".into(),
+                context: "HostHorizonProblem".into(),
                 reason: "a stage or terminal expansion changed the length of its fields".into(),
             });
         }
@@ -302,23 +142,11 @@ impl Linearization {
         let (horizon, w) = (self.stages.len(), n + d);
         let mut p = vec![0.0; (horizon + 1) * n];
         let mut grad = vec![0.0; horizon * d];
-        let lagrangian = |e: &Expansion, l: &[f64], out: &mut [f64]| {
-            out.copy_from_slice(&e.gradient);
-            let w = out.len();
-            for (k, lk) in l.iter().enumerate() {
-                for (o, j) in out.iter_mut().zip(&e.jacobian[k * w..(k + 1) * w]) {
-                    *o += lk * j;
-                }
-            }
-        };
-        lagrangian(
-            &self.terminal,
-            &lambda[horizon * m_s..],
-            &mut p[horizon * n..],
-        );
+        self.terminal
+            .lagrangian_gradient(&lambda[horizon * m_s..], &mut p[horizon * n..]);
         let mut z = vec![0.0; w];
         for t in (0..horizon).rev() {
-            lagrangian(&self.stages[t], &lambda[t * m_s..(t + 1) * m_s], &mut z);
+            self.stages[t].lagrangian_gradient(&lambda[t * m_s..(t + 1) * m_s], &mut z);
             let (now, next) = p.split_at_mut((t + 1) * n);
             let next = &next[..n];
             for (i, pi) in next.iter().enumerate() {
@@ -337,7 +165,7 @@ impl Linearization {
     /// curvature at costates `p` from [`adjoint`](Self::adjoint).
     pub(super) fn assemble(
         &self,
-        problem: &mut dyn SecondOrderHorizon,
+        problem: &mut dyn HostHorizonProblem,
         p: &[f64],
     ) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
         let (n, d, m_s) = (self.n, self.d, self.m_s);
@@ -424,87 +252,5 @@ fn quadratic(m: &[f64], z: &[f64], w: usize, big_n: usize, mz: &mut [f64], h: &m
                 }
             }
         }
-    }
-}
-
-/// Any candle model of `s_{t+1}` from `[s_t, a_t]` (`(rows, n + d) → (rows, n)`) as the
-/// model of a second-order horizon problem: the Jacobian by one backward pass through
-/// `n` copies of the input (row `i` differentiates output `i`; the rows must not
-/// interact, as they do not in any model without batch statistics), no curvature
-/// (Gauss–Newton). Slower than [`JetDynamics`] by candle's per-operation overhead.
-pub struct ModuleDynamics<M> {
-    model: M,
-    increment: bool,
-    device: candle_core::Device,
-    dtype: candle_core::DType,
-}
-
-impl<M: candle_core::Module> ModuleDynamics<M> {
-    /// The model predicts the next state; it runs on `device` in `dtype`.
-    pub fn next_state(model: M, device: &candle_core::Device, dtype: candle_core::DType) -> Self {
-        ModuleDynamics {
-            model,
-            increment: false,
-            device: device.clone(),
-            dtype,
-        }
-    }
-
-    /// The model predicts the change of state.
-    pub fn increment(model: M, device: &candle_core::Device, dtype: candle_core::DType) -> Self {
-        ModuleDynamics {
-            increment: true,
-            ..Self::next_state(model, device, dtype)
-        }
-    }
-
-    /// [`SecondOrderHorizon::linearize`] through the model and autograd.
-    pub fn linearize(
-        &mut self,
-        state: &[f64],
-        action: &[f64],
-        next: &mut [f64],
-        jac: &mut [f64],
-    ) -> Result<()> {
-        use candle_core::{Tensor, Var};
-        let (n, w) = (state.len(), state.len() + action.len());
-        if next.len() != n || jac.len() != n * w {
-            return Err(Error::Shape {
-                context: "ModuleDynamics".into(),
-                reason: format!(
-                    "next {} and Jacobian {} for n = {n}, n + d = {w}",
-                    next.len(),
-                    jac.len()
-                ),
-            });
-        }
-        let row: Vec<f64> = state.iter().chain(action).copied().collect();
-        let rows = Tensor::from_vec(row.repeat(n), (n, w), &self.device)?.to_dtype(self.dtype)?;
-        let x = Var::from_tensor(&rows)?;
-        let y = self.model.forward(x.as_tensor())?;
-        if y.dims() != [n, n] {
-            return Err(Error::Shape {
-                context: "ModuleDynamics".into(),
-                reason: format!(
-                    "the model maps ({n}, {w}) to {:?}, expected ({n}, {n})",
-                    y.dims()
-                ),
-            });
-        }
-        let eye = Tensor::eye(n, self.dtype, &self.device)?;
-        let grads = (&y * &eye)?.sum_all()?.backward()?;
-        let g = grads.get(x.as_tensor()).ok_or_else(|| {
-            Error::invalid("ModuleDynamics", "the output does not depend on the input")
-        })?;
-        let g = crate::transfer::to_host(g)?;
-        let y = crate::transfer::to_host(&y)?;
-        for i in 0..n {
-            next[i] = y[i * n + i] + if self.increment { state[i] } else { 0.0 };
-            jac[i * w..(i + 1) * w].copy_from_slice(&g[i * w..(i + 1) * w]);
-            if self.increment {
-                jac[i * w + i] += 1.0;
-            }
-        }
-        Ok(())
     }
 }

@@ -10,9 +10,10 @@
 //! KKT residual at the current plan and multipliers — the same [`Kkt`] as Algorithm 2's
 //! status — is within `kkt_tol`; what it returns is that pair.
 
-use super::HorizonDecision;
+use super::decision::{HorizonDecision, Policy};
+use super::problem::HostHorizonProblem;
 use super::qp::{self, Qp};
-use super::second_order::{Linearization, SecondOrderHorizon};
+use super::second_order::Linearization;
 use super::status::{Cycle, Kkt, Outcome, Status, outcome};
 use super::warm::Warm;
 use crate::error::{Error, Result};
@@ -122,25 +123,25 @@ impl SqpPolicy {
         &self.config
     }
 
-    /// `T`.
-    pub fn horizon(&self) -> usize {
-        self.warm.horizon
-    }
-
-    /// Forgets the warm start (a new episode).
-    pub fn reset(&mut self) {
-        self.warm.reset();
-    }
-
     /// The next decision's starting plan and multipliers (the last solution shifted).
     pub fn warm_start(&self, stage_constraints: usize) -> Option<(Vec<f64>, Vec<f64>)> {
         self.warm.shifted(stage_constraints)
     }
+}
 
-    /// One decision from `state`; `guess` replaces the warm start's plan.
-    pub fn decide(
+/// SQP over the plan: every decision to the KKT tolerance, or a status saying why not.
+impl Policy for SqpPolicy {
+    fn horizon(&self) -> usize {
+        self.warm.horizon
+    }
+
+    fn reset(&mut self) {
+        self.warm.reset();
+    }
+
+    fn decide(
         &mut self,
-        problem: &mut dyn SecondOrderHorizon,
+        problem: &mut dyn HostHorizonProblem,
         state: &[f64],
         guess: Option<&[f64]>,
     ) -> Result<HorizonDecision> {
@@ -185,7 +186,7 @@ impl SqpPolicy {
 struct Run<'a> {
     /// The last rejected or replaced rollout, its buffers reused by the next trial.
     spare: Option<Linearization>,
-    problem: &'a mut dyn SecondOrderHorizon,
+    problem: &'a mut dyn HostHorizonProblem,
     s0: &'a [f64],
     horizon: usize,
     bounds: (&'a [f64], &'a [f64]),

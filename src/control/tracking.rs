@@ -7,7 +7,8 @@
 //! at the end `l_f ≤ s_T ≤ u_f`. The constraints are linear in the state, so their
 //! curvature is zero; the network's comes from [`JetDynamics`].
 
-use super::second_order::{Expansion, JetDynamics, SecondOrderHorizon};
+use super::dynamics::JetDynamics;
+use super::problem::{Expansion, HostHorizonProblem};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
@@ -107,10 +108,10 @@ fn weights(name: &str, w: &[f64], n: usize) -> Result<()> {
     }
 }
 
-/// [`TrackingCost`] through a network: a [`SecondOrderHorizon`] for `SqpPolicy`.
+/// [`TrackingCost`] through a network: a [`HostHorizonProblem`] for either policy.
 ///
 /// ```
-/// use suffice::control::{JetDynamics, SqpConfig, SqpPolicy, Tracking, TrackingCost};
+/// use suffice::control::{JetDynamics, Policy, SqpConfig, SqpPolicy, Tracking, TrackingCost};
 /// use suffice::model::{Activation, HostLayer, HostMlp, JetMlp};
 /// // s' = s + 0.1 a through a one-layer "network" (linear, no hidden layer).
 /// let layer = HostLayer { weight: vec![1.0f32, 0.1], bias: vec![0.0], n_in: 2, n_out: 1 };
@@ -209,7 +210,7 @@ fn expand(s: &[f64], r: &[f64], w: &[f64], rows: &[Row], width: usize, e: &mut E
     }
 }
 
-impl SecondOrderHorizon for Tracking {
+impl HostHorizonProblem for Tracking {
     fn state_dim(&self) -> usize {
         self.cost.reference.len()
     }

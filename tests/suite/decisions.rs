@@ -6,8 +6,8 @@
 
 use candle_core::{Device, Tensor};
 use suffice::control::{
-    ActionProblem, ActionSolver, ActionStep, ControlConfig, HorizonPolicy, HostActionProblem,
-    HostHorizonProblem, Outcome,
+    ActionProblem, ActionSolver, ActionStep, ControlConfig, Expansion, HorizonPolicy,
+    HostActionProblem, HostHorizonProblem, Outcome,
 };
 use suffice::prelude::*;
 
@@ -125,33 +125,38 @@ impl HostHorizonProblem for Integrator {
     fn final_constraints(&self) -> usize {
         0
     }
-    fn step(&mut self, _t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+    fn linearize(
+        &mut self,
+        _: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
         next[0] = s[0] + a[0];
-        Ok(())
-    }
-    fn step_vjp(&mut self, _t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
-        gs[0] += p[0];
-        ga[0] += p[0];
+        jac.copy_from_slice(&[1.0, 1.0]);
         Ok(())
     }
     fn stage(
         &mut self,
-        _t: usize,
+        _: usize,
         s: &[f64],
         a: &[f64],
-        lambda: &[f64],
-        g: &mut [f64],
-        gs: &mut [f64],
-        ga: &mut [f64],
-    ) -> Result<f64> {
-        g[0] = s[0] - 0.5;
-        gs[0] += 2.0 * s[0] + lambda[0];
-        ga[0] += 2.0 * a[0];
-        Ok(s[0] * s[0] + a[0] * a[0])
+        _: &[f64],
+        e: &mut Expansion,
+    ) -> Result<()> {
+        e.cost = s[0] * s[0] + a[0] * a[0];
+        e.gradient.copy_from_slice(&[2.0 * s[0], 2.0 * a[0]]);
+        e.hessian.copy_from_slice(&[2.0, 0.0, 0.0, 2.0]);
+        e.constraints[0] = s[0] - 0.5;
+        e.jacobian.copy_from_slice(&[1.0, 0.0]);
+        Ok(())
     }
-    fn terminal(&mut self, s: &[f64], _mu: &[f64], _g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
-        gs[0] += 2.0 * s[0];
-        Ok(s[0] * s[0])
+    fn terminal(&mut self, s: &[f64], _: &[f64], e: &mut Expansion) -> Result<()> {
+        e.cost = s[0] * s[0];
+        e.gradient[0] = 2.0 * s[0];
+        e.hessian[0] = 2.0;
+        Ok(())
     }
 }
 
@@ -159,7 +164,7 @@ impl HostHorizonProblem for Integrator {
 fn a_constraint_on_the_given_state_does_not_grow_from_decision_to_decision() {
     let mut policy = HorizonPolicy::new(config(300), 5).unwrap();
     for _ in 0..3 {
-        let d = policy.decide_host(&mut Integrator, &[0.9], None).unwrap();
+        let d = policy.decide(&mut Integrator, &[0.9], None).unwrap();
         assert_eq!(d.status.unreachable, vec![0], "{:?}", d.status);
         assert_eq!(d.status.outcome, Outcome::Infeasible);
         assert_eq!(d.lambda[0], 0.0);
@@ -170,12 +175,12 @@ fn a_constraint_on_the_given_state_does_not_grow_from_decision_to_decision() {
 fn a_non_finite_or_misshapen_state_is_an_error_that_names_it() {
     let mut policy = HorizonPolicy::new(config(10), 5).unwrap();
     let err = policy
-        .decide_host(&mut Integrator, &[f64::NAN], None)
+        .decide(&mut Integrator, &[f64::NAN], None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("state[0]"), "{err}");
     let err = policy
-        .decide_host(&mut Integrator, &[0.1, 0.2], None)
+        .decide(&mut Integrator, &[0.1, 0.2], None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("horizon state"), "{err}");

@@ -9,8 +9,8 @@
 use candle_core::{Device, Tensor};
 use candle_nn::{Module, VarMap};
 use suffice::control::{
-    ActionStep, ControlConfig, HorizonPolicy, HorizonProblem, HostHorizonProblem, MlpDynamics,
-    host_lagrangian,
+    ActionStep, ControlConfig, Expansion, HorizonPolicy, HorizonProblem, HostHorizonProblem,
+    MlpDynamics, Policy, host_lagrangian,
 };
 use suffice::model::{HostMlp, matmul};
 use suffice::prelude::*;
@@ -23,6 +23,8 @@ struct Tracking {
     rho: f64,
 }
 
+/// The network's products for Algorithm 2 (one backward pass a step), its Jacobian by `n`
+/// of them for anything else.
 impl HostHorizonProblem for Tracking {
     fn state_dim(&self) -> usize {
         self.model.state_dim()
@@ -33,42 +35,69 @@ impl HostHorizonProblem for Tracking {
     fn final_constraints(&self) -> usize {
         1
     }
-    fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+    fn linearize(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
+        self.model.linearize(t, s, a, next, jac)
+    }
+    fn step(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        _: &mut Vec<f64>,
+    ) -> Result<()> {
         self.model.step(t, s, a, next)
     }
-    fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
+    fn step_vjp(
+        &mut self,
+        t: usize,
+        p: &[f64],
+        _: &[f64],
+        gs: &mut [f64],
+        ga: &mut [f64],
+    ) -> Result<()> {
         self.model.vjp(t, p, gs, ga)
     }
     fn stage(
         &mut self,
-        _t: usize,
+        _: usize,
         s: &[f64],
         a: &[f64],
-        lambda: &[f64],
-        g: &mut [f64],
-        gs: &mut [f64],
-        ga: &mut [f64],
-    ) -> Result<f64> {
-        let mut c = 0.0;
+        _: &[f64],
+        e: &mut Expansion,
+    ) -> Result<()> {
+        let (n, w) = (s.len(), s.len() + a.len());
         for (i, (x, r)) in s.iter().zip(&self.reference).enumerate() {
-            c += (x - r) * (x - r);
-            gs[i] += 2.0 * (x - r);
+            e.cost += (x - r) * (x - r);
+            e.gradient[i] = 2.0 * (x - r);
+            e.hessian[i * w + i] = 2.0;
         }
         for (j, u) in a.iter().enumerate() {
-            c += self.rho * u * u;
-            ga[j] += 2.0 * self.rho * u;
+            e.cost += self.rho * u * u;
+            e.gradient[n + j] = 2.0 * self.rho * u;
+            e.hessian[(n + j) * w + n + j] = 2.0 * self.rho;
         }
-        g[0] = s[0] - 0.5;
-        gs[0] += lambda[0];
-        Ok(c)
+        e.constraints[0] = s[0] - 0.5;
+        e.jacobian[0] = 1.0;
+        Ok(())
     }
-    fn terminal(&mut self, s: &[f64], mu: &[f64], g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
-        g[0] = s[1] - 0.2;
-        gs[1] += mu[0];
+    fn terminal(&mut self, s: &[f64], _: &[f64], e: &mut Expansion) -> Result<()> {
+        let n = s.len();
+        e.constraints[0] = s[1] - 0.2;
+        e.jacobian[1] = 1.0;
         for (i, x) in s.iter().enumerate() {
-            gs[i] += 2.0 * x;
+            e.gradient[i] = 2.0 * x;
+            e.hessian[i * n + i] = 2.0;
         }
-        Ok(s.iter().map(|x| x * x).sum())
+        e.cost = s.iter().map(|x| x * x).sum();
+        Ok(())
     }
 }
 
@@ -140,6 +169,7 @@ struct Linear {
     r: f64,
 }
 
+/// The Jacobian `[A B]`: Algorithm 2's products are the trait's default ones.
 impl HostHorizonProblem for Linear {
     fn state_dim(&self) -> usize {
         2
@@ -150,41 +180,44 @@ impl HostHorizonProblem for Linear {
     fn final_constraints(&self) -> usize {
         0
     }
-    fn step(&mut self, _: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
+    fn linearize(
+        &mut self,
+        _: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<()> {
         for i in 0..2 {
             next[i] = self.a[i][0] * s[0] + self.a[i][1] * s[1] + self.b[i] * a[0];
+            jac[i * 3..(i + 1) * 3].copy_from_slice(&[self.a[i][0], self.a[i][1], self.b[i]]);
         }
         Ok(())
     }
-    fn step_vjp(&mut self, _: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
-        for j in 0..2 {
-            gs[j] += self.a[0][j] * p[0] + self.a[1][j] * p[1];
-        }
-        ga[0] += self.b[0] * p[0] + self.b[1] * p[1];
-        Ok(())
-    }
-    #[allow(clippy::too_many_arguments)]
     fn stage(
         &mut self,
         _: usize,
         s: &[f64],
         a: &[f64],
         _: &[f64],
-        _: &mut [f64],
-        gs: &mut [f64],
-        ga: &mut [f64],
-    ) -> Result<f64> {
+        e: &mut Expansion,
+    ) -> Result<()> {
         for i in 0..2 {
-            gs[i] += 2.0 * self.q[i] * s[i];
+            e.gradient[i] = 2.0 * self.q[i] * s[i];
+            e.hessian[i * 3 + i] = 2.0 * self.q[i];
         }
-        ga[0] += 2.0 * self.r * a[0];
-        Ok(self.q[0] * s[0] * s[0] + self.q[1] * s[1] * s[1] + self.r * a[0] * a[0])
+        e.gradient[2] = 2.0 * self.r * a[0];
+        e.hessian[8] = 2.0 * self.r;
+        e.cost = self.q[0] * s[0] * s[0] + self.q[1] * s[1] * s[1] + self.r * a[0] * a[0];
+        Ok(())
     }
-    fn terminal(&mut self, s: &[f64], _: &[f64], _: &mut [f64], gs: &mut [f64]) -> Result<f64> {
+    fn terminal(&mut self, s: &[f64], _: &[f64], e: &mut Expansion) -> Result<()> {
         for i in 0..2 {
-            gs[i] += 2.0 * self.qf[i] * s[i];
+            e.gradient[i] = 2.0 * self.qf[i] * s[i];
+            e.hessian[i * 2 + i] = 2.0 * self.qf[i];
         }
-        Ok(self.qf[0] * s[0] * s[0] + self.qf[1] * s[1] * s[1])
+        e.cost = self.qf[0] * s[0] * s[0] + self.qf[1] * s[1] * s[1];
+        Ok(())
     }
 }
 
@@ -321,7 +354,7 @@ fn a_linear_quadratic_problem_with_box_bounds_meets_the_condensed_qp() {
         "{reference:?}"
     );
     let mut policy = HorizonPolicy::new(linear_config(u, 3_000), big_t).unwrap();
-    let host = policy.decide_host(&mut linear(), &s0, None).unwrap();
+    let host = policy.decide(&mut linear(), &s0, None).unwrap();
     for (x, r) in host.plan.iter().zip(&reference) {
         assert!(
             (x - r).abs() < 1e-5,
@@ -333,7 +366,7 @@ fn a_linear_quadratic_problem_with_box_bounds_meets_the_condensed_qp() {
     // Through autograd (f32), from the same start: the same plan to f32 accuracy.
     let mut policy = HorizonPolicy::new(linear_config(u, 3_000), big_t).unwrap();
     let state = Tensor::new(&[[s0[0] as f32, s0[1] as f32]], &Device::Cpu).unwrap();
-    let tensors = policy.decide(&linear(), &state, None).unwrap();
+    let tensors = policy.decide_autograd(&linear(), &state, None).unwrap();
     for (x, r) in tensors.plan.iter().zip(&reference) {
         assert!(
             (x - r).abs() < 1e-3,
@@ -389,10 +422,12 @@ fn host_and_autograd_paths_take_the_same_iterates_on_a_network_model() {
     let (net, mut host_problem) = tracking(false);
     let s0 = [0.2f64, -0.1, 0.4];
     let mut a = HorizonPolicy::new(tracking_config(), 10).unwrap();
-    let host = a.decide_host(&mut host_problem, &s0, None).unwrap();
+    let host = a.decide(&mut host_problem, &s0, None).unwrap();
     let mut b = HorizonPolicy::new(tracking_config(), 10).unwrap();
     let state = Tensor::new(&[[0.2f32, -0.1, 0.4]], &Device::Cpu).unwrap();
-    let tensors = b.decide(&TrackingTensors { net }, &state, None).unwrap();
+    let tensors = b
+        .decide_autograd(&TrackingTensors { net }, &state, None)
+        .unwrap();
     assert_eq!(host.iterations, 40);
     assert_eq!(host.lambda.len(), 11);
     for (x, y) in host
@@ -413,7 +448,7 @@ fn the_warm_start_is_the_last_plan_moved_one_step_on() {
     let (_, mut p) = tracking(true);
     let mut policy = HorizonPolicy::new(tracking_config(), 4).unwrap();
     assert!(policy.warm_start(1).is_none());
-    let first = policy.decide_host(&mut p, &[0.2, -0.1, 0.4], None).unwrap();
+    let first = policy.decide(&mut p, &[0.2, -0.1, 0.4], None).unwrap();
     let (plan, lambda) = policy.warm_start(1).unwrap();
     let d = 2;
     assert_eq!(plan[..3 * d], first.plan[d..]);
@@ -432,20 +467,16 @@ fn the_warm_start_is_the_last_plan_moved_one_step_on() {
     )
     .unwrap();
     still
-        .decide_host(&mut p, &[0.2, -0.1, 0.4], Some(&first.plan))
+        .decide(&mut p, &[0.2, -0.1, 0.4], Some(&first.plan))
         .unwrap();
     let (shifted, _) = still.warm_start(1).unwrap();
-    let next = still.decide_host(&mut p, &[0.0, 0.0, 0.0], None).unwrap();
+    let next = still.decide(&mut p, &[0.0, 0.0, 0.0], None).unwrap();
     for (x, y) in next.plan.iter().zip(&shifted) {
         assert!((x - y).abs() < 1e-9);
     }
     policy.reset();
     assert!(policy.warm_start(1).is_none());
     // A guess of the wrong length is an error, not a panic.
-    assert!(
-        policy
-            .decide_host(&mut p, &[0.0; 3], Some(&[0.0; 3]))
-            .is_err()
-    );
-    assert!(policy.decide_host(&mut p, &[0.0; 2], None).is_err());
+    assert!(policy.decide(&mut p, &[0.0; 3], Some(&[0.0; 3])).is_err());
+    assert!(policy.decide(&mut p, &[0.0; 2], None).is_err());
 }

@@ -6,7 +6,10 @@
 
 use nalgebra::{DMatrix, DVector};
 use suffice::Result;
-use suffice::control::{Expansion, JetDynamics, Outcome, SecondOrderHorizon, SqpConfig, SqpPolicy};
+use suffice::control::{
+    Expansion, HostHorizonProblem, JetDynamics, ModuleDynamics, Outcome, Policy, SqpConfig,
+    SqpPolicy,
+};
 use suffice::model::{Activation, HostLayer, HostMlp, JetMlp};
 
 const DT: f64 = 0.1;
@@ -34,7 +37,7 @@ fn lq_matrices() -> (DMatrix<f64>, DMatrix<f64>) {
     (a, b)
 }
 
-impl SecondOrderHorizon for Lq {
+impl HostHorizonProblem for Lq {
     fn state_dim(&self) -> usize {
         4
     }
@@ -422,13 +425,19 @@ fn a_smoothed_prelu_network_is_close_and_twice_differentiable() {
     }
 }
 
-/// The pendulum-like task through a tanh network: bring `θ` to 0 with `|u| ≤ 1`,
-/// `ω² ≤ 1` on the way and `θ_T² ≤ 0.01`.
+/// The pendulum-like task through a network: bring `θ` to 0 with `|u| ≤ 1`, `ω² ≤ 1` on
+/// the way and `θ_T² ≤ 0.01`. Written once for both policies and both models.
 struct Swing {
-    model: JetDynamics,
+    model: SwingModel,
 }
 
-impl SecondOrderHorizon for Swing {
+/// The same network on the host with its curvature, or as a candle model by autograd.
+enum SwingModel {
+    Jet(JetDynamics),
+    Candle(ModuleDynamics<CandleNet>),
+}
+
+impl HostHorizonProblem for Swing {
     fn state_dim(&self) -> usize {
         2
     }
@@ -446,10 +455,16 @@ impl SecondOrderHorizon for Swing {
         next: &mut [f64],
         jac: &mut [f64],
     ) -> Result<()> {
-        self.model.linearize(t, s, a, next, jac)
+        match &mut self.model {
+            SwingModel::Jet(m) => m.linearize(t, s, a, next, jac),
+            SwingModel::Candle(m) => m.linearize(s, a, next, jac),
+        }
     }
     fn curvature(&mut self, t: usize, p: &[f64], hess: &mut [f64]) -> Result<()> {
-        self.model.curvature(t, p, hess)
+        match &mut self.model {
+            SwingModel::Jet(m) => m.curvature(t, p, hess),
+            SwingModel::Candle(_) => Ok(()),
+        }
     }
     fn stage(
         &mut self,
@@ -530,7 +545,9 @@ fn pendulum_like(activation: Activation, seed: u64) -> HostMlp {
 
 fn swing(activation: Activation) -> Swing {
     Swing {
-        model: JetDynamics::increment(JetMlp::from_host(&pendulum_like(activation, 7))),
+        model: SwingModel::Jet(JetDynamics::increment(JetMlp::from_host(&pendulum_like(
+            activation, 7,
+        )))),
     }
 }
 
@@ -572,7 +589,6 @@ fn a_network_problem_converges_and_warm_starts_take_fewer_iterations() {
             // Move on through the model itself: the warm start is then nearly right.
             let (mut next, mut jac) = ([0.0; 2], [0.0; 6]);
             problem
-                .model
                 .linearize(0, &state, &d.action, &mut next, &mut jac)
                 .unwrap();
             state = next;
@@ -601,46 +617,6 @@ impl candle_core::Module for CandleNet {
     }
 }
 
-struct SwingModule {
-    model: suffice::control::ModuleDynamics<CandleNet>,
-    costs: Swing,
-}
-
-impl SecondOrderHorizon for SwingModule {
-    fn state_dim(&self) -> usize {
-        2
-    }
-    fn stage_constraints(&self) -> usize {
-        1
-    }
-    fn final_constraints(&self) -> usize {
-        1
-    }
-    fn linearize(
-        &mut self,
-        _: usize,
-        s: &[f64],
-        a: &[f64],
-        next: &mut [f64],
-        jac: &mut [f64],
-    ) -> Result<()> {
-        self.model.linearize(s, a, next, jac)
-    }
-    fn stage(
-        &mut self,
-        t: usize,
-        s: &[f64],
-        a: &[f64],
-        l: &[f64],
-        e: &mut Expansion,
-    ) -> Result<()> {
-        self.costs.stage(t, s, a, l, e)
-    }
-    fn terminal(&mut self, s: &[f64], mu: &[f64], e: &mut Expansion) -> Result<()> {
-        self.costs.terminal(s, mu, e)
-    }
-}
-
 /// Any candle model through autograd (Gauss–Newton, no curvature) reaches the same
 /// solution as the host network with its exact curvature.
 #[test]
@@ -659,13 +635,12 @@ fn a_candle_model_through_autograd_reaches_the_host_networks_solution() {
             )
         })
         .collect();
-    let mut through_candle = SwingModule {
-        model: suffice::control::ModuleDynamics::increment(
+    let mut through_candle = Swing {
+        model: SwingModel::Candle(ModuleDynamics::increment(
             CandleNet(linears),
             &Device::Cpu,
             candle_core::DType::F64,
-        ),
-        costs: swing(Activation::Tanh),
+        )),
     };
     let mut on_host = swing(Activation::Tanh);
     let s0 = [0.8, 0.0];
@@ -698,79 +673,6 @@ fn a_candle_model_through_autograd_reaches_the_host_networks_solution() {
     );
 }
 
-/// [`Swing`] as a first-order problem on the same f64 model (the products from its
-/// Jacobians), for Algorithm 2.
-struct SwingFirstOrder {
-    inner: Swing,
-    jac: Vec<[f64; 6]>,
-}
-
-impl suffice::control::HostHorizonProblem for SwingFirstOrder {
-    fn state_dim(&self) -> usize {
-        2
-    }
-    fn stage_constraints(&self) -> usize {
-        1
-    }
-    fn final_constraints(&self) -> usize {
-        1
-    }
-    fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
-        if self.jac.len() <= t {
-            self.jac.resize(t + 1, [0.0; 6]);
-        }
-        self.inner.model.linearize(t, s, a, next, &mut self.jac[t])
-    }
-    fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
-        let j = &self.jac[t];
-        for c in 0..2 {
-            gs[c] += j[c] * p[0] + j[3 + c] * p[1];
-        }
-        ga[0] += j[2] * p[0] + j[5] * p[1];
-        Ok(())
-    }
-    fn stage(
-        &mut self,
-        t: usize,
-        s: &[f64],
-        a: &[f64],
-        lambda: &[f64],
-        g: &mut [f64],
-        gs: &mut [f64],
-        ga: &mut [f64],
-    ) -> Result<f64> {
-        let mut e = Expansion {
-            gradient: vec![0.0; 3],
-            hessian: vec![0.0; 9],
-            constraints: vec![0.0; 1],
-            jacobian: vec![0.0; 3],
-            ..Expansion::default()
-        };
-        self.inner.stage(t, s, a, lambda, &mut e)?;
-        g[0] = e.constraints[0];
-        for c in 0..2 {
-            gs[c] += e.gradient[c] + lambda[0] * e.jacobian[c];
-        }
-        ga[0] += e.gradient[2] + lambda[0] * e.jacobian[2];
-        Ok(e.cost)
-    }
-    fn terminal(&mut self, s: &[f64], mu: &[f64], g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
-        let mut e = Expansion {
-            gradient: vec![0.0; 2],
-            hessian: vec![0.0; 4],
-            constraints: vec![0.0; 1],
-            jacobian: vec![0.0; 2],
-            ..Expansion::default()
-        };
-        self.inner.terminal(s, mu, &mut e)?;
-        g[0] = e.constraints[0];
-        for c in 0..2 {
-            gs[c] += e.gradient[c] + mu[0] * e.jacobian[c];
-        }
-        Ok(e.cost)
-    }
-}
-
 /// The reference optimum of a nonlinear network problem: a long run of Algorithm 2 on
 /// the same model, stopped when its own KKT residual is within 1e-6. The second-order
 /// solver's cost is the same to 1e-6 (relative), in a few iterations instead of hundreds.
@@ -782,10 +684,8 @@ fn a_network_problem_reaches_the_cost_of_a_long_kkt_checked_algorithm2_run() {
         .decide(&mut swing(Activation::Tanh), &s0, None)
         .unwrap();
     assert!(d.status.converged(), "{:?}", d.status);
-    let mut first = SwingFirstOrder {
-        inner: swing(Activation::Tanh),
-        jac: Vec::new(),
-    };
+    // The same problem: Algorithm 2 reads its Jacobians' products.
+    let mut first = swing(Activation::Tanh);
     let mut long = HorizonPolicy::new(
         ControlConfig {
             step: ActionStep::Adam { lr: 0.05 },
@@ -799,7 +699,7 @@ fn a_network_problem_reaches_the_cost_of_a_long_kkt_checked_algorithm2_run() {
         20,
     )
     .unwrap();
-    let reference = long.decide_host(&mut first, &s0, None).unwrap();
+    let reference = long.decide(&mut first, &s0, None).unwrap();
     assert!(reference.status.converged(), "{:?}", reference.status);
     let rel = (d.cost - reference.cost).abs() / reference.cost.abs();
     assert!(
@@ -820,7 +720,7 @@ fn a_network_problem_reaches_the_cost_of_a_long_kkt_checked_algorithm2_run() {
 /// optimum is one linear solve, and one SQP iteration reaches it.
 struct LqFree;
 
-impl SecondOrderHorizon for LqFree {
+impl HostHorizonProblem for LqFree {
     fn state_dim(&self) -> usize {
         4
     }

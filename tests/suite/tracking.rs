@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 use nalgebra::{DMatrix, DVector};
-use suffice::control::{JetDynamics, SqpConfig, SqpPolicy, Tracking, TrackingCost};
+use suffice::control::{JetDynamics, Policy, SqpConfig, SqpPolicy, Tracking, TrackingCost};
 use suffice::model::{Activation, HostLayer, HostMlp, JetMlp};
 
 /// `s' = A s + B a` as a one-layer network (no hidden layer: the map is linear).

@@ -9,7 +9,7 @@ use super::tasks::Task;
 use candle_core::{Device, Module, Tensor};
 use nalgebra::{Vector2, Vector3};
 use suffice::Result;
-use suffice::control::{ActionSolver, SqpPolicy};
+use suffice::control::{ActionSolver, Policy, SqpPolicy};
 use suffice::rng::Rng;
 
 /// Height above the hit plane from which each episode drops the ball, m.

@@ -15,7 +15,7 @@ use super::dual::D2;
 use super::sim::G;
 use super::tasks::{MAX_OBSTACLES, Task};
 use suffice::Result;
-use suffice::control::{Expansion, SecondOrderHorizon, SqpConfig, SqpPolicy};
+use suffice::control::{Expansion, HostHorizonProblem, SqpConfig, SqpPolicy};
 use suffice::model::{Jet, JetMlp};
 
 /// Model input: ball velocity before the hit (3) and the action (5).
@@ -116,7 +116,7 @@ pub fn state(v_in: [f64; 3], at: [f64; 2]) -> [f64; STATE_DIM] {
     [v_in[0], v_in[1], v_in[2], at[0], at[1]]
 }
 
-impl SecondOrderHorizon for PaddleHorizon<'_> {
+impl HostHorizonProblem for PaddleHorizon<'_> {
     fn state_dim(&self) -> usize {
         STATE_DIM
     }

@@ -6,29 +6,29 @@ use super::system::Pendulum;
 use suffice::Result;
 use suffice::control::{
     ActionStep, ControlConfig, Expansion, HorizonPolicy, HostHorizonProblem, JetDynamics,
-    MlpDynamics, SecondOrderHorizon, SqpConfig, SqpPolicy,
+    MlpDynamics, SqpConfig, SqpPolicy, jacobian_product,
 };
 use suffice::model::{HostMlp, JetMlp};
 
 /// The model a controller plans with.
 pub enum Model {
     /// The faulty analytic model.
-    Analytic(Pendulum, Vec<[[f64; 2]; 3]>),
+    Analytic(Pendulum),
     /// A learned network predicting the change of state: its `f32` host path for
     /// Algorithm 2's products, its `f64` jet for the second-order solver.
-    Learned(MlpDynamics, Box<JetDynamics>),
+    Learned(Box<MlpDynamics>, Box<JetDynamics>),
 }
 
 impl Model {
     /// The analytic model `p`.
     pub fn analytic(p: Pendulum) -> Self {
-        Model::Analytic(p, Vec::new())
+        Model::Analytic(p)
     }
 
     /// A network trained on increments.
     pub fn learned(net: &HostMlp) -> Self {
         Model::Learned(
-            MlpDynamics::increment(net.clone()),
+            Box::new(MlpDynamics::increment(net.clone())),
             Box::new(JetDynamics::increment(JetMlp::from_host(net))),
         )
     }
@@ -37,7 +37,7 @@ impl Model {
     /// rounded over `tau` ([`JetMlp::smoothed`]).
     pub fn learned_smoothed(net: &HostMlp, tau: f64) -> Result<Self> {
         Ok(Model::Learned(
-            MlpDynamics::increment(net.clone()),
+            Box::new(MlpDynamics::increment(net.clone())),
             Box::new(JetDynamics::increment(
                 JetMlp::from_host(net).smoothed(tau)?,
             )),
@@ -51,72 +51,10 @@ pub struct Balance {
     pub model: Model,
 }
 
+/// Algorithm 2 takes the network's vector–Jacobian products (one backward pass per step)
+/// instead of its Jacobian; the analytic model and SQP read the Jacobian. The analytic
+/// model is Gauss–Newton (no curvature), a network gives its own.
 impl HostHorizonProblem for Balance {
-    fn state_dim(&self) -> usize {
-        2
-    }
-    fn stage_constraints(&self) -> usize {
-        1
-    }
-    fn final_constraints(&self) -> usize {
-        1
-    }
-    fn step(&mut self, t: usize, s: &[f64], a: &[f64], next: &mut [f64]) -> Result<()> {
-        match &mut self.model {
-            Model::Learned(m, _) => m.step(t, s, a, next),
-            Model::Analytic(p, jac) => {
-                let (n, js, ju) = p.euler([s[0], s[1]], a[0]);
-                if jac.len() <= t {
-                    jac.resize(t + 1, [[0.0; 2]; 3]);
-                }
-                // Columns: ∂(θ', ω')/∂θ, ∂(θ', ω')/∂ω, ∂(θ', ω')/∂u.
-                jac[t] = [[js[0][0], js[1][0]], [js[0][1], js[1][1]], ju];
-                next.copy_from_slice(&n);
-                Ok(())
-            }
-        }
-    }
-    fn step_vjp(&mut self, t: usize, p: &[f64], gs: &mut [f64], ga: &mut [f64]) -> Result<()> {
-        match &mut self.model {
-            Model::Learned(m, _) => m.vjp(t, p, gs, ga),
-            Model::Analytic(_, jac) => {
-                let [dth, dom, du] = jac[t];
-                gs[0] += dth[0] * p[0] + dth[1] * p[1];
-                gs[1] += dom[0] * p[0] + dom[1] * p[1];
-                ga[0] += du[0] * p[0] + du[1] * p[1];
-                Ok(())
-            }
-        }
-    }
-    fn stage(
-        &mut self,
-        _: usize,
-        s: &[f64],
-        a: &[f64],
-        lambda: &[f64],
-        g: &mut [f64],
-        gs: &mut [f64],
-        ga: &mut [f64],
-    ) -> Result<f64> {
-        let (th, om, u) = (s[0], s[1], a[0]);
-        g[0] = om * om - 4.0;
-        gs[0] += 2.0 * th;
-        gs[1] += 0.2 * om + lambda[0] * 2.0 * om;
-        ga[0] += 0.02 * u;
-        Ok(th * th + 0.1 * om * om + 0.01 * u * u)
-    }
-    fn terminal(&mut self, s: &[f64], mu: &[f64], g: &mut [f64], gs: &mut [f64]) -> Result<f64> {
-        let (th, om) = (s[0], s[1]);
-        g[0] = th * th - 0.0025;
-        gs[0] += 20.0 * th + mu[0] * 2.0 * th;
-        gs[1] += 20.0 * om;
-        Ok(10.0 * (th * th + om * om))
-    }
-}
-
-/// The same problem with its second derivatives, for [`SqpPolicy`]: the analytic
-/// model by Gauss–Newton (its Jacobian only), a network with its curvature.
-impl SecondOrderHorizon for Balance {
     fn state_dim(&self) -> usize {
         2
     }
@@ -136,7 +74,7 @@ impl SecondOrderHorizon for Balance {
     ) -> Result<()> {
         match &mut self.model {
             Model::Learned(_, m) => m.linearize(t, s, a, next, jac),
-            Model::Analytic(p, _) => {
+            Model::Analytic(p) => {
                 let (n, js, ju) = p.euler([s[0], s[1]], a[0]);
                 next.copy_from_slice(&n);
                 jac.copy_from_slice(&[js[0][0], js[0][1], ju[0], js[1][0], js[1][1], ju[1]]);
@@ -147,7 +85,36 @@ impl SecondOrderHorizon for Balance {
     fn curvature(&mut self, t: usize, p: &[f64], hess: &mut [f64]) -> Result<()> {
         match &mut self.model {
             Model::Learned(_, m) => m.curvature(t, p, hess),
-            Model::Analytic(..) => Ok(()),
+            Model::Analytic(_) => Ok(()),
+        }
+    }
+    fn step(
+        &mut self,
+        t: usize,
+        s: &[f64],
+        a: &[f64],
+        next: &mut [f64],
+        jac: &mut Vec<f64>,
+    ) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(m, _) => m.step(t, s, a, next),
+            Model::Analytic(_) => {
+                jac.resize(6, 0.0);
+                self.linearize(t, s, a, next, jac)
+            }
+        }
+    }
+    fn step_vjp(
+        &mut self,
+        t: usize,
+        p: &[f64],
+        jac: &[f64],
+        gs: &mut [f64],
+        ga: &mut [f64],
+    ) -> Result<()> {
+        match &mut self.model {
+            Model::Learned(m, _) => m.vjp(t, p, gs, ga),
+            Model::Analytic(_) => jacobian_product(p, jac, gs, ga),
         }
     }
     fn stage(
