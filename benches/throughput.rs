@@ -278,7 +278,7 @@ struct SmallQp {
     b: Vec<f64>,
     /// All constraints as one tensor ([`Evaluation::stacked`]), or one scalar each.
     stacked: bool,
-    /// `a · x` by [`suffice::model::matmul`] (thread count cached) or, as a hand-written
+    /// `a · x` by [`suffice::ops::matmul`] (thread count cached) or, as a hand-written
     /// model would call it, candle's `matmul` (the topology lookup at every call by default).
     cached: bool,
 }
@@ -300,7 +300,7 @@ impl StochasticProblem for SmallQp {
         let x = self.x.as_tensor();
         let x1 = x.unsqueeze(1)?;
         let ax = if self.cached {
-            suffice::model::matmul(&self.a, &x1)?
+            suffice::ops::matmul(&self.a, &x1)?
         } else {
             self.a.matmul(&x1)?
         }
@@ -454,7 +454,7 @@ fn prelu_side_by_side(calls: usize) -> Result<(f64, f64)> {
         let t = Instant::now();
         for _ in 0..calls {
             let y = if fused {
-                suffice::model::prelu(x.as_tensor(), a.as_tensor())?
+                suffice::ops::prelu(x.as_tensor(), a.as_tensor())?
             } else {
                 elementwise(x.as_tensor(), a.as_tensor())?
             };

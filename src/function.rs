@@ -10,7 +10,7 @@
 
 use crate::data::Batch;
 use crate::error::{Error, Result};
-use crate::kernels::{RowNorm, row_norm};
+use crate::ops::{RowNorm, row_norm};
 use candle_core::Tensor;
 use std::sync::Arc;
 
@@ -91,7 +91,7 @@ const NORM: RowNorm = RowNorm::Norm {
 };
 
 /// The row norm `kind` of `φ − f`: one fused operation where it gives candle's bits
-/// (`kernels::row_norm`), else candle's ops.
+/// (`ops::row_norm`), else candle's ops.
 fn residual_norm(prediction: &Tensor, batch: &Batch, kind: RowNorm) -> Result<Tensor> {
     same_shape(prediction, batch)?;
     if let Some(y) = row_norm(prediction, batch.target(), kind) {

@@ -82,6 +82,7 @@ pub(crate) fn memory_budget_of(available: Option<f64>) -> f64 {
 }
 
 /// [`memory_budget_of`] what the system says is available now.
+#[cfg(feature = "parquet")]
 pub(crate) fn memory_budget() -> f64 {
     memory_budget_of(available_memory())
 }

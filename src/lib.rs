@@ -12,6 +12,7 @@ pub mod io;
 mod kernels;
 pub mod model;
 pub mod nn;
+pub mod ops;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod prelude;

@@ -1,14 +1,12 @@
-//! CPU `f32` building blocks of the fused layers and optimiser: a bounds-checked matrix product on
-//! the `gemm` crate (the one candle's CPU matmul uses) and storage access helpers.
+//! CPU `f32` building blocks of the crate's candle operations (`ops/`) and host paths:
+//! plain slice loops only, a bounds-checked matrix product on the `gemm` crate (the one
+//! candle's CPU matmul uses), vector-unit dispatch, a helper thread, buffer pools.
 
 mod pair;
 mod pool;
-mod rows;
 
-use candle_core::{CpuStorage, Layout};
 pub(crate) use pair::pair;
 pub(crate) use pool::Pool;
-pub(crate) use rows::{RowNorm, row_norm};
 
 /// A read-only strided matrix view: element `(r, c)` is `data[r * rs + c * cs]`.
 #[derive(Clone, Copy)]
@@ -248,46 +246,6 @@ unsafe fn product_raw(
         );
     }
     Ok(())
-}
-
-/// The contiguous `f32` values of a CPU storage.
-pub(crate) fn values<'a>(
-    s: &'a CpuStorage,
-    l: &Layout,
-    op: &str,
-) -> candle_core::Result<&'a [f32]> {
-    let CpuStorage::F32(v) = s else {
-        candle_core::bail!("{op}: f32 only")
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("{op}: needs contiguous inputs"),
-    }
-}
-
-thread_local! {
-    static GENERIC: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-/// Runs `f` with the fused CPU kernels off on this thread: candle's own ops throughout,
-/// the path every other device takes. For checking one path against the other.
-pub fn generic_ops<R>(f: impl FnOnce() -> R) -> R {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            GENERIC.with(|g| g.set(self.0));
-        }
-    }
-    let _restore = Restore(GENERIC.with(|g| g.replace(true)));
-    f()
-}
-
-/// Whether the fused CPU kernels apply to these tensors (otherwise: plain candle ops).
-pub(crate) fn fusable(ts: &[&candle_core::Tensor]) -> bool {
-    !GENERIC.with(std::cell::Cell::get)
-        && ts.iter().all(|t| {
-            t.dtype() == candle_core::DType::F32 && matches!(t.device(), candle_core::Device::Cpu)
-        })
 }
 
 /// A loop body to compile for the widest vector unit the CPU has. The crate builds for

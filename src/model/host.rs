@@ -4,10 +4,10 @@
 //! ([`HostMlp::forward_rows`], [`HostMlp::vjp_rows`]). Values and input gradients are
 //! checked against candle's autograd in `tests/suite/model.rs`.
 
-use super::prelu::{ForwardLoop, MaskLoop};
 use super::{Activation, Mlp};
 use crate::error::{Error, Result};
 use crate::kernels::{Axpys, View, dispatch, matmul_serial};
+use crate::ops::prelu::{ForwardLoop, MaskLoop};
 
 /// One layer's `(weight, bias, n_in, n_out)`, borrowed.
 pub(super) type LayerParts<'a> = (&'a [f32], &'a [f32], usize, usize);

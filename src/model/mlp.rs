@@ -1,25 +1,13 @@
 //! A multi-layer perceptron, built from a prefixed `VarBuilder` the candle-nn way, with
 //! a seeded initialisation (candle's CPU device cannot be seeded).
 
-use super::fused_mlp::{Forward, Plan};
 use crate::error::{Error, Result};
+pub use crate::ops::activation::Activation;
+use crate::ops::fused_mlp::{Forward, Plan};
 use crate::rng::Rng;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
-
-/// Hidden-layer activation.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    /// Parametric ReLU with one learned slope per unit, initialised at 0.25 (He et al.).
-    #[default]
-    Prelu,
-    /// ReLU.
-    Relu,
-    /// tanh.
-    Tanh,
-}
 
 /// Sizes and activation of an MLP.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -209,7 +197,7 @@ impl Mlp {
         match self.activation {
             // Fused (one pass forward, one backward) where it can; candle-nn's `prelu`
             // costs about fourteen elementwise ops backward.
-            Activation::Prelu => super::prelu(&x, &self.slopes[k]),
+            Activation::Prelu => crate::ops::prelu(&x, &self.slopes[k]),
             Activation::Relu => x.relu(),
             Activation::Tanh => x.tanh(),
         }
@@ -231,7 +219,7 @@ impl Mlp {
         let mut all: Vec<&Tensor> = weights.iter().flat_map(|(w, b)| [*w, *b]).collect();
         all.extend(&self.slopes);
         all.push(xs);
-        if xs.rank() != 2 || !crate::kernels::fusable(&all) {
+        if xs.rank() != 2 || !crate::ops::fusable(&all) {
             return Ok(None);
         }
         // Frozen weights (no variable behind any of them) cannot change: their flat copy
@@ -264,7 +252,7 @@ impl Mlp {
         let mut x = xs.clone();
         for (k, layer) in self.layers.iter().enumerate() {
             x = match layer.bias() {
-                Some(b) if x.rank() == 2 => super::linear(&x, layer.weight(), b)?,
+                Some(b) if x.rank() == 2 => crate::ops::linear_forward(&x, layer.weight(), b)?,
                 _ => layer.forward(&x)?,
             };
             if k < last {

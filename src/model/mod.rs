@@ -11,23 +11,15 @@
 //! - `HostMlp::forward_rows` / `vjp_rows`: a batch of rows on the host through the same
 //!   matrix kernels as the fused layers, for batched decisions.
 
-mod fused_mlp;
 mod host;
 mod jet;
-mod linear;
-mod matmul;
 mod mlp;
-pub(crate) mod prelu;
 mod residual;
 mod seeded;
 
-pub use crate::kernels::generic_ops;
 pub use host::{HostFloat, HostLayer, HostMlp, SampleTape};
 pub use jet::{Jet, JetMlp};
-pub use linear::linear;
-pub use matmul::matmul;
 pub use mlp::{Activation, Mlp, MlpConfig};
-pub use prelu::prelu;
 pub use residual::Residual;
 pub use seeded::{seeded_var_builder, vars_by_name};
 

@@ -15,7 +15,7 @@ pub use layer_norm::{LayerNorm, layer_norm};
 use candle_core::{Module, Tensor};
 use candle_nn::{Init, VarBuilder};
 
-/// `y = x Wᵀ + b`, as `candle_nn::Linear`, through [`crate::model::linear`] (bias in the
+/// `y = x Wᵀ + b`, as `candle_nn::Linear`, through [`crate::ops::linear_forward`] (bias in the
 /// product's accumulator, hand-written backward) on a CPU `f32` matrix.
 #[derive(Clone, Debug)]
 pub struct Linear {
@@ -43,8 +43,8 @@ impl Linear {
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match (&self.bias, x.rank()) {
-            (Some(b), 2) => crate::model::linear(x, &self.weight, b),
-            (None, 2) => crate::model::matmul(x, &self.weight.t()?),
+            (Some(b), 2) => crate::ops::linear_forward(x, &self.weight, b),
+            (None, 2) => crate::ops::matmul(x, &self.weight.t()?),
             (Some(b), _) => x.broadcast_matmul(&self.weight.t()?)?.broadcast_add(b),
             (None, _) => x.broadcast_matmul(&self.weight.t()?),
         }

@@ -7,7 +7,6 @@
 //! `optim.rs` (Adam, SGD), `executor.rs` (the [`Trainer`]), `observer.rs`, `report.rs`
 //! (what a run tells you) and [`checkpoint`] (the state on disk).
 
-mod adam;
 pub mod checkpoint;
 mod dual;
 mod executor;

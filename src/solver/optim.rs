@@ -315,7 +315,16 @@ impl PrimalOptimizer {
                     let c2 = 1.0 / (1.0 - beta2.powi(t));
                     let (m, s) = &mut self.moments[i];
                     let (betas, corrections) = ((beta1, beta2), (c1, c2));
-                    if super::adam::try_step(v.as_tensor(), m, s, g, betas, corrections, lr, eps)? {
+                    if crate::ops::adam::try_step(
+                        v.as_tensor(),
+                        m,
+                        s,
+                        g,
+                        betas,
+                        corrections,
+                        lr,
+                        eps,
+                    )? {
                         continue;
                     }
                     *m = ((&*m * beta1)? + (g * (1.0 - beta1))?)?;

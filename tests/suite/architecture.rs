@@ -8,7 +8,7 @@ use std::path::Path;
 /// The layers, lowest first.
 const LAYERS: &[&[&str]] = &[
     &["error", "rng", "kernels"],
-    &["transfer", "device", "io", "collective"],
+    &["transfer", "device", "io", "collective", "ops"],
     &["data"],
     &["region", "function"],
     &["problem", "model"],

@@ -153,7 +153,7 @@ fn a_specs_device_is_read_checked_and_overridden() {
 #[test]
 fn the_device_generic_path_trains_as_the_fused_one_does() {
     let (fused, hist_fused) = train(60);
-    let (generic, hist_generic) = suffice::model::generic_ops(|| train(60));
+    let (generic, hist_generic) = suffice::ops::generic_ops(|| train(60));
     let mut largest = 0f32;
     for ((name, a), (_, b)) in fused.iter().zip(&generic) {
         for (x, y) in a.iter().zip(b) {

@@ -54,7 +54,7 @@ fn fused_prelu_matches_the_elementwise_form_in_value_and_gradient() {
         let x = Var::from_tensor(&input(n, h, 6 + h as u64)).unwrap();
         let a = Var::from_tensor(&input(1, h, 7).squeeze(0).unwrap().affine(0.1, 0.2).unwrap())
             .unwrap();
-        let fused = suffice::model::prelu(x.as_tensor(), a.as_tensor()).unwrap();
+        let fused = suffice::ops::prelu(x.as_tensor(), a.as_tensor()).unwrap();
         let plain = elementwise_prelu(x.as_tensor(), a.as_tensor());
         assert_eq!(max_diff(&fused, &plain), 0.0);
         let w = input(n, h, 8);
@@ -70,7 +70,8 @@ fn fused_linear_matches_candle_nn_linear_in_value_and_gradient() {
         let x = Var::from_tensor(&input(n, i, 11)).unwrap();
         let w = Var::from_tensor(&input(o, i, 12)).unwrap();
         let b = Var::from_tensor(&input(1, o, 13).squeeze(0).unwrap()).unwrap();
-        let fused = suffice::model::linear(x.as_tensor(), w.as_tensor(), b.as_tensor()).unwrap();
+        let fused =
+            suffice::ops::linear_forward(x.as_tensor(), w.as_tensor(), b.as_tensor()).unwrap();
         let plain = candle_nn::Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone()))
             .forward(x.as_tensor())
             .unwrap();
@@ -87,7 +88,7 @@ fn cached_thread_matmul_matches_candles_in_value_and_gradient() {
     for (m, k, n) in [(5, 10, 1), (37, 13, 5), (1, 1, 1), (256, 128, 128)] {
         let a = Var::from_tensor(&input(m, k, 31)).unwrap();
         let b = Var::from_tensor(&input(k, n, 32)).unwrap();
-        let ours = suffice::model::matmul(a.as_tensor(), b.as_tensor()).unwrap();
+        let ours = suffice::ops::matmul(a.as_tensor(), b.as_tensor()).unwrap();
         let theirs = a.as_tensor().matmul(b.as_tensor()).unwrap();
         assert_eq!(ours.dims(), [m, n]);
         assert!(max_diff(&ours, &theirs) < 1e-4, "({m}, {k}, {n})");
@@ -98,30 +99,30 @@ fn cached_thread_matmul_matches_candles_in_value_and_gradient() {
     // A transposed (strided) argument, a constant one (no gradient), f64, a mismatch.
     let a = Var::from_tensor(&input(6, 4, 34)).unwrap();
     let c = input(6, 3, 35);
-    let ours = suffice::model::matmul(&a.as_tensor().t().unwrap(), &c).unwrap();
+    let ours = suffice::ops::matmul(&a.as_tensor().t().unwrap(), &c).unwrap();
     let theirs = a.as_tensor().t().unwrap().matmul(&c).unwrap();
     assert!(max_diff(&ours, &theirs) < 1e-5);
     let g = ours.sum_all().unwrap().backward().unwrap();
     assert!(g.get(&c).is_none() && g.get(a.as_tensor()).is_some());
     let a64 = a.as_tensor().to_dtype(DType::F64).unwrap();
     let c64 = c.to_dtype(DType::F64).unwrap();
-    let y64 = suffice::model::matmul(&a64.t().unwrap(), &c64).unwrap();
+    let y64 = suffice::ops::matmul(&a64.t().unwrap(), &c64).unwrap();
     assert!(max_diff(&y64.to_dtype(DType::F32).unwrap(), &theirs) < 1e-5);
-    assert!(suffice::model::matmul(&c, &c).is_err());
+    assert!(suffice::ops::matmul(&c, &c).is_err());
 }
 
 #[test]
 fn fused_linear_skips_gradients_of_frozen_weights_and_falls_back_off_f32() {
     let x = Var::from_tensor(&input(16, 8, 21)).unwrap();
     let (w, b) = (input(4, 8, 22), input(1, 4, 23).squeeze(0).unwrap());
-    let y = suffice::model::linear(x.as_tensor(), &w, &b).unwrap();
+    let y = suffice::ops::linear_forward(x.as_tensor(), &w, &b).unwrap();
     let g = y.sum_all().unwrap().backward().unwrap();
     assert!(g.get(&w).is_none() && g.get(&b).is_none());
     // ∂(Σ y)/∂x_ri = Σ_o w_oi, the same for every row.
     let expect = w.sum_keepdim(0).unwrap().broadcast_as((16, 8)).unwrap();
     assert!(max_diff(g.get(x.as_tensor()).unwrap(), &expect) < 1e-5);
     // f64 goes through candle's own ops and gives the same values.
-    let y64 = suffice::model::linear(
+    let y64 = suffice::ops::linear_forward(
         &x.as_tensor().to_dtype(DType::F64).unwrap(),
         &w.to_dtype(DType::F64).unwrap(),
         &b.to_dtype(DType::F64).unwrap(),
@@ -322,7 +323,7 @@ fn fused_row_norms_give_candles_bits_in_value_and_gradient() {
         let w = input(rows, 1, 13).flatten_all().unwrap();
         let (pv, tv) = (Var::from_tensor(&p).unwrap(), Var::from_tensor(&t).unwrap());
         let fused = row_function_bits(&pv, &tv, &w);
-        let plain = suffice::model::generic_ops(|| row_function_bits(&pv, &tv, &w));
+        let plain = suffice::ops::generic_ops(|| row_function_bits(&pv, &tv, &w));
         assert_eq!(fused, plain, "rows {rows}, width {width}");
         assert!(rows == 0 || (fused.1.is_some() && fused.2.is_some()));
     }

@@ -12,7 +12,8 @@ use suffice::control::{
     ActionStep, ControlConfig, Expansion, HorizonPolicy, HorizonProblem, HostHorizonProblem,
     MlpDynamics, Policy, host_lagrangian,
 };
-use suffice::model::{HostMlp, matmul};
+use suffice::model::HostMlp;
+use suffice::ops::matmul;
 use suffice::prelude::*;
 
 /// Tracking a reference through a network model: `c_s = |s − r|² + ρ|a|²`, `g_s = s_0 − 0.5`,

@@ -4,8 +4,9 @@
 
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::VarMap;
-use suffice::model::{generic_ops, seeded_var_builder};
+use suffice::model::seeded_var_builder;
 use suffice::nn::{Activation, LayerNorm, Linear, layer_norm, linear};
+use suffice::ops::generic_ops;
 
 fn close(a: &Tensor, b: &Tensor, tol: f32) {
     let (a, b) = (

@@ -6,16 +6,9 @@
 //! one pass over the rows. Other devices and types fall back to candle's ops. Checked
 //! against `candle_nn::Linear` in value and gradient in `tests/suite/fused.rs`.
 
-use crate::kernels::{ColumnSums, View, dispatch, fusable, matmul, values};
+use super::{fusable, matrix, values};
+use crate::kernels::{ColumnSums, View, dispatch, matmul};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
-
-/// Rows and widths of `x` (`(n, i)`), `w` (`(o, i)`).
-fn dims2(l: &Layout, op: &str) -> candle_core::Result<(usize, usize)> {
-    match l.dims() {
-        &[r, c] => Ok((r, c)),
-        d => candle_core::bail!("{op}: expected a matrix, got shape {d:?}"),
-    }
-}
 
 struct Forward;
 
@@ -38,7 +31,7 @@ impl CustomOp3 for Forward {
             values(ws, wl, op)?,
             values(bs, bl, op)?,
         );
-        let ((n, i), (o, wi)) = (dims2(xl, op)?, dims2(wl, op)?);
+        let ((n, i), (o, wi)) = (matrix(xl, op)?, matrix(wl, op)?);
         if wi != i || b.len() != o {
             candle_core::bail!(
                 "{op}: x {:?}, w {:?}, b {:?}",
@@ -97,7 +90,7 @@ impl CustomOp2 for GradInput {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let op = self.name();
         let (g, w) = (values(gs, gl, op)?, values(ws, wl, op)?);
-        let ((n, o), (_, i)) = (dims2(gl, op)?, dims2(wl, op)?);
+        let ((n, o), (_, i)) = (matrix(gl, op)?, matrix(wl, op)?);
         let mut gx = vec![0.0; n * i];
         matmul(&mut gx, View::rows(g, n, o), View::rows(w, o, i), false)?;
         Ok((CpuStorage::F32(gx), Shape::from((n, i))))
@@ -120,7 +113,7 @@ impl CustomOp2 for GradWeight {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let op = self.name();
         let (g, x) = (values(gs, gl, op)?, values(xs, xl, op)?);
-        let ((n, o), (_, i)) = (dims2(gl, op)?, dims2(xl, op)?);
+        let ((n, o), (_, i)) = (matrix(gl, op)?, matrix(xl, op)?);
         let mut gw = vec![0.0; o * i];
         matmul(&mut gw, View::rows(g, n, o).t(), View::rows(x, n, i), false)?;
         Ok((CpuStorage::F32(gw), Shape::from((o, i))))
@@ -137,7 +130,7 @@ impl CustomOp1 for GradBias {
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let op = self.name();
         let g = values(gs, gl, op)?;
-        let (_, o) = dims2(gl, op)?;
+        let (_, o) = matrix(gl, op)?;
         let mut gb = vec![0.0f32; o];
         dispatch(ColumnSums { m: g, out: &mut gb });
         Ok((CpuStorage::F32(gb), Shape::from(o)))
@@ -146,7 +139,7 @@ impl CustomOp1 for GradBias {
 
 /// `x Wᵀ + b` for `x` of shape `(n, i)`, `w` of shape `(o, i)` and `b` of shape `(o,)`;
 /// fused on the CPU in `f32`, candle's ops otherwise.
-pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+pub fn linear_forward(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     if fusable(&[x, w, b]) && x.rank() == 2 && w.rank() == 2 && b.rank() == 1 {
         x.contiguous()?
             .apply_op3(&w.contiguous()?, &b.contiguous()?, Forward)

@@ -6,7 +6,8 @@
 //! [`matmul`] is the same `gemm` product with the count cached; its backward is two more
 //! of them. Other devices and types, and batched products, go to candle's `matmul`.
 
-use crate::kernels::{View, fusable, matmul as gemm_product, values};
+use super::{fusable, matrix, values};
+use crate::kernels::{View, matmul as gemm_product};
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 
 /// `op(a) · op(b)`, `op` the transpose where the flag says so.
@@ -17,12 +18,7 @@ struct Product {
 
 impl Product {
     fn view<'a>(data: &'a [f32], l: &Layout, t: bool) -> candle_core::Result<View<'a>> {
-        let &[r, c] = l.dims() else {
-            candle_core::bail!(
-                "suffice-matmul: expected a matrix, got shape {:?}",
-                l.dims()
-            )
-        };
+        let (r, c) = matrix(l, "suffice-matmul")?;
         let v = View::rows(data, r, c);
         Ok(if t { v.t() } else { v })
     }
@@ -85,14 +81,14 @@ impl CustomOp2 for Product {
 
 /// `a · b` for matrices `a` `(m, k)` and `b` `(k, n)`: what `a.matmul(b)` gives, with the
 /// thread count looked up once instead of at every call (see the module docs). Use it in
-/// a hand-written candle model; [`Mlp`](crate::model::Mlp) and [`linear`](crate::model::linear)
+/// a hand-written candle model; [`Mlp`](crate::model::Mlp) and [`linear_forward`](super::linear_forward)
 /// already avoid the lookup.
 ///
 /// ```
 /// use candle_core::{Device, Tensor};
 /// let a = Tensor::new(&[[1f32, 2.], [3., 4.]], &Device::Cpu)?;
 /// let b = Tensor::new(&[[5f32], [6.]], &Device::Cpu)?;
-/// assert_eq!(suffice::model::matmul(&a, &b)?.to_vec2::<f32>()?, [[17.], [39.]]);
+/// assert_eq!(suffice::ops::matmul(&a, &b)?.to_vec2::<f32>()?, [[17.], [39.]]);
 /// # Ok::<(), candle_core::Error>(())
 /// ```
 pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {

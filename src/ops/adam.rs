@@ -1,20 +1,18 @@
 //! Adam's update as three in-place passes over the CPU `f32` storages (moments, then the
 //! variable), instead of about a dozen candle operations that each allocate. Each pass
 //! computes exactly the expressions of the tensor form in `optim.rs`, in the same order,
-//! so the two give the same bits (checked in `tests/suite/model.rs`).
+//! so the two give the same bits (checked in `tests/suite/model.rs`). Used by
+//! `solver/optim.rs`.
 
 use crate::kernels::{Kernel, dispatch};
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor};
 
 fn dst<'a>(s: &'a mut CpuStorage, l: &Layout) -> candle_core::Result<&'a mut [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&mut v[a..b]),
-        _ => candle_core::bail!("adam: contiguous f32 only"),
-    }
+    super::values_mut(s, l, "adam")
 }
 
 fn src<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
-    crate::kernels::values(s, l, "adam")
+    super::values(s, l, "adam")
 }
 
 /// `m ← m β + g (1 − β)`, or with `g²` for the second moment.
@@ -121,7 +119,7 @@ impl InplaceOp3 for Apply {
 }
 
 fn fusable(ts: &[&Tensor]) -> bool {
-    crate::kernels::fusable(ts) && ts.iter().all(|t| t.is_contiguous())
+    super::fusable(ts) && ts.iter().all(|t| t.is_contiguous())
 }
 
 /// One Adam step on `p` with moments `(m, v)` and gradient `g`, all updated in place, if
@@ -138,7 +136,7 @@ pub(crate) fn try_step(
     lr: f64,
     eps: f64,
 ) -> candle_core::Result<bool> {
-    if !fusable(&[p, m, v]) || !crate::kernels::fusable(&[g]) {
+    if !fusable(&[p, m, v]) || !super::fusable(&[g]) {
         return Ok(false);
     }
     let g = &g.contiguous()?;

@@ -5,7 +5,8 @@
 //! backward, compiled for AVX-512 or AVX2 where the CPU has them. Other devices and types fall back to the elementwise form. Checked against
 //! the elementwise form in value and gradient in `tests/suite/fused.rs`.
 
-use crate::kernels::{Kernel, dispatch, fusable, values};
+use super::{fusable, values};
+use crate::kernels::{Kernel, dispatch};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {

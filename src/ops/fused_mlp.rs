@@ -1,17 +1,18 @@
-//! The whole [`Mlp`](super::Mlp) as one candle operation, on the CPU in `f32`: the
+//! The whole [`Mlp`](crate::model::Mlp) as one candle operation, on the CPU in `f32`: the
 //! parameters go in as one flat vector (a `cat` of the variables, so each still gets its
 //! gradient by autograd), the forward pass keeps its activations for the hand-written
 //! backward. candle's autograd then sees one node instead of a dozen, which saves the
 //! zero-fill and add it spends on every intermediate gradient.
 //!
 //! It runs the same kernels, in the same order, as the layer-by-layer fused path
-//! ([`linear`](super::linear), [`prelu`](super::prelu)), so both give the same values
+//! ([`linear_forward`](super::linear_forward), [`prelu`](super::prelu)), so both give the same values
 //! and gradients (checked in `tests/suite/fused.rs`).
 
-use super::Activation;
+use super::activation::Activation;
 use super::prelu::{MaskGradLoop, MaskLoop};
+use super::values;
 use crate::kernels::{
-    ColumnSums, Kernel, Pool, View, dispatch, matmul_serial as matmul, pair, product_uninit, values,
+    ColumnSums, Kernel, Pool, View, dispatch, matmul_serial as matmul, pair, product_uninit,
 };
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
