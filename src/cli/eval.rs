@@ -37,12 +37,15 @@ pub(crate) fn eval(
         &exp.model_fingerprint(&data)?,
     )?;
     let part = rows_part(checkpoint, &stored, split, part)?;
-    let scores = exp
-        .evaluate(&model, &data, &dev)
-        .map_err(|e| Error::Checkpoint {
-            path: checkpoint.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+    // Rows the run did not train on get each constraint's bound on new rows.
+    let scored = match part {
+        "training" => exp.evaluate(&model, &data, &dev),
+        _ => exp.evaluate_new_rows(&model, &data, &dev),
+    };
+    let scores = scored.map_err(|e| Error::Checkpoint {
+        path: checkpoint.to_path_buf(),
+        reason: e.to_string(),
+    })?;
     let met = scores.all_met();
     let doc = serde_json::json!({
         "spec": spec,
@@ -50,6 +53,7 @@ pub(crate) fn eval(
         "data": part,
         "rows": data.len(),
         "all_met": met,
+        "all_met_with_confidence": scores.all_met_with_confidence(),
         "unmeasured": scores.unmeasured(),
         "terms": scores.terms,
     });

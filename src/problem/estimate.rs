@@ -247,17 +247,20 @@ impl ConstrainedProblem {
         );
         if totals.sums.is_empty() {
             totals.sums = vec![(0.0, 0.0); 1 + self.constraints.len()];
+            totals.squares = vec![0.0; 1 + self.constraints.len()];
             totals.widths = vec![1; 1 + self.constraints.len()];
         }
         let scalar = |t: Tensor| crate::transfer::scalar(&t);
-        for (((name, term), acc), width) in terms
+        for ((((name, term), acc), square), width) in terms
             .zip(totals.sums.iter_mut())
+            .zip(totals.squares.iter_mut())
             .zip(totals.widths.iter_mut())
         {
             let member = Term::memberships(&[(name, term)], batch)?.pop();
             let (inside, count) = term.inside_with(&prediction.detach(), batch, member)?;
             if let Some((h, _)) = inside {
                 acc.0 += scalar(h.sum_all()?)?;
+                *square += scalar(h.sqr()?.sum_all()?)?;
                 *width = if h.rank() == 2 { h.dim(1)? } else { 1 };
             }
             acc.1 += scalar(count)?;
@@ -302,10 +305,12 @@ impl ConstrainedProblem {
     }
 }
 
-/// Running sums `(Σ h·I_K, Σ I_K)` per term over many batches.
+/// Running sums `(Σ h·I_K, Σ I_K)` per term over many batches, and `Σ h²·I_K` for the
+/// held-out bounds.
 #[derive(Clone, Debug, Default)]
 pub struct Totals {
     sums: Vec<(f64, f64)>,
+    squares: Vec<f64>,
     /// Values per row of each term: 1, or the width of a component term.
     widths: Vec<usize>,
     pointwise: Vec<PointwiseSummary>,
@@ -348,6 +353,16 @@ impl Totals {
     /// component term `Σ I_K` counts (sample, component) pairs.
     pub fn sums(&self) -> &[(f64, f64)] {
         &self.sums
+    }
+
+    /// Per term, the values per row: 1, or the width of a component term.
+    pub(crate) fn widths(&self) -> &[usize] {
+        &self.widths
+    }
+
+    /// Per term, `Σ h²·I_K`: with [`sums`](Self::sums), the spread of the values.
+    pub fn squares(&self) -> &[f64] {
+        &self.squares
     }
 
     /// Per term, the share of its values that lie in its region: of the rows, or of the

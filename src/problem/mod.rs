@@ -9,6 +9,7 @@ use crate::region::Region;
 use serde::{Deserialize, Serialize};
 
 mod builder;
+mod certificate;
 mod estimate;
 mod feasibility;
 mod rate;
@@ -19,6 +20,7 @@ mod term;
 
 pub use builder::ProblemBuilder;
 pub(crate) use builder::{printable_name, same_name, shown};
+pub use certificate::{BoundMethod, Certificate, Confidence, Units};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
 pub use feasibility::{Feasibility, MetRule, sig};
 pub use rate::{Exceeds, HingeAbove};

@@ -1,7 +1,8 @@
 //! A model scored on a whole data set: every term of the problem by name, with its value,
 //! its bound, whether it is met and how much of the data its region holds.
 
-use super::{ConstrainedProblem, MetRule, Sense, Totals};
+use super::certificate::certify;
+use super::{Certificate, ConstrainedProblem, Estimator, MetRule, Sense, Totals, Units};
 use crate::data::Rows;
 use crate::error::{Error, Result};
 use candle_core::Device;
@@ -63,6 +64,14 @@ pub struct TermScore {
     pub verdict: Option<Verdict>,
     /// For a pointwise term, the samples above `ε`.
     pub violated: Option<usize>,
+    /// The independent values behind the estimate, one per row, for a bound on it
+    /// (`None` for a pointwise term, and for a term of several values per row).
+    #[serde(default)]
+    pub units: Option<Units>,
+    /// How far the value can be trusted on new rows, once [`Scores::certify`] has judged
+    /// it (held-out and test rows; see [`Certificate`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<Certificate>,
 }
 
 /// A model's scores on a data set: the objective first, then each expectation
@@ -97,6 +106,39 @@ impl Scores {
         self.constraints()
             .iter()
             .all(|t| t.verdict == Some(Verdict::Met))
+    }
+
+    /// Gives every constraint its [`Certificate`] at confidence `level` (in (0, 1)),
+    /// judged by `rule`: for scores on rows the model was not trained on.
+    pub fn certify(&mut self, level: f64, rule: &MetRule) -> Result<()> {
+        if !(level > 0.0 && level < 1.0) {
+            return Err(Error::invalid(
+                "confidence",
+                format!("a confidence level lies strictly between 0 and 1, got {level}"),
+            ));
+        }
+        let mut expectation = 0;
+        for t in self.terms.iter_mut() {
+            // The rule numbers expectation constraints; pointwise ones use the run's.
+            let i = match t.kind {
+                TermKind::Expectation => {
+                    expectation += 1;
+                    expectation - 1
+                }
+                _ => usize::MAX,
+            };
+            t.certificate = certify(t, i, level, rule);
+        }
+        Ok(())
+    }
+
+    /// Whether every constraint is met with confidence (false before
+    /// [`certify`](Self::certify)).
+    pub fn all_met_with_confidence(&self) -> bool {
+        self.constraints().iter().all(|t| {
+            t.certificate.as_ref().map(|c| c.confidence)
+                == Some(super::Confidence::MetWithConfidence)
+        })
     }
 
     /// The constraints whose region is empty on this data.
@@ -163,6 +205,21 @@ pub fn scores<R: Rows + ?Sized>(
     for (k, (((name, term, bound), value), &(sum, count))) in
         expectations.zip(values).zip(totals.sums()).enumerate()
     {
+        let joint = match k {
+            0 => problem.estimator == Estimator::Joint,
+            _ => {
+                let c = &problem.constraints()[k - 1];
+                c.estimator.unwrap_or(problem.estimator) == Estimator::Joint
+            }
+        };
+        let indicator = k > 0 && problem.constraints()[k - 1].exact.is_some();
+        let squares = totals.squares().get(k).copied().unwrap_or(0.0);
+        let units = (totals.widths().get(k) == Some(&1)).then(|| Units {
+            count: if joint { totals.rows() as f64 } else { count },
+            sum,
+            squares,
+            indicator,
+        });
         let empty = count <= 0.0;
         let mean = (!empty).then(|| sum / count);
         if !value.is_finite() || mean.is_some_and(|m| !m.is_finite()) {
@@ -192,6 +249,8 @@ pub fn scores<R: Rows + ?Sized>(
             sense: bound.map(|b| b.2),
             verdict,
             violated: None,
+            units,
+            certificate: None,
         });
     }
     for (p, sum) in problem.pointwise().iter().zip(totals.pointwise()) {
@@ -217,6 +276,8 @@ pub fn scores<R: Rows + ?Sized>(
             sense: Some(Sense::AtMost),
             verdict: Some(verdict),
             violated: Some(sum.violated),
+            units: None,
+            certificate: None,
         });
     }
     Ok(Scores {
@@ -229,7 +290,8 @@ impl std::fmt::Display for Scores {
     /// A table, each column as wide as its widest cell; `—` where nothing was measured.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let sig = super::sig;
-        let cells: Vec<[String; 7]> = self
+        let certified = self.terms.iter().any(|t| t.certificate.is_some());
+        let cells: Vec<[String; 8]> = self
             .terms
             .iter()
             .map(|t| {
@@ -258,6 +320,7 @@ impl std::fmt::Display for Scores {
                     t.mean_in_region.map_or_else(|| "—".into(), sig),
                     t.value.map_or_else(|| "—".into(), sig),
                     bound,
+                    t.certificate.as_ref().map_or_else(String::new, bound_cell),
                 ]
             })
             .collect();
@@ -269,7 +332,13 @@ impl std::fmt::Display for Scores {
             "mean there",
             "value",
             "ε",
+            "on new rows",
         ];
+        let shown = if certified {
+            head.len()
+        } else {
+            head.len() - 1
+        };
         let widths: Vec<usize> = (0..head.len())
             .map(|j| {
                 cells
@@ -281,7 +350,7 @@ impl std::fmt::Display for Scores {
             })
             .collect();
         let line = |f: &mut std::fmt::Formatter<'_>, c: &[String]| {
-            let parts: Vec<String> = c
+            let parts: Vec<String> = c[..shown]
                 .iter()
                 .zip(&widths)
                 .enumerate()
@@ -302,5 +371,28 @@ impl std::fmt::Display for Scores {
             line(f, c)?;
         }
         Ok(())
+    }
+}
+
+/// A certificate as a table cell: the bound, its level and the verdict it supports.
+fn bound_cell(c: &Certificate) -> String {
+    use super::Confidence::*;
+    let verdict = match c.confidence {
+        MetWithConfidence => "met with confidence",
+        MetOnTheseRowsOnly => "met on these rows only",
+        NotMet => "NOT met",
+    };
+    let level = format!("{}%", (100.0 * c.level * 1e4).round() / 1e4);
+    match (c.upper, c.lower) {
+        (Some(u), Some(l)) => format!(
+            "[{}, {}] at {level}: {verdict}",
+            super::sig(l),
+            super::sig(u)
+        ),
+        (Some(u), None) if c.note.is_some() => {
+            format!("share above ε ≤ {} at {level}: {verdict}", super::sig(u))
+        }
+        (Some(u), None) => format!("≤ {} at {level}: {verdict}", super::sig(u)),
+        (None, _) => format!("{verdict} ({})", c.note.as_deref().unwrap_or("no bound")),
     }
 }

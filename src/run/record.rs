@@ -70,6 +70,7 @@ impl RunRecord {
                 doc[key] = serde_json::json!({
                     "rows": scores.rows,
                     "all_met": scores.all_met(),
+                    "all_met_with_confidence": scores.all_met_with_confidence(),
                     "unmeasured": scores.unmeasured(),
                     "terms": scores.terms,
                 });

@@ -182,7 +182,7 @@ impl Experiment {
 
         let score = |rows: Option<&dyn Rows>| {
             rows.filter(|_| leads)
-                .map(|r| self.evaluate(learning.model(), r, &dev))
+                .map(|r| self.evaluate_new_rows(learning.model(), r, &dev))
                 .transpose()
         };
         let held = score(Some(&held_out as &dyn Rows).filter(|r| !r.is_empty()))?;

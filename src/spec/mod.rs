@@ -148,6 +148,15 @@ fn check(
     }
     let problem = ConstrainedProblem::from_parts(objective, constraints, pointwise, p.estimator);
 
+    if !(p.confidence > 0.0 && p.confidence < 1.0) {
+        return Err(bad(
+            "problem.confidence",
+            format!(
+                "a confidence level lies strictly between 0 and 1 (0.95: 95 %), got {}",
+                p.confidence
+            ),
+        ));
+    }
     let solver = check_solver(spec)?;
     Ok((problem, solver, base))
 }
@@ -556,6 +565,21 @@ impl Experiment {
         device: &Device,
     ) -> Result<crate::problem::Scores> {
         crate::problem::evaluate(&self.problem, model, data, device, &self.met_rule())
+    }
+
+    /// `model` scored on rows it was not trained on (held-out or test rows), each
+    /// constraint with its bound at the spec's `problem.confidence`
+    /// ([`Scores::certify`](crate::problem::Scores::certify)).
+    pub fn evaluate_new_rows<M: candle_nn::Module + ?Sized, R: Rows + ?Sized>(
+        &self,
+        model: &M,
+        data: &R,
+        device: &Device,
+    ) -> Result<crate::problem::Scores> {
+        let rule = self.met_rule();
+        let mut scores = crate::problem::evaluate(&self.problem, model, data, device, &rule)?;
+        scores.certify(self.spec.problem.confidence, &rule)?;
+        Ok(scores)
     }
 
     /// The solver settings (already checked).

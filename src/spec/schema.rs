@@ -400,6 +400,21 @@ pub struct ProblemSpec {
     /// Pointwise constraints: `h ≤ ε` for every sample in the region, one multiplier each.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub pointwise: Vec<ConstraintSpec>,
+    /// The level of each constraint's bound on held-out and test rows
+    /// ([`Certificate`](crate::problem::Certificate)); 0.95 unless given.
+    #[serde(
+        default = "default_confidence",
+        skip_serializing_if = "is_default_confidence"
+    )]
+    pub confidence: f64,
+}
+
+fn default_confidence() -> f64 {
+    0.95
+}
+
+fn is_default_confidence(v: &f64) -> bool {
+    *v == default_confidence()
 }
 
 /// The solver: [`PrimalDualConfig`]'s settings (with its defaults) and the run's.

@@ -145,7 +145,55 @@ fn train_writes_its_outputs_and_eval_reads_the_checkpoint() {
         assert_eq!(h["name"], t["name"]);
         let (a, b) = (t["value"].as_f64().unwrap(), h["value"].as_f64().unwrap());
         assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+        // Each constraint's bound on new rows, the same from train and eval, above its
+        // value; the objective has none.
+        assert_eq!(h["certificate"], t["certificate"]);
+        if h["kind"] == "objective" {
+            assert!(h.get("certificate").is_none());
+            continue;
+        }
+        let c = &h["certificate"];
+        assert_eq!(c["level"], 0.95);
+        assert_eq!(c["method"], "student_t");
+        assert!(c["upper"].as_f64().unwrap() >= b, "{c}");
+        let want = if c["upper"].as_f64().unwrap() <= h["epsilon"].as_f64().unwrap() {
+            "met_with_confidence"
+        } else if h["verdict"] == "met" {
+            "met_on_these_rows_only"
+        } else {
+            "not_met"
+        };
+        assert_eq!(c["confidence"], want, "{h}");
     }
+    let confident = held
+        .iter()
+        .skip(1)
+        .all(|t| t["certificate"]["confidence"] == "met_with_confidence");
+    assert_eq!(v["all_met_with_confidence"], confident);
+    assert_eq!(report["held_out"]["all_met_with_confidence"], confident);
+    // A confidence level outside (0, 1) is refused at its key.
+    let bad = tmp("confidence");
+    std::fs::create_dir_all(&bad).unwrap();
+    let spec = bad.join("spec.toml");
+    let text = std::fs::read_to_string("constraints/small_csv.toml")
+        .unwrap()
+        .replace(
+            "data/small.csv",
+            &std::fs::canonicalize("constraints/data/small.csv")
+                .unwrap()
+                .display()
+                .to_string(),
+        )
+        .replace(
+            "estimator = \"joint\"",
+            "estimator = \"joint\"\nconfidence = 1.5",
+        );
+    std::fs::write(&spec, text).unwrap();
+    let o = suffice().arg("check").arg(&spec).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("`problem.confidence`"), "{err}");
+    let _ = std::fs::remove_dir_all(&bad);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -5,6 +5,7 @@ mod common;
 
 mod architecture;
 mod attacks;
+mod certificate;
 mod cli;
 mod collective;
 mod components;

@@ -74,7 +74,7 @@ fn the_library_run_writes_what_suffice_train_writes() {
     let exp = load(&s);
     let (_, rows) = exp.load_checked().unwrap();
     let scored = exp
-        .evaluate(&record.model, &rows, &candle_core::Device::Cpu)
+        .evaluate_new_rows(&record.model, &rows, &candle_core::Device::Cpu)
         .unwrap();
     assert_eq!(&scored, held);
 }
