@@ -71,3 +71,11 @@ fn launched_size() -> Option<usize> {
         .iter()
         .find_map(|k| std::env::var(k).ok()?.parse().ok())
 }
+
+/// Whether an MPI launcher started this process with more than one rank (any build).
+pub(crate) fn launched_by_mpi() -> bool {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"]
+        .iter()
+        .find_map(|k| std::env::var(k).ok()?.parse::<usize>().ok())
+        .is_some_and(|n| n > 1)
+}

@@ -92,6 +92,15 @@ enum Command {
         /// the value in TOML, a bare word as a string).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Train with this seed (`solver.seed`: initial weights, batches, the held-out
+        /// split) into `outputs.dir/<name>-seed-N` unless `--out` is given.
+        #[arg(long, value_name = "N", conflicts_with = "seeds")]
+        seed: Option<u64>,
+        /// Train once per seed, `A..B` (B excluded) or `A..=B`, each into `seed-N/` of one
+        /// folder (`outputs.dir/<name>-seeds-A-L`, L the last seed, unless `--out`), with
+        /// a table over seeds in `sweep.txt` (`sweep.csv`: every seed's values).
+        #[arg(long, value_name = "A..B", value_parser = parse_seeds, conflicts_with = "checkpoint_every")]
+        seeds: Option<Seeds>,
     },
     /// Report errors per region of a trained model on the spec's data.
     Eval {
@@ -163,18 +172,48 @@ where
             device,
             collective_timeout,
             set,
-        } => load(spec, data.as_deref(), *device, set, &registry).and_then(|(_, exp)| {
-            let resume = resume.then_some(allow_changed.as_slice());
-            let group = group::Group::launch(*collective_timeout)?;
-            let run = train::Run {
+            seed,
+            seeds: Some(seeds),
+        } => {
+            let _ = (seed, checkpoint_every, collective_timeout);
+            let sweep = train::Sweep {
+                spec,
+                data: data.as_deref(),
+                device: *device,
+                set,
+                seeds: &seeds.0,
                 out: out.as_deref(),
-                checkpoint_every: *checkpoint_every,
-                resume,
-                group: &group,
+                resume: resume.then_some(allow_changed.as_slice()),
             };
-            let result = train::train(&cli, &exp, run);
-            group.finish(result)
-        }),
+            train::sweep(&cli, sweep, &registry)
+        }
+        Command::Train {
+            spec,
+            out,
+            checkpoint_every,
+            resume,
+            allow_changed,
+            data,
+            device,
+            collective_timeout,
+            set,
+            seed,
+            seeds: None,
+        } => load_seeded(spec, data.as_deref(), *device, set, *seed, &registry).and_then(
+            |(_, exp, seeded_out)| {
+                let out = out.clone().or(seeded_out);
+                let resume = resume.then_some(allow_changed.as_slice());
+                let group = group::Group::launch(*collective_timeout)?;
+                let run = train::Run {
+                    out: out.as_deref(),
+                    checkpoint_every: *checkpoint_every,
+                    resume,
+                    group: &group,
+                };
+                let result = train::train(&cli, &exp, run);
+                group.finish(result)
+            },
+        ),
         Command::Eval {
             spec,
             checkpoint,
@@ -195,6 +234,60 @@ where
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+/// [`load`] with `--seed N` applied: the seed set, and the folder `<name>-seed-N` beside
+/// the spec's own.
+fn load_seeded(
+    spec: &Path,
+    data: Option<&Path>,
+    device: Option<DeviceSpec>,
+    set: &[String],
+    seed: Option<u64>,
+    registry: &Registry,
+) -> Result<(PathBuf, Experiment, Option<PathBuf>)> {
+    let Some(seed) = seed else {
+        let (p, e) = load(spec, data, device, set, registry)?;
+        return Ok((p, e, None));
+    };
+    let mut set = set.to_vec();
+    set.push(format!("solver.seed={seed}"));
+    let (p, e) = load(spec, data, device, &set, registry)?;
+    let own = e.output_dir()?;
+    let name = own.file_name().map(|n| n.to_string_lossy().into_owned());
+    let out = own.with_file_name(format!("{}-seed-{seed}", name.unwrap_or_default()));
+    Ok((p, e, Some(out)))
+}
+
+/// The seeds of `--seeds`.
+#[derive(Clone, Debug)]
+pub(crate) struct Seeds(Vec<u64>);
+
+/// `A..B` (B excluded) or `A..=B` as the seeds in it.
+fn parse_seeds(arg: &str) -> std::result::Result<Seeds, String> {
+    let (a, b, inclusive) = match (arg.split_once("..="), arg.split_once("..")) {
+        (Some((a, b)), _) => (a, b, true),
+        (None, Some((a, b))) => (a, b, false),
+        _ => return Err(format!("expected A..B or A..=B, got `{arg}`")),
+    };
+    let num = |s: &str| {
+        s.trim()
+            .parse::<u64>()
+            .map_err(|_| format!("`{s}` in `{arg}` is not a seed (a whole number ≥ 0)"))
+    };
+    let (a, b) = (num(a)?, num(b)?);
+    let seeds: Vec<u64> = if inclusive {
+        (a..=b).collect()
+    } else {
+        (a..b).collect()
+    };
+    match seeds.len() {
+        0 => Err(format!("`{arg}` holds no seed")),
+        n if n > 10_000 => Err(format!(
+            "`{arg}` holds {n} seeds; a sweep takes at most 10000"
+        )),
+        _ => Ok(Seeds(seeds)),
     }
 }
 

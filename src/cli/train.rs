@@ -96,3 +96,67 @@ fn catch_signals() -> Result<()> {
         .clone()
         .map_err(|e| Error::invalid("signals", e))
 }
+
+/// `suffice train SPEC --seeds A..B`: the command line's settings for [`crate::run::sweep`].
+pub(crate) struct Sweep<'a> {
+    pub(crate) spec: &'a Path,
+    pub(crate) data: Option<&'a Path>,
+    pub(crate) device: Option<crate::device::DeviceSpec>,
+    pub(crate) set: &'a [String],
+    pub(crate) seeds: &'a [u64],
+    pub(crate) out: Option<&'a Path>,
+    pub(crate) resume: Option<&'a [Section]>,
+}
+
+/// Runs the spec once per seed with a progress bar per run, then prints the table over
+/// seeds. 0 when every seed's run met every constraint on its training rows, 3 if not.
+pub(crate) fn sweep(cli: &Cli, s: Sweep<'_>, registry: &crate::spec::Registry) -> Result<ExitCode> {
+    if super::group::launched_by_mpi() {
+        return Err(Error::invalid(
+            "--seeds",
+            "a sweep runs its seeds one after another in one process; launch it without mpirun",
+        ));
+    }
+    let quiet = cli.quiet || cli.json;
+    catch_signals()?;
+    let overrides = s
+        .set
+        .iter()
+        .map(|o| crate::spec::parse_override(o))
+        .collect::<Result<Vec<_>>>()?;
+    let mut bar = progress_bar(quiet);
+    let mut announce = |seed: u64, i: usize, n: usize| {
+        if !quiet {
+            eprintln!("seed {seed} ({} of {n})", i + 1);
+        }
+    };
+    let prepare = |e: &mut Experiment| -> Result<()> {
+        if let Some(d) = s.data {
+            e.set_data_path(d)?;
+        }
+        if let Some(d) = s.device {
+            e.set_device(d);
+        }
+        Ok(())
+    };
+    let options = crate::run::SweepOptions {
+        out: s.out.map(Path::to_path_buf),
+        resume: s.resume.map(<[Section]>::to_vec),
+        stop: Some(&STOP),
+        on_seed: Some(&mut announce),
+        observer: Some(&mut bar),
+        prepare: Some(&prepare),
+    };
+    let record = crate::run::sweep(s.spec, registry, &overrides, s.seeds, options)?;
+    if cli.json {
+        json(&serde_json::json!(record))?;
+    } else if !cli.quiet {
+        stdout(format_args!("{record}"))?;
+        say!("outputs in {}", record.out.display())?;
+    }
+    Ok(if record.runs.iter().all(|r| r.feasible) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}

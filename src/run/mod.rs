@@ -42,9 +42,11 @@
 //! ```
 
 mod record;
+mod sweep;
 mod train;
 
 pub use record::RunRecord;
+pub use sweep::{Prepare, SeedRun, SeedSummary, SweepOptions, SweepRecord, sweep};
 
 use crate::collective::{Collective, SingleProcess};
 use crate::solver::Observer;

@@ -32,6 +32,7 @@ mod run;
 mod second_order;
 mod solver_step;
 mod spec;
+mod sweep;
 mod toolkit;
 mod tracking;
 mod training_controls;
