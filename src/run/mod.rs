@@ -45,7 +45,7 @@ mod record;
 mod sweep;
 mod train;
 
-pub use record::RunRecord;
+pub use record::{Kept, RunRecord};
 pub use sweep::{Prepare, SeedRun, SeedSummary, SweepOptions, SweepRecord, sweep};
 
 use crate::collective::{Collective, SingleProcess};

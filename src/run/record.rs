@@ -10,6 +10,19 @@ use crate::solver::{History, Report, StopReason};
 use candle_nn::VarMap;
 use std::path::PathBuf;
 
+/// The best feasible model of a validated run, scored as the last one is.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Kept {
+    /// Where it is (`best.safetensors` in the run's folder).
+    pub file: PathBuf,
+    /// The step it was taken at.
+    pub step: u64,
+    /// Its scores on the held-out rows.
+    pub held_out: Scores,
+    /// Its scores on the test rows.
+    pub test: Option<Scores>,
+}
+
 /// A finished (or interrupted) run of a spec, as [`Experiment::run`] returns it.
 ///
 /// `report.json` is [`RunRecord::json`] and `report.txt` is [`RunRecord::text`], so what a
@@ -28,6 +41,9 @@ pub struct RunRecord {
     pub held_out: Option<Scores>,
     /// The trained model scored on the spec's test rows (none without `data.test`).
     pub test: Option<Scores>,
+    /// The model validation kept (`best.safetensors`), scored the same way; none
+    /// without validation, or when no scoring met every constraint (a note says so).
+    pub kept: Option<Kept>,
     /// For an episode log: what was made into transitions.
     pub episodes: Option<EpisodeSummary>,
     /// The names of the state, action and target columns the model was trained on (its
@@ -65,16 +81,27 @@ impl RunRecord {
         if let Some(e) = &self.episodes {
             doc["episodes"] = serde_json::json!(e);
         }
+        let scored = |scores: &Scores| {
+            serde_json::json!({
+                "rows": scores.rows,
+                "all_met": scores.all_met(),
+                "all_met_with_confidence": scores.all_met_with_confidence(),
+                "unmeasured": scores.unmeasured(),
+                "terms": scores.terms,
+            })
+        };
         for (key, scores) in [("held_out", &self.held_out), ("test", &self.test)] {
             if let Some(scores) = scores {
-                doc[key] = serde_json::json!({
-                    "rows": scores.rows,
-                    "all_met": scores.all_met(),
-                    "all_met_with_confidence": scores.all_met_with_confidence(),
-                    "unmeasured": scores.unmeasured(),
-                    "terms": scores.terms,
-                });
+                doc[key] = scored(scores);
             }
+        }
+        if let Some(k) = &self.kept {
+            let mut kept = serde_json::json!({ "file": k.file, "step": k.step });
+            kept["held_out"] = scored(&k.held_out);
+            if let Some(t) = &k.test {
+                kept["test"] = scored(t);
+            }
+            doc["kept"] = kept;
         }
         doc
     }
@@ -86,9 +113,28 @@ impl RunRecord {
         if let Some(e) = &self.episodes {
             text = format!("data: {e}\n{text}");
         }
+        let which = if self.kept.is_some() {
+            ", the last model"
+        } else {
+            ""
+        };
         for (title, scores) in [("held-out", &self.held_out), ("test", &self.test)] {
             if let Some(scores) = scores {
-                text.push_str(&format!("\n{title} rows ({}):\n{scores}", scores.rows));
+                text.push_str(&format!(
+                    "\n{title} rows ({}){which}:\n{scores}",
+                    scores.rows
+                ));
+            }
+        }
+        if let Some(k) = &self.kept {
+            let name = k.file.file_name().unwrap_or_default().to_string_lossy();
+            for (title, scores) in [("held-out", Some(&k.held_out)), ("test", k.test.as_ref())] {
+                if let Some(scores) = scores {
+                    text.push_str(&format!(
+                        "\n{title} rows ({}), the kept model ({name}, step {}):\n{scores}",
+                        scores.rows, k.step
+                    ));
+                }
             }
         }
         text
@@ -133,6 +179,7 @@ impl std::fmt::Debug for RunRecord {
             .field("report", &self.report)
             .field("held_out", &self.held_out)
             .field("test", &self.test)
+            .field("kept", &self.kept)
             .field("episodes", &self.episodes)
             .field("columns", &self.columns)
             .field("resumed", &self.resumed)

@@ -1,6 +1,6 @@
 //! [`Experiment::run`](crate::spec::Experiment::run): the steps of a run, in order.
 
-use super::{RunOptions, RunRecord};
+use super::{Kept, RunOptions, RunRecord};
 use crate::data::{Block, Columns, Rows};
 use crate::error::{Error, Result};
 use crate::io::RunFolder;
@@ -187,12 +187,32 @@ impl Experiment {
         };
         let held = score(Some(&held_out as &dyn Rows).filter(|r| !r.is_empty()))?;
         let test = score(test_set.as_ref().map(|t| t as &dyn Rows))?;
+        let kept = match report.validation.as_ref() {
+            Some(v) if leads => match (&v.kept, &v.best) {
+                (Some(file), Some(best)) => {
+                    let test = test_set.as_ref().map(|t| t as &dyn Rows);
+                    Some(self.score_kept(file, best.step, &held_out, test, &dev)?)
+                }
+                _ => {
+                    if s.solver.validation.as_ref().is_some_and(|v| v.keep_best) {
+                        notes.push(
+                            "no held-out scoring met every constraint: no best model was \
+                             written, and the scores are the last model's"
+                                .into(),
+                        );
+                    }
+                    None
+                }
+            },
+            _ => None,
+        };
         let mut record = RunRecord {
             spec: self.file().to_path_buf(),
             out,
             report,
             held_out: held,
             test,
+            kept,
             episodes,
             columns,
             resumed,
@@ -207,5 +227,30 @@ impl Experiment {
             record.write(folder, s.outputs.plot)?;
         }
         Ok(record)
+    }
+}
+
+impl Experiment {
+    /// The model `validation` kept (`file`, from `step`) scored on the held-out and test
+    /// rows, as the last one is.
+    fn score_kept(
+        &self,
+        file: &std::path::Path,
+        step: u64,
+        held_out: &dyn Rows,
+        test: Option<&dyn Rows>,
+        dev: &candle_core::Device,
+    ) -> Result<Kept> {
+        let varmap = VarMap::new();
+        let model = self.build_model(held_out, &varmap, dev)?;
+        checkpoint::load_weights(file, &varmap, &self.model_fingerprint(held_out)?)?;
+        Ok(Kept {
+            file: file.to_path_buf(),
+            step,
+            held_out: self.evaluate_new_rows(&model, held_out, dev)?,
+            test: test
+                .map(|t| self.evaluate_new_rows(&model, t, dev))
+                .transpose()?,
+        })
     }
 }

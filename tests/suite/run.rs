@@ -299,3 +299,72 @@ fn the_command_line_sets_spec_values() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("solver.batch_size"), "{}", stderr(&o));
 }
+
+#[test]
+fn the_kept_model_is_scored_beside_the_last_and_said_to_be_which() {
+    let dir = tmp("run-kept");
+    let s = spec(
+        &dir,
+        "run",
+        &[("steps = 5", "steps = 60\nvalidation = { every = 10 }")],
+    );
+    let out = dir.join("out");
+    let record = load(&s).run(RunOptions::default().out(&out)).unwrap();
+    let v = record.report.validation.as_ref().unwrap();
+    let best = v.best.as_ref().unwrap();
+    let kept = record
+        .kept
+        .as_ref()
+        .expect("a feasible scoring keeps a model");
+    assert_eq!(kept.step, best.step);
+    assert_eq!(kept.file, out.join("best.safetensors"));
+    // The kept model's held-out objective is the one validation recorded for it.
+    assert_eq!(kept.held_out.objective(), best.objective);
+    // The kept model, read back from its file by `eval`, scores the same.
+    let o = crate::common::cli::suffice()
+        .args(["--json", "eval"])
+        .arg(&s)
+        .arg("--checkpoint")
+        .arg(&kept.file)
+        .output()
+        .unwrap();
+    let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(e["data"], "held-out");
+    assert_eq!(serde_json::json!(kept.held_out.terms), e["terms"]);
+    let text = record.text();
+    assert!(
+        text.contains("held-out rows (100), the last model:"),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!(
+            "the kept model (best.safetensors, step {})",
+            best.step
+        )),
+        "{text}"
+    );
+    assert_eq!(record.json()["kept"]["step"], best.step);
+
+    // A tolerance no scoring meets: no model kept, and a note says the scores are the last's.
+    let tight = spec(
+        &dir,
+        "tight",
+        &[
+            ("steps = 5", "steps = 20\nvalidation = { every = 10 }"),
+            ("epsilon = 0.05", "epsilon = 1e-9"),
+        ],
+    );
+    let out = dir.join("tight-out");
+    let record = load(&tight).run(RunOptions::default().out(&out)).unwrap();
+    assert!(record.kept.is_none());
+    assert!(!out.join("best.safetensors").exists());
+    assert!(
+        record
+            .notes
+            .iter()
+            .any(|n| n.contains("no best model was written")),
+        "{:?}",
+        record.notes
+    );
+    assert!(!record.text().contains("the last model"));
+}
