@@ -354,6 +354,14 @@ fn check(
                         p.pointwise().len()
                     )?;
                 }
+                for name in &pre.empty_in_first_rows {
+                    eprintln!(
+                        "warning: {}: no row of the first {} lies in the region of `{name}` \
+                         (train refuses a region no training row lies in)",
+                        path.display(),
+                        pre.rows_read
+                    );
+                }
                 results.push(serde_json::json!({
                     "spec": path,
                     "ok": true,

@@ -24,7 +24,7 @@ pub use certificate::{BoundMethod, Certificate, Confidence, Units};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
 pub use feasibility::{Feasibility, MetRule, sig};
 pub use rate::{Exceeds, HingeAbove};
-pub use scores::{Scores, TermKind, TermScore, Verdict, evaluate, scores};
+pub use scores::{Scores, TermKind, TermScore, Verdict, evaluate, rows_in_regions, scores};
 pub use sense::Sense;
 pub use term::{Inside, Term};
 

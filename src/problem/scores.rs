@@ -169,6 +169,40 @@ pub fn evaluate<M: Module + ?Sized, R: Rows + ?Sized>(
     scores(problem, &totals, data, rule)
 }
 
+/// Per term (`objective`, then each constraint, then each pointwise one), its name and
+/// how many rows of `data` lie in its region: no model needed, the regions are on the
+/// data. For refusing a constraint no row can measure before training on it.
+pub fn rows_in_regions<R: Rows + ?Sized>(
+    problem: &ConstrainedProblem,
+    data: &R,
+    device: &Device,
+) -> Result<Vec<(String, usize)>> {
+    let terms: Vec<(&str, &super::Term)> = std::iter::once(("objective", problem.objective()))
+        .chain(
+            problem
+                .constraints()
+                .iter()
+                .chain(problem.pointwise())
+                .map(|c| (c.name.as_str(), c.exact.as_ref().unwrap_or(&c.term))),
+        )
+        .collect();
+    let mut counts = vec![0usize; terms.len()];
+    for batch in crate::data::chunks(data, CHUNK, device) {
+        let batch = batch?;
+        for (c, m) in counts
+            .iter_mut()
+            .zip(super::Term::memberships(&terms, &batch)?)
+        {
+            *c += m.len();
+        }
+    }
+    Ok(terms
+        .iter()
+        .map(|(n, _)| n.to_string())
+        .zip(counts)
+        .collect())
+}
+
 /// The scores from whole-data totals.
 pub fn scores<R: Rows + ?Sized>(
     problem: &ConstrainedProblem,

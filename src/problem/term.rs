@@ -24,6 +24,13 @@ pub(crate) struct Membership {
     rows: Vec<u32>,
 }
 
+impl Membership {
+    /// How many rows of the batch lie in the region.
+    pub(crate) fn len(&self) -> usize {
+        self.rows.len()
+    }
+}
+
 /// A per-sample function restricted to a region: `l · I_K0` or `h_i · I_Ki`.
 #[derive(Clone)]
 pub struct Term {

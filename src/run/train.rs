@@ -115,6 +115,18 @@ impl Experiment {
             history.records = metrics.records().to_vec();
         }
         let earlier = history.records.clone();
+        // Before the first step: a term no training row can measure, or (with validation)
+        // no held-out row, could never count as met.
+        self.refuse_empty_regions(learning.data(), "training ", Self::EMPTY_REGION)?;
+        if s.solver.validation.is_some() {
+            self.refuse_empty_regions(
+                &held_out,
+                "held-out ",
+                "validation could never find every constraint met there (no best model, \
+                 and early stopping on nothing); widen the region, hold out more rows or \
+                 drop [solver.validation]",
+            )?;
+        }
         let best = out.join("best.safetensors");
         if !resumed && leads && best.exists() {
             // A fresh run: an earlier run's best model would pass for this one's.

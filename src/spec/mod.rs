@@ -606,7 +606,7 @@ impl Experiment {
     }
 
     /// An error located at `field` of the spec text.
-    fn located(&self, field: &str, message: String) -> Error {
+    pub(crate) fn located(&self, field: &str, message: String) -> Error {
         let (line, column) = locate::line_col(&self.text, locate::offset_of(&self.text, field));
         Error::Spec {
             file: self.file.clone(),

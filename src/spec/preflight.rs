@@ -102,6 +102,11 @@ pub struct Preflight {
     pub episodes: Option<crate::data::episodes::EpisodeSummary>,
     /// Memory available on this machine (bytes), where the system says.
     pub available: Option<f64>,
+    /// Terms whose region holds none of the first rows read (the data has more: a
+    /// warning, not an error).
+    pub empty_in_first_rows: Vec<String>,
+    /// How many rows the dry run read.
+    pub rows_read: usize,
 }
 
 impl std::fmt::Display for Preflight {
@@ -224,6 +229,10 @@ impl Experiment {
         Ok((params, need, available))
     }
 
+    /// Why a region no row lies in is refused.
+    pub(crate) const EMPTY_REGION: &str = "the term cannot be measured, so a constraint on it can never count as met; widen \
+     the region or check the data";
+
     /// A dry run: reads the data's header and first rows (without loading a whole CSV
     /// file), checks the spec's columns against them, evaluates every term of the problem
     /// on them with the untrained model (a region's bounds of the wrong width, a column
@@ -244,6 +253,8 @@ impl Experiment {
                 activations_counted: true,
                 episodes: None,
                 available: available_memory(),
+                empty_in_first_rows: Vec::new(),
+                rows_read: 0,
             });
         }
         // A file read in place is opened (and scanned) once: its first rows and its count.
@@ -272,6 +283,20 @@ impl Experiment {
         self.check_split(rows as usize)?;
         let counted = self.dry_run(&sample)?;
         self.check_test(&sample)?;
+        // Every row read: a region empty here is empty in the data. Only the first rows
+        // read: a region empty in them may fill later (sorted data), so it is a warning.
+        let whole = sample.len() as f64 >= rows;
+        if whole {
+            self.refuse_empty_regions(&sample, "", Self::EMPTY_REGION)?;
+        }
+        let empty_in_first_rows = match whole {
+            true => Vec::new(),
+            false => self
+                .empty_regions(&sample)?
+                .into_iter()
+                .map(|(_, n)| n)
+                .collect(),
+        };
         let custom = self.spec.model.kind == super::schema::ModelKind::Custom;
         // A custom model's size is known once built: weights, gradients and Adam's two
         // moments, 16 bytes per parameter, in place of the MLP formula's.
@@ -290,6 +315,8 @@ impl Experiment {
             activations_counted: !custom,
             episodes: self.episode_summary()?,
             available,
+            empty_in_first_rows,
+            rows_read: sample.len(),
         })
     }
 
@@ -399,6 +426,46 @@ impl Experiment {
 
     /// Evaluates every term on `sample` with the untrained model; an error names the term.
     /// The model's parameters, counted.
+    /// The spec fields (`problem.objective.region`, `problem.constraints[i].region`, …)
+    /// and names of the terms whose region holds no row of `data`.
+    pub fn empty_regions<R: Rows + ?Sized>(&self, data: &R) -> Result<Vec<(String, String)>> {
+        let counts = crate::problem::rows_in_regions(self.problem(), data, &Device::Cpu)?;
+        let m = self.problem().constraints().len();
+        Ok(counts
+            .into_iter()
+            .enumerate()
+            .filter(|(_, (_, n))| *n == 0)
+            .map(|(k, (name, _))| {
+                let field = match k {
+                    0 => "problem.objective.region".to_string(),
+                    k if k <= m => format!("problem.constraints[{}].region", k - 1),
+                    k => format!("problem.pointwise[{}].region", k - 1 - m),
+                };
+                (field, name)
+            })
+            .collect())
+    }
+
+    /// An error at the first term whose region holds no row of `data` (`what` names the
+    /// rows), or `Ok` when every region holds one.
+    pub(crate) fn refuse_empty_regions<R: Rows + ?Sized>(
+        &self,
+        data: &R,
+        what: &str,
+        why: &str,
+    ) -> Result<()> {
+        match self.empty_regions(data)?.into_iter().next() {
+            None => Ok(()),
+            Some((field, name)) => Err(self.located(
+                &field,
+                format!(
+                    "no {what}row (of {}) lies in the region of `{name}`: {why}",
+                    data.len()
+                ),
+            )),
+        }
+    }
+
     pub(super) fn dry_run(&self, sample: &Dataset) -> Result<f64> {
         let varmap = candle_nn::VarMap::new();
         let dev = Device::Cpu;

@@ -13,6 +13,7 @@ mod contracts;
 mod decisions;
 mod devices;
 mod duality;
+mod empty_regions;
 mod episode_formats;
 mod episodes;
 mod episodes_lerobot;
