@@ -51,6 +51,11 @@ class Run:
     notes: list = field(default_factory=list)
     #: For an episode log: episodes, rows, transitions and what was dropped.
     episodes: Optional[dict] = None
+    #: The model validation kept (``best.safetensors``): its file, step, and held-out
+    #: and test scores (``None`` without validation or when no scoring met every
+    #: constraint; a note then says so). Every constraint in ``held_out``, ``test`` and
+    #: here carries its ``certificate``: the bound on new rows and its verdict.
+    kept: Optional[dict] = None
 
     def __str__(self) -> str:
         return self.text
@@ -138,6 +143,7 @@ def train(
         model=model,
         notes=list(doc["notes"]),
         episodes=doc.get("episodes"),
+        kept=doc.get("kept"),
     )
 
 

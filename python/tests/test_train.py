@@ -65,6 +65,15 @@ def test_a_spec_trains_to_the_bytes_suffice_train_writes(tmp_path):
     assert run.report["steps"] == 40 and not run.interrupted and not run.resumed
     assert run.feasible == (cli.returncode == 0)
     assert run.held_out["rows"] == 100
+    # Each constraint's bound on new rows, and the kept model scored beside the last.
+    for term in run.held_out["terms"][1:]:
+        c = term["certificate"]
+        assert c["level"] == 0.95 and c["upper"] >= term["value"], term
+    assert run.kept == written.get("kept")
+    if run.kept is None:
+        assert any("no best model" in n for n in run.notes), run.notes
+    else:
+        assert run.kept["step"] == run.report["validation"]["best"]["step"]
 
 
 def test_the_model_predicts_what_its_weights_compute(tmp_path):
