@@ -37,6 +37,48 @@ pub trait SampleFn: Send + Sync {
     }
 }
 
+/// What every function can do besides being evaluated.
+pub trait SampleFnExt: SampleFn + Sized {
+    /// The same function, described as `description` in reports and scores (a closure
+    /// is otherwise "custom function").
+    ///
+    /// ```
+    /// use suffice::prelude::*;
+    /// let velocity = (|p: &candle_core::Tensor,
+    ///                   b: &suffice::data::Batch|
+    ///  -> suffice::Result<candle_core::Tensor> { Ok(p.sub(b.target())?.abs()?.sum(1)?) })
+    /// .named("velocity error");
+    /// assert_eq!(velocity.describe(), "velocity error");
+    /// ```
+    fn named(self, description: impl Into<String>) -> Named<Self> {
+        Named {
+            function: self,
+            description: description.into(),
+        }
+    }
+}
+
+impl<F: SampleFn> SampleFnExt for F {}
+
+/// A function with a description of its own ([`SampleFnExt::named`]).
+#[derive(Clone, Debug)]
+pub struct Named<F> {
+    function: F,
+    description: String,
+}
+
+impl<F: SampleFn> SampleFn for Named<F> {
+    fn eval(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
+        self.function.eval(prediction, batch)
+    }
+    fn describe(&self) -> String {
+        self.description.clone()
+    }
+    fn identity(&self) -> *const () {
+        self.function.identity()
+    }
+}
+
 impl<F> SampleFn for F
 where
     F: Fn(&Tensor, &Batch) -> Result<Tensor> + Send + Sync,

@@ -4,7 +4,8 @@ pub use crate::control::{HostHorizonProblem, Policy};
 pub use crate::data::{Batch, Block, Columns, Dataset, Sampler, Table};
 pub use crate::error::{Error, Result};
 pub use crate::function::{
-    AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SampleFn, SquaredError,
+    AbsError, ErrorNorm, Huber, NormalizedAbsError, NormalizedError, SampleFn, SampleFnExt,
+    SquaredError,
 };
 pub use crate::model::{Activation, Mlp, MlpConfig, Residual};
 pub use crate::problem::{

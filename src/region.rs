@@ -87,9 +87,49 @@ pub trait RegionExt: Region + Sized + 'static {
     fn shared(self) -> SharedRegion {
         Arc::new(self)
     }
+    /// The same region, described as `description` in reports and scores (a closure is
+    /// otherwise "custom region").
+    ///
+    /// ```
+    /// use suffice::prelude::*;
+    /// use suffice::data::Block;
+    /// let slow = (|b: &suffice::data::Batch| -> suffice::Result<candle_core::Tensor> {
+    ///     Ok(b.block(Block::State).narrow(1, 0, 1)?.squeeze(1)?.abs()?.lt(0.5)?.to_dtype(b.target().dtype())?)
+    /// })
+    /// .named("|speed| < 0.5");
+    /// assert_eq!(slow.describe(), "|speed| < 0.5");
+    /// ```
+    fn named(self, description: impl Into<String>) -> Named<Self> {
+        Named {
+            region: self,
+            description: description.into(),
+        }
+    }
 }
 
 impl<R: Region + Sized + 'static> RegionExt for R {}
+
+/// A region with a description of its own ([`RegionExt::named`]).
+#[derive(Clone, Debug)]
+pub struct Named<R> {
+    region: R,
+    description: String,
+}
+
+impl<R: Region> Region for Named<R> {
+    fn mask(&self, batch: &Batch) -> Result<Tensor> {
+        self.region.mask(batch)
+    }
+    fn describe(&self) -> String {
+        self.description.clone()
+    }
+    fn is_everywhere(&self) -> bool {
+        self.region.is_everywhere()
+    }
+    fn identity(&self) -> *const () {
+        self.region.identity()
+    }
+}
 
 fn float(mask_u8: Tensor, batch: &Batch) -> Result<Tensor> {
     Ok(mask_u8.to_dtype(batch.target().dtype())?)

@@ -95,7 +95,23 @@ impl SimpleBackend for Seeded {
 
 /// A `VarBuilder` that puts every variable it is asked for into `varmap` (a clone shares
 /// the variables), drawn from `seed` by the variable's name; variables already there are
-/// returned as they are. `DType::F32` is what the crate's fast paths take.
+/// returned as they are. `DType::F32` is what the crate's fast paths take. The CLI builds
+/// every model, registered ones included, through one of these (prefix `net`).
+///
+/// ```
+/// use candle_core::{DType, Device};
+/// use candle_nn::VarMap;
+/// let weights = |seed| -> candle_core::Result<Vec<f32>> {
+///     let varmap = VarMap::new();
+///     let vb = suffice::model::seeded_var_builder(&varmap, seed, DType::F32, &Device::Cpu);
+///     let layer = suffice::nn::linear(4, 2, vb.pp("net").pp("l1"))?;
+///     layer.weight().flatten_all()?.to_vec1()
+/// };
+/// // The same seed and names: the same weights, bit for bit; another seed: others.
+/// assert_eq!(weights(3)?, weights(3)?);
+/// assert_ne!(weights(3)?, weights(4)?);
+/// # Ok::<(), candle_core::Error>(())
+/// ```
 pub fn seeded_var_builder(
     varmap: &VarMap,
     seed: u64,

@@ -156,6 +156,24 @@ pub(super) fn certify(t: &TermScore, i: usize, level: f64, rule: &MetRule) -> Op
     })
 }
 
+/// How far above the value of `units` its one-sided `level` bound lies: `t · s/√n`, or
+/// for a count of successes the Clopper–Pearson bound minus the share. `None` for fewer
+/// than two rows.
+pub fn half_width(units: &Units, level: f64) -> Option<f64> {
+    if units.count < 2.0 || !(level > 0.0 && level < 1.0) {
+        return None;
+    }
+    let n = units.count;
+    let mean = units.sum / n;
+    if units.indicator {
+        let upper = clopper_pearson_upper(units.sum.round() as u64, n.round() as u64, level);
+        return Some((upper - mean).max(0.0));
+    }
+    let var = ((units.squares - n * mean * mean) / (n - 1.0)).max(0.0);
+    let t = StudentsT::new(0.0, 1.0, n - 1.0).ok()?.inverse_cdf(level);
+    Some(t * (var / n).sqrt()).filter(|h| h.is_finite())
+}
+
 /// The one-sided upper `level` bound on a success probability from `k` successes in `n`
 /// trials (Clopper–Pearson): 1 when every trial succeeded or there were none.
 pub(crate) fn clopper_pearson_upper(k: u64, n: u64, level: f64) -> f64 {

@@ -20,7 +20,7 @@ mod term;
 
 pub use builder::ProblemBuilder;
 pub(crate) use builder::{printable_name, same_name, shown};
-pub use certificate::{BoundMethod, Certificate, Confidence, Units};
+pub use certificate::{BoundMethod, Certificate, Confidence, Units, half_width};
 pub use estimate::{Evaluation, PointwiseSummary, PointwiseValues, Totals};
 pub use feasibility::{Feasibility, MetRule, sig};
 pub use rate::{Exceeds, HingeAbove};

@@ -4,7 +4,9 @@ use super::{Kept, RunOptions, RunRecord};
 use crate::data::{Block, Columns, Rows};
 use crate::error::{Error, Result};
 use crate::io::RunFolder;
-use crate::solver::{CsvLog, History, ModelLearning, Trainer, Validation, checkpoint};
+use crate::solver::{
+    CsvLog, History, ModelLearning, StochasticProblem, Trainer, Validation, checkpoint,
+};
 use crate::spec::Experiment;
 use crate::spec::schema::DataSpec;
 use candle_nn::VarMap;
@@ -132,6 +134,22 @@ impl Experiment {
             // A fresh run: an earlier run's best model would pass for this one's.
             std::fs::remove_file(&best).map_err(|e| Error::io(&best, e))?;
         }
+        // Each constraint's margin: fixed ones from the start, "auto" ones (None) from
+        // each validation scoring on.
+        let margins: Vec<Option<f64>> = s
+            .problem
+            .constraints
+            .iter()
+            .map(|c| match c.margin {
+                None => Some(0.0),
+                Some(crate::spec::schema::Margin::Fixed(m)) => Some(m),
+                Some(crate::spec::schema::Margin::Auto(_)) => None,
+            })
+            .collect();
+        if margins.iter().any(|m| m != &Some(0.0)) {
+            let fixed: Vec<f64> = margins.iter().map(|m| m.unwrap_or(0.0)).collect();
+            learning.set_margins(&fixed)?;
+        }
         let validation = match &s.solver.validation {
             Some(v) => {
                 let mut plan = Validation::every(v.every);
@@ -140,6 +158,12 @@ impl Experiment {
                 }
                 if v.keep_best {
                     plan = plan.keep_best(&best, &varmap);
+                }
+                if margins.iter().any(Option::is_none) {
+                    plan = plan.margins(crate::solver::Margins {
+                        level: s.problem.confidence,
+                        per_constraint: margins.clone(),
+                    });
                 }
                 match stored_validation {
                     Some(state) => plan = plan.resume(state),
@@ -184,6 +208,30 @@ impl Experiment {
             trainer = trainer.stop_when(flag);
         }
         let report = trainer.run()?;
+        let trained_to = learning.tolerances();
+        for ((c, target), auto) in self
+            .problem()
+            .constraints()
+            .iter()
+            .zip(&trained_to)
+            .zip(&margins)
+        {
+            if *target != c.epsilon {
+                notes.push(format!(
+                    "`{}` was trained against ε − margin = {} (ε = {}, margin {}{}); the \
+                     report judges ε",
+                    c.name,
+                    crate::problem::sig(*target),
+                    crate::problem::sig(c.epsilon),
+                    crate::problem::sig(c.epsilon - target),
+                    if auto.is_none() {
+                        ": the held-out bound's half-width at the last scoring"
+                    } else {
+                        ""
+                    }
+                ));
+            }
+        }
         if let Some(e) = ended.filter(|_| report.steps == start) {
             notes.push(format!(
                 "the checkpoint's run had ended ({:?} at step {start}, under a limit of {} \

@@ -376,6 +376,25 @@ fn set_weights(checked: Vec<(candle_core::Var, Tensor)>) -> Result<()> {
 /// Reads only the model weights of a checkpoint into `varmap` (build the model first),
 /// checking the entries of `expected` against the checkpoint's fingerprint, which it
 /// returns (for a reader that checks more of it, such as which rows were held out).
+///
+/// ```
+/// use suffice::spec::{Experiment, Registry};
+/// let spec = "constraints/small_csv.toml";
+/// let one_epoch = [("solver.epochs".to_string(), toml::Value::Integer(1))];
+/// let exp = Experiment::load_with(spec, &Registry::default(), &one_epoch)?;
+/// let out = std::env::temp_dir().join(format!("suffice-doc-weights-{}", std::process::id()));
+/// let record = exp.run(suffice::run::RunOptions::default().out(&out))?;
+/// // A model of the spec's shape, its weights read back from the run's checkpoint.
+/// let (rows, _) = exp.load_checked()?;
+/// let varmap = candle_nn::VarMap::new();
+/// let model = exp.build_model(&rows, &varmap, &candle_core::Device::Cpu)?;
+/// let file = out.join("checkpoint.safetensors");
+/// suffice::solver::checkpoint::load_weights(&file, &varmap, &exp.model_fingerprint(&rows)?)?;
+/// let dev = candle_core::Device::Cpu;
+/// assert_eq!(exp.evaluate(&model, &rows, &dev)?, exp.evaluate(&record.model, &rows, &dev)?);
+/// # std::fs::remove_dir_all(&out).ok();
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub fn load_weights(path: &Path, varmap: &VarMap, expected: &Fingerprint) -> Result<Fingerprint> {
     let loaded = read(path, expected)?;
     set_weights(checked_weights(&loaded, varmap, path)?)?;

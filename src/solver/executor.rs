@@ -299,6 +299,14 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let rule = MetRule::new(self.feasibility, self.problem.feasibilities());
         rule.check()?;
         self.solver.init(&*self.problem)?;
+        // A resumed run trains against the margins its last scoring set.
+        if let Some(v) = self
+            .validation
+            .as_ref()
+            .filter(|v| !v.state.margins.is_empty())
+        {
+            self.problem.set_margins(&v.state.margins)?;
+        }
         let group = self.problem.collective();
         if !group.is_single() {
             // The same model, initialised (or resumed) alike, its variables listed in the
@@ -308,7 +316,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             crate::collective::agree(group, what, self.state_hash()?)?;
         }
         let names = self.problem.constraint_names();
-        let tolerances = self.problem.tolerances();
+        let tolerances = self.problem.reported_tolerances();
         let senses = self.problem.senses();
         let info = RunInfo {
             constraints: names.clone(),

@@ -34,4 +34,4 @@ pub use problem::{ModelLearning, ModelLearningBuilder, StochasticProblem};
 pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
 pub use schedule::{ParamGroup, Schedule};
 pub use state::SolverState;
-pub use validation::{Best, Validation, ValidationReport, ValidationState};
+pub use validation::{Best, Margins, Validation, ValidationReport, ValidationState};

@@ -46,6 +46,24 @@ pub trait StochasticProblem {
         Ok(None)
     }
 
+    /// The tolerances the report and convergence judge: the user's `ε_i`. By default
+    /// [`tolerances`](Self::tolerances); a problem trained against `ε_i` minus a margin
+    /// returns `ε_i` here and the tightened targets there.
+    fn reported_tolerances(&self) -> Vec<f64> {
+        self.tolerances()
+    }
+
+    /// Trains constraint `i` against `ε_i − margins[i]` from the next step on (the dual
+    /// step sees the tightened targets; the report still judges `ε_i`). By default an
+    /// error: the problem has no margins.
+    fn set_margins(&mut self, margins: &[f64]) -> Result<()> {
+        let _ = margins;
+        Err(Error::invalid(
+            "margin",
+            "this problem does not train against margins (ModelLearning does)",
+        ))
+    }
+
     /// The names of [`params`](Self::params), in the same order, where they have names
     /// (parameter groups select by them). By default none.
     fn param_names(&self) -> Vec<String> {
@@ -135,6 +153,8 @@ pub struct ModelLearning<M, D = Dataset> {
     collective: Arc<dyn Collective>,
     /// The global batch of the last draw (this rank's `batch` is a share of it).
     global: Vec<usize>,
+    /// Per constraint, how far below `ε` it is trained (`[]`: none).
+    margins: Vec<f64>,
 }
 
 /// Rows per chunk when evaluating on a whole data set.
@@ -323,6 +343,7 @@ impl<M: Module, D: Rows> ModelLearning<M, D> {
             validation: None,
             collective: Arc::new(SingleProcess),
             global: Vec::new(),
+            margins: Vec::new(),
         })
     }
 
@@ -397,11 +418,47 @@ impl<M: Module, D: Rows> StochasticProblem for ModelLearning<M, D> {
     }
 
     fn tolerances(&self) -> Vec<f64> {
+        let margin = |i: usize| self.margins.get(i).copied().unwrap_or(0.0);
+        self.problem
+            .constraints()
+            .iter()
+            .enumerate()
+            .map(|(i, c)| c.epsilon - margin(i))
+            .collect()
+    }
+
+    fn reported_tolerances(&self) -> Vec<f64> {
         self.problem
             .constraints()
             .iter()
             .map(|c| c.epsilon)
             .collect()
+    }
+
+    fn set_margins(&mut self, margins: &[f64]) -> Result<()> {
+        let cs = self.problem.constraints();
+        if margins.len() != cs.len() {
+            return Err(Error::invalid(
+                "margin",
+                format!("{} margins for {} constraints", margins.len(), cs.len()),
+            ));
+        }
+        for (c, &m) in cs.iter().zip(margins) {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(Error::invalid(
+                    format!("{}.margin", c.name),
+                    format!("a margin is finite and ≥ 0, got {m}"),
+                ));
+            }
+            if m > 0.0 && c.sense == crate::problem::Sense::Equal {
+                return Err(Error::invalid(
+                    format!("{}.margin", c.name),
+                    "an equality has no margin: its target is ε itself",
+                ));
+            }
+        }
+        self.margins = margins.to_vec();
+        Ok(())
     }
 
     fn senses(&self) -> Vec<crate::problem::Sense> {

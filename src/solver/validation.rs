@@ -17,6 +17,37 @@ pub struct Validation<'a> {
     patience: Option<u64>,
     pub(super) keep: Option<(PathBuf, &'a candle_nn::VarMap)>,
     pub(super) state: ValidationState,
+    pub(super) margins: Option<Margins>,
+}
+
+/// How each constraint's margin is set at every scoring: a fixed one, or (`None`) the
+/// half-width of its bound on the validation rows at `level`, so that a model trained
+/// to `ε − margin` has a bound near `ε` there ([`crate::problem::half_width`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Margins {
+    /// The confidence level of the bound.
+    pub level: f64,
+    /// Per constraint: `Some(m)` fixed, `None` from the bound.
+    pub per_constraint: Vec<Option<f64>>,
+}
+
+impl Margins {
+    /// The margins these scores give.
+    pub(super) fn at(&self, scores: &Scores) -> Vec<f64> {
+        let terms = scores.constraints();
+        self.per_constraint
+            .iter()
+            .enumerate()
+            .map(|(i, m)| match m {
+                Some(m) => *m,
+                None => terms
+                    .get(i)
+                    .and_then(|t| t.units)
+                    .and_then(|u| crate::problem::half_width(&u, self.level))
+                    .unwrap_or(0.0),
+            })
+            .collect()
+    }
 }
 
 /// Where validation stands: what a checkpoint keeps so that a resumed run stops and
@@ -29,6 +60,9 @@ pub struct ValidationState {
     pub since_best: u64,
     /// The best scoring: its step, whether it was feasible, its objective and violation.
     pub best: Option<Best>,
+    /// The constraints' margins the last scoring set (empty without margins).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub margins: Vec<f64>,
 }
 
 /// The best scoring so far.
@@ -97,6 +131,9 @@ pub struct ValidationReport {
     pub stopped_early: bool,
     /// The last scoring in full.
     pub last: Option<Scores>,
+    /// The constraints' margins the last scoring set (empty without margins).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub margins: Vec<f64>,
 }
 
 /// What one scoring means for the run.
@@ -115,7 +152,15 @@ impl<'a> Validation<'a> {
             patience: None,
             keep: None,
             state: ValidationState::default(),
+            margins: None,
         }
+    }
+
+    /// Sets each constraint's margin at every scoring ([`Margins`]): the solver trains
+    /// against `ε − margin` from then on.
+    pub fn margins(mut self, margins: Margins) -> Self {
+        self.margins = Some(margins);
+        self
     }
 
     /// Stops the run after `n` scorings (at least 1) that are not better than the best.
@@ -173,6 +218,7 @@ impl<'a> Validation<'a> {
             best,
             stopped_early,
             last,
+            margins: self.state.margins.clone(),
         }
     }
 }
@@ -203,6 +249,11 @@ impl<P: super::StochasticProblem + ?Sized> super::Trainer<'_, P> {
         let Some(v) = self.validation.as_mut() else {
             return Ok(None);
         };
+        if let Some(plan) = &v.margins {
+            let margins = plan.at(&scores);
+            self.problem.set_margins(&margins)?;
+            v.state.margins = margins;
+        }
         let outcome = v.consider(step, &scores);
         // Over ranks, each scored the rows itself: its decisions must be the others'.
         let decided = u32::from(outcome.keep) | (u32::from(outcome.stop) << 1);

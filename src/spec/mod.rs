@@ -289,6 +289,47 @@ fn check_model(m: &ModelSpec, reg: &Registry) -> Check<()> {
     Ok(())
 }
 
+/// Each constraint's `margin`: below `ε` and on an inequality; `"auto"` with validation.
+fn check_margins(spec: &Spec) -> Check<()> {
+    use schema::Margin;
+    let p = &spec.problem;
+    for (i, c) in p.pointwise.iter().enumerate() {
+        if c.margin.is_some() {
+            return Err(bad(
+                format!("problem.pointwise[{i}].margin"),
+                "a pointwise constraint has no margin: tighten its `epsilon` instead",
+            ));
+        }
+    }
+    for (i, c) in p.constraints.iter().enumerate() {
+        let field = format!("problem.constraints[{i}].margin");
+        match c.margin {
+            None => {}
+            Some(_) if c.sense == crate::problem::Sense::Equal => {
+                return Err(bad(
+                    field,
+                    "an equality has no margin: its target is ε itself",
+                ));
+            }
+            Some(Margin::Fixed(m)) if !(m.is_finite() && m >= 0.0 && m < c.epsilon) => {
+                return Err(bad(
+                    field,
+                    format!("expected 0 ≤ margin < ε = {}, got {m}", c.epsilon),
+                ));
+            }
+            Some(Margin::Auto(_)) if spec.solver.validation.is_none() => {
+                return Err(bad(
+                    field,
+                    "\"auto\" sets the margin from the held-out rows at each validation \
+                     scoring: add `[solver.validation]` (and held-out rows), or give a number",
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
 /// The solver section, with the constraints' own dual rules.
 fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
     let p = &spec.problem;
@@ -329,6 +370,7 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
             ));
         }
     }
+    check_margins(spec)?;
     if s.order == crate::solver::UpdateOrder::Extragradient && !p.pointwise.is_empty() {
         return Err(bad(
             "solver.order",

@@ -29,7 +29,46 @@ pub struct ModelContext<'a> {
     pub(crate) options: &'a toml::Table,
 }
 
-impl ModelContext<'_> {
+impl<'a> ModelContext<'a> {
+    /// The context a spec's run gives a builder, made by hand: to call a registered
+    /// builder from library code as `suffice train` calls it (`vb` as
+    /// [`seeded_var_builder`](crate::model::seeded_var_builder) makes it, prefix `net`).
+    ///
+    /// ```
+    /// use candle_core::{DType, Device};
+    /// use candle_nn::VarMap;
+    /// use suffice::spec::ModelContext;
+    /// #[derive(serde::Deserialize)]
+    /// struct Options { hidden: usize }
+    /// let (varmap, dev) = (VarMap::new(), Device::Cpu);
+    /// let vb = suffice::model::seeded_var_builder(&varmap, 7, DType::F32, &dev).pp("net");
+    /// let options: toml::Table = toml::from_str("hidden = 16")?;
+    /// let ctx = ModelContext::new(3, 2, vb, &dev, 7, &options);
+    /// assert_eq!(ctx.options::<Options>()?.hidden, 16);
+    /// // A builder would make its layers from `ctx.vb`: here, one linear layer.
+    /// let layer = suffice::nn::linear(ctx.input, ctx.output, ctx.vb.pp("l1"))?;
+    /// assert_eq!(layer.weight().dims(), [2, 3]);
+    /// assert!(varmap.data().lock().unwrap().contains_key("net.l1.weight"));
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn new(
+        input: usize,
+        output: usize,
+        vb: candle_nn::VarBuilder<'a>,
+        device: &'a candle_core::Device,
+        seed: u64,
+        options: &'a toml::Table,
+    ) -> Self {
+        ModelContext {
+            input,
+            output,
+            vb,
+            device,
+            seed,
+            options,
+        }
+    }
+
     /// The spec's `model.options`, read into the builder's own settings type; an
     /// unknown or ill-typed key is an error naming `model.options`.
     pub fn options<T: serde::de::DeserializeOwned>(&self) -> Result<T> {

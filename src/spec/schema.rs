@@ -369,6 +369,58 @@ pub struct ConstraintSpec {
     /// reached to the noise of the last steps wants a wider one).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feasibility: Option<Feasibility>,
+    /// Train against `ε − margin` so that the constraint holds on new rows: a number
+    /// `0 ≤ margin < ε`, or `"auto"`, the half-width of its held-out bound at
+    /// `problem.confidence`, set anew at each validation scoring (needs
+    /// `[solver.validation]`). Reports still judge `ε`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub margin: Option<Margin>,
+}
+
+/// A constraint's margin: a number, or `"auto"`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Margin {
+    /// A fixed margin.
+    Fixed(f64),
+    /// `"auto"`: from the held-out bound.
+    Auto(AutoMargin),
+}
+
+/// The word `"auto"`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum AutoMargin {
+    /// `"auto"`.
+    #[serde(rename = "auto")]
+    Auto,
+}
+
+impl<'de> Deserialize<'de> for Margin {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Margin;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number ≥ 0 below ε, or \"auto\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<Margin, E> {
+                Ok(Margin::Fixed(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Margin, E> {
+                Ok(Margin::Fixed(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Margin, E> {
+                Ok(Margin::Fixed(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Margin, E> {
+                match v {
+                    "auto" => Ok(Margin::Auto(AutoMargin::Auto)),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {

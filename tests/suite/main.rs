@@ -19,6 +19,7 @@ mod episodes;
 mod episodes_lerobot;
 mod fused;
 mod horizon;
+mod margin;
 mod model;
 #[cfg(feature = "mpi")]
 mod mpi;

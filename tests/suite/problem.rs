@@ -333,3 +333,38 @@ fn constraints_on_one_shared_function_and_region_are_evaluated_once_per_batch() 
         assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0), "{x} vs {y}");
     }
 }
+
+/// Closures given names print as those names in scores and reports, not as "custom".
+#[test]
+fn named_closures_describe_themselves_in_scores() {
+    use suffice::data::Batch;
+    let speed = |p: &candle_core::Tensor, b: &Batch| -> Result<candle_core::Tensor> {
+        Ok(p.sub(b.target())?.abs()?.sum(1)?)
+    };
+    let slow = |b: &Batch| -> Result<candle_core::Tensor> {
+        let s = b.block(Block::State).narrow(1, 0, 1)?.squeeze(1)?;
+        Ok(s.abs()?.lt(0.5)?.to_dtype(b.target().dtype())?)
+    };
+    let problem = ConstrainedProblem::builder()
+        .objective(ErrorNorm, everywhere())
+        .constraint(
+            "slow",
+            speed.named("velocity error"),
+            slow.named("|s₀| < 0.5"),
+            1.0,
+        )
+        .build()
+        .unwrap();
+    let rows: Vec<[f32; 1]> = (0..8).map(|i| [i as f32 / 8.0]).collect();
+    let data = Dataset::from_rows(&rows, &rows, &rows).unwrap();
+    let model = |x: &candle_core::Tensor| x.narrow(1, 0, 1);
+    let rule = MetRule::new(Feasibility::default(), vec![]);
+    let s = evaluate(&problem, &model, &data, &candle_core::Device::Cpu, &rule).unwrap();
+    let t = s.get("slow").unwrap();
+    assert_eq!(
+        (t.function.as_str(), t.region.as_str()),
+        ("velocity error", "|s₀| < 0.5")
+    );
+    assert_eq!(t.in_region, 4.0);
+    assert!(s.to_string().contains("velocity error"));
+}
