@@ -109,7 +109,7 @@ def train(
     >>> run.report["stop"], run.report["steps"], [c["name"] for c in run.report["constraints"]]
     ('max_steps', 100, ['small_label_error', 'edge_huber'])
     >>> run.resumed, run.interrupted, sorted(run.held_out)
-    (False, False, ['all_met', 'rows', 'terms', 'unmeasured'])
+    (False, False, ['all_met', 'all_met_with_confidence', 'rows', 'terms', 'unmeasured'])
     """
     if isinstance(spec, dict) and state is not None and "data" not in spec:
         spec = {**spec, "data": {"kind": "given"}}

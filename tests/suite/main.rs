@@ -20,6 +20,7 @@ mod episodes_lerobot;
 mod fused;
 mod horizon;
 mod margin;
+mod margin_bench;
 mod model;
 #[cfg(feature = "mpi")]
 mod mpi;

@@ -1,0 +1,115 @@
+//! The table of `docs/margin.md`, recomputed from the per-seed records it rests on
+//! (`docs/bench/margin/{none,auto}.csv`, each arm's `sweep.csv`).
+
+#![allow(clippy::unwrap_used)]
+
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
+/// Per seed: (test constraint value, met on test, met with confidence, test objective).
+fn arm(name: &str) -> Vec<(u64, f64, bool, bool, f64)> {
+    let text = std::fs::read_to_string(format!("docs/bench/margin/{name}.csv")).unwrap();
+    let rows: Vec<Vec<String>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    let mut seeds: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    seeds.dedup();
+    seeds
+        .into_iter()
+        .map(|s| {
+            let find = |part: &str, term: &str| {
+                rows.iter()
+                    .find(|r| r[0] == s.to_string() && r[1] == part && r[2] == term)
+                    .unwrap()
+                    .clone()
+            };
+            let c = find("test", "small_label_error");
+            let o = find("test", "objective");
+            (
+                s,
+                c[3].parse().unwrap(),
+                c[5] == "met",
+                c[6] == "met_with_confidence",
+                o[3].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt(),
+    )
+}
+
+/// Two-sided exact McNemar: the binomial tail of the discordant pairs.
+fn mcnemar(b: u64, c: u64) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let choose = |n: u64, k: u64| (0..k).fold(1.0, |a, i| a * (n - i) as f64 / (i + 1) as f64);
+    let tail: f64 = (0..=b.min(c)).map(|k| choose(n, k)).sum::<f64>() / 2f64.powi(n as i32);
+    (2.0 * tail).min(1.0)
+}
+
+#[test]
+fn the_docs_table_is_what_the_per_seed_records_give() {
+    let (none, auto) = (arm("none"), arm("auto"));
+    assert_eq!(none.len(), 20);
+    assert_eq!(
+        none.iter().map(|r| r.0).collect::<Vec<_>>(),
+        auto.iter().map(|r| r.0).collect::<Vec<_>>()
+    );
+    let sig = suffice::problem::sig;
+    let mut block = String::from(
+        "| arm | met on test | met with confidence on test | test value, mean ± sd | test objective, mean ± sd |\n|---|---|---|---|---|\n",
+    );
+    for (name, a) in [("none", &none), ("auto", &auto)] {
+        let met = a.iter().filter(|r| r.2).count();
+        let sure = a.iter().filter(|r| r.3).count();
+        let (vm, vs) = mean_sd(&a.iter().map(|r| r.1).collect::<Vec<_>>());
+        let (om, os) = mean_sd(&a.iter().map(|r| r.4).collect::<Vec<_>>());
+        block.push_str(&format!(
+            "| {name} | {met}/20 | {sure}/20 | {} ± {} | {} ± {} |\n",
+            sig(vm),
+            sig(vs),
+            sig(om),
+            sig(os)
+        ));
+    }
+    let b = none.iter().zip(&auto).filter(|(n, a)| n.2 && !a.2).count() as u64;
+    let c = none.iter().zip(&auto).filter(|(n, a)| !n.2 && a.2).count() as u64;
+    let p1 = mcnemar(b, c);
+    let d: Vec<f64> = none.iter().zip(&auto).map(|(n, a)| a.4 - n.4).collect();
+    let (dm, ds) = mean_sd(&d);
+    let t = dm / (ds / 20f64.sqrt());
+    let p2 = 2.0 * (1.0 - StudentsT::new(0.0, 1.0, 19.0).unwrap().cdf(t.abs()));
+    // Holm over the two: the smaller p times 2, the larger at least that.
+    let (lo, hi) = if p1 <= p2 { (p1, p2) } else { (p2, p1) };
+    let holm_lo = (2.0 * lo).min(1.0);
+    let holm_hi = hi.max(holm_lo);
+    let (h1, h2) = if p1 <= p2 {
+        (holm_lo, holm_hi)
+    } else {
+        (holm_hi, holm_lo)
+    };
+    block.push_str(&format!(
+        "\n- met on test, exact McNemar: {b} seeds met only without the margin, {c} only with it; p = {:.4}, Holm {:.4}\n",
+        p1, h1
+    ));
+    block.push_str(&format!(
+        "- test objective, auto − none: {} ± {} over seeds, paired t = {:.3} (19 df), p = {:.4}, Holm {:.4}\n",
+        sig(dm),
+        sig(ds),
+        t,
+        p2,
+        h2
+    ));
+    let doc = std::fs::read_to_string("docs/margin.md").unwrap();
+    assert!(doc.contains(&block), "docs/margin.md lacks:\n{block}");
+}
