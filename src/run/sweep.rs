@@ -48,6 +48,9 @@ pub struct SeedRun {
     pub held_out: Option<Scores>,
     /// The scores on the test rows, with certificates.
     pub test: Option<Scores>,
+    /// The model validation kept, scored the same way (none without one).
+    #[serde(default)]
+    pub kept: Option<super::Kept>,
 }
 
 /// One term on one part of the data, over the seeds.
@@ -170,6 +173,7 @@ fn seed_run(seed: u64, r: RunRecord) -> SeedRun {
             .collect(),
         held_out: r.held_out,
         test: r.test,
+        kept: r.kept,
     }
 }
 
@@ -215,9 +219,13 @@ fn summarise(runs: &[SeedRun]) -> Vec<SeedSummary> {
         });
     }
     type Part = fn(&SeedRun) -> Option<&Scores>;
-    let parts: [(&str, Part); 2] = [
+    let parts: [(&str, Part); 4] = [
         ("held_out", |r| r.held_out.as_ref()),
         ("test", |r| r.test.as_ref()),
+        ("kept_held_out", |r| r.kept.as_ref().map(|k| &k.held_out)),
+        ("kept_test", |r| {
+            r.kept.as_ref().and_then(|k| k.test.as_ref())
+        }),
     ];
     for (part, of) in parts {
         let Some(scores) = of(first) else { continue };
@@ -273,7 +281,14 @@ impl SweepRecord {
                 let verdict = if *met { "met" } else { "not_met" };
                 s.push_str(&format!("{},training,{name},{v:e},,{verdict},\n", r.seed));
             }
-            for (part, scores) in [("held_out", &r.held_out), ("test", &r.test)] {
+            let kept = r.kept.as_ref();
+            let parts = [
+                ("held_out", r.held_out.as_ref()),
+                ("test", r.test.as_ref()),
+                ("kept_held_out", kept.map(|k| &k.held_out)),
+                ("kept_test", kept.and_then(|k| k.test.as_ref())),
+            ];
+            for (part, scores) in parts {
                 for t in scores.iter().flat_map(|s| &s.terms) {
                     let c = t.certificate.as_ref();
                     s.push_str(&format!(

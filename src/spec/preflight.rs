@@ -476,6 +476,23 @@ impl Experiment {
         let batch = batch?;
         let pred = candle_nn::Module::forward(&model, batch.input())
             .map_err(|e| self.located("model", format!("the model does not fit the data: {e}")))?;
+        // In the data's terms, before a term's `p − f` would say it in candle's.
+        let names = sample.names(Block::Target);
+        if pred.dims() != [batch.len(), names.len()] {
+            return Err(self.located(
+                "model",
+                format!(
+                    "the model maps {} input columns (state, then action) to {:?} for {} \
+                     rows; the target has {} columns ({}): it must give one value per row \
+                     and target column",
+                    batch.input().dim(1)?,
+                    pred.dims(),
+                    batch.len(),
+                    names.len(),
+                    names.join(", ")
+                ),
+            ));
+        }
         let p = self.problem();
         let terms = std::iter::once(("problem.objective".to_string(), p.objective()))
             .chain(

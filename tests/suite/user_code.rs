@@ -73,6 +73,13 @@ seed = 3
 fn registry() -> Registry {
     let mut r = Registry::default();
     r.register_model("net", build)
+        .register_model("wide", |ctx: &ModelContext| {
+            Ok(suffice::nn::linear(
+                ctx.input,
+                ctx.output + 2,
+                ctx.vb.pp("l"),
+            )?)
+        })
         .register_function("double_sq", |p: &Tensor, b: &Batch| {
             Ok(((p - b.target())?.sqr()?.sum(1)? * 2.0)?)
         })
@@ -118,6 +125,19 @@ fn a_custom_model_function_and_region_from_toml_train_through_the_registry() {
     assert_eq!(report.objective.to_bits(), again.objective.to_bits());
     assert_eq!(scores, scores_again);
 
+    // A model of the wrong output width is refused in the data's terms, at `model`.
+    let exp = Experiment::parse(
+        &SPEC.replace("name = \"net\"", "name = \"wide\""),
+        "user.toml".as_ref(),
+        &registry(),
+    )
+    .unwrap();
+    let e = exp.preflight().unwrap_err().to_string();
+    assert!(
+        e.contains("`model`") && e.contains("the target has 3 columns") && e.contains("[64, 5]"),
+        "{e}"
+    );
+
     // Names that are not registered, and options the builder does not know, are errors
     // at their key.
     let e = Experiment::parse(
@@ -128,7 +148,7 @@ fn a_custom_model_function_and_region_from_toml_train_through_the_registry() {
     .unwrap_err()
     .to_string();
     assert!(
-        e.contains("`model.name`: no model named `nett` (registered: net)"),
+        e.contains("`model.name`: no model named `nett` (registered: net, wide)"),
         "{e}"
     );
     let exp = Experiment::parse(
