@@ -113,3 +113,64 @@ fn the_docs_table_is_what_the_per_seed_records_give() {
     let doc = std::fs::read_to_string("docs/margin.md").unwrap();
     assert!(doc.contains(&block), "docs/margin.md lacks:\n{block}");
 }
+
+/// Per seed: whether the model of `part` met on the test rows (a seed without one: not).
+fn met(name: &str, part: &str) -> Vec<bool> {
+    let text = std::fs::read_to_string(format!("docs/bench/margin/{name}.csv")).unwrap();
+    (0..20)
+        .map(|s| {
+            text.lines().any(|l| {
+                let r: Vec<&str> = l.split(',').collect();
+                r[0] == s.to_string() && r[1] == part && r[2] == "small_label_error" && r[5] == "met"
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn the_kept_model_analysis_is_what_its_records_give() {
+    // The rerun is the same run: its last-model rows are Analysis 1's, line for line.
+    for arm in ["none", "auto"] {
+        let first = std::fs::read_to_string(format!("docs/bench/margin/{arm}.csv")).unwrap();
+        let again = std::fs::read_to_string(format!("docs/bench/margin/{arm}2.csv")).unwrap();
+        let last = |t: &str| -> Vec<String> {
+            t.lines()
+                .filter(|l| !l.contains(",kept_"))
+                .map(str::to_owned)
+                .collect()
+        };
+        assert_eq!(last(&first), last(&again), "{arm}");
+    }
+    let pairs = [
+        ("kept vs last, no margin", met("none2", "kept_test"), met("none2", "test")),
+        ("kept vs last, auto margin", met("auto2", "kept_test"), met("auto2", "test")),
+        ("kept: auto vs no margin", met("auto2", "kept_test"), met("none2", "kept_test")),
+    ];
+    let p: Vec<f64> = pairs
+        .iter()
+        .map(|(_, a, b)| {
+            let only_a = a.iter().zip(b).filter(|(x, y)| **x && !**y).count() as u64;
+            let only_b = a.iter().zip(b).filter(|(x, y)| !**x && **y).count() as u64;
+            mcnemar(only_a, only_b)
+        })
+        .collect();
+    // Holm over three.
+    let mut order: Vec<usize> = (0..3).collect();
+    order.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
+    let mut holm = [0.0; 3];
+    let mut running: f64 = 0.0;
+    for (rank, &i) in order.iter().enumerate() {
+        running = running.max(((3 - rank) as f64 * p[i]).min(1.0));
+        holm[i] = running;
+    }
+    let mut block = String::new();
+    for (k, (name, a, b)) in pairs.iter().enumerate() {
+        let (na, nb) = (a.iter().filter(|x| **x).count(), b.iter().filter(|x| **x).count());
+        block.push_str(&format!(
+            "- {name}: met on test {na}/20 against {nb}/20; exact McNemar p = {:.4}, Holm {:.4}\n",
+            p[k], holm[k]
+        ));
+    }
+    let doc = std::fs::read_to_string("docs/margin.md").unwrap();
+    assert!(doc.contains(&block), "docs/margin.md lacks:\n{block}");
+}
