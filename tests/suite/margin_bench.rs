@@ -121,7 +121,10 @@ fn met(name: &str, part: &str) -> Vec<bool> {
         .map(|s| {
             text.lines().any(|l| {
                 let r: Vec<&str> = l.split(',').collect();
-                r[0] == s.to_string() && r[1] == part && r[2] == "small_label_error" && r[5] == "met"
+                r[0] == s.to_string()
+                    && r[1] == part
+                    && r[2] == "small_label_error"
+                    && r[5] == "met"
             })
         })
         .collect()
@@ -142,9 +145,21 @@ fn the_kept_model_analysis_is_what_its_records_give() {
         assert_eq!(last(&first), last(&again), "{arm}");
     }
     let pairs = [
-        ("kept vs last, no margin", met("none2", "kept_test"), met("none2", "test")),
-        ("kept vs last, auto margin", met("auto2", "kept_test"), met("auto2", "test")),
-        ("kept: auto vs no margin", met("auto2", "kept_test"), met("none2", "kept_test")),
+        (
+            "kept vs last, no margin",
+            met("none2", "kept_test"),
+            met("none2", "test"),
+        ),
+        (
+            "kept vs last, auto margin",
+            met("auto2", "kept_test"),
+            met("auto2", "test"),
+        ),
+        (
+            "kept: auto vs no margin",
+            met("auto2", "kept_test"),
+            met("none2", "kept_test"),
+        ),
     ];
     let p: Vec<f64> = pairs
         .iter()
@@ -165,7 +180,10 @@ fn the_kept_model_analysis_is_what_its_records_give() {
     }
     let mut block = String::new();
     for (k, (name, a, b)) in pairs.iter().enumerate() {
-        let (na, nb) = (a.iter().filter(|x| **x).count(), b.iter().filter(|x| **x).count());
+        let (na, nb) = (
+            a.iter().filter(|x| **x).count(),
+            b.iter().filter(|x| **x).count(),
+        );
         block.push_str(&format!(
             "- {name}: met on test {na}/20 against {nb}/20; exact McNemar p = {:.4}, Holm {:.4}\n",
             p[k], holm[k]
