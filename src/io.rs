@@ -5,6 +5,7 @@
 use crate::error::{Error, Result};
 use std::fs::{File, OpenOptions};
 use std::io::{ErrorKind, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -82,7 +83,6 @@ pub(crate) fn memory_budget_of(available: Option<f64>) -> f64 {
 }
 
 /// [`memory_budget_of`] what the system says is available now.
-#[cfg(feature = "parquet")]
 pub(crate) fn memory_budget() -> f64 {
     memory_budget_of(available_memory())
 }
@@ -145,7 +145,12 @@ pub fn open_regular(path: &Path, max_bytes: u64) -> Result<File> {
             std::io::Error::new(ErrorKind::InvalidInput, kind(&meta)),
         ));
     }
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // Without blocking: a FIFO swapped in after the check would wait for a writer.
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .map_err(|e| Error::io(path, e))?;
     // Checked again on the handle: the path may have been swapped in between.
     let meta = file.metadata().map_err(|e| Error::io(path, e))?;
     if !meta.is_file() {
@@ -170,9 +175,25 @@ pub fn open_regular(path: &Path, max_bytes: u64) -> Result<File> {
     Ok(file)
 }
 
+/// Refuses a whole-file read of `size` bytes that this process could not hold.
+fn within_budget(path: &Path, size: u64) -> Result<()> {
+    let budget = memory_budget();
+    if size as f64 <= budget {
+        return Ok(());
+    }
+    Err(Error::io(
+        path,
+        std::io::Error::new(
+            ErrorKind::InvalidInput,
+            format!("{size} bytes, more than the {budget:.3e} this process can have in memory"),
+        ),
+    ))
+}
+
 /// Reads a whole regular file of at most `max_bytes`, naming the file on failure.
 pub fn read_bytes(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
     let mut file = open_regular(path, max_bytes)?;
+    within_budget(path, file.metadata().map_err(|e| Error::io(path, e))?.len())?;
     let mut out = Vec::new();
     std::io::Read::read_to_end(&mut file, &mut out).map_err(|e| Error::io(path, e))?;
     Ok(out)
@@ -201,6 +222,7 @@ pub fn read_safetensors(path: &Path) -> Result<Vec<u8>> {
     if !(2..=100_000_000).contains(&n) || n > size - 8 {
         return Err(bad(format!("a header of {n} bytes in a file of {size}")));
     }
+    within_budget(path, size)?;
     let mut out = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
     out.extend_from_slice(&len);
     let mut header = vec![0u8; n as usize];

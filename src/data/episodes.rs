@@ -427,7 +427,11 @@ impl Transitions {
             path.extension()
                 .is_some_and(|e| e.eq_ignore_ascii_case(ext))
         };
-        let lerobot = path.join("meta").join("info.json").is_file();
+        let lerobot = path
+            .join("meta")
+            .join("info.json")
+            .symlink_metadata()
+            .is_ok();
         if lerobot || has("parquet") {
             #[cfg(feature = "parquet")]
             return match lerobot {

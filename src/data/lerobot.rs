@@ -89,8 +89,14 @@ impl Transitions {
 }
 
 /// Whether `dir` is a LeRobot data set (it has `meta/info.json`).
+///
+/// Anything named so counts, a FIFO or a link too: its reader then refuses it by name
+/// instead of the folder being read as something else.
 pub fn is_dataset(dir: &Path) -> bool {
-    dir.join("meta").join("info.json").is_file()
+    dir.join("meta")
+        .join("info.json")
+        .symlink_metadata()
+        .is_ok()
 }
 
 /// What `meta/info.json` declares, checked against `names`, and the data files in name

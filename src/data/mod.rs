@@ -15,6 +15,8 @@ mod npy_size;
 mod npz;
 #[cfg(feature = "parquet")]
 mod parquet;
+#[cfg(feature = "parquet")]
+mod parquet_pages;
 mod row_file;
 mod rows;
 mod safetensors_io;

@@ -110,6 +110,17 @@ pub(crate) fn check_archive(path: &Path) -> Result<()> {
 }
 
 fn refuse_beyond(what: &str, bytes: u128, shape: &str, held: u64) -> Result<()> {
+    // Read as f32: an array of smaller items takes up to 4 bytes an item in memory.
+    let budget = crate::io::memory_budget();
+    if bytes as f64 * 4.0 > budget && bytes <= u128::from(held) {
+        return Err(Error::invalid(
+            what,
+            format!(
+                "its header declares shape {shape}, {bytes} bytes of data, more than the \
+                 {budget:.3e} bytes this process can hold as f32 (nothing was allocated)"
+            ),
+        ));
+    }
     if bytes <= u128::from(held) {
         return Ok(());
     }

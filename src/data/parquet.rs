@@ -75,6 +75,8 @@ fn read_file(path: &Path, columns: &mut [Column]) -> Result<usize> {
 /// [`read_file`] with the memory the declared rows are judged against.
 fn read_file_within(path: &Path, columns: &mut [Column], budget: f64) -> Result<usize> {
     let file = crate::io::open_regular(path, u64::MAX)?;
+    let mut probe = file.try_clone().map_err(|e| Error::io(path, e))?;
+    let file_len = probe.metadata().map_err(|e| Error::io(path, e))?.len();
     let reader = SerializedFileReader::new(file).map_err(|e| {
         bad(
             path,
@@ -95,6 +97,8 @@ fn read_file_within(path: &Path, columns: &mut [Column], budget: f64) -> Result<
             ),
         ));
     }
+    super::parquet_pages::judge(&mut probe, file_len, reader.metadata(), budget)
+        .map_err(|e| bad(path, e))?;
     let root = reader
         .metadata()
         .file_metadata()

@@ -11,7 +11,7 @@ use suffice::prelude::*;
 /// 12 episodes of 30 steps, written four ways into `dir`: `log.csv`, `log.npz`, the
 /// folder `log_npy/` and the LeRobot data set `lerobot/`; the arrays with the CSV's column names and dtypes a NumPy user
 /// would have (ids and frames `int64`, done flags `uint8`, values `float32`).
-fn write_logs(dir: &std::path::Path) {
+pub(crate) fn write_logs(dir: &std::path::Path) {
     let mut rng = Rng::seed_from(5);
     let mut csv = String::from("episode_index,frame_index,x,v,u,next.done\n");
     let (mut ep, mut frame, mut xs, mut vs, mut us, mut done) =

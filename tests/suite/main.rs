@@ -18,6 +18,7 @@ mod episode_formats;
 mod episodes;
 mod episodes_lerobot;
 mod fused;
+mod gate;
 mod horizon;
 mod margin;
 mod margin_bench;

@@ -7,6 +7,7 @@ use suffice::prelude::*;
 
 pub mod cli;
 pub mod threads;
+pub mod tiny_parquet;
 
 /// `min ‖x − c‖²  s.t.  A x ≤ b` (rows marked in `senses` as equalities: `= b`),
 /// deterministic (every draw is the same), in f64 unless built `in_dtype`.
