@@ -5,6 +5,7 @@
 
 mod control;
 mod convert;
+mod data;
 mod model;
 mod spec;
 mod train;
@@ -34,6 +35,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(train::train, m)?)?;
     m.add_function(wrap_pyfunction!(train::check, m)?)?;
+    m.add_function(wrap_pyfunction!(data::read_rows, m)?)?;
+    m.add_function(wrap_pyfunction!(data::read_episodes, m)?)?;
+    m.add_function(wrap_pyfunction!(data::check_rows, m)?)?;
     m.add_class::<model::Model>()?;
     m.add_class::<control::SqpPolicy>()?;
     Ok(())

@@ -15,7 +15,17 @@ from typing import Any, Callable, Optional, Sequence, Union
 from . import _native
 from ._native import Model, SqpPolicy, SufficeError
 
-__all__ = ["Model", "Run", "SqpPolicy", "SufficeError", "check", "train", "__version__"]
+__all__ = [
+    "Dataset",
+    "Model",
+    "Run",
+    "SqpPolicy",
+    "SufficeError",
+    "Transitions",
+    "check",
+    "train",
+    "__version__",
+]
 __version__ = _native.__version__
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -61,6 +71,122 @@ class Run:
         return self.text
 
 
+@dataclass(frozen=True)
+class Dataset:
+    """Rows to learn from: ``state``, ``action`` and ``target`` as ``float32`` arrays of
+    one row per sample, and ``columns`` naming each block's columns. Give one to
+    :func:`train` as ``rows=`` (a spec whose data is ``{"kind": "given"}``).
+
+    >>> import numpy as np
+    >>> d = Dataset.from_numpy(np.zeros((5, 2)), np.ones((5, 1)), np.zeros((5, 2)))
+    >>> len(d), d.state.dtype, d.columns["action"]
+    (5, dtype('float32'), ['a0'])
+    >>> Dataset.from_numpy(np.full((2, 1), np.nan), np.ones((2, 1)), np.ones((2, 1)))
+    Traceback (most recent call last):
+      ...
+    suffice.SufficeError: state: row 0, column 0: NaN is not a finite float32
+    >>> d = Dataset.from_file("constraints/data/small.csv", state=["s0", "s1"],
+    ...                       action=["a0"], target=["f0", "f1"])
+    >>> d.state.shape, d.target.shape
+    ((400, 2), (400, 2))
+    """
+
+    state: Any
+    action: Any
+    target: Any
+    columns: dict
+
+    @classmethod
+    def from_numpy(cls, state: Any, action: Any, target: Any, columns: Optional[dict] = None) -> "Dataset":
+        """Checks NumPy rows as training would (2-D float arrays, finite, one row of each
+        per sample, one name per column: ``s0…``, ``a0…``, ``f0…`` unless ``columns``
+        names them) and keeps them as ``float32``."""
+        return cls._of(_native.check_rows(state, action, target, columns))
+
+    @classmethod
+    def from_file(
+        cls,
+        path: PathLike,
+        *,
+        state: Optional[Sequence[str]] = None,
+        action: Optional[Sequence[str]] = None,
+        target: Optional[Sequence[str]] = None,
+    ) -> "Dataset":
+        """Reads a CSV file (its named ``state``, ``action`` and ``target`` columns) or a
+        safetensors data set (``.safetensors``, its own names) through the same checks
+        as ``data = { kind = "csv" }`` and ``"safetensors"``."""
+        names = lambda v: None if v is None else list(v)
+        return cls._of(
+            _native.read_rows(os.fspath(path), state=names(state), action=names(action), target=names(target))
+        )
+
+    @classmethod
+    def _of(cls, d: dict) -> "Dataset":
+        return cls(state=d["state"], action=d["action"], target=d["target"], columns=d["columns"])
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """An episode log made into transitions as ``data = { kind = "episodes" }`` makes
+    them: ``data`` (the state, the action and the label: the change of state, or the
+    next state, ``horizon`` steps on, never across an episode's end), each row's
+    ``episode`` and the ``summary`` (episodes, rows, transitions, what was dropped).
+
+    >>> t = Transitions.from_lerobot("tests/fixtures/lerobot")
+    >>> t.summary["episodes"], len(t.data), t.data.columns["state"]
+    (3, 12, ['observation.state[0]', 'observation.state[1]'])
+    """
+
+    data: Dataset
+    episode: Any
+    summary: dict
+
+    @classmethod
+    def from_path(
+        cls,
+        path: PathLike,
+        *,
+        state: Sequence[str],
+        action: Sequence[str],
+        episode: str = "episode_index",
+        order: Optional[str] = "frame_index",
+        done: Optional[str] = None,
+        label: str = "delta",
+        horizon: int = 1,
+    ) -> "Transitions":
+        """Reads a log as CSV, ``.npz``, a folder of ``.npy`` files, one Parquet file or a
+        LeRobot data set (a folder with ``meta/info.json``); ``label`` is ``"delta"`` or
+        ``"next_state"``. Links out of a data folder, FIFOs, gaps in ``order`` and sizes
+        a file cannot back are refused, naming the file."""
+        t = _native.read_episodes(
+            os.fspath(path),
+            state=list(state),
+            action=list(action),
+            episode=episode,
+            order=order,
+            done=done,
+            label=label,
+            horizon=horizon,
+        )
+        return cls(data=Dataset._of(t), episode=t["episode"], summary=t["summary"])
+
+    @classmethod
+    def from_lerobot(
+        cls,
+        path: PathLike,
+        *,
+        state: Sequence[str] = ("observation.state",),
+        action: Sequence[str] = ("action",),
+        label: str = "delta",
+        horizon: int = 1,
+    ) -> "Transitions":
+        """:meth:`from_path` with LeRobot's column names."""
+        return cls.from_path(path, state=state, action=action, label=label, horizon=horizon)
+
+
 def _spec(spec: Union[PathLike, dict]):
     return dict(spec) if isinstance(spec, dict) else os.fspath(spec)
 
@@ -75,6 +201,7 @@ def train(
     checkpoint_every: Optional[int] = None,
     data: Optional[PathLike] = None,
     device: Optional[str] = None,
+    rows: Optional[Dataset] = None,
     state: Any = None,
     action: Any = None,
     target: Any = None,
@@ -92,7 +219,8 @@ def train(
     ``target`` (2-D float arrays with one row per sample) are the rows of a spec whose
     data is ``{"kind": "given", "held_out": …}`` (a dict spec without ``data`` gets
     ``{"kind": "given"}``); ``test`` is ``(state, action, target)`` of its test rows, and
-    ``columns`` may name the columns (``{"state": [...], ...}``).
+    ``columns`` may name the columns (``{"state": [...], ...}``). ``rows`` gives them as
+    a :class:`Dataset` instead (``test`` may be one too).
 
     ``out`` replaces the spec's ``outputs.dir/<name>``; ``resume`` continues from the
     folder's checkpoint (refused if the run differs, unless the part is named in
@@ -111,6 +239,12 @@ def train(
     >>> run.resumed, run.interrupted, sorted(run.held_out)
     (False, False, ['all_met', 'all_met_with_confidence', 'rows', 'terms', 'unmeasured'])
     """
+    if rows is not None:
+        if state is not None or action is not None or target is not None:
+            raise SufficeError("rows: give a Dataset or state, action and target arrays, not both")
+        state, action, target, columns = rows.state, rows.action, rows.target, rows.columns
+    if isinstance(test, Dataset):
+        test = (test.state, test.action, test.target)
     if isinstance(spec, dict) and state is not None and "data" not in spec:
         spec = {**spec, "data": {"kind": "given"}}
     doc, model = _native.train(

@@ -71,6 +71,30 @@ def train(
     progress: Optional[Callable[[dict], Any]] = None,
     progress_every: int = 100,
 ) -> Tuple[dict, Model]: ...
+def read_rows(
+    path: Union[str, PathLike[str]],
+    *,
+    state: Optional[Sequence[str]] = None,
+    action: Optional[Sequence[str]] = None,
+    target: Optional[Sequence[str]] = None,
+) -> dict: ...
+def read_episodes(
+    path: Union[str, PathLike[str]],
+    *,
+    state: Sequence[str],
+    action: Sequence[str],
+    episode: str = "episode_index",
+    order: Optional[str] = None,
+    done: Optional[str] = None,
+    label: str = "delta",
+    horizon: int = 1,
+) -> dict: ...
+def check_rows(
+    state: npt.ArrayLike,
+    action: npt.ArrayLike,
+    target: npt.ArrayLike,
+    columns: Optional[dict[str, list[str]]] = None,
+) -> dict: ...
 def check(
     spec: Union[str, PathLike[str], dict],
     *,

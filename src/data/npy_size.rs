@@ -45,7 +45,8 @@ fn declared(reader: &mut impl Read) -> Option<(u128, String)> {
         .collect();
     let item: u128 = digits.chars().rev().collect::<String>().parse().ok()?;
     let shape = after("'shape'")?;
-    let shape = &shape[shape.find('(')?..=shape.find(')')?];
+    let open = shape.find('(')?;
+    let shape = &shape[open..=open + shape[open..].find(')')?];
     let mut bytes = item;
     for d in shape[1..shape.len() - 1]
         .split(',')
@@ -77,11 +78,31 @@ pub(crate) fn check_file(path: &Path) -> Result<()> {
         .take(MAX_HEADER as u64 + 12)
         .read_to_end(&mut head)
         .map_err(|e| Error::io(path, e))?;
+    refuse_long_header(&path.display().to_string(), &head, size)?;
     if let Some((bytes, shape)) = declared(&mut head.as_slice()) {
         let held = size.saturating_sub(header_len(&head));
         refuse_beyond(&path.display().to_string(), bytes, &shape, held)?;
     }
     Ok(())
+}
+
+/// Refuses an `.npy` stream whose header length runs past its `held` bytes or past any
+/// header NumPy writes: candle's reader allocates the length it reads first.
+fn refuse_long_header(what: &str, head: &[u8], held: u64) -> Result<()> {
+    if !head.starts_with(b"\x93NUMPY") {
+        return Ok(());
+    }
+    let len = header_len(head);
+    if len <= held.min(MAX_HEADER as u64 + 12) {
+        return Ok(());
+    }
+    Err(Error::invalid(
+        what,
+        format!(
+            "its header, its lead included, says it is {len} bytes long, in {held} bytes (NumPy writes at most \
+             {MAX_HEADER}): a damaged array (nothing was allocated for it)"
+        ),
+    ))
 }
 
 /// Refuses every array of the `.npz` archive at `path` whose header declares more data
@@ -102,8 +123,14 @@ pub(crate) fn check_archive(path: &Path) -> Result<()> {
         let member_name = member.name().map(|n| n.into_owned()).unwrap_or_default();
         let name = format!("{} ({member_name})", path.display());
         let held = member.size().min(size);
-        if let Some((bytes, shape)) = declared(&mut member) {
-            refuse_beyond(&name, bytes, &shape, held)?;
+        let mut head = Vec::new();
+        (&mut member)
+            .take(MAX_HEADER as u64 + 12)
+            .read_to_end(&mut head)
+            .map_err(|e| Error::invalid(&name, e.to_string()))?;
+        refuse_long_header(&name, &head, held)?;
+        if let Some((bytes, shape)) = declared(&mut head.as_slice()) {
+            refuse_beyond(&name, bytes, &shape, held.saturating_sub(header_len(&head)))?;
         }
     }
     Ok(())

@@ -1,6 +1,8 @@
 //! Layers to build one's own model from, drop-in for candle-nn's and built the same way
 //! (`suffice::nn::linear(in, out, vb.pp("l1"))`, the same variable names), on the crate's
-//! fast CPU kernels.
+//! fast CPU kernels. A parameterless activation between layers is candle-nn's own
+//! (`candle_nn::Activation`, or `candle_nn::func(|x| x.tanh())`); the crate's one
+//! `Activation` is the MLP's setting, [`crate::model::Activation`].
 //!
 //! A model built from candle-nn's own layers trains too, with two costs this module
 //! removes: candle 0.11's CPU matmul asks the kernel for the CPU topology on every product
@@ -88,28 +90,4 @@ pub fn linear(input: usize, output: usize, vb: VarBuilder) -> candle_core::Resul
 /// A linear layer without bias, as `candle_nn::linear_no_bias`.
 pub fn linear_no_bias(input: usize, output: usize, vb: VarBuilder) -> candle_core::Result<Linear> {
     linear_vars(input, output, false, &vb)
-}
-
-/// A hidden activation as a layer, for `Sequential`-style models.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    /// tanh.
-    Tanh,
-    /// max(x, 0).
-    Relu,
-    /// The logistic function.
-    Sigmoid,
-    /// Identity.
-    Identity,
-}
-
-impl Module for Activation {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        match self {
-            Activation::Tanh => x.tanh(),
-            Activation::Relu => x.relu(),
-            Activation::Sigmoid => candle_nn::ops::sigmoid(x),
-            Activation::Identity => Ok(x.clone()),
-        }
-    }
 }

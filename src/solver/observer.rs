@@ -157,12 +157,17 @@ impl CsvLog {
             if v.len() < 3 || v.len().is_multiple_of(2) {
                 return Err(bad(row, "wrong width"));
             }
+            if !(v[0] >= 0.0 && v[0].fract() == 0.0 && v[0] < u64::MAX as f64) {
+                return Err(bad(row, "its step is not a whole number of steps"));
+            }
+            // Each constraint: its value, then its multiplier.
+            let pairs = &v[3..];
             let rec = StepRecord {
                 step: v[0] as u64,
                 objective: v[1],
                 lagrangian: v[2],
-                constraints: v[3..].iter().step_by(2).copied().collect(),
-                lambda: v[4..].iter().step_by(2).copied().collect(),
+                constraints: pairs.iter().step_by(2).copied().collect(),
+                lambda: pairs.iter().skip(1).step_by(2).copied().collect(),
             };
             if rec.step <= step {
                 self.history.records.push(rec);

@@ -60,6 +60,17 @@ use std::path::{Path, PathBuf};
 use terms::{constraints_of, function, region};
 
 /// A checked spec and the library objects built from it.
+///
+/// Which call reads the data (each reads through the input gate, `suffice::io`):
+///
+/// | to | call | checked (memory, split, dry run) | in place |
+/// |---|---|---|---|
+/// | train, as `suffice train` does | [`Experiment::run`] | yes | yes |
+/// | hold the training and held-out rows in memory | [`Experiment::load_checked`] | yes | refused |
+/// | the same, for a test or a tool that checks nothing | [`Experiment::load_data`] | no | refused |
+/// | a run's rows whatever their kind (what `run` uses) | [`Experiment::load_source_checked`] | yes | yes |
+/// | a finished run's rows, to score it (`suffice eval`) | [`Experiment::load_source`] | no | yes |
+/// | the test rows `data.test` names | [`Experiment::load_test`] | no | no |
 pub struct Experiment {
     spec: Spec,
     file: PathBuf,

@@ -5,7 +5,7 @@
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::VarMap;
 use suffice::model::seeded_var_builder;
-use suffice::nn::{Activation, LayerNorm, Linear, layer_norm, linear};
+use suffice::nn::{LayerNorm, Linear, layer_norm, linear};
 use suffice::ops::generic_ops;
 
 fn close(a: &Tensor, b: &Tensor, tol: f32) {
@@ -115,8 +115,6 @@ fn linear_matches_candle_nn_linear_with_the_same_variables() {
         .matmul(&no_bias.weight().t().unwrap())
         .unwrap();
     close(&y, &want, 1e-5);
-    let y = Activation::Tanh.forward(&want).unwrap();
-    close(&y, &want.tanh().unwrap(), 0.0);
 }
 
 #[test]
