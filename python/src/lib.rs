@@ -40,5 +40,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(data::check_rows, m)?)?;
     m.add_class::<model::Model>()?;
     m.add_class::<control::SqpPolicy>()?;
+    m.add_class::<control::HorizonPolicy>()?;
     Ok(())
 }

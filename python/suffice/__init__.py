@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence, Union
 
 from . import _native
-from ._native import Model, SqpPolicy, SufficeError
+from ._native import HorizonPolicy, Model, SqpPolicy, SufficeError
 
 __all__ = [
     "Dataset",
+    "HorizonPolicy",
     "Model",
     "Run",
     "SqpPolicy",

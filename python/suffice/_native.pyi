@@ -53,6 +53,41 @@ class SqpPolicy:
     def decide(self, state: Sequence[float], guess: Optional[Sequence[float]] = None) -> dict: ...
     def reset(self) -> None: ...
 
+class HorizonPolicy:
+    """Receding-horizon control through a trained MLP by Algorithm 2 (primal steps on the
+    plan, dual ascent on the multipliers), its problem declared as SqpPolicy's."""
+
+    def __init__(
+        self,
+        model: Model,
+        horizon: int,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        *,
+        reference: Sequence[float],
+        state_weight: Sequence[float],
+        action_weight: Sequence[float],
+        final_weight: Sequence[float],
+        state_lower: Optional[Sequence[float]] = None,
+        state_upper: Optional[Sequence[float]] = None,
+        linear: Optional[Sequence[Sequence[float]]] = None,
+        linear_bound: Optional[Sequence[float]] = None,
+        final_lower: Optional[Sequence[float]] = None,
+        final_upper: Optional[Sequence[float]] = None,
+        increment: bool = False,
+        smoothing: Optional[float] = None,
+        step: str = "adam",
+        lr: float = 0.05,
+        dual_lr: float = 0.5,
+        iterations: int = 100,
+        kkt_tol: float = 1e-6,
+        stop_when_solved: bool = False,
+    ) -> None: ...
+    @property
+    def horizon(self) -> int: ...
+    def decide(self, state: Sequence[float], guess: Optional[Sequence[float]] = None) -> dict: ...
+    def reset(self) -> None: ...
+
 def train(
     spec: Union[str, PathLike[str], dict],
     out: Optional[Union[str, PathLike[str]]] = None,

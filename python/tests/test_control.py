@@ -84,3 +84,32 @@ def test_control_arguments_are_refused_by_name(tmp_path):
     ctrl = policy(model)
     with pytest.raises(suffice.SufficeError, match=r"state: expected 2 values, got 3"):
         ctrl.decide([0.0, 0.0, 0.0])
+
+
+def test_algorithm_2_holds_the_learned_pendulum_too(tmp_path):
+    """HorizonPolicy (the paper's primal-dual controller) on SqpPolicy's problem: its
+    first decision solved to the KKT tolerance at SQP's cost (1.0264 both, measured),
+    every action within its bounds, the pendulum upright at the end."""
+    model = learned(tmp_path)
+    settings = dict(
+        reference=[0.0, 0.0], state_weight=[1.0, 0.1], action_weight=[0.01], final_weight=[10.0, 1.0],
+        increment=True,
+    )
+    ctrl = suffice.HorizonPolicy(
+        model, 15, [-TORQUE], [TORQUE], lr=0.2, iterations=1000, stop_when_solved=True, **settings
+    )
+    assert ctrl.horizon == 15
+    sqp = suffice.SqpPolicy(model, 15, [-TORQUE], [TORQUE], **settings).decide([0.2, 0.0])
+    first = ctrl.decide([0.2, 0.0])
+    assert first["status"]["outcome"] == "converged", first["status"]
+    assert abs(first["cost"] - sqp["cost"]) <= 1e-6 * sqp["cost"], (first["cost"], sqp["cost"])
+    ctrl.reset()
+    s = np.array([0.2, 0.0])
+    for _ in range(60):
+        d = ctrl.decide(list(s))
+        u = d["action"][0]
+        assert -TORQUE <= u <= TORQUE and len(d["plan"]) == 15
+        s = pendulum(s, u)
+    assert abs(s[0]) < 0.05 and abs(s[1]) < 0.2, s
+    with pytest.raises(suffice.SufficeError, match=r"step: `newton` is neither"):
+        suffice.HorizonPolicy(model, 15, [-TORQUE], [TORQUE], step="newton", **settings)
