@@ -179,7 +179,8 @@ pub(crate) fn train<'py>(
 }
 
 /// Checks a spec as `suffice check SPEC` does (schema, values, names, the data against
-/// the problem, memory): `{"rows", "parameters", "bytes", "data_found"}`.
+/// the problem, memory): `{"rows", "parameters", "bytes", "data_found",
+/// "far_above_epsilon"}`, the last the constraints starting over 100 × their ε.
 #[pyfunction]
 #[pyo3(signature = (spec, *, overrides=None, data=None))]
 pub(crate) fn check<'py>(
@@ -203,5 +204,8 @@ pub(crate) fn check<'py>(
     dict.set_item("rows", pre.rows)?;
     dict.set_item("parameters", pre.parameters)?;
     dict.set_item("bytes", pre.bytes)?;
+    let far = serde_json::to_value(&pre.far_above_epsilon)
+        .map_err(|e| crate::SufficeError::new_err(e.to_string()))?;
+    dict.set_item("far_above_epsilon", crate::convert::json(py, &far)?)?;
     Ok(dict)
 }

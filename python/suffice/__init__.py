@@ -286,7 +286,8 @@ def check(
     spec: Union[PathLike, dict], *, overrides: Optional[dict] = None, data: Optional[PathLike] = None
 ) -> dict:
     """Checks a spec as ``suffice check`` does; ``{"rows", "parameters", "bytes",
-    "data_found"}`` on success, :class:`SufficeError` naming the file, line and field
+    "data_found", "far_above_epsilon"}`` on success (the last: constraints whose value at
+    the initial weights is over 100 × their ε, each ``{"name", "value", "epsilon"}``), :class:`SufficeError` naming the file, line and field
     otherwise.
 
     >>> check("constraints/small_csv.toml")["rows"]

@@ -354,6 +354,13 @@ fn check(
                         p.pointwise().len()
                     )?;
                 }
+                for far in &pre.far_above_epsilon {
+                    eprintln!(
+                        "warning: {}: on the first {} rows, {far}",
+                        path.display(),
+                        pre.rows_read
+                    );
+                }
                 for name in &pre.empty_in_first_rows {
                     eprintln!(
                         "warning: {}: no row of the first {} lies in the region of `{name}` \
@@ -369,6 +376,7 @@ fn check(
                     "rows": pre.rows,
                     "parameters": found.then_some(pre.parameters),
                     "bytes": found.then_some(pre.bytes),
+                    "far_above_epsilon": pre.far_above_epsilon,
                 }));
             }
             Err(e) => {

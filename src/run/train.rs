@@ -105,6 +105,18 @@ impl Experiment {
             ended = checkpoint::stored_end(&path, &expected)?;
         }
         let mut notes = Vec::new();
+        if !resumed {
+            // As `check` warns: a start orders of magnitude above ε is a matter of scale.
+            let first = match learning.data() {
+                crate::data::Source::Memory(d) => {
+                    d.subset(&(0..d.len().min(64)).collect::<Vec<_>>())?
+                }
+                crate::data::Source::InPlace(f) => f.head(64)?,
+            };
+            for far in self.far_above_epsilon(&first)? {
+                notes.push(format!("on the first {} training rows, {far}", first.len()));
+            }
+        }
         let mut history = History::default();
         // The log is rewritten with every checkpoint (and before it), so a resumed run
         // finds every row up to its checkpoint.

@@ -35,6 +35,7 @@ mod locate;
 mod overrides;
 mod preflight;
 mod registry;
+mod scale;
 pub mod schema;
 mod terms;
 
@@ -46,6 +47,7 @@ pub use in_place::RunData;
 pub use overrides::parse_override;
 pub use preflight::Preflight;
 pub use registry::{Base, ModelBuilder, ModelContext, Registry};
+pub use scale::{FAR_ABOVE, FarAboveEpsilon};
 pub use schema::Spec;
 
 use crate::data::Rows;

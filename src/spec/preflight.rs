@@ -107,6 +107,9 @@ pub struct Preflight {
     pub empty_in_first_rows: Vec<String>,
     /// How many rows the dry run read.
     pub rows_read: usize,
+    /// Constraints starting orders of magnitude above their ε on those rows (a warning:
+    /// usually a matter of scale).
+    pub far_above_epsilon: Vec<super::FarAboveEpsilon>,
 }
 
 impl std::fmt::Display for Preflight {
@@ -255,6 +258,7 @@ impl Experiment {
                 available: available_memory(),
                 empty_in_first_rows: Vec::new(),
                 rows_read: 0,
+                far_above_epsilon: Vec::new(),
             });
         }
         // A file read in place is opened (and scanned) once: its first rows and its count.
@@ -282,6 +286,7 @@ impl Experiment {
         let (estimated, mut need, available) = self.check_memory(&sample, rows)?;
         self.check_split(rows as usize)?;
         let counted = self.dry_run(&sample)?;
+        let far_above_epsilon = self.far_above_epsilon(&sample)?;
         self.check_test(&sample)?;
         // Every row read: a region empty here is empty in the data. Only the first rows
         // read: a region empty in them may fill later (sorted data), so it is a warning.
@@ -317,6 +322,7 @@ impl Experiment {
             available,
             empty_in_first_rows,
             rows_read: sample.len(),
+            far_above_epsilon,
         })
     }
 

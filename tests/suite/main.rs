@@ -35,6 +35,7 @@ mod reliability;
 mod resilient;
 mod row_file;
 mod run;
+mod scale;
 mod second_order;
 mod solver_step;
 mod spec;
