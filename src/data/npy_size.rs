@@ -9,9 +9,10 @@ use std::path::Path;
 /// The longest header read: NumPy's own are a few hundred bytes.
 const MAX_HEADER: usize = 1 << 16;
 
-/// `(data bytes declared, the shape as written)` from the start of an `.npy` stream;
+/// `(data bytes declared, bytes per item, the shape as written)` from the start of an
+/// `.npy` stream;
 /// `None` where it is no header this reads (candle's reader then says why).
-fn declared(reader: &mut impl Read) -> Option<(u128, String)> {
+fn declared(reader: &mut impl Read) -> Option<(u128, u128, String)> {
     let mut lead = [0u8; 8];
     reader.read_exact(&mut lead).ok()?;
     if &lead[..6] != b"\x93NUMPY" {
@@ -55,7 +56,7 @@ fn declared(reader: &mut impl Read) -> Option<(u128, String)> {
     {
         bytes = bytes.saturating_mul(d.parse().ok()?);
     }
-    Some((bytes, shape.to_string()))
+    Some((bytes, item, shape.to_string()))
 }
 
 /// The header bytes an `.npy` stream of this version has before its data.
@@ -79,9 +80,9 @@ pub(crate) fn check_file(path: &Path) -> Result<()> {
         .read_to_end(&mut head)
         .map_err(|e| Error::io(path, e))?;
     refuse_long_header(&path.display().to_string(), &head, size)?;
-    if let Some((bytes, shape)) = declared(&mut head.as_slice()) {
+    if let Some((bytes, item, shape)) = declared(&mut head.as_slice()) {
         let held = size.saturating_sub(header_len(&head));
-        refuse_beyond(&path.display().to_string(), bytes, &shape, held)?;
+        refuse_beyond(&path.display().to_string(), (bytes, item), &shape, held)?;
     }
     Ok(())
 }
@@ -129,22 +130,25 @@ pub(crate) fn check_archive(path: &Path) -> Result<()> {
             .read_to_end(&mut head)
             .map_err(|e| Error::invalid(&name, e.to_string()))?;
         refuse_long_header(&name, &head, held)?;
-        if let Some((bytes, shape)) = declared(&mut head.as_slice()) {
-            refuse_beyond(&name, bytes, &shape, held.saturating_sub(header_len(&head)))?;
+        if let Some((bytes, item, shape)) = declared(&mut head.as_slice()) {
+            let held = held.saturating_sub(header_len(&head));
+            refuse_beyond(&name, (bytes, item), &shape, held)?;
         }
     }
     Ok(())
 }
 
-fn refuse_beyond(what: &str, bytes: u128, shape: &str, held: u64) -> Result<()> {
-    // Read as f32: an array of smaller items takes up to 4 bytes an item in memory.
+/// Refuses `(bytes, item)` declared under `shape` beyond the `held` bytes or, read as
+/// `f32` (4 bytes an item whatever the file's dtype), beyond the memory budget.
+fn refuse_beyond(what: &str, (bytes, item): (u128, u128), shape: &str, held: u64) -> Result<()> {
     let budget = crate::io::memory_budget();
-    if bytes as f64 * 4.0 > budget && bytes <= u128::from(held) {
+    let as_f32 = (bytes / item.max(1)) as f64 * 4.0;
+    if as_f32 > budget && bytes <= u128::from(held) {
         return Err(Error::invalid(
             what,
             format!(
-                "its header declares shape {shape}, {bytes} bytes of data, more than the \
-                 {budget:.3e} bytes this process can hold as f32 (nothing was allocated)"
+                "its header declares shape {shape}, {as_f32:.3e} bytes as f32, more than the \
+                 {budget:.3e} bytes this process can hold (nothing was allocated)"
             ),
         ));
     }
@@ -182,15 +186,15 @@ mod tests {
     fn headers_are_read_and_judged_by_the_bytes_behind_them() {
         assert_eq!(
             declared(&mut npy("(3, 2)", 24).as_slice()),
-            Some((24, "(3, 2)".into()))
+            Some((24, 4, "(3, 2)".into()))
         );
         assert_eq!(
             declared(&mut npy("(5,)", 20).as_slice()),
-            Some((20, "(5,)".into()))
+            Some((20, 4, "(5,)".into()))
         );
         assert_eq!(
             declared(&mut npy("()", 4).as_slice()),
-            Some((4, "()".into()))
+            Some((4, 4, "()".into()))
         );
         assert_eq!(declared(&mut b"not numpy".as_slice()), None);
         let dir = std::env::temp_dir().join(format!("suffice-npy-size-{}", std::process::id()));
@@ -209,5 +213,18 @@ mod tests {
         std::fs::write(&short, npy("(3, 2)", 20)).unwrap();
         assert!(check_file(&short).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The budget counts items at 4 bytes each (what they take as f32), not the file's
+    /// bytes four times over: an f32 array of 0.6 × the budget reads, a u8 one of the
+    /// same bytes does not.
+    #[test]
+    fn the_budget_counts_items_as_f32() {
+        let bytes = (crate::io::memory_budget() * 0.6) as u128 / 4 * 4;
+        assert!(refuse_beyond("f32", (bytes, 4), "(n,)", u64::MAX).is_ok());
+        let e = refuse_beyond("u8", (bytes, 1), "(n,)", u64::MAX)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("as f32"), "{e}");
     }
 }
