@@ -77,7 +77,7 @@ impl Model {
     }
 
     /// The network on the host (`f32` weights, no autograd), for the controllers: only
-    /// for the spec's MLP (`net.l{k}.weight`, `net.l{k}.bias`, `net.a{k}.alpha`).
+    /// for the spec's MLP, a standardised one's statistics folded in.
     pub(crate) fn host(&self) -> PyResult<suffice::model::HostMlp> {
         let Some(activation) = self.mlp else {
             return Err(SufficeError::new_err(
@@ -85,41 +85,7 @@ impl Model {
                  without `residual`); this model is another",
             ));
         };
-        let vars = suffice::model::vars_by_name(&self.varmap).map_err(error)?;
-        let get = |name: String| -> PyResult<Option<(Vec<f32>, Vec<usize>)>> {
-            let Some((_, v)) = vars.iter().find(|(n, _)| *n == name) else {
-                return Ok(None);
-            };
-            let t = v.as_tensor();
-            let values = t
-                .to_dtype(candle_core::DType::F32)
-                .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
-                .map_err(candle)?;
-            Ok(Some((values, t.dims().to_vec())))
-        };
-        let (mut layers, mut slopes) = (Vec::new(), Vec::new());
-        for k in 0.. {
-            let Some((weight, dims)) = get(format!("net.l{k}.weight"))? else {
-                break;
-            };
-            let bias = get(format!("net.l{k}.bias"))?
-                .map(|b| b.0)
-                .unwrap_or_default();
-            let (n_out, n_in) = (
-                dims.first().copied().unwrap_or(0),
-                dims.get(1).copied().unwrap_or(0),
-            );
-            layers.push(suffice::model::HostLayer {
-                weight,
-                bias,
-                n_in,
-                n_out,
-            });
-            if let Some((alpha, _)) = get(format!("net.a{k}.alpha"))? {
-                slopes.push(alpha);
-            }
-        }
-        suffice::model::HostMlp::from_weights(&layers, &slopes, activation).map_err(error)
+        suffice::model::host_mlp(&self.varmap, "net", activation).map_err(error)
     }
 }
 

@@ -20,7 +20,7 @@ def pendulum(s, u):
     return np.array([th + DT * om, om + DT * (GRAVITY * math.sin(th) - FRICTION * om + u)])
 
 
-def learned(tmp_path):
+def learned(tmp_path, standardize=False):
     rng = np.random.default_rng(0)
     s = np.column_stack([rng.uniform(-1, 1, 4000), rng.uniform(-3, 3, 4000)])
     a = rng.uniform(-TORQUE, TORQUE, (4000, 1))
@@ -28,7 +28,7 @@ def learned(tmp_path):
     spec = {
         "name": "pendulum",
         "data": {"kind": "given", "held_out": 0.1},
-        "model": {"hidden": [32, 32], "activation": "tanh"},
+        "model": {"hidden": [32, 32], "activation": "tanh", "standardize": standardize},
         "problem": {"objective": {"function": {"kind": "squared_error"}}},
         "solver": {"primal": {"kind": "adam", "lr": 3e-3}, "batch_size": 128, "steps": 3000, "seed": 1},
         "outputs": {"plot": False},
@@ -45,8 +45,10 @@ def policy(model, **extra):
     return suffice.SqpPolicy(model, 15, [-TORQUE], [TORQUE], **settings)
 
 
-def test_a_learned_pendulum_is_held_upright_in_a_closed_loop(tmp_path):
-    model = learned(tmp_path)
+@pytest.mark.parametrize("standardize", [False, True])
+def test_a_learned_pendulum_is_held_upright_in_a_closed_loop(tmp_path, standardize):
+    # Standardised, the controller plans through the network with its statistics folded in.
+    model = learned(tmp_path, standardize)
     ctrl = policy(model, state_lower=[-math.inf, -2.5], state_upper=[math.inf, 2.5])
     assert ctrl.horizon == 15
     s, converged, lost = np.array([0.2, 0.0]), 0, np.array([0.2, 0.0])

@@ -104,6 +104,29 @@ def test_the_model_predicts_what_its_weights_compute(tmp_path):
     assert np.mean(np.linalg.norm(pred - f, axis=1)) < np.mean(np.linalg.norm(f, axis=1))
 
 
+def test_a_standardised_model_predicts_in_the_datas_units(tmp_path):
+    spec = small_spec(tmp_path, 30, name="std")
+    spec.write_text(spec.read_text().replace('activation = "prelu"', 'activation = "prelu"\nstandardize = true'))
+    run = suffice.train(spec, out=tmp_path / "std")
+    w = run.model.state_dict()
+    stats = {k: w[k] for k in w if k.startswith("standardize.")}
+    assert sorted(stats) == [
+        "standardize.input.mean", "standardize.input.scale",
+        "standardize.target.mean", "standardize.target.scale",
+    ]
+    s, a, f = rows(ROOT / "constraints" / "data" / "small.csv")
+    # μ_y + σ_y ⊙ net((x − μ_x) / σ_x), the statistics those of the training rows.
+    x = (np.concatenate([s, a], axis=1) - stats["standardize.input.mean"]) / stats["standardize.input.scale"]
+    for k in range(3):
+        x = x @ w[f"net.l{k}.weight"].T.astype(np.float64) + w[f"net.l{k}.bias"]
+        if k < 2:
+            x = np.where(x > 0, x, w[f"net.a{k}.alpha"] * x)
+    x = stats["standardize.target.mean"] + stats["standardize.target.scale"] * x
+    np.testing.assert_allclose(run.model.predict(s, a), x, rtol=1e-5, atol=1e-6)
+    # Of the 400 rows, the 300 trained on: the input's mean over them, not over all.
+    assert not np.allclose(stats["standardize.input.mean"], np.concatenate([s, a], axis=1).mean(axis=0), atol=1e-6)
+
+
 def test_weights_go_in_and_out_as_arrays(tmp_path):
     run = suffice.train(small_spec(tmp_path, 5), out=tmp_path / "out")
     s, a, _ = rows(ROOT / "constraints" / "data" / "small.csv")

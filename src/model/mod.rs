@@ -16,12 +16,14 @@ mod jet;
 mod mlp;
 mod residual;
 mod seeded;
+mod standardize;
 
 pub use host::{HostFloat, HostLayer, HostMlp, SampleTape};
 pub use jet::{Jet, JetMlp};
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use residual::Residual;
-pub use seeded::{seeded_var_builder, vars_by_name};
+pub use seeded::{host_mlp, seeded_var_builder, trainable_by_name, vars_by_name};
+pub use standardize::{Affine, STATS_PREFIX, Standardized, Standardizer};
 
 /// Any model behind a box: candle implements `Module` for closures but not for
 /// `Box<dyn Module>`, so a model chosen at run time (from a spec, say) goes in one of these.

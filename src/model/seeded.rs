@@ -137,3 +137,64 @@ pub fn vars_by_name(varmap: &VarMap) -> crate::error::Result<Vec<(String, Var)>>
     named.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(named)
 }
+
+/// [`vars_by_name`] without the statistics of a standardised model
+/// ([`crate::model::STATS_PREFIX`]): the variables an optimiser should move.
+pub fn trainable_by_name(varmap: &VarMap) -> crate::error::Result<Vec<(String, Var)>> {
+    let mut named = vars_by_name(varmap)?;
+    named.retain(|(n, _)| !n.starts_with(super::STATS_PREFIX));
+    Ok(named)
+}
+
+/// The spec's MLP stored in `varmap` under `prefix` (`{prefix}.l{k}.weight`, `.bias`,
+/// `{prefix}.a{k}.alpha`) as a [`crate::model::HostMlp`] for the controllers, with a
+/// standardised model's statistics folded into its first and last layers
+/// ([`crate::model::Standardizer::fold`]): it maps the user's units to the user's units.
+pub fn host_mlp(
+    varmap: &VarMap,
+    prefix: &str,
+    activation: crate::model::Activation,
+) -> crate::error::Result<crate::model::HostMlp> {
+    let vars = vars_by_name(varmap)?;
+    let get = |name: String| -> crate::error::Result<Option<(Vec<f32>, Vec<usize>)>> {
+        let Some((_, v)) = vars.iter().find(|(n, _)| *n == name) else {
+            return Ok(None);
+        };
+        let t = v.as_tensor();
+        let values = t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+        Ok(Some((values, t.dims().to_vec())))
+    };
+    let (mut layers, mut slopes) = (Vec::new(), Vec::new());
+    for k in 0.. {
+        let Some((weight, dims)) = get(format!("{prefix}.l{k}.weight"))? else {
+            break;
+        };
+        let (n_out, n_in) = match dims[..] {
+            [o, i] => (o, i),
+            _ => {
+                return Err(crate::error::Error::invalid(
+                    format!("{prefix}.l{k}.weight"),
+                    format!("a weight of shape {dims:?}, not (out, in)"),
+                ));
+            }
+        };
+        let bias = match get(format!("{prefix}.l{k}.bias"))? {
+            Some((b, _)) => b,
+            None => vec![0.0; n_out],
+        };
+        layers.push(crate::model::HostLayer {
+            weight,
+            bias,
+            n_in,
+            n_out,
+        });
+        if let Some((alpha, _)) = get(format!("{prefix}.a{k}.alpha"))? {
+            slopes.push(alpha);
+        }
+    }
+    let host = crate::model::HostMlp::from_weights(&layers, &slopes, activation)?;
+    match crate::model::Standardizer::stored(varmap)? {
+        Some(s) => s.fold(&host),
+        None => Ok(host),
+    }
+}

@@ -76,12 +76,15 @@ impl Fingerprint {
             .iter()
             .filter_map(|(k, here)| match stored.0.get(k) {
                 Some(there) if there == here => None,
-                Some(there) => Some(format!(
-                    "`{}` is `{}` here, `{}` in the checkpoint",
-                    q(k),
-                    q(here),
-                    q(there)
-                )),
+                Some(there) => {
+                    let (here, there) = where_they_differ(here, there);
+                    Some(format!(
+                        "`{}` is `{}` here, `{}` in the checkpoint",
+                        q(k),
+                        q(&here),
+                        q(&there)
+                    ))
+                }
                 None => Some(format!("the checkpoint records no `{}`", q(k))),
             })
             .collect();
@@ -102,6 +105,18 @@ impl Fingerprint {
         self.0.retain(|k, _| section(k) != section_name);
         self
     }
+}
+
+/// Two long values from a little before their first difference, so that a message shows
+/// it rather than a prefix they share.
+fn where_they_differ(a: &str, b: &str) -> (String, String) {
+    let common = a.chars().zip(b.chars()).take_while(|(x, y)| x == y).count();
+    let start = common.saturating_sub(16);
+    let cut = |s: &str| match start {
+        0 => s.to_string(),
+        _ => format!("…{}", s.chars().skip(start).collect::<String>()),
+    };
+    (cut(a), cut(b))
 }
 
 /// A fingerprint key's section: the text before its first `.` or `[`.

@@ -340,6 +340,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
         let mut track = Track {
             best: vec![f64::INFINITY; names.len()],
             lambda_mid: self.solver.lambda().to_vec(),
+            start: None,
             samples: None,
             halfway: first + (max_steps.saturating_sub(first)) / 2,
         };
@@ -425,7 +426,7 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
             .samples
             .filter(|_| seconds > 0.0)
             .map(|n| n as f64 / seconds);
-        report.diagnose(&track.best, &track.lambda_mid);
+        report.diagnose(&track.best, &track.lambda_mid, track.start.as_deref());
         self.complete(&mut report, &rule)?;
         for o in self.observers.iter_mut() {
             o.finish(&report)?;
@@ -533,10 +534,12 @@ impl<'a, P: StochasticProblem + ?Sized> Trainer<'a, P> {
 }
 
 /// What the run keeps for the report as it goes: the smallest violation of each
-/// constraint in the second half, `λ` at the halfway step, the samples drawn.
+/// constraint in the second half, `λ` at the halfway step, the constraints' batch values
+/// at the first step, the samples drawn.
 struct Track {
     best: Vec<f64>,
     lambda_mid: Vec<f64>,
+    start: Option<Vec<f64>>,
     samples: Option<u64>,
     halfway: u64,
 }
@@ -545,6 +548,9 @@ impl Track {
     fn push(&mut self, record: &StepRecord, batch: Option<usize>, judge: &Judge) {
         if let Some(n) = batch {
             *self.samples.get_or_insert(0) += n as u64;
+        }
+        if self.start.is_none() {
+            self.start = Some(record.constraints.clone());
         }
         if record.step > self.halfway {
             for ((b, v), (s, e)) in self

@@ -31,7 +31,9 @@ pub use optim::{Controls, PrimalConfig, PrimalOptimizer};
 pub(crate) use primal_dual::default_pointwise_lr;
 pub use primal_dual::{PrimalDual, PrimalDualConfig, StepRecord, UpdateOrder};
 pub use problem::{ModelLearning, ModelLearningBuilder, StochasticProblem};
-pub use report::{ConstraintReport, GapEstimate, Infeasible, PointwiseReport, Report, StopReason};
+pub use report::{
+    ConstraintReport, FAR_ABOVE, GapEstimate, Infeasible, PointwiseReport, Report, StopReason,
+};
 pub use schedule::{ParamGroup, Schedule};
 pub use state::SolverState;
 pub use validation::{Best, Margins, Validation, ValidationReport, ValidationState};

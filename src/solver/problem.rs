@@ -293,15 +293,16 @@ impl<M: Module, D: Rows> ModelLearning<M, D> {
         }
     }
 
-    /// [`ModelLearning::builder`] over every variable of `varmap`, in the order of their
-    /// names and named (so parameter groups can select them).
+    /// [`ModelLearning::builder`] over every trained variable of `varmap` (all but a
+    /// standardised model's statistics), in the order of their names and named (so
+    /// parameter groups can select them).
     pub fn from_varmap(
         problem: ConstrainedProblem,
         model: M,
         varmap: &candle_nn::VarMap,
         data: D,
     ) -> Result<ModelLearningBuilder<M, D>> {
-        let (names, params) = crate::model::vars_by_name(varmap)?.into_iter().unzip();
+        let (names, params) = crate::model::trainable_by_name(varmap)?.into_iter().unzip();
         Ok(Self::builder(problem, model, params, data).names(names))
     }
 

@@ -90,6 +90,10 @@ pub struct Infeasible {
     pub suggestion: String,
 }
 
+/// How far above ε a constraint's starting value must be to be named a matter of scale
+/// (`suffice check`'s warning, the infeasibility diagnosis).
+pub const FAR_ABOVE: f64 = 100.0;
+
 /// A pointwise constraint at the end of a run, over all the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PointwiseReport {
@@ -214,8 +218,9 @@ impl Report {
     /// value over the second half of the run still misses ε by more than the tolerance
     /// allows) while `|λ|` grew over that half by more than rounding; `best` holds, per
     /// constraint, the smallest batch violation of the second half, `lambda_mid` the
-    /// multipliers halfway.
-    pub fn diagnose(&mut self, best: &[f64], lambda_mid: &[f64]) {
+    /// multipliers halfway, `start` the batch values at the run's first step (when known):
+    /// one that began over [`FAR_ABOVE`] × ε is named as a likely matter of scale.
+    pub fn diagnose(&mut self, best: &[f64], lambda_mid: &[f64], start: Option<&[f64]>) {
         self.infeasible = self
             .constraints
             .iter()
@@ -224,7 +229,20 @@ impl Report {
                 let grew = c.lambda.abs() > mid.abs() * (1.0 + 1e-6) + 1e-12;
                 !c.satisfied && **best > c.allowance && grew
             })
-            .map(|(c, (&best, &mid))| {
+            .enumerate()
+            .map(|(i, (c, (&best, &mid)))| {
+                let scale = match start.and_then(|s| s.get(i)) {
+                    Some(&h0) if c.sense == Sense::AtMost && c.epsilon > 0.0 && h0 > FAR_ABOVE * c.epsilon => {
+                        format!(
+                            ". It started at {}, {:.0}× ε: λ grew before the model had learned the targets' scale, \
+                             which is often the cause; standardise the model (`[model] standardize = true`) or take a \
+                             smaller dual step (docs/training.md, \"The dual step and ε\")",
+                            sig(h0),
+                            h0 / c.epsilon
+                        )
+                    }
+                    _ => String::new(),
+                };
                 let reached = c.epsilon + best;
                 let looser = reached.max(c.value);
                 Infeasible {
@@ -237,14 +255,15 @@ impl Report {
                         Sense::AtMost => format!(
                             "`{}` stayed above ε = {} (closest batch value in the second half {}, final {}) while |λ| grew from {} to {}; \
                              loosen ε to at least {}, let the resilient dual rule (`kind = \"resilient\"`) find \
-                             the relaxation, or train longer if λ was still settling",
+                             the relaxation, or train longer if λ was still settling{}",
                             crate::problem::shown(&c.name),
                             sig(c.epsilon),
                             sig(reached),
                             sig(c.value),
                             sig(mid),
                             sig(c.lambda),
-                            sig(looser)
+                            sig(looser),
+                            scale
                         ),
                         // An equality has no looser side: the target itself is what the model
                         // cannot reach.

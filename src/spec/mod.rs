@@ -683,8 +683,9 @@ impl Experiment {
     }
 
     /// Builds the model for `data` with seeded weights in `varmap` (prefix `net`): the MLP,
-    /// or the registered builder of a `kind = "custom"` model, with the analytic base
-    /// under it when the spec names one.
+    /// or the registered builder of a `kind = "custom"` model, standardised with `data`'s
+    /// statistics when the spec asks (loading a checkpoint then replaces them with the
+    /// stored ones), with the analytic base under it when the spec names one.
     pub fn build_model<R: Rows + ?Sized>(
         &self,
         data: &R,
@@ -730,6 +731,13 @@ impl Experiment {
                 seed,
                 device,
             )?),
+        };
+        let net = if self.spec.model.standardize {
+            let base = self.base.as_ref().map(|b| b as &dyn candle_nn::Module);
+            crate::model::Standardizer::fit(data, base, device)?.store(varmap, device)?;
+            Box::new(crate::model::Standardized::new(BoxModel(net), varmap)?)
+        } else {
+            net
         };
         Ok(BoxModel(match &self.base {
             Some(base) => Box::new(Residual::new(base.clone(), BoxModel(net))),

@@ -587,14 +587,20 @@ impl Experiment {
             super::schema::ModelKind::Custom => toml::to_string(&self.spec.model),
         }
         .map_err(|e| Error::invalid("model", e.to_string()))?;
-        let residual = self.spec.model.residual.as_deref().unwrap_or("none");
+        let mut residual = format!(
+            "{:?}",
+            self.spec.model.residual.as_deref().unwrap_or("none")
+        );
+        if self.spec.model.standardize {
+            residual.push_str(" standardize = true");
+        }
         let c = crate::data::Columns {
             state: data.names(Block::State).to_vec(),
             action: data.names(Block::Action).to_vec(),
             target: data.names(Block::Target).to_vec(),
         };
         Ok(Fingerprint::new()
-            .with("model", format!("{config}residual = {residual:?}"))
+            .with("model", format!("{config}residual = {residual}"))
             .with(
                 "columns",
                 format!(

@@ -7,8 +7,7 @@ use crate::error::Result;
 use candle_core::Device;
 use serde::Serialize;
 
-/// How far above ε a constraint's starting value must be to be named.
-pub const FAR_ABOVE: f64 = 100.0;
+pub use crate::solver::FAR_ABOVE;
 
 /// A constraint whose value at the initial weights is more than [`FAR_ABOVE`] times its
 /// ε. The dual step and ε act in the units of `h`, so such a start is usually a matter
@@ -21,6 +20,9 @@ pub struct FarAboveEpsilon {
     pub value: f64,
     /// Its ε.
     pub epsilon: f64,
+    /// Whether the model is standardised already (`[model] standardize = true`).
+    #[serde(skip)]
+    pub standardized: bool,
 }
 
 impl std::fmt::Display for FarAboveEpsilon {
@@ -28,13 +30,18 @@ impl std::fmt::Display for FarAboveEpsilon {
         write!(
             f,
             "`{}` starts at {:.4e}, {:.0}× its ε = {:e}: ε and the dual step act in its units, \
-             so λ grows by about the dual step × {:.3e} a step at first (rescale the targets, \
+             so λ grows by about the dual step × {:.3e} a step at first ({}, \
              or see docs/training.md, \"The dual step and ε\")",
             self.name,
             self.value,
             self.value / self.epsilon,
             self.epsilon,
-            self.value
+            self.value,
+            if self.standardized {
+                "the model is standardised: a smaller dual step, or an ε in h's units"
+            } else {
+                "standardise the model, `[model] standardize = true`"
+            }
         )
     }
 }
@@ -61,6 +68,7 @@ impl Experiment {
                     name: c.name.clone(),
                     value,
                     epsilon: c.epsilon,
+                    standardized: self.spec.model.standardize,
                 })
             })
             .collect())

@@ -207,6 +207,11 @@ pub struct ModelSpec {
     /// Name of a registered analytic base: the network then learns the residual.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual: Option<String>,
+    /// Standardise the network's input and output with the training rows' means and
+    /// standard deviations ([`crate::model::Standardized`]): the network works in values
+    /// of order one, the prediction and every `h` stay in the data's units (default false).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub standardize: bool,
 }
 
 /// A region `K` of the sample space.

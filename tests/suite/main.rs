@@ -39,6 +39,7 @@ mod scale;
 mod second_order;
 mod solver_step;
 mod spec;
+mod standardize;
 mod sweep;
 mod toolkit;
 mod tracking;
