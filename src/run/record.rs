@@ -148,11 +148,17 @@ impl RunRecord {
         crate::io::write_atomic(&folder.join("report.txt"), self.text().as_bytes())?;
         if plot {
             #[cfg(feature = "plot")]
-            crate::plot::training_curve(
-                &folder.join("training.png"),
-                &self.history,
-                crate::plot::Style::Panels,
-            )?;
+            {
+                let epsilons: Vec<f64> =
+                    self.report.constraints.iter().map(|c| c.epsilon).collect();
+                crate::plot::training_curve(
+                    &folder.join("training.png"),
+                    &self.history,
+                    crate::plot::Style::Panels {
+                        epsilons: &epsilons,
+                    },
+                )?;
+            }
             #[cfg(not(feature = "plot"))]
             self.notes.push(
                 "training.png is not written: this build has no `plot` feature \
