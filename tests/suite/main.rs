@@ -5,6 +5,7 @@ mod common;
 
 mod architecture;
 mod attacks;
+mod cartpole_bench;
 mod certificate;
 mod cli;
 mod collective;

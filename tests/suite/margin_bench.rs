@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use statrs::distribution::{ContinuousCDF, StudentsT};
+use crate::common::stats::{holm, mcnemar, mean_sd, paired_t};
 
 /// Per seed: (test constraint value, met on test, met with confidence, test objective).
 fn arm(name: &str) -> Vec<(u64, f64, bool, bool, f64)> {
@@ -37,26 +37,6 @@ fn arm(name: &str) -> Vec<(u64, f64, bool, bool, f64)> {
         .collect()
 }
 
-fn mean_sd(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (
-        m,
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt(),
-    )
-}
-
-/// Two-sided exact McNemar: the binomial tail of the discordant pairs.
-fn mcnemar(b: u64, c: u64) -> f64 {
-    let n = b + c;
-    if n == 0 {
-        return 1.0;
-    }
-    let choose = |n: u64, k: u64| (0..k).fold(1.0, |a, i| a * (n - i) as f64 / (i + 1) as f64);
-    let tail: f64 = (0..=b.min(c)).map(|k| choose(n, k)).sum::<f64>() / 2f64.powi(n as i32);
-    (2.0 * tail).min(1.0)
-}
-
 #[test]
 fn the_docs_table_is_what_the_per_seed_records_give() {
     let (none, auto) = (arm("none"), arm("auto"));
@@ -86,18 +66,9 @@ fn the_docs_table_is_what_the_per_seed_records_give() {
     let c = none.iter().zip(&auto).filter(|(n, a)| !n.2 && a.2).count() as u64;
     let p1 = mcnemar(b, c);
     let d: Vec<f64> = none.iter().zip(&auto).map(|(n, a)| a.4 - n.4).collect();
-    let (dm, ds) = mean_sd(&d);
-    let t = dm / (ds / 20f64.sqrt());
-    let p2 = 2.0 * (1.0 - StudentsT::new(0.0, 1.0, 19.0).unwrap().cdf(t.abs()));
-    // Holm over the two: the smaller p times 2, the larger at least that.
-    let (lo, hi) = if p1 <= p2 { (p1, p2) } else { (p2, p1) };
-    let holm_lo = (2.0 * lo).min(1.0);
-    let holm_hi = hi.max(holm_lo);
-    let (h1, h2) = if p1 <= p2 {
-        (holm_lo, holm_hi)
-    } else {
-        (holm_hi, holm_lo)
-    };
+    let (dm, ds, t, p2) = paired_t(&d);
+    let adjusted = holm(&[p1, p2]);
+    let (h1, h2) = (adjusted[0], adjusted[1]);
     block.push_str(&format!(
         "\n- met on test, exact McNemar: {b} seeds met only without the margin, {c} only with it; p = {:.4}, Holm {:.4}\n",
         p1, h1
@@ -169,15 +140,7 @@ fn the_kept_model_analysis_is_what_its_records_give() {
             mcnemar(only_a, only_b)
         })
         .collect();
-    // Holm over three.
-    let mut order: Vec<usize> = (0..3).collect();
-    order.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
-    let mut holm = [0.0; 3];
-    let mut running: f64 = 0.0;
-    for (rank, &i) in order.iter().enumerate() {
-        running = running.max(((3 - rank) as f64 * p[i]).min(1.0));
-        holm[i] = running;
-    }
+    let holm = holm(&p);
     let mut block = String::new();
     for (k, (name, a, b)) in pairs.iter().enumerate() {
         let (na, nb) = (

@@ -6,6 +6,7 @@ use nalgebra::{DMatrix, DVector};
 use suffice::prelude::*;
 
 pub mod cli;
+pub mod stats;
 pub mod threads;
 pub mod tiny_parquet;
 

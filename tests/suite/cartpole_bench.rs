@@ -1,0 +1,148 @@
+//! The results of `docs/cartpole.md`, recomputed from the per-seed records they rest on
+//! (`docs/bench/cartpole/{standardised,raw}.csv`, each arm's `sweep.csv`).
+
+#![allow(clippy::unwrap_used)]
+
+use crate::common::stats::{clopper_pearson_lower, holm, mcnemar, mean_sd, paired_t};
+
+const SEEDS: u64 = 20;
+
+/// One seed's record of a part (`test`, `kept_test`, …) and term: (value, verdict,
+/// confidence); `None` where the seed has no such row (no kept model).
+type Row = Option<(f64, String, String)>;
+
+fn arm(name: &str) -> Vec<(Row, Row, Row, Row)> {
+    let text = std::fs::read_to_string(format!("docs/bench/cartpole/{name}.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let find = |seed: u64, part: &str, term: &str| -> Row {
+        rows.iter()
+            .find(|r| r[0] == seed.to_string() && r[1] == part && r[2] == term)
+            .map(|r| (r[3].parse().unwrap(), r[5].to_string(), r[6].to_string()))
+    };
+    (0..SEEDS)
+        .map(|s| {
+            (
+                find(s, "test", "near_goal"),
+                find(s, "test", "objective"),
+                find(s, "kept_test", "near_goal"),
+                find(s, "kept_test", "objective"),
+            )
+        })
+        .collect()
+}
+
+fn met(r: &Row) -> bool {
+    r.as_ref().is_some_and(|(_, v, _)| v == "met")
+}
+
+fn sure(r: &Row) -> bool {
+    r.as_ref()
+        .is_some_and(|(_, _, c)| c == "met_with_confidence")
+}
+
+fn spread(rows: &[&Row]) -> String {
+    let v: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| r.as_ref().map(|x| x.0))
+        .collect();
+    match v.len() {
+        0 => "—".into(),
+        1 => suffice::problem::sig(v[0]),
+        _ => {
+            let (m, s) = mean_sd(&v);
+            format!(
+                "{} ± {}",
+                suffice::problem::sig(m),
+                suffice::problem::sig(s)
+            )
+        }
+    }
+}
+
+#[test]
+fn the_cartpole_results_are_what_the_per_seed_records_give() {
+    let (std, raw) = (arm("standardised"), arm("raw"));
+    let mut block = String::from(
+        "| arm | kept model | kept: met on test | kept: met with confidence | kept: test value | kept: test objective | last: met on test | last: test value | last: test objective |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (name, a) in [("standardised", &std), ("raw", &raw)] {
+        let count = |f: &dyn Fn(&(Row, Row, Row, Row)) -> bool| a.iter().filter(|r| f(r)).count();
+        let col = |k: usize| -> Vec<&Row> {
+            a.iter()
+                .map(|r| match k {
+                    0 => &r.0,
+                    1 => &r.1,
+                    2 => &r.2,
+                    _ => &r.3,
+                })
+                .collect()
+        };
+        block.push_str(&format!(
+            "| {name} | {}/20 | {}/20 | {}/20 | {} | {} | {}/20 | {} | {} |\n",
+            count(&|r| r.2.is_some()),
+            count(&|r| met(&r.2)),
+            count(&|r| sure(&r.2)),
+            spread(&col(2)),
+            spread(&col(3)),
+            count(&|r| met(&r.0)),
+            spread(&col(0)),
+            spread(&col(1)),
+        ));
+    }
+    let x = std.iter().filter(|r| met(&r.2)).count() as u64;
+    let lower = clopper_pearson_lower(x, SEEDS, 0.95);
+    block.push_str(&format!(
+        "\n- criterion (≥ 19 of 20 standardised seeds' kept models met on test): {x}/20, **{}**; one-sided 95 % Clopper–Pearson lower bound on the rate {lower:.3}\n",
+        if x >= 19 { "met" } else { "not met" }
+    ));
+    let b = std
+        .iter()
+        .zip(&raw)
+        .filter(|(s, r)| met(&s.2) && !met(&r.2))
+        .count() as u64;
+    let c = std
+        .iter()
+        .zip(&raw)
+        .filter(|(s, r)| !met(&s.2) && met(&r.2))
+        .count() as u64;
+    let p1 = mcnemar(b, c);
+    let both: Vec<f64> = std
+        .iter()
+        .zip(&raw)
+        .filter_map(|(s, r)| Some(s.3.as_ref()?.0 - r.3.as_ref()?.0))
+        .collect();
+    // An untested comparison keeps its place in the family at p = 1 (conservative).
+    let (p2, line2) = if both.len() >= 3 {
+        let (dm, ds, t, p) = paired_t(&both);
+        let df = both.len() - 1;
+        (
+            p,
+            format!(
+                "kept test objective, standardised − raw: {} ± {} over {} seeds, paired t = {t:.3} ({df} df), p = {p:.4}",
+                suffice::problem::sig(dm),
+                suffice::problem::sig(ds),
+                both.len()
+            ),
+        )
+    } else {
+        (
+            1.0,
+            format!(
+                "kept test objective, standardised − raw: not tested, {} seeds kept a model in both arms (fewer than 3)",
+                both.len()
+            ),
+        )
+    };
+    let h = holm(&[p1, p2]);
+    block.push_str(&format!(
+        "- Primary 1, kept met on test, exact McNemar: {b} seeds met only standardised, {c} only raw; p = {p1:.4}, Holm {:.4}\n",
+        h[0]
+    ));
+    block.push_str(&format!("- Primary 2, {line2}; Holm {:.4}\n", h[1]));
+    let doc = std::fs::read_to_string("docs/cartpole.md").unwrap();
+    assert!(doc.contains(&block), "docs/cartpole.md lacks:\n{block}");
+}
