@@ -11,7 +11,10 @@ const SEEDS: u64 = 20;
 /// confidence); `None` where the seed has no such row (no kept model).
 type Row = Option<(f64, String, String)>;
 
-fn arm(name: &str) -> Vec<(Row, Row, Row, Row)> {
+/// A seed's rows: last model's test constraint and objective, then the kept model's.
+type Seed = (Row, Row, Row, Row);
+
+fn arm(name: &str) -> Vec<Seed> {
     let text = std::fs::read_to_string(format!("docs/bench/cartpole/{name}.csv")).unwrap();
     let rows: Vec<Vec<&str>> = text
         .lines()
@@ -70,7 +73,7 @@ fn the_cartpole_results_are_what_the_per_seed_records_give() {
         "| arm | kept model | kept: met on test | kept: met with confidence | kept: test value | kept: test objective | last: met on test | last: test value | last: test objective |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for (name, a) in [("standardised", &std), ("raw", &raw)] {
-        let count = |f: &dyn Fn(&(Row, Row, Row, Row)) -> bool| a.iter().filter(|r| f(r)).count();
+        let count = |f: &dyn Fn(&Seed) -> bool| a.iter().filter(|r| f(r)).count();
         let col = |k: usize| -> Vec<&Row> {
             a.iter()
                 .map(|r| match k {

@@ -92,7 +92,12 @@ fn badly_scaled(dir: &Path, standardize: bool, epochs: usize) -> std::path::Path
     badly_scaled_at(dir, standardize, epochs, 0.002)
 }
 
-fn badly_scaled_at(dir: &Path, standardize: bool, epochs: usize, epsilon: f64) -> std::path::PathBuf {
+fn badly_scaled_at(
+    dir: &Path,
+    standardize: bool,
+    epochs: usize,
+    epsilon: f64,
+) -> std::path::PathBuf {
     let mut rng = suffice::rng::Rng::seed_from(5);
     let mut csv = String::from("s0,s1,a0,f0,f1\n");
     for _ in 0..2000 {
@@ -192,7 +197,10 @@ fn a_constraint_starting_far_above_its_epsilon_is_diagnosed_as_scale() {
     let raw = badly_scaled_at(&dir, false, 30, 0.001);
     let o = suffice().arg("check").arg(&raw).output().unwrap();
     let e = stderr(&o);
-    assert!(e.contains("starts at") && e.contains("`[model] standardize = true`"), "{e}");
+    assert!(
+        e.contains("starts at") && e.contains("`[model] standardize = true`"),
+        "{e}"
+    );
     let json = train_json(&raw, &dir.join("raw"));
     let infeasible = &json["report"]["infeasible"][0]["suggestion"];
     let text = infeasible.as_str().unwrap_or_else(|| panic!("{json}"));
@@ -202,8 +210,15 @@ fn a_constraint_starting_far_above_its_epsilon_is_diagnosed_as_scale() {
     );
     // Standardised, the same ε is met and nothing is diagnosed.
     let std = train_json(&badly_scaled_at(&dir, true, 30, 0.001), &dir.join("std"));
-    assert_eq!(json["report"]["infeasible"].as_array().map(Vec::len), Some(1));
-    assert_eq!(std["report"]["infeasible"].as_array().map(Vec::len), Some(0), "{std}");
+    assert_eq!(
+        json["report"]["infeasible"].as_array().map(Vec::len),
+        Some(1)
+    );
+    assert_eq!(
+        std["report"]["infeasible"].as_array().map(Vec::len),
+        Some(0),
+        "{std}"
+    );
     assert!(held_out(&std, 1) < 0.001, "{std}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
