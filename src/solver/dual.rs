@@ -34,6 +34,19 @@ pub trait DualRule: Send {
     /// the solver projects them afterwards.
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]);
 
+    /// Whether the rule measures violations in units of ε, and so needs every ε > 0.
+    fn in_units_of_epsilon(&self) -> bool {
+        false
+    }
+
+    /// [`DualRule::update`] given the tolerances `eps` the slacks are measured from (the
+    /// solver calls this one); rules that work in units of ε read them, the others
+    /// ignore them.
+    fn update_with_tolerances(&mut self, lambda: &mut [f64], slack: &[f64], eps: &[f64]) {
+        let _ = eps;
+        self.update(lambda, slack);
+    }
+
     /// The rule's internal state (for checkpoints); empty when it has none.
     fn state(&self) -> Vec<f64> {
         Vec::new()
@@ -70,6 +83,48 @@ impl DualRule for GradientAscent {
     fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
         for (l, g) in lambda.iter_mut().zip(slack) {
             *l += self.lr * g;
+        }
+    }
+}
+
+/// Gradient ascent in units of ε: `λ ← [λ + η · clip(g / ε, −1, 1)]_+`. The step no
+/// longer depends on the scale of `h`, and a start far above ε moves `λ` by at most `η`
+/// a step, as far as a constraint met with room to spare moves it down; plain ascent
+/// instead grows `λ` by `η · h` while `h ≫ ε` and lowers it by at most `η · ε`
+/// (`docs/cartpole.md`). Inequalities with ε > 0 only; called without tolerances
+/// ([`DualRule::update`]) it takes ε = 1.
+#[derive(Clone, Debug)]
+pub struct RelativeAscent {
+    /// Step size `η`, in units of λ per step.
+    pub lr: f64,
+}
+
+impl RelativeAscent {
+    fn step(&self, g: f64, eps: f64) -> f64 {
+        self.lr * (g / eps).clamp(-1.0, 1.0)
+    }
+}
+
+impl DualRule for RelativeAscent {
+    fn name(&self) -> &'static str {
+        "relative"
+    }
+    fn supports(&self, sense: Sense) -> bool {
+        sense == Sense::AtMost
+    }
+    fn in_units_of_epsilon(&self) -> bool {
+        true
+    }
+    fn update(&mut self, lambda: &mut [f64], slack: &[f64]) {
+        for (l, g) in lambda.iter_mut().zip(slack) {
+            *l += self.step(*g, 1.0);
+        }
+    }
+    fn update_with_tolerances(&mut self, lambda: &mut [f64], slack: &[f64], eps: &[f64]) {
+        for ((l, g), e) in lambda.iter_mut().zip(slack).zip(eps) {
+            // ε ≤ 0 is refused at the solver's `init`; 1 keeps a stray one finite.
+            let e = if *e > 0.0 { *e } else { 1.0 };
+            *l += self.step(*g, e);
         }
     }
 }
@@ -276,6 +331,11 @@ pub enum DualConfig {
         /// Step size.
         lr: f64,
     },
+    /// [`RelativeAscent`].
+    Relative {
+        /// Step size.
+        lr: f64,
+    },
     /// [`AugmentedLagrangian`].
     AugmentedLagrangian {
         /// Penalty.
@@ -331,6 +391,10 @@ impl DualConfig {
             DualConfig::GradientAscent { lr } => {
                 check("dual.lr", lr, true)?;
                 Box::new(GradientAscent { lr })
+            }
+            DualConfig::Relative { lr } => {
+                check("dual.lr", lr, true)?;
+                Box::new(RelativeAscent { lr })
             }
             DualConfig::AugmentedLagrangian { rho } => {
                 check("dual.rho", rho, false)?;

@@ -23,7 +23,8 @@ mod validation;
 
 pub use crate::problem::{Feasibility, MetRule, sig};
 pub use dual::{
-    AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelaxationCost, Resilient,
+    AugmentedLagrangian, DualConfig, DualRule, GradientAscent, NuPi, RelativeAscent,
+    RelaxationCost, Resilient,
 };
 pub use executor::{Convergence, Trainer};
 pub use observer::{CsvLog, History, Observer, Progress, RunInfo};

@@ -253,7 +253,20 @@ impl PrimalDual {
                 rule: main,
             },
         );
+        let eps = problem.tolerances();
         for g in &groups {
+            let unitless = g.rule.in_units_of_epsilon();
+            if let Some(&i) = g.indices.iter().find(|&&i| unitless && !(eps[i] > 0.0)) {
+                return Err(Error::invalid(
+                    format!("constraints[{i}]"),
+                    format!(
+                        "the `{}` rule measures violations in units of ε, and `{}` has ε = {}: give it ε > 0 or another rule",
+                        g.rule.name(),
+                        names[i],
+                        eps[i]
+                    ),
+                ));
+            }
             if let Some(&i) = g.indices.iter().find(|&&i| !g.rule.supports(senses[i])) {
                 return Err(Error::invalid(
                     format!("constraints[{i}]"),

@@ -153,12 +153,14 @@ impl PrimalDual {
         Ok(loss)
     }
 
-    /// The dual step of every group from `lambda` with `slacks`, then the projection.
-    fn dual_step(&mut self, lambda: &mut [f64], slacks: &[f64]) {
+    /// The dual step of every group from `lambda` with `slacks` (measured from `eps`),
+    /// then the projection.
+    fn dual_step(&mut self, lambda: &mut [f64], slacks: &[f64], eps: &[f64]) {
         for g in &mut self.groups {
             let mut l: Vec<f64> = g.indices.iter().map(|&i| lambda[i]).collect();
             let s: Vec<f64> = g.indices.iter().map(|&i| slacks[i]).collect();
-            g.rule.update(&mut l, &s);
+            let e: Vec<f64> = g.indices.iter().map(|&i| eps[i]).collect();
+            g.rule.update_with_tolerances(&mut l, &s, &e);
             for (&i, l) in g.indices.iter().zip(l) {
                 lambda[i] = self.senses[i].project(l);
             }
@@ -218,7 +220,7 @@ impl PrimalDual {
             }
         };
         let mut lambda = std::mem::take(&mut self.lambda);
-        self.dual_step(&mut lambda, &slacks);
+        self.dual_step(&mut lambda, &slacks, &eps);
         self.lambda = lambda;
         if let Some(i) = self.lambda.iter().position(|l| !l.is_finite()) {
             return Err(Error::NonFinite {
@@ -264,7 +266,7 @@ impl PrimalDual {
         let rules: Vec<Vec<f64>> = self.groups.iter().map(|g| g.rule.state()).collect();
         let mut trial = self.lambda.clone();
         let slacks: Vec<f64> = est.exact.iter().zip(eps).map(|(v, e)| v - e).collect();
-        self.dual_step(&mut trial, &slacks);
+        self.dual_step(&mut trial, &slacks, eps);
         for (g, r) in self.groups.iter_mut().zip(&rules) {
             g.rule.set_state(r)?;
         }

@@ -372,6 +372,17 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
             None => (&s.dual, "solver.dual".to_string()),
         };
         let rule = config.build().map_err(|e| lib(&field, e))?;
+        if rule.in_units_of_epsilon() && !(c.epsilon > 0.0) {
+            return Err(bad(
+                format!("problem.constraints[{i}].epsilon"),
+                format!(
+                    "the `{}` rule (`{field}`) measures violations in units of ε: `{}` needs ε > 0, not {}",
+                    rule.name(),
+                    c.name,
+                    c.epsilon
+                ),
+            ));
+        }
         if !rule.supports(c.sense) {
             return Err(bad(
                 format!("problem.constraints[{i}].sense"),

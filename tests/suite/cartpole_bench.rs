@@ -96,27 +96,54 @@ fn the_cartpole_results_are_what_the_per_seed_records_give() {
             spread(&col(1)),
         ));
     }
-    let x = std.iter().filter(|r| met(&r.2)).count() as u64;
-    let lower = clopper_pearson_lower(x, SEEDS, 0.95);
-    block.push_str(&format!(
-        "\n- criterion (≥ 19 of 20 standardised seeds' kept models met on test): {x}/20, **{}**; one-sided 95 % Clopper–Pearson lower bound on the rate {lower:.3}\n",
-        if x >= 19 { "met" } else { "not met" }
+    block.push_str(&criterion("standardised", &std));
+    block.push_str(&compare(
+        ("standardised", &std),
+        ("raw", &raw),
+        ["Primary 1", "Primary 2"],
     ));
-    let b = std
+    let doc = std::fs::read_to_string("docs/cartpole.md").unwrap();
+    assert!(doc.contains(&block), "docs/cartpole.md lacks:\n{block}");
+}
+
+/// A p-value to four places, or in two figures below 1e-4.
+fn shown(p: f64) -> String {
+    if p < 1e-4 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.4}")
+    }
+}
+
+/// The criterion's line: the arm's kept models met on test, with the rate's bound.
+fn criterion(name: &str, a: &[Seed]) -> String {
+    let x = a.iter().filter(|r| met(&r.2)).count() as u64;
+    let lower = clopper_pearson_lower(x, SEEDS, 0.95);
+    format!(
+        "\n- criterion (≥ 19 of 20 {name} seeds' kept models met on test): {x}/20, **{}**; one-sided 95 % Clopper–Pearson lower bound on the rate {lower:.3}\n",
+        if x >= 19 { "met" } else { "not met" }
+    )
+}
+
+/// Two arms' kept models, paired by seed: met on test (exact McNemar) and the test
+/// objective (paired t over the seeds where both kept one), Holm over the two.
+fn compare(a: (&str, &[Seed]), b: (&str, &[Seed]), labels: [&str; 2]) -> String {
+    let ((na, a), (nb, b)) = (a, b);
+    let only_a = a
         .iter()
-        .zip(&raw)
-        .filter(|(s, r)| met(&s.2) && !met(&r.2))
+        .zip(b)
+        .filter(|(x, y)| met(&x.2) && !met(&y.2))
         .count() as u64;
-    let c = std
+    let only_b = a
         .iter()
-        .zip(&raw)
-        .filter(|(s, r)| !met(&s.2) && met(&r.2))
+        .zip(b)
+        .filter(|(x, y)| !met(&x.2) && met(&y.2))
         .count() as u64;
-    let p1 = mcnemar(b, c);
-    let both: Vec<f64> = std
+    let p1 = mcnemar(only_a, only_b);
+    let both: Vec<f64> = a
         .iter()
-        .zip(&raw)
-        .filter_map(|(s, r)| Some(s.3.as_ref()?.0 - r.3.as_ref()?.0))
+        .zip(b)
+        .filter_map(|(x, y)| Some(x.3.as_ref()?.0 - y.3.as_ref()?.0))
         .collect();
     // An untested comparison keeps its place in the family at p = 1 (conservative).
     let (p2, line2) = if both.len() >= 3 {
@@ -125,27 +152,48 @@ fn the_cartpole_results_are_what_the_per_seed_records_give() {
         (
             p,
             format!(
-                "kept test objective, standardised − raw: {} ± {} over {} seeds, paired t = {t:.3} ({df} df), p = {p:.4}",
+                "kept test objective, {na} − {nb}: {} ± {} over {} seeds, paired t = {t:.3} ({df} df), p = {}",
                 suffice::problem::sig(dm),
                 suffice::problem::sig(ds),
-                both.len()
+                both.len(),
+                shown(p)
             ),
         )
     } else {
         (
             1.0,
             format!(
-                "kept test objective, standardised − raw: not tested, {} seeds kept a model in both arms (fewer than 3)",
+                "kept test objective, {na} − {nb}: not tested, {} seeds kept a model in both arms (fewer than 3)",
                 both.len()
             ),
         )
     };
     let h = holm(&[p1, p2]);
-    block.push_str(&format!(
-        "- Primary 1, kept met on test, exact McNemar: {b} seeds met only standardised, {c} only raw; p = {p1:.4}, Holm {:.4}\n",
-        h[0]
+    format!(
+        "- {}, kept met on test, exact McNemar: {only_a} seeds met only {na}, {only_b} only {nb}; p = {}, Holm {}\n- {}, {line2}; Holm {}\n",
+        labels[0],
+        shown(p1),
+        shown(h[0]),
+        labels[1],
+        shown(h[1])
+    )
+}
+
+#[test]
+fn the_relative_dual_step_results_are_what_the_per_seed_records_give() {
+    let (rel, std) = (arm("relative"), arm("standardised"));
+    let kept = rel.iter().filter(|r| r.2.is_some()).count();
+    let mut block = format!(
+        "relative: {kept}/20 seeds kept a model; kept test value {}, kept test objective {}\n",
+        spread(&rel.iter().map(|r| &r.2).collect::<Vec<_>>()),
+        spread(&rel.iter().map(|r| &r.3).collect::<Vec<_>>())
+    );
+    block.push_str(&criterion("relative", &rel));
+    block.push_str(&compare(
+        ("relative", &rel),
+        ("gradient ascent", &std),
+        ["Primary A", "Primary B"],
     ));
-    block.push_str(&format!("- Primary 2, {line2}; Holm {:.4}\n", h[1]));
     let doc = std::fs::read_to_string("docs/cartpole.md").unwrap();
     assert!(doc.contains(&block), "docs/cartpole.md lacks:\n{block}");
 }

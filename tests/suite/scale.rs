@@ -56,3 +56,32 @@ fn check_warns_of_a_constraint_starting_far_above_its_epsilon() {
     );
     std::fs::remove_dir_all(&dir).expect("cleanup");
 }
+
+#[test]
+fn the_relative_dual_rule_needs_a_positive_epsilon_and_says_so_at_its_key() {
+    let dir = tmp("relative");
+    let dual = "dual = { kind = \"nu_pi\", lr = 0.05, ki = 1.0, kp = 0.5, nu = 0.5 }";
+    let ok = spec(
+        &dir,
+        "ok",
+        &[(dual, "dual = { kind = \"relative\", lr = 0.03 }")],
+    );
+    let o = suffice().arg("check").arg(&ok).output().expect("check");
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let zero = spec(
+        &dir,
+        "zero",
+        &[
+            (dual, "dual = { kind = \"relative\", lr = 0.03 }"),
+            ("epsilon = 0.05", "epsilon = 0.0"),
+        ],
+    );
+    let o = suffice().arg("check").arg(&zero).output().expect("check");
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("problem.constraints[0].epsilon") && e.contains("units of ε"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).expect("cleanup");
+}

@@ -269,3 +269,38 @@ fn convergence_rule_stops_early_and_epochs_count_batches() {
     assert_eq!(report.steps, 9); // 3 batches of ≤ 4 rows per epoch of 10
     assert_eq!(learning.sampler().map(|s| s.epoch()), Some(2));
 }
+
+/// `x ≤ 0.5` from `x_0`: the relative rule's one step, SGD lr 0.1, `λ_0 = 0.5`.
+fn relative_step(x0: f64, b: f64) -> Result<PrimalDual, suffice::Error> {
+    let mut qp = Qp::new(vec![1.0], vec![vec![1.0]], vec![b], &[x0]);
+    let mut pd = PrimalDualConfig {
+        primal: PrimalConfig::sgd(0.1),
+        dual: DualConfig::Relative { lr: 0.2 },
+        lambda0: 0.5,
+        ..Default::default()
+    }
+    .build()
+    .unwrap();
+    pd.step(&mut qp)?;
+    Ok(pd)
+}
+
+#[test]
+fn the_relative_rule_steps_by_the_violation_over_epsilon_clipped_to_one() {
+    // g = 2 − 0.5 = 1.5, g/ε = 3, clipped to 1: λ_1 = 0.5 + 0.2 · 1 = 0.7.
+    assert!(close(relative_step(2.0, 0.5).unwrap().lambda()[0], 0.7));
+    // g = 0.6 − 0.5 = 0.1, g/ε = 0.2: λ_1 = 0.5 + 0.2 · 0.2 = 0.54.
+    assert!(close(relative_step(0.6, 0.5).unwrap().lambda()[0], 0.54));
+    // Met with room: g/ε = (0 − 0.5)/0.5 = −1: λ_1 = 0.3, whatever the scale of h.
+    assert!(close(relative_step(0.0, 0.5).unwrap().lambda()[0], 0.3));
+    assert!(close(relative_step(0.0, 5e-4).unwrap().lambda()[0], 0.3));
+    // ε = 0 has no units to measure in: refused at the first step, naming the constraint.
+    let Err(e) = relative_step(2.0, 0.0) else {
+        panic!("ε = 0 was taken");
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains("constraints[0]") && e.contains("units of ε"),
+        "{e}"
+    );
+}
