@@ -256,7 +256,11 @@ impl PrimalDual {
         let eps = problem.tolerances();
         for g in &groups {
             let unitless = g.rule.in_units_of_epsilon();
-            if let Some(&i) = g.indices.iter().find(|&&i| unitless && !(eps[i] > 0.0)) {
+            if let Some(&i) = g
+                .indices
+                .iter()
+                .find(|&&i| unitless && (eps[i].is_nan() || eps[i] <= 0.0))
+            {
                 return Err(Error::invalid(
                     format!("constraints[{i}]"),
                     format!(

@@ -372,7 +372,7 @@ fn check_solver(spec: &Spec) -> Check<PrimalDualConfig> {
             None => (&s.dual, "solver.dual".to_string()),
         };
         let rule = config.build().map_err(|e| lib(&field, e))?;
-        if rule.in_units_of_epsilon() && !(c.epsilon > 0.0) {
+        if rule.in_units_of_epsilon() && (c.epsilon.is_nan() || c.epsilon <= 0.0) {
             return Err(bad(
                 format!("problem.constraints[{i}].epsilon"),
                 format!(
