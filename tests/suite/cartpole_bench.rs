@@ -26,7 +26,12 @@ fn arm(name: &str) -> Vec<Seed> {
             .find(|r| r[0] == seed.to_string() && r[1] == part && r[2] == term)
             .map(|r| (r[3].parse().unwrap(), r[5].to_string(), r[6].to_string()))
     };
-    (0..SEEDS)
+    // The seeds the sweep ran, in order (0–19, or a later twenty), paired by position.
+    let mut seeds: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    seeds.dedup();
+    assert_eq!(seeds.len() as u64, SEEDS, "{name}: {seeds:?}");
+    seeds
+        .into_iter()
         .map(|s| {
             (
                 find(s, "test", "near_goal"),
@@ -179,21 +184,39 @@ fn compare(a: (&str, &[Seed]), b: (&str, &[Seed]), labels: [&str; 2]) -> String 
     )
 }
 
+/// An analysis's block: arm `a`'s kept models and criterion, then `a` against `b`.
+fn analysis(a: (&str, &str), b: (&str, &str), labels: [&str; 2]) -> String {
+    let (ra, rb) = (arm(a.1), arm(b.1));
+    let kept = ra.iter().filter(|r| r.2.is_some()).count();
+    let mut block = format!(
+        "{}: {kept}/20 seeds kept a model; kept test value {}, kept test objective {}\n",
+        a.0,
+        spread(&ra.iter().map(|r| &r.2).collect::<Vec<_>>()),
+        spread(&ra.iter().map(|r| &r.3).collect::<Vec<_>>())
+    );
+    block.push_str(&criterion(a.0, &ra));
+    block.push_str(&compare((a.0, &ra), (b.0, &rb), labels));
+    block
+}
+
 #[test]
 fn the_relative_dual_step_results_are_what_the_per_seed_records_give() {
-    let (rel, std) = (arm("relative"), arm("standardised"));
-    let kept = rel.iter().filter(|r| r.2.is_some()).count();
-    let mut block = format!(
-        "relative: {kept}/20 seeds kept a model; kept test value {}, kept test objective {}\n",
-        spread(&rel.iter().map(|r| &r.2).collect::<Vec<_>>()),
-        spread(&rel.iter().map(|r| &r.3).collect::<Vec<_>>())
-    );
-    block.push_str(&criterion("relative", &rel));
-    block.push_str(&compare(
-        ("relative", &rel),
-        ("gradient ascent", &std),
+    let block = analysis(
+        ("relative", "relative"),
+        ("gradient ascent", "standardised"),
         ["Primary A", "Primary B"],
-    ));
+    );
+    let doc = std::fs::read_to_string("docs/cartpole.md").unwrap();
+    assert!(doc.contains(&block), "docs/cartpole.md lacks:\n{block}");
+}
+
+#[test]
+fn the_longer_runs_results_are_what_the_per_seed_records_give() {
+    let block = analysis(
+        ("relative, 120 epochs", "relative120"),
+        ("gradient ascent, 120 epochs", "ascent120"),
+        ["Primary A′", "Primary B′"],
+    );
     let doc = std::fs::read_to_string("docs/cartpole.md").unwrap();
     assert!(doc.contains(&block), "docs/cartpole.md lacks:\n{block}");
 }
