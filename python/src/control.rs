@@ -326,3 +326,86 @@ impl HorizonPolicy {
         self.0.policy.horizon()
     }
 }
+
+/// `ActionSolver(model, lower, upper, reference, weight, action_weight, …)`: the paper's
+/// one-step controller, Algorithm 2 on `min_a Σ weight (φ(s, a) − reference)² +
+/// Σ action_weight a²` subject to `lower ≤ a ≤ upper` and, when given, `state_lower ≤
+/// φ(s, a) ≤ state_upper` on the predicted next state: `HorizonPolicy`'s iterations at a
+/// horizon of one step, the next state its final state.
+#[pyclass(module = "suffice._native")]
+pub struct ActionSolver(Controller<suffice::control::HorizonPolicy>);
+
+#[pymethods]
+impl ActionSolver {
+    #[new]
+    #[pyo3(signature = (model, lower, upper, *, reference, weight, action_weight, state_lower=None, state_upper=None, increment=false, smoothing=None, step="adam", lr=0.05, dual_lr=0.5, iterations=100, kkt_tol=1e-6, stop_when_solved=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        model: &Model,
+        lower: Vec<f64>,
+        upper: Vec<f64>,
+        reference: Vec<f64>,
+        weight: Vec<f64>,
+        action_weight: Vec<f64>,
+        state_lower: Option<Vec<f64>>,
+        state_upper: Option<Vec<f64>>,
+        increment: bool,
+        smoothing: Option<f64>,
+        step: &str,
+        lr: f64,
+        dual_lr: f64,
+        iterations: usize,
+        kkt_tol: f64,
+        stop_when_solved: bool,
+    ) -> PyResult<Self> {
+        // One side given: the other unbounded.
+        let open = |v: &Option<Vec<f64>>, inf: f64| v.as_ref().map(|v| vec![inf; v.len()]);
+        let (state_lower, state_upper) = match (state_lower, state_upper) {
+            (None, Some(u)) => (open(&Some(u.clone()), f64::NEG_INFINITY), Some(u)),
+            (Some(l), None) => (Some(l.clone()), open(&Some(l), f64::INFINITY)),
+            both => both,
+        };
+        let policy = HorizonPolicy::new(
+            model,
+            1,
+            lower,
+            upper,
+            reference,
+            vec![0.0; weight.len()],
+            action_weight,
+            weight,
+            None,
+            None,
+            None,
+            None,
+            state_lower,
+            state_upper,
+            increment,
+            smoothing,
+            step,
+            lr,
+            dual_lr,
+            iterations,
+            kkt_tol,
+            stop_when_solved,
+        )?;
+        Ok(ActionSolver(policy.0))
+    }
+
+    /// One decision from `state`, as `HorizonPolicy.decide` gives it (its `plan` one
+    /// action long, `constraints` those on the predicted next state).
+    #[pyo3(signature = (state, guess=None))]
+    fn decide<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: Vec<f64>,
+        guess: Option<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        self.0.decide(py, state, guess)
+    }
+
+    /// Forgets the warm start (a new episode).
+    fn reset(&mut self) {
+        self.0.policy.reset();
+    }
+}

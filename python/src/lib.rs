@@ -41,5 +41,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::Model>()?;
     m.add_class::<control::SqpPolicy>()?;
     m.add_class::<control::HorizonPolicy>()?;
+    m.add_class::<control::ActionSolver>()?;
     Ok(())
 }

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence, Union
 
 from . import _native
-from ._native import HorizonPolicy, Model, SqpPolicy, SufficeError
+from ._native import ActionSolver, HorizonPolicy, Model, SqpPolicy, SufficeError
 
 __all__ = [
+    "ActionSolver",
     "Dataset",
     "HorizonPolicy",
     "Model",

@@ -88,6 +88,34 @@ class HorizonPolicy:
     def decide(self, state: Sequence[float], guess: Optional[Sequence[float]] = None) -> dict: ...
     def reset(self) -> None: ...
 
+class ActionSolver:
+    """The paper's one-step controller: Algorithm 2 on the action through a trained MLP,
+    a quadratic cost on the predicted next state and the action, action bounds and
+    optional bounds on the next state (HorizonPolicy at a horizon of one step)."""
+
+    def __init__(
+        self,
+        model: Model,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        *,
+        reference: Sequence[float],
+        weight: Sequence[float],
+        action_weight: Sequence[float],
+        state_lower: Optional[Sequence[float]] = None,
+        state_upper: Optional[Sequence[float]] = None,
+        increment: bool = False,
+        smoothing: Optional[float] = None,
+        step: str = "adam",
+        lr: float = 0.05,
+        dual_lr: float = 0.5,
+        iterations: int = 100,
+        kkt_tol: float = 1e-6,
+        stop_when_solved: bool = False,
+    ) -> None: ...
+    def decide(self, state: Sequence[float], guess: Optional[Sequence[float]] = None) -> dict: ...
+    def reset(self) -> None: ...
+
 def train(
     spec: Union[str, PathLike[str], dict],
     out: Optional[Union[str, PathLike[str]]] = None,

@@ -115,3 +115,37 @@ def test_algorithm_2_holds_the_learned_pendulum_too(tmp_path):
     assert abs(s[0]) < 0.05 and abs(s[1]) < 0.2, s
     with pytest.raises(suffice.SufficeError, match=r"step: `newton` is neither"):
         suffice.HorizonPolicy(model, 15, [-TORQUE], [TORQUE], step="newton", **settings)
+
+
+def test_the_one_step_controller_solves_the_one_step_problem_sqp_solves(tmp_path):
+    """ActionSolver (Algorithm 2) and SqpPolicy at T = 1 on the same problem: the next
+    state's cost and a lower bound on its angular velocity (active from the first and
+    third states, where full negative torque would break it; the torque bound binds from
+    the second)."""
+    model = learned(tmp_path)
+    common = dict(reference=[0.0, 0.0], action_weight=[0.01], increment=True)
+    one = suffice.ActionSolver(
+        model, [-TORQUE], [TORQUE], weight=[1.0, 10.0], state_lower=[-math.inf, 0.47],
+        lr=0.2, dual_lr=1.0, iterations=3000, stop_when_solved=True, **common,
+    )
+    sqp = suffice.SqpPolicy(
+        model, 1, [-TORQUE], [TORQUE], state_weight=[0.0, 0.0], final_weight=[1.0, 10.0],
+        final_lower=[-math.inf, 0.47], final_upper=[math.inf, math.inf], **common,
+    )
+    active = 0
+    for s in ([0.2, 0.5], [0.1, 0.6], [0.0, 0.55]):
+        a, b = one.decide(s), sqp.decide(s)
+        assert len(a["plan"]) == 1 and a["status"]["outcome"] == "converged", a["status"]
+        assert b["status"]["outcome"] == "converged", b["status"]
+        assert abs(a["action"][0] - b["action"][0]) < 1e-4, (s, a["action"], b["action"])
+        assert abs(a["cost"] - b["cost"]) < 1e-5, (a["cost"], b["cost"])
+        # The predicted next angular velocity keeps its bound, which binds where the
+        # action is inside its own.
+        nxt = np.asarray(s) + model.predict(np.array([s]), np.array([a["action"]]))[0]
+        assert nxt[1] >= 0.47 - 1e-4, nxt
+        if abs(a["action"][0]) < TORQUE - 1e-3:
+            assert abs(nxt[1] - 0.47) < 1e-3, nxt
+            active += 1
+    assert active == 2, active
+    with pytest.raises(suffice.SufficeError, match="reference"):
+        suffice.ActionSolver(model, [-TORQUE], [TORQUE], reference=[0.0], weight=[1.0], action_weight=[0.01])

@@ -59,4 +59,4 @@ def test_function_and_method_parameters_match():
                     method = cls if item.name == "__init__" else getattr(cls, item.name)
                     assert stub_params(item) == runtime_params(method), f"{node.name}.{item.name}"
                     checked += 1
-    assert checked == 14
+    assert checked == 17
