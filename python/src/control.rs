@@ -4,6 +4,7 @@
 //! host problem the core's policies share; decisions from a simulation loop, each with
 //! its plan and its KKT status.
 
+use crate::callback::Costed;
 use crate::convert::json;
 use crate::model::Model;
 use crate::{SufficeError, error};
@@ -62,8 +63,19 @@ fn tracking(
 /// A policy and the problem it solves, as both classes hold them.
 struct Controller<P> {
     policy: P,
-    problem: Tracking,
+    problem: Costed,
     state_dim: usize,
+}
+
+/// A cost keyword: a callable, or an error naming it.
+fn callable(name: &str, f: Option<Bound<'_, PyAny>>) -> PyResult<Option<Py<PyAny>>> {
+    match f {
+        Some(f) if !f.is_callable() => Err(SufficeError::new_err(format!(
+            "{name}: expected a callable, got {}",
+            f.get_type().name()?
+        ))),
+        f => Ok(f.map(Bound::unbind)),
+    }
 }
 
 impl<P: Policy + Send> Controller<P> {
@@ -82,9 +94,12 @@ impl<P: Policy + Send> Controller<P> {
             )));
         }
         let (policy, problem) = (&mut self.policy, &mut self.problem);
-        let d = py
-            .detach(|| policy.decide(problem, &state, guess.as_deref()))
-            .map_err(error)?;
+        let d = py.detach(|| policy.decide(problem, &state, guess.as_deref()));
+        // A cost's own exception, as it was raised, rather than the solver's account.
+        if let Some(e) = self.problem.failure.take() {
+            return Err(e);
+        }
+        let d = d.map_err(error)?;
         let status =
             serde_json::to_value(&d.status).map_err(|e| SufficeError::new_err(e.to_string()))?;
         let out = PyDict::new(py);
@@ -106,6 +121,9 @@ impl<P: Policy + Send> Controller<P> {
         for _ in 0..calls {
             self.policy.reset();
             let d = self.policy.decide(&mut self.problem, &state, None);
+            if let Some(e) = self.problem.failure.take() {
+                return Err(e);
+            }
             std::hint::black_box(d.map_err(error)?);
         }
         Ok(start.elapsed().as_secs_f64() / calls as f64)
@@ -148,7 +166,7 @@ pub struct SqpPolicy(Controller<suffice::control::SqpPolicy>);
 #[pymethods]
 impl SqpPolicy {
     #[new]
-    #[pyo3(signature = (model, horizon, lower, upper, *, reference, state_weight, action_weight, final_weight, state_lower=None, state_upper=None, linear=None, linear_bound=None, final_lower=None, final_upper=None, increment=false, smoothing=None, iterations=50, kkt_tol=1e-6))]
+    #[pyo3(signature = (model, horizon, lower, upper, *, reference, state_weight, action_weight, final_weight, state_lower=None, state_upper=None, linear=None, linear_bound=None, final_lower=None, final_upper=None, increment=false, smoothing=None, iterations=50, kkt_tol=1e-6, stage_cost=None, final_cost=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         model: &Model,
@@ -169,6 +187,8 @@ impl SqpPolicy {
         smoothing: Option<f64>,
         iterations: usize,
         kkt_tol: f64,
+        stage_cost: Option<Bound<'_, PyAny>>,
+        final_cost: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let cost = cost(
             reference,
@@ -191,6 +211,11 @@ impl SqpPolicy {
             ..SqpConfig::default()
         };
         let policy = suffice::control::SqpPolicy::new(config, horizon).map_err(error)?;
+        let problem = Costed::new(
+            problem,
+            callable("stage_cost", stage_cost)?,
+            callable("final_cost", final_cost)?,
+        );
         Ok(SqpPolicy(Controller {
             policy,
             problem,
@@ -238,7 +263,7 @@ pub struct HorizonPolicy(Controller<suffice::control::HorizonPolicy>);
 #[pymethods]
 impl HorizonPolicy {
     #[new]
-    #[pyo3(signature = (model, horizon, lower, upper, *, reference, state_weight, action_weight, final_weight, state_lower=None, state_upper=None, linear=None, linear_bound=None, final_lower=None, final_upper=None, increment=false, smoothing=None, step="adam", lr=0.05, dual_lr=0.5, iterations=100, kkt_tol=1e-6, stop_when_solved=false))]
+    #[pyo3(signature = (model, horizon, lower, upper, *, reference, state_weight, action_weight, final_weight, state_lower=None, state_upper=None, linear=None, linear_bound=None, final_lower=None, final_upper=None, increment=false, smoothing=None, step="adam", lr=0.05, dual_lr=0.5, iterations=100, kkt_tol=1e-6, stop_when_solved=false, stage_cost=None, final_cost=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         model: &Model,
@@ -263,6 +288,8 @@ impl HorizonPolicy {
         iterations: usize,
         kkt_tol: f64,
         stop_when_solved: bool,
+        stage_cost: Option<Bound<'_, PyAny>>,
+        final_cost: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let step = match step {
             "adam" => ActionStep::Adam { lr },
@@ -297,6 +324,11 @@ impl HorizonPolicy {
             ..ControlConfig::default()
         };
         let policy = suffice::control::HorizonPolicy::new(config, horizon).map_err(error)?;
+        let problem = Costed::new(
+            problem,
+            callable("stage_cost", stage_cost)?,
+            callable("final_cost", final_cost)?,
+        );
         Ok(HorizonPolicy(Controller {
             policy,
             problem,
@@ -388,6 +420,8 @@ impl ActionSolver {
             iterations,
             kkt_tol,
             stop_when_solved,
+            None,
+            None,
         )?;
         Ok(ActionSolver(policy.0))
     }

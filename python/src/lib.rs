@@ -3,6 +3,7 @@
 //! library as a Rust program would (`Experiment::run` for training), so a run from Python
 //! writes the bytes `suffice train` writes.
 
+mod callback;
 mod control;
 mod convert;
 mod data;

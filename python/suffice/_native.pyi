@@ -47,6 +47,8 @@ class SqpPolicy:
         smoothing: Optional[float] = None,
         iterations: int = 50,
         kkt_tol: float = 1e-6,
+        stage_cost: Optional[Callable[[int, list[float], list[float]], tuple]] = None,
+        final_cost: Optional[Callable[[list[float]], tuple]] = None,
     ) -> None: ...
     @property
     def horizon(self) -> int: ...
@@ -82,6 +84,8 @@ class HorizonPolicy:
         iterations: int = 100,
         kkt_tol: float = 1e-6,
         stop_when_solved: bool = False,
+        stage_cost: Optional[Callable[[int, list[float], list[float]], tuple]] = None,
+        final_cost: Optional[Callable[[list[float]], tuple]] = None,
     ) -> None: ...
     @property
     def horizon(self) -> int: ...

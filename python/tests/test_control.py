@@ -149,3 +149,52 @@ def test_the_one_step_controller_solves_the_one_step_problem_sqp_solves(tmp_path
     assert active == 2, active
     with pytest.raises(suffice.SufficeError, match="reference"):
         suffice.ActionSolver(model, [-TORQUE], [TORQUE], reference=[0.0], weight=[1.0], action_weight=[0.01])
+
+
+def test_python_callables_add_costs_as_the_declared_ones_do(tmp_path):
+    """The slower path: a final cost given as a callable, (value, gradient, Hessian),
+    decides as the same cost declared by weights; a stage cost likewise (Algorithm 2
+    reads no Hessian, so it may be left out); the callable's own exception reaches the
+    caller; a wrong gradient is refused by name."""
+    model = learned(tmp_path)
+    w = np.array([10.0, 1.0])
+
+    def final(s):
+        s = np.asarray(s)
+        return float(w @ s**2), list(2 * w * s), np.diag(2 * w).tolist()
+
+    declared = policy(model)
+    given = policy(model, final_weight=[0.0, 0.0], final_cost=final)
+    for s in ([0.2, 0.0], [-0.3, 0.5]):
+        a, b = declared.decide(s), given.decide(s)
+        assert b["status"]["outcome"] == "converged", b["status"]
+        np.testing.assert_allclose(b["plan"], a["plan"], atol=1e-9)
+        assert abs(a["cost"] - b["cost"]) < 1e-9
+    calls = []
+
+    def stage(t, s, a):
+        calls.append(t)
+        s = np.asarray(s)
+        q = np.array([1.0, 0.1])
+        return float(q @ s**2), list(2 * q * s) + [0.0]
+
+    settings = dict(lr=0.2, iterations=300)
+    a = suffice.HorizonPolicy(model, 5, [-TORQUE], [TORQUE], reference=[0.0, 0.0],
+                              state_weight=[1.0, 0.1], action_weight=[0.01],
+                              final_weight=[10.0, 1.0], increment=True, **settings)
+    b = suffice.HorizonPolicy(model, 5, [-TORQUE], [TORQUE], reference=[0.0, 0.0],
+                              state_weight=[0.0, 0.0], action_weight=[0.01],
+                              final_weight=[10.0, 1.0], increment=True, stage_cost=stage, **settings)
+    da, db = a.decide([0.2, 0.0]), b.decide([0.2, 0.0])
+    np.testing.assert_allclose(db["plan"], da["plan"], atol=1e-9)
+    assert sorted(set(calls)) == [0, 1, 2, 3, 4]
+
+    def broken(s):
+        raise ValueError("my cost is broken")
+
+    with pytest.raises(ValueError, match="my cost is broken"):
+        policy(model, final_cost=broken).decide([0.2, 0.0])
+    with pytest.raises(suffice.SufficeError, match="final_cost.*gradient of 3 values for 2"):
+        policy(model, final_cost=lambda s: (0.0, [0.0, 0.0, 0.0])).decide([0.2, 0.0])
+    with pytest.raises(suffice.SufficeError, match="final_cost: expected a callable"):
+        policy(model, final_cost=3)
