@@ -10,6 +10,13 @@ use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 /// How the action moves.
+///
+/// ```
+/// use suffice::control::ActionStep;
+/// // As a spec or a JSON file writes it.
+/// let step: ActionStep = serde_json::from_str(r#"{ "kind": "adam", "lr": 0.05 }"#).unwrap();
+/// assert_eq!(step, ActionStep::Adam { lr: 0.05 });
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ActionStep {
@@ -27,6 +34,20 @@ pub enum ActionStep {
 }
 
 /// Settings of the controller's solver.
+///
+/// ```
+/// use suffice::control::{ActionSolver, ActionStep, ControlConfig};
+/// let config = ControlConfig {
+///     step: ActionStep::Adam { lr: 0.05 },
+///     lower: vec![-1.0, -1.0],
+///     upper: vec![1.0, 1.0],
+///     ..ControlConfig::default()
+/// };
+/// assert!(ActionSolver::new(config.clone()).is_ok());
+/// // Bounds that cross are refused by name.
+/// let crossed = ControlConfig { lower: vec![2.0, -1.0], ..config };
+/// assert!(ActionSolver::new(crossed).unwrap_err().to_string().contains("lower"));
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControlConfig {
@@ -122,6 +143,35 @@ impl ControlConfig {
 }
 
 /// The primal–dual solver over actions (Algorithm 2).
+///
+/// ```
+/// use candle_core::{Device, Tensor};
+/// use suffice::control::{ActionProblem, ActionSolver, ActionStep, ControlConfig};
+/// /// `min (a − 1)²  s.t.  a − 0.5 ≤ 0`, one row per decision.
+/// struct Reach;
+/// impl ActionProblem for Reach {
+///     fn num_constraints(&self) -> usize { 1 }
+///     fn evaluate(&self, a: &Tensor) -> suffice::Result<(Tensor, Tensor)> {
+///         Ok(((a - 1.0)?.sqr()?.sum(1)?, (a - 0.5)?))
+///     }
+/// }
+/// let solver = ActionSolver::new(ControlConfig {
+///     step: ActionStep::Gradient { lr: 0.1 },
+///     dual_lr: 1.0,
+///     iterations: 2000,
+///     stop_when_solved: true,
+///     lower: vec![-2.0],
+///     upper: vec![2.0],
+///     ..ControlConfig::default()
+/// })?;
+/// let start = Tensor::zeros((3, 1), candle_core::DType::F64, &Device::Cpu)?;
+/// let d = solver.solve(&Reach, &start, None)?;
+/// for (row, status) in d.action.to_vec2::<f64>()?.iter().zip(&d.status) {
+///     assert!(status.converged(), "{status:?}");
+///     assert!((row[0] - 0.5).abs() < 1e-5); // on the constraint, λ = 1
+/// }
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct ActionSolver {
     config: ControlConfig,

@@ -8,6 +8,8 @@ use crate::error::Result;
 use candle_core::Tensor;
 
 /// The solution of a batch of decisions.
+/// [`ActionSolver::solve`](super::ActionSolver::solve) returns one; its example reads
+/// the actions and each row's status.
 #[derive(Clone, Debug)]
 pub struct Decision {
     /// Actions `(B, d)`, within the bounds.
@@ -27,6 +29,36 @@ pub struct Decision {
 }
 
 /// The solution of one host decision.
+///
+/// ```
+/// use suffice::control::{ActionSolver, ActionStep, ControlConfig, HostActionProblem};
+/// /// `min (a − 1)²  s.t.  a − 0.5 ≤ 0`, its Lagrangian's gradient written by hand.
+/// struct Reach;
+/// impl HostActionProblem for Reach {
+///     fn num_constraints(&self) -> usize { 1 }
+///     fn evaluate(&mut self, a: &[f64], lambda: &[f64], grad: &mut [f64])
+///         -> suffice::Result<(f64, Vec<f64>)> {
+///         grad[0] = 2.0 * (a[0] - 1.0) + lambda[0];
+///         Ok(((a[0] - 1.0).powi(2), vec![a[0] - 0.5]))
+///     }
+/// }
+/// let solver = ActionSolver::new(ControlConfig {
+///     step: ActionStep::Gradient { lr: 0.1 },
+///     dual_lr: 1.0,
+///     iterations: 2000,
+///     stop_when_solved: true,
+///     lower: vec![-2.0],
+///     upper: vec![2.0],
+///     ..ControlConfig::default()
+/// })?;
+/// let d = solver.solve_host(&mut Reach, &[0.0], None)?;
+/// assert!(d.status.converged(), "{:?}", d.status);
+/// assert!((d.action[0] - 0.5).abs() < 1e-5 && (d.lambda[0] - 1.0).abs() < 1e-4);
+/// // Warm-started from its own multipliers, the next decision is solved at once.
+/// let again = solver.solve_host(&mut Reach, &d.action, Some(&d.lambda))?;
+/// assert!(again.iterations <= 2, "{}", again.iterations);
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct HostDecision {
     /// The action, within the bounds.
@@ -44,6 +76,9 @@ pub struct HostDecision {
 }
 
 /// One receding-horizon decision.
+/// [`Policy::decide`] returns one; the examples on
+/// [`HorizonPolicy`](super::HorizonPolicy) and [`Tracking`](super::Tracking) read its
+/// plan, status and [`max_violation`](Self::max_violation).
 #[derive(Clone, Debug, PartialEq)]
 pub struct HorizonDecision {
     /// The action to apply now, `a_0`.

@@ -8,6 +8,20 @@ use crate::model::{HostMlp, Jet, JetMlp, SampleTape};
 
 /// A [`HostMlp`] as the model of a horizon problem: `s_{t+1} = φ([s_t, a_t])`, or
 /// `s_t + φ([s_t, a_t])` for a network trained on increments.
+///
+/// ```
+/// use suffice::control::MlpDynamics;
+/// use suffice::model::{Activation, HostLayer, HostMlp};
+/// // s' = s + 0.1 a through a one-layer "network" (linear, no hidden layer).
+/// let layer = HostLayer { weight: vec![1.0f32, 0.1], bias: vec![0.0], n_in: 2, n_out: 1 };
+/// let net = HostMlp::from_weights(&[layer], &[], Activation::Tanh)?;
+/// let mut model = MlpDynamics::increment(net); // s' = s + φ(s, a)
+/// let (mut next, mut jac) = ([0.0], [0.0; 2]);
+/// model.linearize(0, &[1.0], &[2.0], &mut next, &mut jac)?;
+/// assert!((next[0] - 2.2).abs() < 1e-6); // 1 + (1 + 0.1 · 2)
+/// assert!((jac[0] - 2.0).abs() < 1e-6 && (jac[1] - 0.1).abs() < 1e-6); // [∂s'/∂s, ∂s'/∂a]
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub struct MlpDynamics {
     net: HostMlp,
     increment: bool,
@@ -136,6 +150,24 @@ impl MlpDynamics {
 
 /// A [`JetMlp`] as the model: `s_{t+1} = φ([s_t, a_t])`, or `s_t + φ(…)` for a network
 /// trained on increments; exact curvature for tanh networks.
+///
+/// ```
+/// use suffice::control::JetDynamics;
+/// use suffice::model::{Activation, HostLayer, HostMlp};
+/// // s' = s + 0.1 a through a one-layer "network" (linear, no hidden layer).
+/// let layer = HostLayer { weight: vec![1.0f32, 0.1], bias: vec![0.0], n_in: 2, n_out: 1 };
+/// let net = HostMlp::from_weights(&[layer], &[], Activation::Tanh)?;
+/// use suffice::model::JetMlp;
+/// let mut model = JetDynamics::next_state(JetMlp::from_host(&net));
+/// let (mut next, mut jac) = ([0.0], [0.0; 2]);
+/// model.linearize(0, &[1.0], &[2.0], &mut next, &mut jac)?;
+/// assert!((next[0] - 1.2).abs() < 1e-6 && (jac[1] - 0.1).abs() < 1e-6);
+/// // A linear network has no curvature: nothing is added.
+/// let mut hess = [0.0; 4];
+/// model.curvature(0, &[1.0], &mut hess)?;
+/// assert!(hess.iter().all(|h| h.abs() < 1e-12));
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct JetDynamics {
     net: JetMlp,
@@ -217,6 +249,21 @@ impl JetDynamics {
 /// `n` copies of the input (row `i` differentiates output `i`; the rows must not
 /// interact, as they do not in any model without batch statistics), no curvature
 /// (Gauss–Newton). Slower than [`JetDynamics`] by candle's per-operation overhead.
+///
+/// ```
+/// use candle_core::{DType, Device, Tensor};
+/// use suffice::control::ModuleDynamics;
+/// // Any candle model: here a closure, s' = s + 0.1 a² on rows `[s, a]`.
+/// let f = |x: &Tensor| -> candle_core::Result<Tensor> {
+///     x.narrow(1, 0, 1)? + x.narrow(1, 1, 1)?.sqr()?.affine(0.1, 0.0)?
+/// };
+/// let mut model = ModuleDynamics::next_state(f, &Device::Cpu, DType::F64);
+/// let (mut next, mut jac) = ([0.0], [0.0; 2]);
+/// model.linearize(&[1.0], &[2.0], &mut next, &mut jac)?;
+/// assert!((next[0] - 1.4).abs() < 1e-12);
+/// assert!((jac[0] - 1.0).abs() < 1e-12 && (jac[1] - 0.4).abs() < 1e-12); // autograd
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub struct ModuleDynamics<M> {
     model: M,
     increment: bool,

@@ -19,6 +19,42 @@ use crate::error::{Error, Result};
 use candle_core::Tensor;
 
 /// Receding-horizon control with Algorithm 2: the solver, the horizon and the warm start.
+///
+/// ```
+/// use suffice::control::{
+///     ActionStep, ControlConfig, HorizonPolicy, JetDynamics, Policy, Tracking, TrackingCost,
+/// };
+/// use suffice::model::{Activation, HostLayer, HostMlp};
+/// // s' = s + 0.1 a through a one-layer "network" (linear, no hidden layer).
+/// let layer = HostLayer { weight: vec![1.0f32, 0.1], bias: vec![0.0], n_in: 2, n_out: 1 };
+/// let net = HostMlp::from_weights(&[layer], &[], Activation::Tanh)?;
+/// use suffice::model::JetMlp;
+/// let cost = TrackingCost {
+///     reference: vec![1.0],
+///     state_weight: vec![1.0],
+///     action_weight: vec![0.01],
+///     final_weight: vec![10.0],
+///     ..TrackingCost::default()
+/// };
+/// let mut problem = Tracking::new(cost, JetDynamics::next_state(JetMlp::from_host(&net)), 1)?;
+/// let config = ControlConfig {
+///     step: ActionStep::Adam { lr: 0.2 },
+///     iterations: 2000,
+///     stop_when_solved: true,
+///     lower: vec![-2.0],
+///     upper: vec![2.0],
+///     ..ControlConfig::default()
+/// };
+/// let mut policy = HorizonPolicy::new(config, 10)?;
+/// let d = policy.decide(&mut problem, &[0.0], None)?;
+/// assert!(d.status.converged(), "{:?}", d.status);
+/// assert_eq!(d.plan.len(), 10);
+/// assert!(d.action[0] > 0.0); // it pushes the state towards 1
+/// // The next decision starts from this plan, shifted by a step.
+/// let again = policy.decide(&mut problem, &[0.05], None)?;
+/// assert!(again.iterations <= d.iterations, "{} {}", again.iterations, d.iterations);
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct HorizonPolicy {
     solver: ActionSolver,

@@ -20,6 +20,15 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// Settings of [`SqpPolicy`].
+///
+/// ```
+/// use suffice::control::{Policy, SqpConfig, SqpPolicy};
+/// let config = SqpConfig { lower: vec![-1.0], upper: vec![1.0], ..SqpConfig::default() };
+/// assert_eq!(SqpPolicy::new(config.clone(), 20)?.horizon(), 20);
+/// // A horizon of no steps has nothing to decide.
+/// assert!(SqpPolicy::new(config, 0).is_err());
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SqpConfig {
@@ -94,6 +103,32 @@ impl SqpConfig {
 const MAX_PENALTY: f64 = 1e8;
 
 /// Receding-horizon control by SQP: the settings, the horizon and the warm start.
+/// The example on [`Tracking`](super::Tracking) runs one with a state bound; here its
+/// warm start and `reset`:
+///
+/// ```
+/// use suffice::control::{JetDynamics, Policy, SqpConfig, SqpPolicy, Tracking, TrackingCost};
+/// use suffice::model::{Activation, HostLayer, HostMlp};
+/// // s' = s + 0.1 a through a one-layer "network" (linear, no hidden layer).
+/// let layer = HostLayer { weight: vec![1.0f32, 0.1], bias: vec![0.0], n_in: 2, n_out: 1 };
+/// let net = HostMlp::from_weights(&[layer], &[], Activation::Tanh)?;
+/// use suffice::model::JetMlp;
+/// let cost = TrackingCost {
+///     reference: vec![1.0],
+///     state_weight: vec![1.0],
+///     action_weight: vec![0.01],
+///     final_weight: vec![10.0],
+///     ..TrackingCost::default()
+/// };
+/// let mut problem = Tracking::new(cost, JetDynamics::next_state(JetMlp::from_host(&net)), 1)?;
+/// let config = SqpConfig { lower: vec![-2.0], upper: vec![2.0], ..SqpConfig::default() };
+/// let mut policy = SqpPolicy::new(config, 10)?;
+/// let first = policy.decide(&mut problem, &[0.0], None)?;
+/// assert!(first.status.converged(), "{:?}", first.status);
+/// policy.reset(); // a new episode: the same state gives the same decision
+/// assert_eq!(policy.decide(&mut problem, &[0.0], None)?.plan, first.plan);
+/// # Ok::<(), suffice::Error>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct SqpPolicy {
     config: SqpConfig,

@@ -8,6 +8,18 @@
 use serde::{Deserialize, Serialize};
 
 /// The KKT residual of a decision, part by part.
+///
+/// ```
+/// use suffice::control::Kkt;
+/// // min (a − 1)² s.t. a − 0.5 ≤ 0 at a = 0.5, λ = 1: ∇_a L = 2(a − 1) + λ = 0.
+/// let k = Kkt::at(&[0.5], (&[-2.0], &[2.0]), &[0.0], &[0.0], &[1.0]);
+/// assert_eq!(k.max(), 0.0);
+/// // At a = 0.6 the constraint is violated by 0.1, and λ g is 0.1 too.
+/// let k = Kkt::at(&[0.6], (&[-2.0], &[2.0]), &[0.2], &[0.1], &[1.0]);
+/// assert!((k.primal - 0.1).abs() < 1e-12 && (k.complementarity - 0.1).abs() < 1e-12);
+/// // A NaN anywhere is never read as solved.
+/// assert!(Kkt { stationarity: f64::NAN, ..Kkt::default() }.max().is_nan());
+/// ```
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Kkt {
     /// `‖a − Π(a − ∇_a L)‖_∞`.
@@ -76,6 +88,12 @@ fn nan_max(a: f64, b: f64) -> f64 {
 }
 
 /// What ended a decision's iterations.
+///
+/// ```
+/// use suffice::control::Outcome;
+/// // As a decision's JSON status (and Python's) spells it.
+/// assert_eq!(serde_json::to_string(&Outcome::IterationCap).unwrap(), "\"iteration_cap\"");
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
@@ -95,6 +113,12 @@ pub enum Outcome {
 }
 
 /// A decision's status: how it ended and how far from a KKT point it is.
+///
+/// ```
+/// use suffice::control::{Kkt, Outcome, Status};
+/// let s = Status { outcome: Outcome::Stalled, kkt: Kkt::default(), iterations: 40, unreachable: vec![] };
+/// assert!(!s.converged()); // only `Converged` is solved, whatever the residual reads
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Status {
     /// What ended the iterations.
