@@ -129,10 +129,17 @@ impl Model {
     }
 
     /// The weights by name (`net.l0.weight`, `net.a0.alpha`, …), each a float32 array of
-    /// the variable's shape (linear weights `(out, in)`, as `torch.nn.Linear`'s).
-    fn state_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    /// the variable's shape (linear weights `(out, in)`, as `torch.nn.Linear`'s). With
+    /// `torch_names`, PReLU slopes are named as `torch.nn.PReLU` names its parameter
+    /// (`net.a0.weight`), so the dict loads into the same MLP written with PyTorch's layers.
+    #[pyo3(signature = (*, torch_names=false))]
+    fn state_dict<'py>(&self, py: Python<'py>, torch_names: bool) -> PyResult<Bound<'py, PyDict>> {
         let dict = PyDict::new(py);
         for (name, var) in suffice::model::vars_by_name(&self.varmap).map_err(error)? {
+            let name = match name.strip_suffix(".alpha") {
+                Some(layer) if torch_names => format!("{layer}.weight"),
+                _ => name,
+            };
             let t = var.as_tensor();
             let values = t
                 .to_dtype(candle_core::DType::F32)
@@ -144,10 +151,32 @@ impl Model {
         Ok(dict)
     }
 
-    /// Sets every weight from `weights` (a dict as `state_dict` gives): the same names,
-    /// each array of the variable's shape, every value finite; nothing is set unless all are.
+    /// Sets every weight from `weights` (a dict as `state_dict` gives, with either naming
+    /// of the PReLU slopes): the same names, each array of the variable's shape, every
+    /// value finite; nothing is set unless all are.
     fn load_state_dict(&self, weights: &Bound<'_, PyDict>) -> PyResult<()> {
         let vars = suffice::model::vars_by_name(&self.varmap).map_err(error)?;
+        // PyTorch's name for a slope (`net.a0.weight`) as the model's (`net.a0.alpha`).
+        let renamed = PyDict::new(weights.py());
+        for (key, value) in weights.iter() {
+            let key: String = key.extract()?;
+            let ours = match key.strip_suffix(".weight") {
+                Some(layer)
+                    if !vars.iter().any(|(n, _)| *n == key)
+                        && vars.iter().any(|(n, _)| *n == format!("{layer}.alpha")) =>
+                {
+                    format!("{layer}.alpha")
+                }
+                _ => key,
+            };
+            if renamed.contains(&ours)? {
+                return Err(SufficeError::new_err(format!(
+                    "weights: `{ours}` is given under both of its names"
+                )));
+            }
+            renamed.set_item(ours, value)?;
+        }
+        let weights = &renamed;
         let mut unknown: Vec<String> = Vec::new();
         for key in weights.keys() {
             let key: String = key.extract()?;
