@@ -5,8 +5,8 @@
    ``SqpPolicy.decide`` (horizons 1 and 10, a 3 -> 32 -> 32 -> 2 tanh network) against the same
    decision timed inside Rust: the difference per call. Issue #40's bound: at most 20 µs.
 2. Training samples/s of ``suffice.train`` against ``suffice train`` (the binary) on the
-   same spec, in interleaved rounds: the ratio per round and its median. The bound: at
-   least 0.97.
+   same spec, in interleaved rounds (which side runs first alternates by round): the
+   ratio per round and its median. The bound: at least 0.97.
 
 Both sides are the builds ``python/test.sh`` makes (the dev profile: dependencies
 optimised, the crate's own code at opt-level 1), so the ratio is the binding's cost, not
@@ -62,9 +62,18 @@ def main() -> None:
         run = None
         for r in range(args.rounds):
             cli_out = tmp / f"cli{r}"
-            subprocess.run([binary, "--quiet", "train", spec, "--out", cli_out], check=False)
-            cli = json.loads((cli_out / "report.json").read_text())["report"]["samples_per_second"]
-            run = suffice.train(spec, out=tmp / f"py{r}")
+
+            def cli_run():
+                subprocess.run([binary, "--quiet", "train", spec, "--out", cli_out], check=False)
+                return json.loads((cli_out / "report.json").read_text())["report"]["samples_per_second"]
+
+            # The order alternates by round, so neither side always runs first.
+            if r % 2 == 0:
+                cli = cli_run()
+                run = suffice.train(spec, out=tmp / f"py{r}")
+            else:
+                run = suffice.train(spec, out=tmp / f"py{r}")
+                cli = cli_run()
             py = run.report["samples_per_second"]
             cli_rates.append(cli)
             py_rates.append(py)
