@@ -239,6 +239,31 @@ fn fold_input(layer: &mut HostLayer<f32>, input: &Affine) {
 
 /// `μ_y + σ_y ⊙ net((x − μ_x) / σ_x)`: the statistics read from the `VarMap` they were
 /// stored in, as views that a loaded checkpoint updates.
+///
+/// ```
+/// use candle_core::{Device, Module, Tensor};
+/// use candle_nn::VarMap;
+/// use suffice::data::Dataset;
+/// use suffice::model::{Standardized, Standardizer};
+/// let dev = Device::Cpu;
+/// // Inputs of order 100, targets of order 0.01.
+/// let s = [[100.0f32], [300.0], [500.0], [700.0]];
+/// let a = [[0.0f32], [1.0], [0.0], [1.0]];
+/// let f = [[0.01f32], [0.03], [0.01], [0.03]];
+/// let rows = Dataset::from_rows(&s, &a, &f)?;
+/// let varmap = VarMap::new();
+/// let st = Standardizer::fit(&rows, None, &dev)?;
+/// assert_eq!(st.input.mean, vec![400.0, 0.5]);
+/// st.store(&varmap, &dev)?;
+/// // A "network" that outputs 0 whatever it is given: the model predicts μ_y.
+/// let zero = |x: &Tensor| x.narrow(1, 0, 1)?.zeros_like();
+/// let model = Standardized::new(zero, &varmap)?;
+/// let y = model.forward(&Tensor::new(&[[250.0f32, 1.0]], &dev)?)?;
+/// assert!((y.to_vec2::<f32>()?[0][0] - 0.02).abs() < 1e-7);
+/// // The statistics are kept with the weights, and read back from them.
+/// assert_eq!(Standardizer::stored(&varmap)?, Some(st));
+/// # Ok::<(), suffice::Error>(())
+/// ```
 pub struct Standardized<N> {
     net: N,
     stats: [Tensor; 4],

@@ -93,6 +93,15 @@ impl DualRule for GradientAscent {
 /// instead grows `λ` by `η · h` while `h ≫ ε` and lowers it by at most `η · ε`
 /// (`docs/cartpole.md`). Inequalities with ε > 0 only; called without tolerances
 /// ([`DualRule::update`]) it takes ε = 1.
+///
+/// ```
+/// use suffice::solver::{DualRule, RelativeAscent};
+/// let mut rule = RelativeAscent { lr: 0.1 };
+/// let mut lambda = [1.0, 1.0];
+/// // Slacks g = h − ε: one constraint 1000 × its ε = 1e-3 above it, one met with room.
+/// rule.update_with_tolerances(&mut lambda, &[1.0, -5e-4], &[1e-3, 1e-3]);
+/// assert_eq!(lambda, [1.1, 0.95]); // clipped to +η, and −η · 0.5
+/// ```
 #[derive(Clone, Debug)]
 pub struct RelativeAscent {
     /// Step size `η`, in units of λ per step.
