@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import statistics
 import subprocess
@@ -46,6 +47,18 @@ def per_call(f, calls: int) -> float:
     for _ in range(calls):
         f()
     return (time.perf_counter() - start) / calls
+
+
+def median_interval(values, level=0.95):
+    """The distribution-free interval for the median: order statistics k and n + 1 − k,
+    k the largest with P(Binomial(n, 1/2) < k) ≤ (1 − level)/2; with its exact coverage."""
+    x, n = sorted(values), len(values)
+    tail = lambda k: sum(math.comb(n, i) for i in range(k)) / 2**n  # noqa: E731
+    ks = [k for k in range(1, n // 2 + 1) if tail(k) <= (1 - level) / 2]
+    if not ks:
+        return None, None, None
+    k = max(ks)
+    return x[k - 1], x[n - k], 1 - 2 * tail(k)
 
 
 def main() -> None:
@@ -121,6 +134,10 @@ def main() -> None:
             decisions[horizon] = (statistics.median(py_d) * 1e6, statistics.median(rust_d) * 1e6)
     print(f"training from Python: median ratio {statistics.median(ratios):.3f} of the CLI's samples/s "
           f"(rounds {min(ratios):.3f}-{max(ratios):.3f}; bound >= 0.97)")
+    lo, hi, level = median_interval(ratios)
+    if lo is not None:
+        print(f"training ratio: the median's {level:.1%} sign-test interval {lo:.3f}-{hi:.3f} "
+              f"({'meets' if lo >= 0.97 else 'does not establish'} the bound >= 0.97)")
     print(f"predict, one row: {py_us:.2f} us from Python, {rust_us:.2f} us inside Rust, "
           f"overhead {py_us - rust_us:.2f} us per call (medians of {args.rounds} x {args.calls} calls; bound <= 20 us)")
     for horizon, (pyd_us, rustd_us) in decisions.items():
