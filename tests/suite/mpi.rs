@@ -343,3 +343,36 @@ fn a_stopped_run_resumes_bit_exact_on_as_many_ranks_and_is_refused_on_another_nu
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_standardised_model_trains_on_two_ranks_as_in_one_process() {
+    // Every rank holds the training rows, so every rank takes the same statistics.
+    let dir = tmp("mpi-standardize");
+    let s = spec(&dir, true, 100);
+    let text = std::fs::read_to_string(&s).unwrap();
+    assert!(text.contains("[model]\n"), "{text}");
+    std::fs::write(
+        &s,
+        text.replace("[model]\n", "[model]\nstandardize = true\n"),
+    )
+    .unwrap();
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    let o = train(&mut suffice(), &s, &one, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let o = train(&mut mpirun(2), &s, &two, &[]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", stderr(&o));
+    let ck = "checkpoint.safetensors";
+    let ((a, _), (b, _)) = (state(&one.join(ck)), state(&two.join(ck)));
+    let stats: Vec<&String> = a.keys().filter(|k| k.starts_with("standardize.")).collect();
+    assert_eq!(stats.len(), 4, "{:?}", a.keys().collect::<Vec<_>>());
+    for k in stats {
+        assert_eq!(a[k], b[k], "{k}");
+    }
+    // The partial sums add in another order (f32 rounding); measured 1.5e-6 after 100
+    // steps, a little above the unstandardised run's, as the network's inputs and
+    // outputs are of order one here.
+    let worst = largest_difference(&one.join(ck), &two.join(ck));
+    assert!(worst <= 1e-5, "the ranks' run is {worst:e} off");
+    assert!(worst > 0.0, "identical bits, so nothing was shared out");
+    let _ = std::fs::remove_dir_all(&dir);
+}
