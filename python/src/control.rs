@@ -19,15 +19,20 @@ fn bound(v: Option<Vec<f64>>) -> Vec<f64> {
     v.unwrap_or_default()
 }
 
+/// Callable stage and final costs, each optional.
+type Costs = (Option<Py<PyAny>>, Option<Py<PyAny>>);
+
 /// The tracking problem through `model` (its next state, or its change with
-/// `increment`), checked against the model's widths; with the state's width.
+/// `increment`), checked against the model's widths, with the callables' costs added;
+/// with the state's width.
 fn tracking(
     model: &Model,
     lower: &[f64],
     cost: TrackingCost,
+    (stage, terminal): Costs,
     increment: bool,
     smoothing: Option<f64>,
-) -> PyResult<(Tracking, usize)> {
+) -> PyResult<(Costed, usize)> {
     let (ns, na, nt) = model.widths();
     if nt != ns {
         return Err(SufficeError::new_err(format!(
@@ -57,7 +62,7 @@ fn tracking(
         )));
     }
     let problem = Tracking::new(cost, dynamics, na).map_err(error)?;
-    Ok((problem, ns))
+    Ok((Costed::new(problem, stage, terminal), ns))
 }
 
 /// A policy and the problem it solves, as both classes hold them.
@@ -202,7 +207,11 @@ impl SqpPolicy {
             final_lower,
             final_upper,
         );
-        let (problem, state_dim) = tracking(model, &lower, cost, increment, smoothing)?;
+        let costs = (
+            callable("stage_cost", stage_cost)?,
+            callable("final_cost", final_cost)?,
+        );
+        let (problem, state_dim) = tracking(model, &lower, cost, costs, increment, smoothing)?;
         let config = SqpConfig {
             iterations,
             kkt_tol,
@@ -211,11 +220,6 @@ impl SqpPolicy {
             ..SqpConfig::default()
         };
         let policy = suffice::control::SqpPolicy::new(config, horizon).map_err(error)?;
-        let problem = Costed::new(
-            problem,
-            callable("stage_cost", stage_cost)?,
-            callable("final_cost", final_cost)?,
-        );
         Ok(SqpPolicy(Controller {
             policy,
             problem,
@@ -312,7 +316,11 @@ impl HorizonPolicy {
             final_lower,
             final_upper,
         );
-        let (problem, state_dim) = tracking(model, &lower, cost, increment, smoothing)?;
+        let costs = (
+            callable("stage_cost", stage_cost)?,
+            callable("final_cost", final_cost)?,
+        );
+        let (problem, state_dim) = tracking(model, &lower, cost, costs, increment, smoothing)?;
         let config = ControlConfig {
             step,
             dual_lr,
@@ -324,11 +332,6 @@ impl HorizonPolicy {
             ..ControlConfig::default()
         };
         let policy = suffice::control::HorizonPolicy::new(config, horizon).map_err(error)?;
-        let problem = Costed::new(
-            problem,
-            callable("stage_cost", stage_cost)?,
-            callable("final_cost", final_cost)?,
-        );
         Ok(HorizonPolicy(Controller {
             policy,
             problem,
