@@ -160,32 +160,23 @@ impl Standardizer {
                 })
                 .transpose()
         };
-        let found = NAMES.map(get);
-        let mut got = Vec::with_capacity(4);
-        for (name, v) in NAMES.iter().zip(found) {
-            got.push((name, v?));
-        }
-        if got.iter().all(|(_, v)| v.is_none()) {
+        let mut got = NAMES.iter().map(|n| get(n)).collect::<Result<Vec<_>>>()?;
+        if got.iter().all(Option::is_none) {
             return Ok(None);
         }
-        let mut it = got.into_iter().map(|(name, v)| {
-            v.ok_or_else(|| {
-                Error::invalid(*name, "the model holds some statistics but not this one")
+        let mut take = |i: usize| {
+            got[i].take().ok_or_else(|| {
+                Error::invalid(NAMES[i], "the model holds some statistics but not this one")
             })
-        });
-        let mut next = || {
-            it.next()
-                .unwrap_or_else(|| Err(Error::invalid("standardize", "four statistics")))
         };
-        let (im, is, tm, ts) = (next()?, next()?, next()?, next()?);
         Ok(Some(Standardizer {
             input: Affine {
-                mean: im,
-                scale: is,
+                mean: take(0)?,
+                scale: take(1)?,
             },
             target: Affine {
-                mean: tm,
-                scale: ts,
+                mean: take(2)?,
+                scale: take(3)?,
             },
         }))
     }

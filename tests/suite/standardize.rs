@@ -222,3 +222,28 @@ fn a_constraint_starting_far_above_its_epsilon_is_diagnosed_as_scale() {
     assert!(held_out(&std, 1) < 0.001, "{std}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_model_holding_some_statistics_but_not_all_is_refused_by_name() {
+    let dev = Device::Cpu;
+    let data =
+        Dataset::from_rows(&[[1.0f32], [3.0]], &[[0.0f32], [1.0]], &[[0.1f32], [0.3]]).unwrap();
+    let varmap = VarMap::new();
+    assert_eq!(Standardizer::stored(&varmap).unwrap(), None);
+    Standardizer::fit(&data, None, &dev)
+        .unwrap()
+        .store(&varmap, &dev)
+        .unwrap();
+    varmap
+        .data()
+        .lock()
+        .unwrap()
+        .remove("standardize.target.scale");
+    let e = Standardizer::stored(&varmap).unwrap_err().to_string();
+    assert!(e.contains("standardize.target.scale"), "{e}");
+    let e = Standardized::new(|x: &Tensor| Ok(x.clone()), &varmap)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("standardize.target.scale"), "{e}");
+}
